@@ -1,0 +1,1 @@
+"""The rehabvr application: CLI, configuration, main loop, windows and operator UI."""

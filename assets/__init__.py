@@ -1,0 +1,1 @@
+"""Lab, crate and avatar models, their textures, licences and the script that builds them."""

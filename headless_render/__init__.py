@@ -1,0 +1,1 @@
+"""Offscreen EGL rendering of scenes and recorded sessions, and image comparison."""

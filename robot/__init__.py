@@ -1,0 +1,1 @@
+"""Cable-driven robot: protocol, link (client), simulator and effector model."""

@@ -1,0 +1,1 @@
+"""Scene graph, assets, skinning, cameras and the moderngl renderer."""

@@ -1,0 +1,111 @@
+"""Shared fixtures: the loopback LSL guard, the EGL context, an Xvfb display, and markers.
+
+- Every test run must keep LSL on 127.0.0.1: the session fails loudly unless
+  LSLAPICFG names the shipped loopback config (``make test`` sets it).
+- ``requires_gl`` tests get skipped, with the reason, when no EGL context can be made.
+- ``requires_display`` tests get an Xvfb display started for the session when
+  none is set and Xvfb is installed; otherwise they are skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from app.lslconfig import LOOPBACK_CONFIG
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    current = os.environ.get("LSLAPICFG")
+    if not current or Path(current).resolve() != LOOPBACK_CONFIG.resolve():
+        raise pytest.UsageError(
+            f"LSLAPICFG must point at {LOOPBACK_CONFIG} so tests keep LSL on 127.0.0.1 (got {current!r}); run `make test`"
+        )
+
+
+_GL_PROBE: dict[str, object] = {}
+
+
+def gl_unavailable_reason() -> str | None:
+    """None when an EGL OpenGL 3.3 context can be created here, else why not (probed once)."""
+    if "reason" not in _GL_PROBE:
+        try:
+            import moderngl
+
+            ctx = moderngl.create_standalone_context(backend="egl", require=330)
+            ctx.release()
+            _GL_PROBE["reason"] = None
+        except Exception as exc:  # any failure of the driver stack means "no GL here"
+            _GL_PROBE["reason"] = f"no EGL OpenGL 3.3 context: {exc}"
+    return _GL_PROBE["reason"]  # type: ignore[return-value]
+
+
+_DISPLAY: dict[str, object] = {}
+
+
+def _start_xvfb() -> str | None:
+    """Start Xvfb on a free display; return the reason when it cannot."""
+    if os.environ.get("DISPLAY"):
+        return None
+    if "reason" in _DISPLAY:
+        return _DISPLAY["reason"]  # type: ignore[return-value]
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        _DISPLAY["reason"] = "no DISPLAY and Xvfb is not installed (apt-get install xvfb)"
+        return _DISPLAY["reason"]  # type: ignore[return-value]
+    read_fd, write_fd = os.pipe()
+    proc = subprocess.Popen([xvfb, "-displayfd", str(write_fd), "-screen", "0", "1920x1080x24", "-nolisten", "tcp"],
+                            pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    with os.fdopen(read_fd) as f:
+        number = f.readline().strip()
+    if not number:
+        proc.kill()
+        _DISPLAY["reason"] = "Xvfb did not start"
+        return _DISPLAY["reason"]  # type: ignore[return-value]
+    os.environ["DISPLAY"] = f":{number}"
+    _DISPLAY["proc"] = proc
+    _DISPLAY["reason"] = None
+    return None
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("requires_gl"):
+        reason = gl_unavailable_reason()
+        if reason:
+            pytest.skip(reason)
+    if item.get_closest_marker("requires_display"):
+        reason = _start_xvfb()
+        if reason:
+            pytest.skip(reason)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    proc = _DISPLAY.get("proc")
+    if proc is not None:
+        proc.terminate()  # type: ignore[attr-defined]
+
+
+@pytest.fixture(scope="session")
+def gl_context():
+    """A session-wide moderngl EGL context (tests using it must carry ``requires_gl``)."""
+    reason = gl_unavailable_reason()
+    if reason:
+        pytest.skip(reason)
+    import moderngl
+
+    ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    yield ctx
+    ctx.release()
+
+
+@pytest.fixture
+def rng():
+    """A seeded generator: every test's randomness is reproducible."""
+    import numpy as np
+
+    return np.random.default_rng(12345)

@@ -1,0 +1,1 @@
+"""Analysis and validation: joint angles, agreement with a reference system, reports."""

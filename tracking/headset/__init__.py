@@ -1,0 +1,1 @@
+"""Head-mounted display: HID IMU driver, orientation and head pose."""

@@ -1,0 +1,1 @@
+"""Recording and exchange formats: XDF, TRC, C3D, CSV."""

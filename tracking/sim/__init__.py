@@ -1,0 +1,1 @@
+"""Simulated lab: exercise motions and the Kinect v2 sensor model."""

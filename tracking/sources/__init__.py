@@ -1,0 +1,1 @@
+"""Sensor sources: live LSL inlets with clock correction, and the session recorder."""
