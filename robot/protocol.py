@@ -1,0 +1,304 @@
+"""Cable-robot UDP protocol, version 1: pure encoder and decoder (see ``robot/PROTOCOL.md``).
+
+Every datagram is ``header | payload | crc32``, little-endian throughout::
+
+    magic u16 = 0x5652 ("RV")   version u8 = 1   type u8   seq u32   time_us u64
+    payload (type-specific, fixed or counted size)
+    crc32 u32 = zlib.crc32(header + payload)
+
+Positions and orientations are in the robot frame (z up, metres; origin where
+the effector was at robot start-up, thesis §2.2.3); ``robot.link`` maps them to
+the world with ``T_world_robot``.  Quaternions are (w, x, y, z), unit,
+rotation robot ← effector.  No socket code here.
+"""
+
+from __future__ import annotations
+
+import enum
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking.errors import FormatError
+
+MAGIC = 0x5652
+VERSION = 1
+HEADER = struct.Struct("<HBBIQ")       # magic, version, type, seq, time_us
+CRC = struct.Struct("<I")
+HEADER_SIZE = HEADER.size              # 16
+CRC_SIZE = CRC.size                    # 4
+MAX_DATAGRAM = 1024                    # nothing we send comes close; bigger is rejected unread
+SEQ_MODULUS = 1 << 32
+MAX_CABLES = 16
+MAX_WALLS = 16
+MAX_SHELVES = 16
+US_PER_S = 1_000_000
+
+
+class RobotPacketError(FormatError):
+    """A robot datagram that is truncated, corrupted (CRC), of another protocol version or of an unknown type."""
+
+
+class MessageType(enum.IntEnum):
+    STATE = 0x01        # robot → app, ≥ 100 Hz
+    HAPTICS = 0x10      # app → robot: simulated mass, friction, virtual walls and shelves
+    HEARTBEAT = 0x11    # app → robot, ≥ 10 Hz; silence ⇒ robot goes to its safe state
+    GO_SAFE = 0x12      # app → robot: stop haptics now and hold the effector
+    RESET = 0x13        # app → robot: clear a fault (only honoured while heartbeats flow)
+    HAND_INPUT = 0x20   # simulator only: where the patient's hands pull the effector (a real robot ignores it)
+
+
+class RobotState(enum.IntEnum):
+    READY = 0
+    MOVING = 1
+    FAULT = 2
+    ESTOP = 3
+
+
+class Fault(enum.IntEnum):
+    NONE = 0
+    HEARTBEAT_LOST = 1
+    GO_SAFE_REQUESTED = 2
+    CABLE_SLACK = 3
+    WORKSPACE_LIMIT = 4
+    INTERNAL = 5
+
+
+class SafeReason(enum.IntEnum):
+    OPERATOR = 0
+    LINK_LOST = 1
+    APP_EXIT = 2
+
+
+def _finite(values, what: str) -> tuple[float, ...]:
+    vals = tuple(float(v) for v in values)
+    if not all(np.isfinite(vals)):
+        raise RobotPacketError(f"{what} holds a value that is not a finite number")
+    return vals
+
+
+# --- messages ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StateMessage:
+    """Robot → app.  position (3,) m, quaternion (4,) (w, x, y, z), velocity (3,) m/s — robot frame;
+    tensions (n,) N, one per cable; ack_seq = last app sequence number the robot received."""
+
+    state: RobotState = RobotState.READY
+    fault: Fault = Fault.NONE
+    haptics_active: bool = False
+    grasped: bool = False
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quaternion: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tensions: tuple[float, ...] = ()
+    ack_seq: int = 0
+
+    TYPE = MessageType.STATE
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A virtual wall: the effector is kept where ``normal · p ≤ offset`` (robot frame, unit normal, metres)."""
+
+    normal: tuple[float, float, float]
+    offset: float
+
+
+@dataclass(frozen=True)
+class Shelf:
+    """A horizontal virtual shelf top at ``height`` over the rectangle [x_min, x_max] × [y_min, y_max] (robot frame, m)."""
+
+    height: float
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+
+
+@dataclass(frozen=True)
+class HapticsMessage:
+    """App → robot: mass kg (simulated weight), friction N·s/m (viscous), wall stiffness N/m, walls and shelves."""
+
+    mass: float = 5.0
+    friction: float = 2.0
+    stiffness: float = 2000.0
+    walls: tuple[Wall, ...] = ()
+    shelves: tuple[Shelf, ...] = ()
+
+    TYPE = MessageType.HAPTICS
+
+
+@dataclass(frozen=True)
+class HeartbeatMessage:
+    """App → robot: 'I am alive'; ack_seq = last robot sequence number the app received."""
+
+    ack_seq: int = 0
+    TYPE = MessageType.HEARTBEAT
+
+
+@dataclass(frozen=True)
+class GoSafeMessage:
+    reason: SafeReason = SafeReason.OPERATOR
+    TYPE = MessageType.GO_SAFE
+
+
+@dataclass(frozen=True)
+class ResetMessage:
+    TYPE = MessageType.RESET
+
+
+@dataclass(frozen=True)
+class HandInputMessage:
+    """Simulator only: the patient's grasp and hand midpoint (3,), m, robot frame; pull stiffness N/m."""
+
+    grasped: bool = False
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stiffness: float = 800.0
+    TYPE = MessageType.HAND_INPUT
+
+
+Message = StateMessage | HapticsMessage | HeartbeatMessage | GoSafeMessage | ResetMessage | HandInputMessage
+
+
+@dataclass(frozen=True)
+class Packet:
+    """A decoded datagram: header fields and its message."""
+
+    seq: int
+    time_us: int
+    message: Message = field(default_factory=HeartbeatMessage)
+    version: int = VERSION
+
+
+# --- payload codecs ------------------------------------------------------------------------------
+_STATE = struct.Struct("<BHBI10fB")        # state, fault, flags, ack_seq, pos 3, quat 4, vel 3, n_cables
+_HAPTICS = struct.Struct("<3fBB")          # mass, friction, stiffness, n_walls, n_shelves
+_WALL = struct.Struct("<4f")
+_SHELF = struct.Struct("<5f")
+_HEARTBEAT = struct.Struct("<I")
+_GO_SAFE = struct.Struct("<B")
+_HAND = struct.Struct("<B4f")
+
+FLAG_HAPTICS_ACTIVE = 0x01
+FLAG_GRASPED = 0x02
+
+
+def _encode_payload(msg: Message) -> bytes:
+    if isinstance(msg, StateMessage):
+        if len(msg.tensions) > MAX_CABLES:
+            raise RobotPacketError(f"a state message carries at most {MAX_CABLES} cable tensions")
+        flags = (FLAG_HAPTICS_ACTIVE if msg.haptics_active else 0) | (FLAG_GRASPED if msg.grasped else 0)
+        return _STATE.pack(int(msg.state), int(msg.fault), flags, msg.ack_seq % SEQ_MODULUS, *msg.position, *msg.quaternion,
+                           *msg.velocity, len(msg.tensions)) + struct.pack(f"<{len(msg.tensions)}f", *msg.tensions)
+    if isinstance(msg, HapticsMessage):
+        if len(msg.walls) > MAX_WALLS or len(msg.shelves) > MAX_SHELVES:
+            raise RobotPacketError(f"a haptics message carries at most {MAX_WALLS} walls and {MAX_SHELVES} shelves")
+        out = _HAPTICS.pack(msg.mass, msg.friction, msg.stiffness, len(msg.walls), len(msg.shelves))
+        out += b"".join(_WALL.pack(*w.normal, w.offset) for w in msg.walls)
+        out += b"".join(_SHELF.pack(s.height, s.x_min, s.x_max, s.y_min, s.y_max) for s in msg.shelves)
+        return out
+    if isinstance(msg, HeartbeatMessage):
+        return _HEARTBEAT.pack(msg.ack_seq % SEQ_MODULUS)
+    if isinstance(msg, GoSafeMessage):
+        return _GO_SAFE.pack(int(msg.reason))
+    if isinstance(msg, ResetMessage):
+        return b""
+    if isinstance(msg, HandInputMessage):
+        return _HAND.pack(1 if msg.grasped else 0, *msg.position, msg.stiffness)
+    raise RobotPacketError(f"cannot encode {type(msg).__name__}")
+
+
+def _enum(cls: type[enum.IntEnum], value: int, what: str):
+    try:
+        return cls(value)
+    except ValueError:
+        raise RobotPacketError(f"{what} {value} is not a known {cls.__name__}") from None
+
+
+def _expect(payload: bytes, size: int, what: str) -> None:
+    if len(payload) != size:
+        raise RobotPacketError(f"{what} payload is {len(payload)} bytes, expected {size}")
+
+
+def _decode_payload(kind: MessageType, payload: bytes) -> Message:
+    if kind is MessageType.STATE:
+        if len(payload) < _STATE.size:
+            raise RobotPacketError(f"state payload is {len(payload)} bytes, expected at least {_STATE.size}")
+        state, fault, flags, ack, *vals, n = _STATE.unpack_from(payload)
+        if n > MAX_CABLES:
+            raise RobotPacketError(f"state message claims {n} cables (at most {MAX_CABLES})")
+        _expect(payload, _STATE.size + 4 * n, "state")
+        tensions = _finite(struct.unpack_from(f"<{n}f", payload, _STATE.size), "cable tensions")
+        vals = _finite(vals, "effector pose")
+        quat = np.asarray(vals[3:7])
+        if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
+            raise RobotPacketError(f"effector quaternion has norm {np.linalg.norm(quat):.4f}, expected 1")
+        return StateMessage(_enum(RobotState, state, "robot state"), _enum(Fault, fault, "fault code"),
+                            bool(flags & FLAG_HAPTICS_ACTIVE), bool(flags & FLAG_GRASPED),
+                            vals[0:3], vals[3:7], vals[7:10], tensions, ack)
+    if kind is MessageType.HAPTICS:
+        if len(payload) < _HAPTICS.size:
+            raise RobotPacketError(f"haptics payload is {len(payload)} bytes, expected at least {_HAPTICS.size}")
+        mass, friction, stiffness, nw, ns = _HAPTICS.unpack_from(payload)
+        if nw > MAX_WALLS or ns > MAX_SHELVES:
+            raise RobotPacketError(f"haptics message claims {nw} walls and {ns} shelves (at most {MAX_WALLS}/{MAX_SHELVES})")
+        _expect(payload, _HAPTICS.size + _WALL.size * nw + _SHELF.size * ns, "haptics")
+        mass, friction, stiffness = _finite((mass, friction, stiffness), "haptic parameters")
+        if mass < 0 or friction < 0 or stiffness < 0:
+            raise RobotPacketError("haptic mass, friction and stiffness must not be negative")
+        walls = []
+        for i in range(nw):
+            w = _finite(_WALL.unpack_from(payload, _HAPTICS.size + _WALL.size * i), "virtual wall")
+            walls.append(Wall(w[0:3], w[3]))
+        base = _HAPTICS.size + _WALL.size * nw
+        shelves = tuple(Shelf(*_finite(_SHELF.unpack_from(payload, base + _SHELF.size * i), "virtual shelf")) for i in range(ns))
+        return HapticsMessage(mass, friction, stiffness, tuple(walls), shelves)
+    if kind is MessageType.HEARTBEAT:
+        _expect(payload, _HEARTBEAT.size, "heartbeat")
+        return HeartbeatMessage(*_HEARTBEAT.unpack(payload))
+    if kind is MessageType.GO_SAFE:
+        _expect(payload, _GO_SAFE.size, "go-safe")
+        return GoSafeMessage(_enum(SafeReason, _GO_SAFE.unpack(payload)[0], "go-safe reason"))
+    if kind is MessageType.RESET:
+        _expect(payload, 0, "reset")
+        return ResetMessage()
+    if kind is MessageType.HAND_INPUT:
+        _expect(payload, _HAND.size, "hand input")
+        grasped, *vals = _HAND.unpack(payload)
+        vals = _finite(vals, "hand input")
+        return HandInputMessage(bool(grasped), vals[0:3], vals[3])
+    raise RobotPacketError(f"message type {kind!r} has no decoder")  # pragma: no cover - enum is exhaustive
+
+
+# --- datagrams -----------------------------------------------------------------------------------
+def encode(message: Message, seq: int, time_us: int = 0) -> bytes:
+    """One datagram for ``message`` with sequence number ``seq`` (mod 2³²) and sender time ``time_us``."""
+    body = HEADER.pack(MAGIC, VERSION, int(message.TYPE), seq % SEQ_MODULUS, time_us % (1 << 64)) + _encode_payload(message)
+    return body + CRC.pack(zlib.crc32(body))
+
+
+def decode(data: bytes | bytearray | memoryview) -> Packet:
+    """Check magic, size, CRC32, version and type, then decode the payload; any defect is a RobotPacketError."""
+    raw = bytes(data)
+    if len(raw) > MAX_DATAGRAM:
+        raise RobotPacketError(f"datagram of {len(raw)} bytes is larger than any protocol message ({MAX_DATAGRAM})")
+    if len(raw) < HEADER_SIZE + CRC_SIZE:
+        raise RobotPacketError(f"datagram of {len(raw)} bytes is shorter than a header and CRC ({HEADER_SIZE + CRC_SIZE})")
+    magic, version, kind, seq, time_us = HEADER.unpack_from(raw)
+    if magic != MAGIC:
+        raise RobotPacketError(f"datagram magic 0x{magic:04x} is not a rehabvr robot packet (0x{MAGIC:04x})")
+    (crc,) = CRC.unpack_from(raw, len(raw) - CRC_SIZE)
+    if zlib.crc32(raw[:-CRC_SIZE]) != crc:
+        raise RobotPacketError("datagram CRC32 does not match its contents (corrupted)")
+    if version != VERSION:
+        raise RobotPacketError(f"robot protocol version {version} is not supported (this side speaks version {VERSION})")
+    msg_type = _enum(MessageType, kind, "message type")
+    return Packet(seq, time_us, _decode_payload(msg_type, raw[HEADER_SIZE:-CRC_SIZE]), version)
+
+
+def seq_newer(seq: int, last: int) -> bool:
+    """True when ``seq`` comes after ``last`` in modulo-2³² order (serial-number arithmetic, RFC 1982)."""
+    d = (seq - last) % SEQ_MODULUS
+    return 0 < d < SEQ_MODULUS // 2
