@@ -1,4 +1,9 @@
-"""``[calibration]`` section of rehabvr.toml."""
+"""``[calibration]`` section of rehabvr.toml: targets, algorithm parameters and pass/fail thresholds.
+
+Every threshold a ``rehabvr calibrate`` step prints a PASS/FAIL against lives
+here, so a lab can tighten or relax them in its rehabvr.toml.  Lengths are
+metres unless the name ends in ``_mm`` or ``_px``; angles in degrees.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +12,77 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class CalibrationSettings:
-    """Where the lab calibration lives and the pass/fail thresholds of each step."""
+    """Where the lab calibration lives, the calibration targets and the thresholds of each step."""
 
     #: calibration.toml to use.
     file: str = "calibration.toml"
     #: Calibration sphere radius, metres.
     sphere_radius: float = 0.10
+    #: Height of the sphere centre above the floor on its stand, metres (the world origin is on the floor below position 1).
+    sphere_centre_height: float = 1.0
+    #: Fit the sphere with the known radius (true) or with a free radius (false; the free radius is always reported).
+    sphere_known_radius: bool = True
+    #: RANSAC inlier band around the sphere surface, metres.
+    sphere_inlier_band: float = 0.008
+    #: RANSAC success probability used to set the iteration count from the inlier ratio.
+    ransac_confidence: float = 0.999
+    #: RANSAC iteration cap.
+    ransac_max_iterations: int = 2000
+    #: Fewest inlier points for a sphere to count as seen.
+    sphere_min_points: int = 60
+    #: Points closer than this to the empty-scene background are dropped before the sphere fit, metres.
+    background_margin: float = 0.05
+    #: Seeds RANSAC and ICP sampling.
+    seed: int = 0
+    #: Holed plate: holes per row (columns) and per column (rows).
+    plate_cols: int = 7
+    plate_rows: int = 5
+    #: Holed plate: centre-to-centre hole spacing, hole radius and plate thickness, metres.
+    plate_spacing: float = 0.10
+    plate_hole_radius: float = 0.025
+    plate_thickness: float = 0.006
+    #: Fewest accepted plate views for an intrinsic calibration.
+    intrinsics_min_views: int = 8
+    #: A view whose reprojection RMS exceeds max(this, 3 × median) is rejected, pixels.
+    intrinsics_view_max_px: float = 0.6
+    #: Pass threshold on the overall reprojection RMS, pixels.
+    intrinsics_max_rms_px: float = 0.3
+    #: Pass threshold on the spread (std) of per-view depth offsets, millimetres.
+    depth_offset_max_std_mm: float = 5.0
+    #: Pass threshold on the worst sphere-centre residual of the coarse extrinsics, millimetres.
+    extrinsics_max_residual_mm: float = 10.0
+    #: Pass threshold on the worst leave-one-out residual, millimetres.
+    extrinsics_max_loo_mm: float = 20.0
+    #: ICP: correspondence distance cap, metres; iterations; voxel size of the subsampled clouds, metres.
+    icp_max_distance: float = 0.03
+    icp_iterations: int = 40
+    icp_voxel: float = 0.01
+    #: ICP variant: "point_to_plane" or "point_to_point".
+    icp_method: str = "point_to_plane"
+    #: Shared central volume kept for ICP: half-sizes of a world box around the origin's vertical axis, metres.
+    icp_crop_half_xy: float = 1.0
+    icp_crop_z_max: float = 2.2
+    #: Pass threshold on the ICP inlier RMSE, millimetres.
+    icp_max_rmse_mm: float = 8.0
+    #: IR: pixel value above which a pixel is "bright" (0–65535), for the background mask and the markers.
+    ir_threshold: int = 40000
+    #: IR: opening kernel size for the background mask, pixels.
+    ir_open_kernel: int = 3
+    #: IR: background mask dilation, pixels (a margin around every bright background zone).
+    ir_mask_dilate: int = 2
+    #: Retro-reflective marker radius, metres; accepted blob radius range as a ratio of the expected size.
+    marker_radius: float = 0.02
+    marker_size_ratio_min: float = 0.4
+    marker_size_ratio_max: float = 2.5
+    #: Markers whose elevation angles from a camera differ by less than this are ambiguous, degrees.
+    marker_min_elevation_gap_deg: float = 1.0
+    #: Marker positions in the effector frame, metres, in increasing height (M1 lowest).
+    marker_positions: tuple[tuple[float, float, float], ...] = ((0.15, -0.10, 0.05), (-0.15, -0.10, 0.20), (0.0, 0.15, 0.35))
+    #: Two rays whose closest points are farther apart than this are rejected, millimetres.
+    triangulation_max_gap_mm: float = 15.0
+    #: Pass threshold on the robot Kabsch residual (RMS), millimetres.
+    robot_max_residual_mm: float = 5.0
+    #: Pass threshold on the spread of headset yaw samples, degrees.
+    headset_max_spread_deg: float = 1.0
+    #: Pass threshold on the reference-system alignment residual (RMS), millimetres.
+    reference_max_residual_mm: float = 10.0
