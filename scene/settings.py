@@ -13,3 +13,21 @@ class RenderSettings:
     scene: str = "default"
     #: Multisample anti-aliasing samples (0 to disable).
     msaa: int = 4
+    #: Side of the square shadow map, texels (0 disables shadows).
+    shadow_map_size: int = 2048
+    #: Width of one eye's render target, pixels (960 for a DK2, one half of its panel).
+    eye_width: int = 960
+    #: Height of one eye's render target, pixels.
+    eye_height: int = 1080
+    #: Apply the lens-distortion pre-warp in the headset view (off only for debugging).
+    distortion: bool = True
+    #: Interpupillary distance used when the headset reports none, metres.
+    ipd: float = 0.064
+    #: Operator-view camera vertical field of view, degrees.
+    operator_fov_deg: float = 55.0
+    #: Draw the fused skeleton (bones and joints) in the operator view.
+    operator_skeleton: bool = True
+    #: Draw each sensor's raw skeleton in its own colour in the operator view.
+    operator_raw_skeletons: bool = False
+    #: Show the avatar in the headset view.
+    headset_avatar: bool = True

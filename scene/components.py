@@ -1,0 +1,192 @@
+"""Attachments carried by scene nodes: Mesh, Material, Light, Camera and Skin.
+
+Pure numpy.  Mesh arrays are in the node's own frame (metres); directions of
+lights and cameras come from their node's world pose.  Cameras follow the
+OpenGL convention in their node frame: x right, y up, looking down −z.
+Every attachment has a ``version`` counter the renderer compares against its
+GPU copy, so changing data through the public setters re-uploads it.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking.errors import FormatError
+
+_IDS = itertools.count(1)
+
+
+@dataclass(eq=False)
+class Material:
+    """Surface appearance (Blinn-Phong driven by PBR-style parameters).
+
+    base_color : (4,) float — linear RGBA 0–1, multiplied with the texture
+    texture : (H, W, 3|4) uint8 or None — sRGB image, row 0 at the top (as PNG files store it)
+    roughness : float 0–1 — 0 mirror-like, 1 matte (sets the specular exponent)
+    metalness : float 0–1 — tints the highlight with the base colour
+    emissive : (3,) float — added unlit, linear RGB
+    double_sided : bool — no back-face culling
+    unlit : bool — skip lighting (skeleton overlays, markers)
+    """
+
+    name: str = "material"
+    base_color: tuple = (0.8, 0.8, 0.8, 1.0)
+    texture: np.ndarray | None = None
+    roughness: float = 0.6
+    metalness: float = 0.0
+    emissive: tuple = (0.0, 0.0, 0.0)
+    double_sided: bool = False
+    unlit: bool = False
+    uid: int = field(default_factory=lambda: next(_IDS))
+
+    def __post_init__(self) -> None:
+        if self.texture is not None:
+            tex = np.asarray(self.texture)
+            if tex.dtype != np.uint8 or tex.ndim != 3 or tex.shape[2] not in (3, 4):
+                raise FormatError(f"texture of material {self.name!r} must be (H, W, 3|4) uint8, got {tex.dtype} {tex.shape}")
+            self.texture = tex
+
+    @property
+    def shininess(self) -> float:
+        """Blinn-Phong exponent from roughness: 2/α² − 2 with α = roughness² (clamped)."""
+        alpha = max(self.roughness, 0.05) ** 2
+        return float(min(2.0 / alpha**2 - 2.0, 512.0))
+
+
+class Mesh:
+    """Indexed triangle (or line) geometry with one material.
+
+    positions : (N, 3) float — node frame, metres
+    normals : (N, 3) float — unit; computed from faces when None
+    uvs : (N, 2) float — texture coordinates, v up (glTF's v is flipped on load)
+    indices : (M, 3) int triangles (or (M, 2) lines when ``mode == 'lines'``)
+    joints : (N, 4) int and weights : (N, 4) float — skinning (≤ 4 influences, rows sum to 1)
+    instances : (K, 4, 4) float or None — draw once per matrix (node frame ← instance frame)
+    instance_colors : (K, 4) float or None — per-instance RGBA replacing the base colour
+    """
+
+    def __init__(self, positions, indices, normals=None, uvs=None, material: Material | None = None, *,
+                 joints=None, weights=None, name: str = "mesh", mode: str = "triangles") -> None:
+        self.name = name
+        self.mode = mode
+        self.uid = next(_IDS)
+        self.version = 0
+        self.instance_version = 0
+        pos = np.ascontiguousarray(positions, dtype=np.float32)
+        idx = np.ascontiguousarray(indices, dtype=np.uint32)
+        width = 2 if mode == "lines" else 3
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise FormatError(f"mesh {name!r}: positions must be (N, 3), got {pos.shape}")
+        if idx.ndim != 2 or idx.shape[1] != width:
+            raise FormatError(f"mesh {name!r}: indices must be (M, {width}), got {idx.shape}")
+        if idx.size and idx.max() >= len(pos):
+            raise FormatError(f"mesh {name!r}: index {int(idx.max())} out of range for {len(pos)} vertices")
+        self.positions = pos
+        self.indices = idx
+        self.normals = np.ascontiguousarray(normals, dtype=np.float32) if normals is not None else vertex_normals(pos, idx)
+        self.uvs = np.ascontiguousarray(uvs, dtype=np.float32) if uvs is not None else np.zeros((len(pos), 2), np.float32)
+        if self.normals.shape != pos.shape or self.uvs.shape != (len(pos), 2):
+            raise FormatError(f"mesh {name!r}: normals/uvs do not match {len(pos)} vertices")
+        self.joints = None if joints is None else np.ascontiguousarray(joints, dtype=np.float32)
+        self.weights = None if weights is None else np.ascontiguousarray(weights, dtype=np.float32)
+        if (self.joints is None) != (self.weights is None):
+            raise FormatError(f"mesh {name!r}: joints and weights go together")
+        if self.joints is not None and (self.joints.shape != (len(pos), 4) or self.weights.shape != (len(pos), 4)):
+            raise FormatError(f"mesh {name!r}: joints/weights must be (N, 4)")
+        self.material = material or Material()
+        self.skin: Skin | None = None
+        self.instances: np.ndarray | None = None
+        self.instance_colors: np.ndarray | None = None
+        self.bounds = np.stack([pos.min(axis=0), pos.max(axis=0)]).astype(np.float64) if len(pos) else np.zeros((2, 3))
+
+    @property
+    def skinned(self) -> bool:
+        return self.skin is not None and self.joints is not None
+
+    def set_instances(self, matrices: np.ndarray, colors: np.ndarray | None = None) -> None:
+        """Draw the mesh once per (K, 4, 4) matrix (instance → node frame), optionally with (K, 4) colours."""
+        m = np.ascontiguousarray(matrices, dtype=np.float32).reshape(-1, 4, 4)
+        self.instances = m
+        self.instance_colors = None if colors is None else np.ascontiguousarray(colors, dtype=np.float32).reshape(-1, 4)
+        self.instance_version += 1
+
+    def world_bounds(self, world_pose: np.ndarray) -> np.ndarray:
+        """(2, 3) float — AABB in world of this mesh placed at ``world_pose`` (instances included)."""
+        lo, hi = self.bounds
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        poses = [world_pose] if self.instances is None else [world_pose @ m for m in self.instances.astype(np.float64)]
+        if not poses:
+            return np.stack([world_pose[:3, 3], world_pose[:3, 3]])
+        pts = np.concatenate([corners @ p[:3, :3].T + p[:3, 3] for p in poses])
+        if self.skinned:
+            pad = self.skin.bound_padding
+            return np.stack([pts.min(axis=0) - pad, pts.max(axis=0) + pad])
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+
+class Skin:
+    """Skinning matrices of a skinned mesh, set each frame by ``scene.avatar``.
+
+    matrices : (J, 4, 4) float — joint j maps rest-pose mesh coordinates to the posed mesh, node frame
+    bound_padding : float — metres added to the rest AABB for culling (the pose can leave it)
+    """
+
+    def __init__(self, n_joints: int, bound_padding: float = 1.0) -> None:
+        self.matrices = np.tile(np.eye(4, dtype=np.float32), (n_joints, 1, 1))
+        self.version = 0
+        self.bound_padding = bound_padding
+
+    def set_matrices(self, matrices: np.ndarray) -> None:
+        m = np.ascontiguousarray(matrices, dtype=np.float32)
+        if m.shape != self.matrices.shape:
+            raise FormatError(f"skin expects {self.matrices.shape} matrices, got {m.shape}")
+        self.matrices = m
+        self.version += 1
+
+
+@dataclass(eq=False)
+class Light:
+    """A directional light shining along its node's −z axis (the one that casts shadows).
+
+    color : (3,) float — linear RGB; intensity multiplies it
+    shadow_extent : float — half-size of the square the shadow map covers, metres (0 = fit the scene)
+    """
+
+    color: tuple = (1.0, 0.97, 0.92)
+    intensity: float = 1.0
+    cast_shadows: bool = True
+    shadow_extent: float = 0.0
+
+
+@dataclass(eq=False)
+class Camera:
+    """A perspective camera looking down its node's −z axis (x right, y up).
+
+    yfov : float — vertical field of view, radians (used when ``tangents`` is None)
+    tangents : (left, right, down, up) float or None — tan of the half-angles, for asymmetric frusta
+    znear, zfar : float — clip distances, metres
+    aspect : float or None — width/height; None takes the target's
+    """
+
+    yfov: float = np.radians(60.0)
+    znear: float = 0.05
+    zfar: float = 50.0
+    aspect: float | None = None
+    tangents: tuple | None = None
+
+
+def vertex_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 area-weighted vertex normals of a triangle mesh (zeros for line meshes)."""
+    n = np.zeros_like(positions, dtype=np.float64)
+    if indices.shape[1] != 3 or not len(indices):
+        return n.astype(np.float32)
+    p = positions.astype(np.float64)
+    a, b, c = (p[indices[:, k]] for k in range(3))
+    face = np.cross(b - a, c - a)
+    for k in range(3):
+        np.add.at(n, indices[:, k], face)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.where(length > 0, length, 1.0)).astype(np.float32)

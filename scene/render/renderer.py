@@ -1,0 +1,289 @@
+"""The moderngl renderer: lit, textured, skinned and instanced meshes with a directional shadow map.
+
+``Renderer(ctx)`` draws a ``scene.graph.Scene`` into any framebuffer of the
+context it was given (a glfw window's screen or an EGL offscreen FBO), so the
+app and ``headless_render`` share one code path.  Programs, vertex arrays,
+MSAA and shadow framebuffers belong to that context; buffers and textures live
+in a ``GpuResources`` that contexts created with ``share=`` may pass to each
+other.  Matrices are numpy row-major and written transposed (GLSL is
+column-major).  Poses are world W (Z up, metres); cameras use OpenGL axes.
+"""
+
+from __future__ import annotations
+
+import moderngl
+import numpy as np
+
+from scene.camera import View, aabb_outside, camera_projection, frustum_planes, look_at, orthographic
+from scene.graph import Node, Scene
+from scene.render.gpu import GpuResources
+from scene.render.shaders import DEPTH_FRAGMENT, MAX_BONES, SURFACE_FRAGMENT, SURFACE_VERTEX, program_source
+from scene.settings import RenderSettings
+from tracking.errors import FormatError
+
+_F4 = "f4"
+
+
+def _mat4(m: np.ndarray) -> bytes:
+    return np.ascontiguousarray(np.asarray(m, dtype=_F4).T).tobytes()
+
+
+def _samples(fbo: moderngl.Framebuffer) -> int:
+    """MSAA samples of a framebuffer's first attachment (0 for the default framebuffer)."""
+    return int(getattr(fbo, "samples", 0) or 0)
+
+
+class Renderer:
+    """Draws scenes with one moderngl context.
+
+    ctx : moderngl.Context — the context every GL object of this renderer belongs to
+    settings : RenderSettings — MSAA samples, shadow-map size
+    resources : GpuResources or None — share buffers/textures with another renderer of a shared context
+    """
+
+    def __init__(self, ctx: moderngl.Context, settings: RenderSettings | None = None, resources: GpuResources | None = None) -> None:
+        self.ctx = ctx
+        self.settings = settings or RenderSettings()
+        self.resources = resources or GpuResources(ctx)
+        self._programs: dict[tuple, moderngl.Program] = {}
+        self._members: dict[tuple, set[str]] = {}
+        self._vaos: dict[tuple, moderngl.VertexArray] = {}
+        self._msaa: dict[tuple, moderngl.Framebuffer] = {}
+        self._bounds_cache: dict[int, tuple[np.ndarray, int, np.ndarray]] = {}
+        self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
+        self._bones_owner: tuple[int, int] | None = None
+        size = max(self.settings.shadow_map_size, 1)
+        self._shadow_tex = ctx.depth_texture((size, size))
+        self._shadow_tex.compare_func = "<="
+        self._shadow_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
+        self._shadow_fbo = ctx.framebuffer(depth_attachment=self._shadow_tex)
+        self._light_vp = np.eye(4)
+        self._shadows_valid = False
+        #: draw calls issued by the last ``render`` (culled meshes excluded)
+        self.last_draw_count = 0
+        self.last_culled = 0
+
+    # -- programs and vertex arrays (per context) --------------------------------------------------------
+    def _program(self, kind: str, skinned: bool, instanced: bool) -> tuple[moderngl.Program, set[str]]:
+        key = (kind, skinned, instanced)
+        prog = self._programs.get(key)
+        if prog is None:
+            defines = tuple(d for d, on in (("SKINNED", skinned), ("INSTANCED", instanced)) if on)
+            fragment = SURFACE_FRAGMENT if kind == "surface" else DEPTH_FRAGMENT
+            prog = self.ctx.program(vertex_shader=program_source(SURFACE_VERTEX, defines),
+                                    fragment_shader=program_source(fragment, defines))
+            if skinned:
+                prog["Bones"].binding = 0
+            if kind == "surface":
+                prog["u_texture"].value = 0
+                prog["u_shadow_map"].value = 1
+            self._programs[key] = prog
+            self._members[key] = set(prog)
+        return prog, self._members[key]
+
+    def _vao(self, node_mesh, prog: moderngl.Program, members: set[str], key: tuple) -> tuple[moderngl.VertexArray, int]:
+        mesh = node_mesh
+        gm = self.resources.mesh(mesh)
+        inst_buf, n_inst = (self.resources.instances(mesh) if mesh.instances is not None else (None, 1))
+        vkey = (mesh.uid, key, gm.version, id(inst_buf))
+        vao = self._vaos.get(vkey)
+        if vao is None:
+            def fmt(parts, suffix=""):
+                names = [n for n, _ in parts if n in members]
+                f = " ".join(s if n in members else f"{4 * int(s[:-1])}x" for n, s in parts)
+                return (f + suffix, *names) if names else None
+            content = [c for c in [
+                (gm.vertices, *(fmt([("in_position", "3f"), ("in_normal", "3f"), ("in_uv", "2f")]) or ())),
+                (gm.skin, *(fmt([("in_joints", "4f"), ("in_weights", "4f")]) or ())) if gm.skin is not None and "in_joints" in members else None,
+                (inst_buf, *(fmt([("in_instance", "16f"), ("in_icolor", "4f")], "/i") or ())) if inst_buf is not None else None,
+            ] if c is not None and len(c) > 2]
+            vao = self.ctx.vertex_array(prog, content, index_buffer=gm.indices, index_element_size=4)
+            stale = [k for k in self._vaos if k[0] == mesh.uid and k[1] == key]
+            for k in stale:
+                self._vaos.pop(k).release()
+            self._vaos[vkey] = vao
+        return vao, n_inst
+
+    # -- culling ----------------------------------------------------------------------------------------
+    def _world_bounds(self, node: Node) -> np.ndarray:
+        world = node.world_pose
+        mesh = node.mesh
+        cached = self._bounds_cache.get(id(node))
+        if cached is not None and cached[0] is world and cached[1] == mesh.instance_version:
+            return cached[2]
+        b = mesh.world_bounds(world)
+        self._bounds_cache[id(node)] = (world, mesh.instance_version, b)
+        return b
+
+    # -- shadows ------------------------------------------------------------------------------------------
+    def update_shadows(self, scene: Scene) -> None:
+        """Render the shadow map of the scene's first shadow-casting light (call once per frame)."""
+        lights = [n for n in scene.lights() if n.light.cast_shadows]
+        self._shadows_valid = False
+        if not lights or self.settings.shadow_map_size <= 0:
+            return
+        light = lights[0]
+        to_light = light.world_pose[:3, 2] / np.linalg.norm(light.world_pose[:3, 2])
+        lo, hi = scene.bounds()
+        centre = (lo + hi) / 2
+        radius = light.light.shadow_extent or max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
+        up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
+        T_world_light = look_at(centre + to_light * radius * 2, centre, up)
+        self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
+        self._shadow_fbo.use()
+        self._shadow_fbo.clear(depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.CULL_FACE)
+        planes = frustum_planes(self._light_vp)
+        vp = _mat4(self._light_vp)
+        for node in scene.mesh_nodes():
+            mesh = node.mesh
+            if mesh.mode != "triangles" or mesh.material.unlit or aabb_outside(planes, self._world_bounds(node)):
+                continue
+            prog, members = self._program("depth", mesh.skinned, mesh.instances is not None)
+            self._bind_skin(mesh)
+            prog["u_view_proj"].write(vp)
+            prog["u_model"].write(_mat4(node.world_pose))
+            vao, n = self._vao(mesh, prog, members, ("depth", mesh.skinned, mesh.instances is not None))
+            if n:
+                vao.render(moderngl.TRIANGLES, instances=n)
+        self._shadows_valid = True
+
+    def _bind_skin(self, mesh) -> None:
+        if not mesh.skinned:
+            return
+        owner = (id(mesh.skin), mesh.skin.version)
+        if owner != self._bones_owner:
+            m = mesh.skin.matrices
+            if len(m) > MAX_BONES:
+                raise FormatError(f"mesh {mesh.name!r} has {len(m)} joints; the renderer supports {MAX_BONES}")
+            self._bones.write(np.ascontiguousarray(m.transpose(0, 2, 1), dtype=_F4).tobytes())
+            self._bones_owner = owner
+        self._bones.bind_to_uniform_block(0)
+
+    # -- drawing ------------------------------------------------------------------------------------------
+    def view_for(self, camera: View | Node, width: int, height: int) -> View:
+        """A View from a View (unchanged) or a node carrying a Camera."""
+        if isinstance(camera, View):
+            return camera
+        if isinstance(camera, Node) and camera.camera is not None:
+            return View.from_pose(camera.world_pose, camera_projection(camera.camera, width / height))
+        raise FormatError(f"cannot render from {camera!r}: expected a View or a node with a camera")
+
+    def render(self, scene: Scene, camera: View | Node, target: moderngl.Framebuffer | None = None, *,
+               shadows: bool = True, reuse_shadows: bool = False, clear: bool = True) -> None:
+        """Draw ``scene`` seen from ``camera`` into ``target`` (default: the context's screen).
+
+        Renders into an internal MSAA buffer of the target's size and resolves into ``target``
+        when ``settings.msaa > 0``.  ``reuse_shadows`` keeps the shadow map of the previous call
+        (both eyes of one frame share it).
+        """
+        target = target or self.ctx.screen
+        width, height = target.size
+        view = self.view_for(camera, width, height)
+        if shadows and not reuse_shadows:
+            self.update_shadows(scene)
+        draw_fbo = target
+        if self.settings.msaa > 0 and _samples(target) == 0:
+            draw_fbo = self._msaa_fbo(width, height)
+        draw_fbo.use()
+        draw_fbo.viewport = (0, 0, width, height)
+        if clear:
+            draw_fbo.clear(*scene.background, 1.0, depth=1.0)
+        self._draw(scene, view, shadows and self._shadows_valid)
+        if draw_fbo is not target:
+            self.ctx.copy_framebuffer(target, draw_fbo)
+
+    def _msaa_fbo(self, width: int, height: int) -> moderngl.Framebuffer:
+        samples = min(self.settings.msaa, self.ctx.max_samples)
+        key = (width, height, samples)
+        fbo = self._msaa.get(key)
+        if fbo is None:
+            fbo = self.ctx.framebuffer(self.ctx.renderbuffer((width, height), 4, samples=samples),
+                                       self.ctx.depth_renderbuffer((width, height), samples=samples))
+            self._msaa[key] = fbo
+        return fbo
+
+    def _draw(self, scene: Scene, view: View, shadows: bool) -> None:
+        ctx = self.ctx
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        lights = scene.lights()
+        if lights:
+            lw = lights[0].world_pose
+            to_light = lw[:3, 2] / np.linalg.norm(lw[:3, 2])
+            light_color = np.asarray(lights[0].light.color) * lights[0].light.intensity
+        else:
+            to_light, light_color = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+        planes = frustum_planes(view.view_projection)
+        vp, light_vp = _mat4(view.view_projection), _mat4(self._light_vp)
+        self._shadow_tex.use(location=1)
+        frame_uniforms = {
+            "u_view_proj": vp, "u_light_vp": light_vp, "u_to_light": tuple(to_light), "u_light_color": tuple(light_color),
+            "u_ambient": tuple(scene.ambient), "u_eye": tuple(view.position), "u_shadows": shadows,
+            "u_shadow_texel": 1.0 / max(self.settings.shadow_map_size, 1),
+        }
+        prepared: set[tuple] = set()
+        drawn = culled = 0
+        nodes = scene.mesh_nodes()
+        # opaque first, then blended, so translucent overlays composite over the scene
+        nodes.sort(key=lambda n: n.mesh.material.base_color[3] < 1.0)
+        for node in nodes:
+            mesh = node.mesh
+            if aabb_outside(planes, self._world_bounds(node)):
+                culled += 1
+                continue
+            key = ("surface", mesh.skinned, mesh.instances is not None)
+            prog, members = self._program(*key)
+            if key not in prepared:
+                for name, value in frame_uniforms.items():
+                    if name in members:
+                        if isinstance(value, bytes):
+                            prog[name].write(value)
+                        else:
+                            prog[name].value = value
+                prepared.add(key)
+            self._bind_skin(mesh)
+            world = node.world_pose
+            prog["u_model"].write(_mat4(world))
+            if "u_normal_matrix" in members:
+                normal_matrix = np.linalg.inv(world[:3, :3]).T
+                prog["u_normal_matrix"].write(np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
+            mat = mesh.material
+            prog["u_base_color"].value = tuple(mat.base_color)
+            prog["u_emissive"].value = tuple(mat.emissive)
+            if "u_shininess" in members:
+                prog["u_shininess"].value = mat.shininess
+                prog["u_metalness"].value = mat.metalness
+            prog["u_unlit"].value = mat.unlit
+            prog["u_has_texture"].value = mat.texture is not None
+            self.resources.texture(mat).use(location=0)
+            if mat.double_sided or mesh.mode == "lines":
+                ctx.disable(moderngl.CULL_FACE)
+            else:
+                ctx.enable(moderngl.CULL_FACE)
+            vao, n = self._vao(mesh, prog, members, key)
+            if n:
+                vao.render(moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, instances=n)
+                drawn += 1
+        ctx.disable(moderngl.CULL_FACE)
+        self.last_draw_count, self.last_culled = drawn, culled
+
+    def release(self) -> None:
+        """Free this renderer's per-context objects (and the resources when it owns them)."""
+        for vao in self._vaos.values():
+            vao.release()
+        for prog in self._programs.values():
+            prog.release()
+        for fbo in self._msaa.values():
+            for a in (*fbo.color_attachments, fbo.depth_attachment):
+                a.release()
+            fbo.release()
+        self._shadow_fbo.release()
+        self._shadow_tex.release()
+        self._bones.release()
+        self._vaos.clear()
+        self._programs.clear()
+        self._msaa.clear()
