@@ -1,0 +1,395 @@
+"""``LiveIngest``: every LSL ``MoCap`` stream on the network → clock-corrected SkeletonFrames.
+
+The main loop calls ``poll()`` once per frame; it never blocks.  A continuous
+resolver finds streams as nodes come and go; each stream gets an inlet whose
+samples are pulled by a small receiver thread (or inside ``poll()`` when
+``receiver_thread`` is off), so a sample is ready the moment it arrives.
+Joints are found from the channel labels in the stream header
+(tracking.io.layout); a header that is not a Kinect v2 skeleton is refused with
+a message naming the stream.  Each stream is matched to a calibrated sensor by
+``source_id``, then ``hostname``, then ``name`` (``Calibration.match_stream``);
+a stream that matches none, or a sensor another stream already took, is listed
+in ``unknown_streams`` and never fused.  Sample times get the inlet's LSL clock
+offset (``time_correction`` with its uncertainty, so recordings keep raw times
+plus offsets as LabRecorder does) and go through ``timing.StreamClock``, which
+re-stamps senders whose times are not on their LSL clock.  Positions stay in the
+stream's space (Kinect camera space metres, or depth u/v px + metres); times are
+seconds on this process's LSL clock.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import logging
+import math
+import threading
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibration.files import Calibration
+from tracking.errors import FormatError
+from tracking.io.layout import ChannelMap
+from tracking.skeleton import SkeletonFrame
+from tracking.sources.settings import NetworkSettings
+from tracking.sources.timing import SensorStats, StreamClock
+
+log = logging.getLogger(__name__)
+
+#: Samples pulled per call at most.
+MAX_CHUNK = 1024
+#: How long the receiver thread waits for a sample before checking for shutdown, seconds.
+PULL_WAIT = 0.05
+#: How long a problem stays listed among a stream's reasons after it last happened, seconds.
+REASON_HOLD = 5.0
+
+
+def time_correction(inlet, timeout: float = 0.0) -> tuple[float, float]:
+    """(offset, uncertainty) seconds from liblsl's clock-offset probes (``lsl_time_correction_ex``).
+
+    offset : add to a sender timestamp to get local LSL time; uncertainty : the probe's round trip, seconds.
+    """
+    from pylsl.lib import lib
+    from pylsl.util import handle_error
+
+    fn = lib.lsl_time_correction_ex
+    fn.restype = ctypes.c_double
+    remote, uncertainty, err = ctypes.c_double(), ctypes.c_double(), ctypes.c_int()
+    offset = fn(inlet.obj, ctypes.byref(remote), ctypes.byref(uncertainty), ctypes.c_double(timeout), ctypes.byref(err))
+    handle_error(err)
+    return float(offset), float(uncertainty.value)
+
+
+def desc_to_dict(info) -> dict:
+    """The ``<desc>`` of a pylsl StreamInfo as nested dicts (``channels`` → list of channel dicts)."""
+    root = ET.fromstring(info.as_xml()).find("desc")
+
+    def convert(node):
+        children = list(node)
+        if not children:
+            return (node.text or "").strip()
+        if node.tag == "channels":
+            return [convert(c) for c in children]
+        return {c.tag: convert(c) for c in children}
+
+    return {} if root is None else convert(root) or {}
+
+
+@dataclass
+class _Chunk:
+    times: np.ndarray  # (N,) sender clock, as sent
+    samples: np.ndarray  # (N, C) float32
+    arrival: float
+    offset: float  # clock offset applied (0 when unknown)
+
+
+@dataclass
+class StreamConnection:
+    """One resolved stream: its identity, inlet, header, timing and the problems seen on it."""
+
+    key: str
+    name: str
+    source_id: str
+    hostname: str
+    uid: str
+    nominal_rate: float
+    channel_count: int
+    sensor: str | None = None
+    conflict: str | None = None
+    channel_map: ChannelMap | None = None
+    refused: str | None = None
+    header: dict = field(default_factory=dict)
+    clock: StreamClock | None = None
+    inlet: object = None
+    thread: threading.Thread | None = None
+    queue: collections.deque = field(default_factory=collections.deque)
+    stop: threading.Event = field(default_factory=threading.Event)
+    ready: threading.Event = field(default_factory=threading.Event)
+    clock_offset: float = 0.0
+    clock_uncertainty: float = math.nan
+    last_clock_check: float = -math.inf
+    last_arrival: float = math.nan
+    frames: int = 0
+    bad_samples: int = 0
+    restarts: int = 0
+    problems: dict = field(default_factory=dict)  # reason → last time seen
+    recorder_id: object = None
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}@{self.hostname or '?'}" + (f" ({self.source_id})" if self.source_id else "")
+
+
+class LiveIngest:
+    """Resolve, match, pull and time-stamp every MoCap stream (see module docstring).
+
+    calibration : the lab's calibration (sensors and their stream identities)
+    settings : the ``[network]`` section
+    recorder : optional SessionRecorder receiving every stream's raw samples and clock offsets
+    """
+
+    def __init__(self, calibration: Calibration, settings: NetworkSettings = NetworkSettings(), recorder=None) -> None:
+        import pylsl
+
+        self._pylsl = pylsl
+        self.calibration = calibration
+        self.settings = settings
+        self.recorder = recorder
+        self._resolver = pylsl.ContinuousResolver(prop="type", value=settings.stream_type, forget_after=max(5.0, 4 * settings.stale_after))
+        self._streams: dict[str, StreamConnection] = {}
+        self._by_uid: dict[str, str] = {}
+        self._last_scan = -math.inf
+        self._closed = False
+        self._lock = threading.Lock()
+
+    # -- discovery -----------------------------------------------------------------------------
+    def _key(self, info) -> str:
+        return info.source_id() or f"{info.name()}@{info.hostname()}"
+
+    def _scan(self, now: float) -> None:
+        if now - self._last_scan < self.settings.rescan_interval:
+            return
+        self._last_scan = now
+        for info in self._resolver.results():
+            uid = info.uid()
+            if uid in self._by_uid:
+                continue
+            key = self._key(info)
+            old = self._streams.get(key)
+            if old is not None and old.inlet is not None and info.source_id():
+                # same source_id, new uid: the node restarted; liblsl's recovery re-attaches the inlet
+                self._by_uid[uid] = key
+                old.restarts += 1
+                old.problems["node restarted"] = now
+                continue
+            if old is not None:
+                self._retire(old)
+            self._by_uid[uid] = key
+            self._open(key, info, restarts=(old.restarts + 1) if old is not None else 0)
+
+    def _open(self, key: str, info, restarts: int = 0) -> None:
+        conn = StreamConnection(key=key, name=info.name(), source_id=info.source_id(), hostname=info.hostname(), uid=info.uid(),
+                                nominal_rate=info.nominal_srate(), channel_count=info.channel_count(), restarts=restarts)
+        cam = self.calibration.match_stream(conn.source_id or None, conn.hostname or None, conn.name)
+        if cam is not None:
+            taken = [c for c in self._streams.values() if c.sensor == cam.name and c.key != key]
+            if taken:
+                conn.conflict = f"matches sensor {cam.name!r}, already fed by stream {taken[0].label}"
+            else:
+                conn.sensor = cam.name
+        conn.clock = StreamClock(conn.nominal_rate, self.settings)
+        inlet = self._pylsl.StreamInlet(info, max_buflen=self.settings.max_buffer, recover=True)
+        conn.inlet = inlet
+        self._streams[key] = conn
+        if self.settings.receiver_thread:
+            conn.thread = threading.Thread(target=self._receive, args=(conn,), name=f"lsl-{conn.name}", daemon=True)
+            conn.thread.start()
+        else:
+            self._connect(conn)
+
+    def _connect(self, conn: StreamConnection) -> bool:
+        """Read the full header, build the channel map (or refuse), register with the recorder."""
+        try:
+            full = conn.inlet.info(timeout=max(self.settings.resolve_timeout, 0.5))
+            conn.inlet.open_stream(timeout=max(self.settings.resolve_timeout, 0.5))
+        except Exception as exc:  # pylsl TimeoutError / LostError: try again later
+            conn.problems[f"header not received yet ({type(exc).__name__})"] = time.monotonic()
+            return False
+        conn.header = desc_to_dict(full)
+        channels = conn.header.get("channels") if isinstance(conn.header.get("channels"), list) else []
+        space = conn.header.get("space") if conn.header.get("space") in ("kinect", "depth") else None
+        try:
+            if full.channel_format() != self._pylsl.cf_float32 and full.channel_format() != self._pylsl.cf_double64:
+                raise FormatError(f"stream {conn.label} is not float32 (channel format {full.channel_format()})")
+            if len(channels) != conn.channel_count:
+                raise FormatError(f"stream {conn.label} describes {len(channels)} channels but carries {conn.channel_count}")
+            conn.channel_map = ChannelMap.from_channels(channels, conn.label, space=space)
+        except FormatError as exc:
+            conn.refused = str(exc)
+            log.warning("refused %s", exc)
+        if self.recorder is not None:
+            conn.recorder_id = self.recorder.add_raw_stream(conn.name, self.settings.stream_type, conn.channel_count, conn.nominal_rate,
+                                                            conn.source_id, conn.header, conn.sensor)
+        conn.ready.set()
+        return True
+
+    def _retire(self, conn: StreamConnection) -> None:
+        conn.stop.set()
+        if conn.thread is not None:
+            conn.thread.join(timeout=1.0)
+        conn.inlet = None
+
+    # -- receiving ----------------------------------------------------------------------------
+    def _check_clock(self, conn: StreamConnection, now: float, timeout: float = 0.0) -> None:
+        if not self.settings.clock_sync or now - conn.last_clock_check < self.settings.clock_interval:
+            return
+        try:
+            offset, uncertainty = time_correction(conn.inlet, timeout)
+        except Exception:  # not yet available (timeout) or lost: keep the previous estimate
+            return
+        conn.last_clock_check = now
+        conn.clock_offset, conn.clock_uncertainty = offset, uncertainty
+        conn.clock.set_transport_delay(uncertainty / 2.0)
+        if self.recorder is not None and conn.recorder_id is not None:
+            self.recorder.clock_offset(conn.recorder_id, now, offset)
+
+    def _pull(self, conn: StreamConnection, timeout: float) -> None:
+        kwargs = {"min_samples": 1} if timeout > 0 else {}
+        samples, times = conn.inlet.pull_chunk(timeout=timeout, max_samples=MAX_CHUNK, as_numpy=True, **kwargs)
+        if len(times):
+            arrival = self._pylsl.local_clock()
+            chunk = _Chunk(np.asarray(times, dtype=np.float64), np.asarray(samples), arrival, conn.clock_offset)
+            if self.recorder is not None and conn.recorder_id is not None:
+                self.recorder.append_raw(conn.recorder_id, chunk.times, chunk.samples)
+            conn.queue.append(chunk)
+
+    def _receive(self, conn: StreamConnection) -> None:
+        while not conn.stop.is_set() and not self._connect(conn):
+            conn.stop.wait(0.2)
+        while not conn.stop.is_set():
+            try:
+                self._pull(conn, PULL_WAIT)
+                self._check_clock(conn, self._pylsl.local_clock())
+            except Exception as exc:  # a lost stream: liblsl recovers it; note and retry
+                conn.problems[f"inlet error: {exc}"] = time.monotonic()
+                conn.stop.wait(0.1)
+
+    # -- the main-loop API --------------------------------------------------------------------
+    def poll(self) -> list[SkeletonFrame]:
+        """Every frame that arrived since the last call (non-blocking), oldest first per sensor."""
+        if self._closed:
+            return []
+        now = self._pylsl.local_clock()
+        self._scan(now)
+        frames: list[SkeletonFrame] = []
+        for conn in list(self._streams.values()):
+            if conn.inlet is None:
+                continue
+            if not self.settings.receiver_thread:
+                if not conn.ready.is_set() and not self._connect(conn):
+                    continue
+                try:
+                    self._check_clock(conn, now)
+                    self._pull(conn, 0.0)
+                except Exception as exc:
+                    conn.problems[f"inlet error: {exc}"] = time.monotonic()
+            while conn.queue:
+                frames.extend(self._frames(conn, conn.queue.popleft()))
+        return frames
+
+    def _frames(self, conn: StreamConnection, chunk: _Chunk) -> list[SkeletonFrame]:
+        conn.last_arrival = chunk.arrival
+        # t_local = t_sent + clock offset   (LSL time_correction; thesis §2.3.3 used NTP for the same purpose)
+        times = conn.clock.stamp(chunk.times + chunk.offset, chunk.arrival)
+        if conn.channel_map is None:
+            return []
+        try:
+            data = np.asarray(chunk.samples, dtype=np.float64)
+            finite = np.isfinite(data)
+            bad = ~finite.all(axis=1)
+            if bad.any():
+                conn.bad_samples += int(bad.sum())
+                conn.problems["samples with NaN/Inf values (those joints dropped)"] = time.monotonic()
+                data = np.where(finite, data, 0.0)
+            positions, states, body_ids = conn.channel_map.decode(data)
+        except FormatError as exc:
+            conn.problems[str(exc)] = time.monotonic()
+            return []
+        if conn.sensor is None or conn.clock.suspect:
+            return []
+        space = conn.channel_map.space
+        out = []
+        for i, t in enumerate(times):
+            for b in np.flatnonzero(body_ids[i] >= 0):
+                out.append(SkeletonFrame(float(t), conn.sensor, int(body_ids[i, b]), positions[i, b], states[i, b], space,
+                                         {"stream": conn.key, "arrival": chunk.arrival}))
+        conn.frames += len(out)
+        return out
+
+    # -- status -------------------------------------------------------------------------------
+    def _stats_of(self, conn: StreamConnection, now: float, mono: float) -> SensorStats:
+        clock = conn.clock
+        reasons = [r for r, seen in conn.problems.items() if mono - seen < REASON_HOLD]
+        reasons += [e for e in clock.events if e.startswith("clock jumped")][-1:]
+        latency, jitter = clock.latency()
+        rate = clock.rate(now)
+        state = "ok"
+        if conn.refused:
+            state, reasons = "refused", [conn.refused]
+        elif conn.sensor is None:
+            state = "unknown"
+            reasons.insert(0, conn.conflict or "matches no calibrated sensor by source_id, hostname or name")
+        if state == "ok" or state == "unknown":
+            silent = now - conn.last_arrival if math.isfinite(conn.last_arrival) else math.inf
+            if silent > self.settings.stale_after:
+                state = "lost" if state == "ok" else state
+                reasons.append("no data yet" if math.isinf(silent) else f"no data for {silent:.1f} s (node frozen, stopped or network down)")
+            if clock.retimed:
+                reasons.append(f"timestamps not on the sender's LSL clock: re-timed by {clock.offset:+.3f} s")
+            if conn.nominal_rate and rate > self.settings.flood_factor * conn.nominal_rate:
+                reasons.append(f"flooding: {rate:.0f} Hz for a nominal {conn.nominal_rate:g} Hz")
+            if state == "ok" and reasons:
+                state = "degraded"
+        return SensorStats(
+            stream=conn.name, sensor=conn.sensor, source_id=conn.source_id, hostname=conn.hostname,
+            layout=conn.channel_map.layout if conn.channel_map else "?", nominal_rate=conn.nominal_rate, state=state,
+            frames=conn.frames, samples=clock.samples, rate_hz=rate, latency_ms=latency * 1e3, jitter_ms=jitter * 1e3,
+            dropped=clock.dropped, bad_samples=conn.bad_samples, clock_offset_ms=conn.clock_offset * 1e3,
+            clock_uncertainty_ms=conn.clock_uncertainty * 1e3, retimed_ms=clock.offset * 1e3 if clock.retimed else None,
+            restarts=conn.restarts, last_arrival=conn.last_arrival, reasons=tuple(dict.fromkeys(reasons)))
+
+    def stats(self) -> dict[str, SensorStats]:
+        """Per stream: keyed by sensor name when matched, else by the stream's label."""
+        now, mono = self._pylsl.local_clock(), time.monotonic()
+        out = {}
+        for conn in list(self._streams.values()):
+            if conn.inlet is None:
+                continue
+            s = self._stats_of(conn, now, mono)
+            out[conn.sensor or conn.label] = s
+        return out
+
+    @property
+    def unknown_streams(self) -> list[str]:
+        """Streams that are not fused, one sentence each (no matching sensor, taken sensor, or refused header)."""
+        out = []
+        for key, s in self.stats().items():
+            if s.state in ("unknown", "refused"):
+                out.append(f"{key}: {s.reasons[0] if s.reasons else s.state}")
+        return out
+
+    def wait_for_streams(self, count: int, timeout: float | None = None) -> int:
+        """Block (start-up only, never in the loop) until ``count`` streams are connected; returns how many are."""
+        deadline = time.monotonic() + (self.settings.resolve_timeout if timeout is None else timeout)
+        while True:
+            self._last_scan = -math.inf
+            self._scan(self._pylsl.local_clock())
+            for conn in list(self._streams.values()):
+                if not self.settings.receiver_thread and conn.inlet is not None and (conn.ready.is_set() or self._connect(conn)):
+                    self._pull(conn, 0.0)
+            live = sum(1 for c in self._streams.values() if c.inlet is not None and c.ready.is_set())
+            if live >= count or time.monotonic() > deadline:
+                return live
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        """Close every inlet and stop the receiver threads."""
+        self._closed = True
+        for conn in list(self._streams.values()):
+            conn.stop.set()
+        for conn in list(self._streams.values()):
+            if conn.thread is not None:
+                conn.thread.join(timeout=1.0)
+            conn.inlet = None
+        self._streams.clear()
+        self._resolver = None
+
+    def __enter__(self) -> LiveIngest:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
