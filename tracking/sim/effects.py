@@ -75,7 +75,7 @@ class SensorEffects:
     bottom_margin_px: float = 25.0
     #: Whole-body dropouts: Poisson events per sensor at ``dropout_rate_hz``, exponential length.
     dropouts: bool = True
-    dropout_rate_hz: float = 1.0 / 45.0
+    dropout_rate_hz: float = 0.02
     dropout_mean_s: float = 0.8
     #: A second person walks across the lab once, at ``crossing_at`` of the take, along y = ``crossing_offset``
     #: (world, m); sensors that see them report a second body and lose the patient while he is hidden.
