@@ -117,6 +117,7 @@ class StreamConnection:
     restarts: int = 0
     problems: dict = field(default_factory=dict)  # reason → last time seen
     recorder_id: object = None
+    events_seen: int = 0
 
     @property
     def label(self) -> str:
@@ -212,7 +213,7 @@ class LiveIngest:
             log.warning("refused %s", exc)
         if self.recorder is not None:
             conn.recorder_id = self.recorder.add_raw_stream(conn.name, self.settings.stream_type, conn.channel_count, conn.nominal_rate,
-                                                            conn.source_id, conn.header, conn.sensor)
+                                                            conn.source_id, conn.header, conn.sensor, conn.hostname, conn.key)
         conn.ready.set()
         return True
 
@@ -278,7 +279,18 @@ class LiveIngest:
                     conn.problems[f"inlet error: {exc}"] = time.monotonic()
             while conn.queue:
                 frames.extend(self._frames(conn, conn.queue.popleft()))
+            self._report_events(conn, now)
         return frames
+
+    def _report_events(self, conn: StreamConnection, now: float) -> None:
+        """Log each new timing event once, and mark it in the recording."""
+        events = list(conn.clock.events)
+        new = events[len(events) - (conn.clock.event_count - conn.events_seen):] if conn.clock.event_count > conn.events_seen else []
+        conn.events_seen = conn.clock.event_count
+        for event in new:
+            log.warning("%s: %s", conn.sensor or conn.label, event)
+            if self.recorder is not None:
+                self.recorder.marker(now, f"network: {conn.sensor or conn.label}: {event}")
 
     def _frames(self, conn: StreamConnection, chunk: _Chunk) -> list[SkeletonFrame]:
         conn.last_arrival = chunk.arrival

@@ -99,6 +99,7 @@ class StreamClock:
         self.samples = 0
         self.dropped = 0
         self.events: collections.deque[str] = collections.deque(maxlen=8)
+        self.event_count = 0
         self.backward_jumps = 0
 
     # -- clock ---------------------------------------------------------------------------------
@@ -127,7 +128,7 @@ class StreamClock:
         if np.isfinite(self._last_sent) and (steps < -1e-9).any():
             jump = float(-steps.min())
             self.backward_jumps += 1
-            self.events.append(f"clock jumped backwards by {jump:.3f} s")
+            self._event(f"clock jumped backwards by {jump:.3f} s")
             if not self.retimed:
                 self.retimed = True
             self._pairs.clear()
@@ -136,11 +137,11 @@ class StreamClock:
             if self._evidence >= RETIME_EVIDENCE:
                 self.retimed = True
                 self._pairs.clear()
-                self.events.append(f"timestamps {newest_lag:+.3f} s off the LSL clock: re-stamped on arrival")
+                self._event(f"timestamps {newest_lag:+.3f} s off the LSL clock: re-stamped on arrival")
         elif self._pairs and abs(newest_lag - min(d for _, d in self._pairs)) > threshold:
             # the sender restarted its relative clock (or it jumped forward): start a new estimate
             self._pairs.clear()
-            self.events.append("sender clock reset: re-timing offset re-estimated")
+            self._event("sender clock reset: re-timing offset re-estimated")
         self._last_sent = float(sent[-1])
         out = sent.copy()
         if self.retimed:
@@ -150,6 +151,10 @@ class StreamClock:
             out = sent + self.offset
         self._record(out, arrival)
         return out
+
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        self.event_count += 1
 
     @property
     def suspect(self) -> bool:

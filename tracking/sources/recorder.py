@@ -1,0 +1,241 @@
+"""``SessionRecorder``: everything a session sees, in one append-only XDF file.
+
+Streams written (all times seconds on this process's LSL clock unless noted):
+
+- every sensor stream **as it arrived** (``add_raw_stream`` / ``append_raw``, fed by
+  ``LiveIngest``): its own name, source_id, hostname and full header, the
+  sender's raw timestamps plus ClockOffset chunks — exactly what LabRecorder
+  writes, so our files and LabRecorder's re-fuse the same way;
+- sensor frames from any other source (``record_sensor``): one MoCap stream
+  per sensor in layout B (six body slots, Kinect camera or depth space);
+- the fused skeleton as its own MoCap stream ``rehabvr-fused`` (layout A,
+  world frame metres, ``_Conf`` = fusion quality) and ``rehabvr-fused-sigma``
+  (per-joint σ in metres and a coasting flag);
+- headset orientation ``rehabvr-headset`` (qw, qx, qy, qz, optional x, y, z world m);
+- robot effector pose ``rehabvr-robot`` (x, y, z world m, qw, qx, qy, qz, stale)
+  and haptic settings ``rehabvr-robot-state`` (JSON text whenever they change);
+- operator markers ``rehabvr-markers`` (exercise start/stop, calibration steps,
+  network events such as a re-timed sensor).
+
+``XdfWriter`` flushes whole chunks every ``flush_interval`` (≤ 1 s) on its own
+thread and fsyncs, so a killed process loses at most the last interval.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from tracking.io.layout import MAX_BODIES, MOCAP_STREAM_TYPE, ChannelMap, mocap_channels
+from tracking.io.xdf import XdfWriter, add_mocap_stream
+from tracking.skeleton import JOINT_NAMES, SkeletonFrame
+from tracking.sources.settings import RecordingSettings
+
+FUSED_STREAM = "rehabvr-fused"
+FUSED_SIGMA_STREAM = "rehabvr-fused-sigma"
+HEADSET_STREAM = "rehabvr-headset"
+ROBOT_STREAM = "rehabvr-robot"
+ROBOT_STATE_STREAM = "rehabvr-robot-state"
+MARKER_STREAM = "rehabvr-markers"
+
+
+def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(rotation, dtype=np.float64)).as_quat()
+    return np.array([w, x, y, z])
+
+
+class SessionRecorder:
+    """One XDF file per session (see module docstring).  Thread-safe; ``close()`` is idempotent.
+
+    path : the .xdf file to create (never overwritten)
+    settings : the ``[recording]`` section (flush interval)
+    header : extra FileHeader fields (session id, patient code, software version…)
+    """
+
+    def __init__(self, path: str | os.PathLike, settings: RecordingSettings = RecordingSettings(), header: dict | None = None,
+                 flush_interval: float | None = None) -> None:
+        interval = settings.flush_interval if flush_interval is None else flush_interval
+        self.path = Path(path)
+        self.settings = settings
+        self._writer = XdfWriter(self.path, flush_interval=min(max(interval, 0.05), 1.0), header=header)
+        self._lock = threading.RLock()
+        self._ids: dict[str, int] = {}
+        self._sensor_maps: dict[str, ChannelMap] = {}
+        self._pending: dict[str, tuple[float, list[SkeletonFrame]]] = {}
+        self._raw_keys: set[str] = set()
+        self._robot_state: str | None = None
+        self.samples_written = 0
+
+    # -- raw LSL streams (LabRecorder-style) ----------------------------------------------------
+    def add_raw_stream(self, name: str, stream_type: str, channel_count: int, nominal_rate: float, source_id: str = "",
+                       desc: dict | None = None, sensor: str | None = None, hostname: str = "", key: str | None = None) -> int:
+        """Declare a stream recorded as it arrived; returns its XDF stream id for ``append_raw``/``clock_offset``."""
+        desc = dict(desc or {})
+        channels = desc.pop("channels", None)
+        if not isinstance(channels, list) or len(channels) != channel_count:
+            channels = None
+        if sensor:
+            desc["rehabvr"] = {"sensor": sensor}
+        desc.setdefault("synchronization", {"can_drop_samples": "true"})
+        with self._lock:
+            sid = self._writer.add_stream(name, stream_type, channel_count, nominal_rate, "float32", source_id, channels, desc,
+                                          hostname=hostname or None)
+            if key:
+                self._raw_keys.add(key)
+        return sid
+
+    def append_raw(self, stream_id: int, times: np.ndarray, samples: np.ndarray) -> None:
+        """Samples (N, C) with the sender's timestamps (N,) seconds, as pulled from the inlet."""
+        self._writer.append(stream_id, times, samples)
+        self.samples_written += len(times)
+
+    def clock_offset(self, stream_id: int, collection_time: float, offset: float) -> None:
+        """A clock offset measurement of a raw stream (local time, seconds to add to its timestamps)."""
+        self._writer.clock_offset(stream_id, collection_time, offset)
+
+    # -- frames from other sources ---------------------------------------------------------------
+    def _stream(self, key: str, create) -> int:
+        with self._lock:
+            if key not in self._ids:
+                self._ids[key] = create()
+            return self._ids[key]
+
+    def record_sensor(self, frame: SkeletonFrame) -> None:
+        """One body seen by one sensor (Kinect or depth space).  Frames of a stream already recorded raw are skipped."""
+        if frame.extras.get("stream") in self._raw_keys or frame.frame not in ("kinect", "depth"):
+            return
+        with self._lock:
+            pending = self._pending.get(frame.sensor)
+            if pending is not None and pending[0] != frame.time:
+                self._write_sensor(frame.sensor)
+                pending = None
+            if pending is None:
+                self._pending[frame.sensor] = (frame.time, [frame])
+            else:
+                pending[1].append(frame)
+
+    def _write_sensor(self, sensor: str) -> None:
+        t, frames = self._pending.pop(sensor)
+        space = frames[0].frame
+        key = f"sensor:{sensor}:{space}"
+        with self._lock:
+            if key not in self._ids:
+                self._ids[key], self._sensor_maps[key] = add_mocap_stream(self._writer, sensor, f"rehabvr-recorded:{sensor}", "B",
+                                                                          MAX_BODIES, False, space, 0.0)
+        sid, cmap = self._ids[key], self._sensor_maps[key]
+        frames = frames[:MAX_BODIES]
+        pos = np.full((1, MAX_BODIES, 25, 3), np.nan)
+        st = np.zeros((1, MAX_BODIES, 25))
+        ids = np.full((1, MAX_BODIES), -1, dtype=np.int64)
+        for k, f in enumerate(frames):
+            pos[0, k], st[0, k], ids[0, k] = f.positions, f.states, max(int(f.body_id), 0)
+        self._writer.append(sid, [t], cmap.encode(pos, st, ids))
+        self.samples_written += 1
+
+    # -- fused skeleton, headset, robot, markers -------------------------------------------------
+    def record_fused(self, fused) -> None:
+        """A FusedSkeleton (time, positions (25, 3) world m, sigma (25,) m, coasting (25,), quality (25,))."""
+        chans = mocap_channels("A")
+
+        def create_fused() -> int:
+            return self._writer.add_stream(FUSED_STREAM, MOCAP_STREAM_TYPE, len(chans), 0.0, "float32", FUSED_STREAM, chans,
+                                           {"layout": "A", "role": "fused", "frame": "world",
+                                            "synchronization": {"can_drop_samples": "true"}})
+
+        def create_sigma() -> int:
+            labels = [{"label": f"{j}_Sigma", "type": "Sigma", "unit": "meters"} for j in JOINT_NAMES]
+            labels += [{"label": f"{j}_Coasting", "type": "Flag", "unit": ""} for j in JOINT_NAMES]
+            return self._writer.add_stream(FUSED_SIGMA_STREAM, "Quality", len(labels), 0.0, "float32", FUSED_SIGMA_STREAM, labels,
+                                           {"role": "fused-sigma"})
+
+        pos = np.asarray(fused.positions, dtype=np.float64)
+        quality = np.clip(np.nan_to_num(np.asarray(getattr(fused, "quality", np.ones(25)), dtype=np.float64)), 0.0, 1.0)
+        sample = np.zeros(len(chans))
+        sample[0::4], sample[1::4], sample[2::4] = pos[:, 0], pos[:, 1], pos[:, 2]
+        sample[3::4] = quality
+        sample = np.where(np.isfinite(sample), sample, 0.0)
+        t = float(fused.time)
+        self._writer.append(self._stream(FUSED_STREAM, create_fused), [t], sample[None])
+        sigma = np.concatenate([np.asarray(fused.sigma, dtype=np.float64), np.asarray(fused.coasting, dtype=np.float64)])
+        self._writer.append(self._stream(FUSED_SIGMA_STREAM, create_sigma), [t], sigma[None])
+        self.samples_written += 1
+
+    def record_headset(self, t: float, quat: np.ndarray, position: np.ndarray | None = None) -> None:
+        """Headset orientation quat (4,) (w, x, y, z; R_world_head) and optional position (3,) world m."""
+        labels = ["qw", "qx", "qy", "qz", "x", "y", "z"]
+
+        def create() -> int:
+            chans = [{"label": lb, "type": "Orientation" if lb.startswith("q") else "Position",
+                      "unit": "" if lb.startswith("q") else "meters"} for lb in labels]
+            return self._writer.add_stream(HEADSET_STREAM, "Orientation", len(labels), 0.0, "float32", HEADSET_STREAM, chans,
+                                           {"frame": "world", "quaternion_order": "wxyz"})
+
+        pos = np.full(3, np.nan) if position is None else np.asarray(position, dtype=np.float64).reshape(3)
+        sample = np.concatenate([np.asarray(quat, dtype=np.float64).reshape(4), pos])
+        self._writer.append(self._stream(HEADSET_STREAM, create), [float(t)], sample[None])
+
+    def record_robot(self, t: float, pose: np.ndarray, state: dict | None = None, stale: bool = False) -> None:
+        """Effector pose (4, 4) T_world_effector (metres) and the haptic settings ``state`` (written when they change)."""
+        labels = ["x", "y", "z", "qw", "qx", "qy", "qz", "stale"]
+
+        def create_pose() -> int:
+            chans = [{"label": lb, "type": "Position" if lb in "xyz" else "Orientation" if lb.startswith("q") else "Flag",
+                      "unit": "meters" if lb in "xyz" else ""} for lb in labels]
+            return self._writer.add_stream(ROBOT_STREAM, "Pose", len(labels), 0.0, "float32", ROBOT_STREAM, chans,
+                                           {"frame": "world", "quaternion_order": "wxyz"})
+
+        pose = np.asarray(pose, dtype=np.float64)
+        sample = np.concatenate([pose[:3, 3], _quat_wxyz(pose[:3, :3]), [1.0 if stale else 0.0]])
+        self._writer.append(self._stream(ROBOT_STREAM, create_pose), [float(t)], sample[None])
+        if state is not None:
+            text = json.dumps(state, sort_keys=True, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+            with self._lock:
+                if text == self._robot_state:
+                    return
+                self._robot_state = text
+
+            def create_state() -> int:
+                return self._writer.add_stream(ROBOT_STATE_STREAM, "Markers", 1, 0.0, "string", ROBOT_STATE_STREAM,
+                                               [{"label": "haptics", "type": "JSON", "unit": ""}])
+
+            self._writer.append(self._stream(ROBOT_STATE_STREAM, create_state), [float(t)], [[text]])
+
+    def marker(self, t: float, text: str) -> None:
+        """An operator or system event (exercise start/stop, calibration step, network event)."""
+
+        def create() -> int:
+            return self._writer.add_stream(MARKER_STREAM, "Markers", 1, 0.0, "string", MARKER_STREAM,
+                                           [{"label": "event", "type": "Marker", "unit": ""}])
+
+        if not math.isfinite(t):
+            raise ValueError("marker time must be finite")
+        self._writer.append(self._stream(MARKER_STREAM, create), [float(t)], [[str(text)]])
+
+    # -- lifetime --------------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Write everything buffered now (the writer also does so every flush interval)."""
+        with self._lock:
+            for sensor in list(self._pending):
+                self._write_sensor(sensor)
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Write what is pending, the stream footers, and close the file."""
+        if self._writer.closed:
+            return
+        self.flush()
+        self._writer.close()
+
+    def __enter__(self) -> SessionRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
