@@ -1,0 +1,214 @@
+"""The main loop: one frame of the application, timed stage by stage, paced to the headset refresh.
+
+Each frame: drain the sensor inlets (non-blocking), feed and step the
+real-time fusion, read the IMU orientation and compute the head pose, read the
+robot's effector pose, update the scene (avatar bones, crate pose, eye
+cameras), skin, draw both eyes and the operator view, feed the recorder and
+the operator UI's model.  The loop knows nothing about windows: ``views`` is
+any object with ``update_scene(state)``, ``skin()``, ``draw(state)`` (a glfw
+window pair or an offscreen EGL context), so the same loop runs headless and
+in tests.  Slow work (videos, report, calibration steps) goes to
+``app.late.LateWork`` and never runs inside a frame.
+
+Times are seconds on the LSL clock; per-stage figures are CPU time of this
+thread (``time.thread_time``) in milliseconds, frame figures wall time.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+from collections.abc import Callable
+
+import numpy as np
+
+from tracking.skeleton import JOINT_INDEX
+
+log = logging.getLogger(__name__)
+
+#: Stage names, in frame order (the benchmark and the operator panel show them in this order).
+STAGES = ("ingest", "fusion", "head_pose", "robot", "scene", "skinning", "draw", "record", "ui")
+
+HEAD = JOINT_INDEX["Head"]
+MS = 1e3
+
+
+@dataclass
+class FrameState:
+    """What one frame computed (world frame, metres, LSL seconds)."""
+
+    time: float
+    frames: list = field(default_factory=list)
+    fused: Any = None
+    head: Any = None
+    head_rotation: np.ndarray | None = None
+    effector_pose: np.ndarray | None = None
+    effector_stale: bool = True
+    newest_capture: float = float("nan")
+
+
+class FrameStats:
+    """Per-stage CPU time, frame wall time, missed frames and capture-to-display latency."""
+
+    def __init__(self, budget_s: float, keep: int = 100_000) -> None:
+        self.budget_s = budget_s
+        self.stage_ms: dict[str, collections.deque] = {s: collections.deque(maxlen=keep) for s in STAGES}
+        self.cpu_ms: collections.deque = collections.deque(maxlen=keep)
+        self.wall_ms: collections.deque = collections.deque(maxlen=keep)
+        self.latency_ms: collections.deque = collections.deque(maxlen=keep)
+        self.frames = 0
+        self.missed = 0
+
+    def add_frame(self, stages: dict[str, float], wall_s: float, cpu_s: float) -> None:
+        for name, value in stages.items():
+            self.stage_ms[name].append(value * MS)
+        self.cpu_ms.append(cpu_s * MS)
+        self.wall_ms.append(wall_s * MS)
+        self.frames += 1
+
+    def summary(self) -> dict[str, Any]:
+        """Medians and 95th percentiles in ms, the share of frames within budget, missed frames."""
+        def stat(values) -> dict[str, float]:
+            arr = np.asarray(values, dtype=np.float64)
+            if arr.size == 0:
+                return {"median": float("nan"), "p95": float("nan")}
+            return {"median": float(np.median(arr)), "p95": float(np.percentile(arr, 95))}
+
+        wall = np.asarray(self.wall_ms)
+        return {
+            "frames": self.frames,
+            "missed": self.missed,
+            "within_budget": float(np.mean(wall <= self.budget_s * MS)) if wall.size else float("nan"),
+            "stages": {s: stat(v) for s, v in self.stage_ms.items()},
+            "cpu": stat(self.cpu_ms),
+            "wall": stat(self.wall_ms),
+            "latency": stat(self.latency_ms),
+        }
+
+
+class MainLoop:
+    """Run frames over a ``rig`` (devices and fusion), ``views`` (rendering, may be None) and a UI ``model``.
+
+    rig : app.rig.Rig — ingest, fusion, headset, head_pose, robot, clock
+    views : object with update_scene(state), skin(), draw(state) → present time (LSL s), or None
+    model : app.ui.model.OperatorModel — receives each frame's state; owns the recorder
+    hz : frame rate the loop is paced to (the headset refresh)
+    """
+
+    def __init__(self, rig: Any, views: Any, model: Any, hz: float = 75.0) -> None:
+        self.rig, self.views, self.model = rig, views, model
+        self.hz = float(hz)
+        self.period = 1.0 / self.hz
+        self.stats = FrameStats(self.period)
+        self._stage_errors: dict[str, str] = {}
+        self.state: FrameState | None = None
+
+    # -- one frame -------------------------------------------------------------------------------
+    def _guard(self, stage: str, fn: Callable[[], Any], default: Any = None) -> Any:
+        """Run a device stage; a failure becomes a degraded state named after the stage, never a dead loop."""
+        try:
+            result = fn()
+        except Exception as exc:  # a device or driver failing must not stop the session
+            message = f"{stage}: {type(exc).__name__}: {exc}"
+            if self._stage_errors.get(stage) != message:
+                log.exception("%s failed; the loop keeps running", stage)
+            self._stage_errors[stage] = message
+            return default
+        self._stage_errors.pop(stage, None)
+        return result
+
+    @property
+    def stage_errors(self) -> dict[str, str]:
+        """Stage → the last error of a stage that is currently failing."""
+        return dict(self._stage_errors)
+
+    def step(self) -> FrameState:
+        """Compute and draw one frame; returns its state."""
+        rig, model = self.rig, self.model
+        stages: dict[str, float] = {}
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        mark = cpu0
+
+        def lap(name: str) -> None:
+            nonlocal mark
+            now_cpu = time.thread_time()
+            stages[name] = now_cpu - mark
+            mark = now_cpu
+
+        now = rig.clock()
+        state = FrameState(now)
+        state.frames = self._guard("ingest", rig.ingest.poll, [])
+        lap("ingest")
+
+        for frame in state.frames:
+            self._guard("fusion", lambda f=frame: rig.fusion.update(f))
+        if state.frames:
+            state.newest_capture = max(f.time for f in state.frames)
+        state.fused = self._guard("fusion", lambda: rig.fusion.step(now))
+        lap("fusion")
+
+        state.head_rotation = self._guard("headset", lambda: rig.headset.orientation(now))
+        head_joint = state.fused.positions[HEAD] if state.fused is not None else np.full(3, np.nan)
+        rotation = state.head_rotation if state.head_rotation is not None else model.last_head_rotation
+        state.head = self._guard("head_pose", lambda: rig.head_pose.update(now, head_joint, rotation))
+        lap("head_pose")
+
+        def robot_pose() -> tuple[np.ndarray, bool]:
+            rig.robot.poll(now)
+            return rig.robot.effector_pose_world()
+
+        pose = self._guard("robot", robot_pose, (None, True))
+        state.effector_pose, state.effector_stale = pose
+        lap("robot")
+
+        if self.views is not None:
+            self.views.update_scene(state, model)
+            lap("scene")
+            self.views.skin()
+            lap("skinning")
+            present = self.views.draw(state, model)
+            lap("draw")
+            if present is not None and np.isfinite(state.newest_capture):
+                self.stats.latency_ms.append((present - state.newest_capture) * MS)
+        else:
+            for name in ("scene", "skinning", "draw"):
+                stages[name] = 0.0
+
+        model.record_frame(state)
+        lap("record")
+        model.update_from_frame(state, rig, self)
+        lap("ui")
+
+        self.stats.add_frame(stages, time.perf_counter() - wall0, time.thread_time() - cpu0)
+        self.state = state
+        return state
+
+    # -- pacing ----------------------------------------------------------------------------------
+    def run(self, duration: float | None = None, should_stop: Callable[[], bool] | None = None,
+            on_frame: Callable[[FrameState], None] | None = None) -> FrameStats:
+        """Run frames paced to ``hz`` until ``duration`` seconds passed, ``should_stop()`` or the model quits.
+
+        A frame that finishes after its display slot counts as missed; the
+        next frame is aligned to the next slot (no catch-up burst).
+        """
+        start = time.perf_counter()
+        deadline = start + self.period
+        while True:
+            if duration is not None and time.perf_counter() - start >= duration:
+                break
+            if (should_stop is not None and should_stop()) or self.model.quit_requested:
+                break
+            state = self.step()
+            if on_frame is not None:
+                on_frame(state)
+            now = time.perf_counter()
+            if now > deadline:
+                self.stats.missed += 1
+                deadline += self.period * (1 + int((now - deadline) / self.period))
+            else:
+                time.sleep(max(0.0, deadline - now))
+                deadline += self.period
+        return self.stats

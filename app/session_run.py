@@ -1,0 +1,117 @@
+"""Run one session over a rig: the views (windows or offscreen), the operator model, the main loop, and the wrap-up.
+
+``SessionRunner.run`` opens the headset and operator views — two glfw
+windows when there is a display, EGL framebuffers written to MP4 otherwise —
+starts recording, runs the paced loop until the duration ends or the operator
+closes the window, then closes the recording and sends the robot to its safe
+state.  ``finish`` does the late work: offline re-fusion of the recording to
+``fused_offline.trc`` and the HTML report.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+from collections.abc import Callable
+
+from app import parts
+from app.late import VideoSink
+from app.loop import MainLoop
+from app.ui.model import OperatorModel
+from app.views import OffscreenViews, SceneViews
+
+log = logging.getLogger(__name__)
+
+
+class SessionRunner:
+    """One session: ``run`` the live part, then ``finish`` the offline part.
+
+    config : app.config.Config
+    rig : app.rig.Rig
+    folder : app.session.SessionFolder
+    """
+
+    def __init__(self, config: Any, rig: Any, folder: Any, exercise: str | None = None, record: bool = True) -> None:
+        self.config, self.rig, self.folder = config, rig, folder
+        app = config.app
+        exercises = tuple(parts.load("exercises"))
+        recorder_cls = parts.load("recorder")
+        self.model = OperatorModel(folder, rig, lambda path: recorder_cls(path), exercises,
+                                   exercise=exercise or app.demo_exercise, mass=config.robot.mass, friction=config.robot.friction,
+                                   plot_seconds=app.plot_seconds, show_raw=app.show_raw_skeletons, head_stale_after=app.head_stale_after)
+        self.record = record
+        self.loop: MainLoop | None = None
+        self.videos: list[Path] = []
+
+    @property
+    def hz(self) -> float:
+        headset_hz = getattr(self.config.headset, "refresh_hz", None)
+        return float(headset_hz or self.config.app.loop_hz)
+
+    def run(self, duration: float | None, headless: bool, progress: Callable[[str], None] | None = None) -> dict:
+        """Run the live session; returns the loop's frame statistics summary."""
+        say = progress or (lambda text: None)
+        if headless:
+            return self._run_offscreen(duration, say)
+        from app.windows import run_windowed
+
+        return run_windowed(self, duration, say)
+
+    def start(self) -> None:
+        """Send the haptic settings and start recording (when asked to)."""
+        self.model.set_haptics(self.model.mass, self.model.friction)
+        if self.record:
+            self.model.start_recording("demo" if self.model.subject == "subject01" else None)
+            self.model.add_marker(f"exercise start {self.model.exercise}")
+
+    def stop(self) -> None:
+        """End of the live part: close the recording, robot to its safe state (always)."""
+        if self.model.recording:
+            self.model.add_marker(f"exercise stop {self.model.exercise}")
+        self.model.close()
+
+    def _run_offscreen(self, duration: float | None, say: Callable[[str], None]) -> dict:
+        app = self.config.app
+        ctx = parts.load("offscreen")(backend="egl")
+        gl = getattr(ctx, "ctx", ctx)  # OffscreenContext wraps a moderngl context
+        renderer = parts.load("renderer")(gl)
+        scene_views = SceneViews(renderer, self.rig.calibration, self.rig.clock)
+        sinks = {
+            "headset": VideoSink(self.folder.new_file("headset_video"), app.video_fps),
+            "operator": VideoSink(self.folder.new_file("operator_video"), app.video_fps),
+        }
+        ui = None
+        try:
+            from app.ui.overlay import UiOverlay
+
+            ui = UiOverlay(gl)
+        except ImportError:
+            ui = None
+        views = OffscreenViews(gl, scene_views, app.headless_headset_size, app.headless_operator_size, sinks, app.video_fps, ui=ui)
+        self.views = views
+        self.loop = MainLoop(self.rig, views, self.model, hz=self.hz)
+        self.start()
+        say(f"running the loop offscreen for {duration:.0f} s at {self.hz:.0f} Hz")
+        try:
+            self.loop.run(duration)
+        finally:
+            self.stop()
+            for sink in sinks.values():
+                sink.close()
+                if sink.error:
+                    log.error("video %s: %s", sink.path, sink.error)
+                self.videos.append(sink.path)
+            if ui is not None:
+                ui.release()
+            views.release()
+        return self.loop.stats.summary()
+
+    def finish(self, progress: Callable[[str], None] | None = None) -> list[str]:
+        """Offline re-fusion of every recording and the HTML report; returns notes for the user."""
+        from app.offline import refuse_and_report
+
+        notes = []
+        for path in self.model.recordings:
+            notes += refuse_and_report(path, self.rig.calibration, self.config, self.folder, progress=progress)
+        return notes

@@ -1,0 +1,336 @@
+"""The operator UI's state and actions, as a plain object (no ImGui here).
+
+The ImGui panels (``app.ui.panels``) only read this model and call its
+methods, so tests drive every control programmatically: ``start_recording``
+writes an XDF file, ``set_haptics`` reaches the robot, ``run_calibration_step``
+stores a quality result, and the banner lists every degraded state.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.session import check_subject
+from tracking.skeleton import JOINT_INDEX, N_JOINTS, bone_lengths
+
+log = logging.getLogger(__name__)
+
+#: The thesis's ten exercises (§3.3.1) with the instruction the operator reads to the patient.
+INSTRUCTIONS: dict[str, str] = {
+    "fixed": "Stand still in the centre, legs straight, back straight, arms along the body.",
+    "walking": "Walk slowly in a circle around the centre of the room.",
+    "marching": "March on the spot: lift hip and knee alternately, swing the arms.",
+    "flexion": "Bend the back to reach an object about 75 cm high, and hold the position for 20 s.",
+    "lifting": "Pick the crate up from the 75 cm table, bending back and knees slightly, and place it on the 1.30 m shelf in front.",
+    "lifting_floor": "Pick the crate up from the floor, with a large back flexion, and place it on the 1.30 m shelf in front.",
+    "rotation_right": "Pick the crate up from the 75 cm table on your right (bend and twist), then place it on the 1.30 m shelf in front.",
+    "rotation_left": "Pick the crate up from the 75 cm table on your left (bend and twist), then place it on the 1.30 m shelf in front.",
+    "squat": "Bend the legs, feet slightly turned out, back straight, and hold the pose.",
+    "deep_squat": "Bend the legs much deeper than a squat (more than 150 %), back straight, and hold the pose.",
+}
+
+CALIBRATION_STEPS = ("bones", "headset_yaw", "robot_markers", "check")
+CALIBRATION_LABELS = {
+    "bones": "Bone lengths from a still pose",
+    "headset_yaw": "Headset yaw (hold the headset along world +X)",
+    "robot_markers": "Robot effector markers",
+    "check": "Calibration check",
+}
+
+#: One colour per sensor for raw skeletons (RGB 0-1).
+SENSOR_COLOURS = ((0.95, 0.35, 0.35), (0.35, 0.85, 0.35), (0.35, 0.55, 1.0), (0.95, 0.85, 0.3),
+                  (0.85, 0.4, 0.95), (0.3, 0.9, 0.9), (1.0, 0.6, 0.2), (0.7, 0.7, 0.7))
+
+STILL_SECONDS = 2.5
+#: A joint moving more than this (std over the still window) rejects the still pose, metres.
+STILL_MOTION_M = 0.03
+
+
+@dataclass
+class SensorRow:
+    """One line of the sensor panel."""
+
+    name: str
+    connected: bool = False
+    rate: float = 0.0
+    latency_ms: float = float("nan")
+    clock_offset_ms: float = float("nan")
+    tracked_joints: int = 0
+    quality: float = float("nan")
+    mirror_events: int = 0
+    degraded: tuple[str, ...] = ()
+    colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+@dataclass
+class StepResult:
+    """The outcome of one calibration step shown in the calibration panel."""
+
+    step: str
+    ok: bool
+    summary: str
+    values: dict = field(default_factory=dict)
+
+
+def _get(obj: Any, name: str, default: Any = None) -> Any:
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+class OperatorModel:
+    """Everything the operator window shows and every action it offers.
+
+    session : app.session.SessionFolder — where recordings go
+    rig : app.rig.Rig — devices (the robot receives haptic settings)
+    recorder_factory : callable(path) → recorder with record_* / marker / close
+    """
+
+    def __init__(self, session: Any, rig: Any, recorder_factory: Any, exercises: tuple[str, ...],
+                 exercise: str = "lifting", mass: float = 5.0, friction: float = 2.0,
+                 plot_seconds: float = 20.0, show_raw: bool = False, head_stale_after: float = 0.5) -> None:
+        self.session, self.rig, self._recorder_factory = session, rig, recorder_factory
+        self.exercises = tuple(exercises)
+        self.exercise = exercise if exercise in self.exercises else self.exercises[0]
+        self.mass, self.friction = float(mass), float(friction)
+        self.subject = "subject01"
+        self.marker_text = "start exercise"
+        self.show_raw = bool(show_raw)
+        self.head_stale_after = head_stale_after
+        self.recorder: Any = None
+        self.recording_path: Path | None = None
+        self.recordings: list[Path] = []
+        self.markers: list[tuple[float, str]] = []
+        self.sensors: dict[str, SensorRow] = {}
+        self.banner: list[str] = []
+        self.notices: list[str] = []
+        self.calibration_results: dict[str, StepResult] = {}
+        self.quit_requested = False
+        self.last_head_rotation = np.eye(3)
+        self.frame_summary: dict = {}
+        self.raw_world: dict[str, np.ndarray] = {}
+        self.plot_seconds = plot_seconds
+        n = int(plot_seconds * 80) + 1
+        self.plot_time: collections.deque = collections.deque(maxlen=n)
+        self.plots: dict[str, collections.deque] = {k: collections.deque(maxlen=n) for k in ("knee_left", "knee_right", "back")}
+        self._fused_history: collections.deque = collections.deque(maxlen=int(10 * 80))
+        self._lock = threading.Lock()
+        self._last_head_time = -math.inf
+        self._angle_fns = None
+        self._now = 0.0
+
+    # -- recording ------------------------------------------------------------------------------
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
+
+    def start_recording(self, subject: str | None = None) -> Path:
+        """Open a new XDF file in the session folder (never overwriting one) and mark its start."""
+        if self.recorder is not None:
+            return self.recording_path  # type: ignore[return-value]
+        if subject is not None:
+            self.subject = check_subject(subject)
+        else:
+            check_subject(self.subject)
+        path = self.session.new_file("recording")
+        self.recorder = self._recorder_factory(path)
+        self.recording_path = path
+        self.recordings.append(path)
+        self.add_marker(f"recording start subject={self.subject} exercise={self.exercise}")
+        log.info("recording to %s", path)
+        return path
+
+    def stop_recording(self) -> Path | None:
+        """Mark the end and close the file (it stays complete and readable)."""
+        if self.recorder is None:
+            return None
+        self.add_marker("recording stop")
+        recorder, self.recorder = self.recorder, None
+        recorder.close()
+        log.info("recording closed: %s", self.recording_path)
+        return self.recording_path
+
+    def add_marker(self, text: str | None = None) -> None:
+        """An operator marker (exercise start/stop, calibration step…) in the recording."""
+        text = (text if text is not None else self.marker_text).strip() or "marker"
+        self.markers.append((self._now, text))
+        if self.recorder is not None:
+            self.recorder.marker(self._now, text)
+
+    def record_frame(self, state: Any) -> None:
+        """Feed the recorder with one frame's sensor frames, fused skeleton, headset and robot."""
+        rec = self.recorder
+        if rec is None:
+            return
+        for frame in state.frames:
+            rec.record_sensor(frame)
+        if state.fused is not None:
+            rec.record_fused(state.fused)
+        if state.head_rotation is not None:
+            position = state.head.position if state.head is not None else None
+            rec.record_headset(state.time, rotation_to_quaternion(state.head_rotation), position)
+        if state.effector_pose is not None:
+            rec.record_robot(state.time, state.effector_pose, None, bool(state.effector_stale))
+
+    # -- exercise and haptics --------------------------------------------------------------------
+    def select_exercise(self, name: str) -> None:
+        if name not in self.exercises:
+            raise ValueError(f"unknown exercise {name!r}")
+        if name != self.exercise:
+            self.exercise = name
+            self.add_marker(f"exercise {name}")
+
+    @property
+    def instructions(self) -> str:
+        return INSTRUCTIONS.get(self.exercise, "")
+
+    def set_haptics(self, mass: float | None = None, friction: float | None = None) -> None:
+        """Send the crate's simulated weight (kg) and friction (N·s/m) to the robot."""
+        if mass is not None:
+            self.mass = max(0.0, float(mass))
+        if friction is not None:
+            self.friction = max(0.0, float(friction))
+        try:
+            self.rig.robot.send_haptics(self.mass, self.friction)
+        except Exception as exc:  # the robot may be gone; the banner shows it
+            self.notices.append(f"haptic settings not sent: {exc}")
+            return
+        self.add_marker(f"haptics mass={self.mass:.2f}kg friction={self.friction:.2f}Ns/m")
+
+    def request_quit(self) -> None:
+        self.quit_requested = True
+
+    # -- calibration steps ----------------------------------------------------------------------
+    def fused_window(self, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+        """The last ``seconds`` of fused positions: times (T,), positions (T, 25, 3) world m."""
+        with self._lock:
+            hist = list(self._fused_history)
+        if not hist:
+            return np.zeros(0), np.zeros((0, N_JOINTS, 3))
+        t_end = hist[-1][0]
+        sel = [(t, p) for t, p in hist if t >= t_end - seconds]
+        return np.array([t for t, _ in sel]), np.stack([p for _, p in sel])
+
+    def run_calibration_step(self, step: str) -> StepResult:
+        """Run one calibration step on live data; the result (with its quality figures) is kept and returned."""
+        from app import calibsteps
+
+        result = calibsteps.run_step(step, self)
+        self.calibration_results[step] = result
+        self.add_marker(f"calibration {step} {'ok' if result.ok else 'failed'}: {result.summary}")
+        return result
+
+    # -- per frame ------------------------------------------------------------------------------
+    def update_from_frame(self, state: Any, rig: Any, loop: Any) -> None:
+        """Refresh the sensor rows, the angle plots and the banner from one frame."""
+        self._now = state.time
+        if state.head_rotation is not None:
+            self.last_head_rotation = state.head_rotation
+        fused = state.fused
+        if fused is not None and np.isfinite(fused.positions[JOINT_INDEX["Head"]]).all() and not bool(fused.coasting[JOINT_INDEX["Head"]]):
+            self._last_head_time = state.time
+        if fused is not None and np.isfinite(fused.positions).any():
+            with self._lock:
+                self._fused_history.append((state.time, fused.positions.copy()))
+            self._update_plots(state.time, fused.positions)
+        for frame in state.frames:
+            try:
+                cam = rig.calibration.camera(frame.sensor)
+            except Exception:
+                continue
+            self.raw_world[frame.sensor] = cam.kinect_to_world(frame.positions) if frame.frame == "kinect" else frame.positions
+        self._update_sensors(rig, state)
+        if loop.stats.frames % 15 == 1:
+            self.frame_summary = loop.stats.summary()
+        self.banner = self._degraded(state, rig, loop)
+
+    def _update_plots(self, t: float, positions: np.ndarray) -> None:
+        if self._angle_fns is None:
+            from app import parts
+
+            self._angle_fns = (parts.load("knee_angle"), parts.load("back_angle"))
+        knee, back = self._angle_fns
+        self.plot_time.append(t)
+        self.plots["knee_left"].append(float(knee(positions, "Left")))
+        self.plots["knee_right"].append(float(knee(positions, "Right")))
+        self.plots["back"].append(float(back(positions)))
+
+    def _update_sensors(self, rig: Any, state: Any) -> None:
+        stats = rig.ingest.stats()
+        diag = {}
+        try:
+            diag = rig.fusion.diagnostics() or {}
+        except Exception:  # diagnostics are informative only
+            diag = {}
+        latest = {f.sensor: f for f in state.frames}
+        for i, cam in enumerate(rig.calibration.cameras):
+            row = self.sensors.setdefault(cam.name, SensorRow(cam.name, colour=SENSOR_COLOURS[i % len(SENSOR_COLOURS)]))
+            st = stats.get(cam.name)
+            d = diag.get(cam.name, {}) if isinstance(diag, dict) else {}
+            state = _get(st, "state", "lost") if st is not None else "lost"
+            row.connected = state in ("ok", "degraded")
+            row.rate = float(_get(st, "rate_hz", 0.0) or 0.0) if st is not None else 0.0
+            row.latency_ms = float(_get(st, "latency_ms", float("nan"))) if st is not None else float("nan")
+            row.clock_offset_ms = float(_get(st, "clock_offset_ms", float("nan"))) if st is not None else float("nan")
+            if cam.name in latest:
+                row.tracked_joints = int((latest[cam.name].states >= 1.0).sum())
+            elif not row.connected:
+                row.tracked_joints = 0
+            q = _get(d, "quality", None)
+            row.quality = float(np.nanmean(q)) if q is not None and np.size(q) else row.quality
+            row.mirror_events = int(_get(d, "mirror_events", row.mirror_events) or 0)
+            reasons = list(_get(st, "reasons", ()) or ()) if st is not None else ["no stream found"]
+            if state == "lost" and not reasons:
+                reasons.append("no data")
+            extra = _get(d, "degraded", None)
+            if extra:
+                reasons.extend([extra] if isinstance(extra, str) else list(extra))
+            row.degraded = tuple(reasons)
+
+    def _degraded(self, state: Any, rig: Any, loop: Any) -> list[str]:
+        out = []
+        lost = [r.name for r in self.sensors.values() if not r.connected]
+        if lost:
+            out.append(f"sensor lost: {', '.join(lost)}")
+        if state.head_rotation is None:
+            out.append(f"headset unplugged or silent ({rig.headset.status})")
+        if state.time - self._last_head_time > self.head_stale_after:
+            out.append("head position not tracked (fused Head joint missing)")
+        if state.effector_pose is None or state.effector_stale:
+            out.append("robot stale: effector pose not updating")
+        for stage, message in loop.stage_errors.items():
+            out.append(f"{stage} failing: {message}")
+        unknown = list(getattr(rig.ingest, "unknown_streams", []) or [])
+        if unknown:
+            out.append(f"unknown streams ignored: {', '.join(map(str, unknown))}")
+        return out
+
+    def close(self) -> None:
+        """End of session: close the recording and send the robot to its safe state."""
+        self.stop_recording()
+        try:
+            self.rig.robot.go_safe()
+        except Exception as exc:  # the robot may already be gone
+            log.warning("robot go-safe failed: %s", exc)
+
+
+def rotation_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(r, dtype=np.float64)).as_quat()
+    return np.array([w, x, y, z])
+
+
+def still_bone_lengths(positions: np.ndarray) -> tuple[np.ndarray, float]:
+    """Median bone lengths (24,) m over a still window (T, 25, 3), and the largest joint std (m)."""
+    motion = float(np.nanmax(np.nanstd(positions, axis=0))) if len(positions) > 1 else float("inf")
+    return np.nanmedian(bone_lengths(positions), axis=0), motion
