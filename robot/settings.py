@@ -17,3 +17,31 @@ class RobotSettings:
     mass: float = 5.0
     #: Viscous friction, N·s/m.
     friction: float = 2.0
+    #: Stiffness of the virtual walls and shelves, N/m.
+    wall_stiffness: float = 2000.0
+    #: Virtual walls in the world frame, each [nx, ny, nz, d]: the effector is kept where n·p <= d (metres).
+    walls: tuple[tuple[float, float, float, float], ...] = ((1.0, 0.0, 0.0, 1.2), (-1.0, 0.0, 0.0, 1.2), (0.0, 1.0, 0.0, 1.2), (0.0, -1.0, 0.0, 1.2))
+    #: Virtual shelves in the world frame, each [height, x_min, x_max, y_min, y_max] (metres).
+    shelves: tuple[tuple[float, float, float, float, float], ...] = ((0.40, -0.55, -0.05, 0.35, 0.95), (1.10, 0.05, 0.55, 0.35, 0.95))
+    #: Heartbeats sent to the robot per second.
+    heartbeat_hz: float = 20.0
+    #: The effector pose is shown stale after this long without a state packet, s.
+    stale_after: float = 0.05
+    #: The link is declared lost (go-safe sent, no more force commands) after this long without a state packet, s.
+    lost_after: float = 0.5
+    #: Robot side: go to the safe state after this long without a heartbeat, s.
+    heartbeat_timeout: float = 0.3
+    #: Rate of the state packets the simulator sends, Hz (the protocol asks for at least 100).
+    state_rate_hz: float = 200.0
+
+    def __post_init__(self) -> None:
+        if self.mass < 0 or self.friction < 0 or self.wall_stiffness < 0:
+            raise ValueError("mass, friction and wall_stiffness must not be negative")
+        if not 0 < self.stale_after < self.lost_after:
+            raise ValueError("stale_after must be positive and shorter than lost_after")
+        if self.heartbeat_hz <= 0 or self.heartbeat_timeout <= 2.0 / self.heartbeat_hz:
+            raise ValueError("heartbeat_timeout must cover at least two heartbeat periods")
+        if self.state_rate_hz < 100:
+            raise ValueError("state_rate_hz must be at least 100 (protocol requirement)")
+        if not 0 < self.port < 65536:
+            raise ValueError("port must be between 1 and 65535")

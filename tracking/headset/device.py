@@ -1,0 +1,195 @@
+"""The thin hidapi loop of the headset: open, keep-alive, read reports, reconnect after an unplug.
+
+All byte layouts live in ``packet.py``; this module only moves reports between
+the HID handle and the caller.  The handle comes from an *opener* (a callable
+returning a hid-like object with ``read``, ``send_feature_report``,
+``get_feature_report``, ``set_nonblocking`` and ``close``) so that the real
+device (``hid_opener``) and the simulator (``sim.SimulatedHeadset.open``)
+share this loop.  Report arrival times are on the LSL clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from tracking.errors import DeviceError
+from tracking.headset import packet as pk
+
+log = logging.getLogger(__name__)
+
+READ_SIZE = 64                   # largest input report
+MAX_REPORTS_PER_POLL = 256       # bounded work per call (a 1 kHz stream and a 75 Hz loop give ~14)
+MAX_BAD_REPORTS_LOGGED = 5
+
+
+class HidLike(Protocol):
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]: ...
+    def send_feature_report(self, data: Any) -> int: ...
+    def get_feature_report(self, report_id: int, max_length: int) -> list[int]: ...
+    def set_nonblocking(self, flag: int) -> int: ...
+    def close(self) -> None: ...
+
+
+def hid_opener(vendor_id: int = pk.OCULUS_VENDOR_ID, product_ids: tuple[int, ...] = (pk.DK2_PRODUCT_ID, pk.DK1_PRODUCT_ID)) -> Callable[[], HidLike]:
+    """An opener for the first Rift found by hidapi; raises OSError when none can be opened."""
+
+    def open_rift() -> HidLike:
+        import hid
+
+        for info in hid.enumerate(vendor_id, 0):
+            if info.get("product_id") in product_ids and info.get("interface_number", 0) in (0, -1):
+                dev = hid.device()
+                dev.open_path(info["path"])
+                return dev
+        raise OSError(f"no Oculus Rift ({vendor_id:04x}:{'/'.join(f'{p:04x}' for p in product_ids)}) found by hidapi")
+
+    return open_rift
+
+
+@dataclass(frozen=True)
+class TimedReport:
+    """A decoded report and its arrival time (LSL seconds)."""
+
+    host_time: float
+    report: pk.SensorReport
+
+
+@dataclass(frozen=True)
+class HeadsetStatus:
+    """What the operator window shows about the headset."""
+
+    connected: bool
+    simulated: bool
+    reports: int
+    bad_reports: int
+    reconnects: int
+    last_report_time: float
+    message: str
+
+
+class HeadsetDevice:
+    """Non-blocking reader of a Rift's IMU reports.
+
+    ``poll()`` returns the reports that arrived since the last call; it never
+    raises for an unplugged device — it marks itself disconnected, retries the
+    opener every ``reconnect_interval`` seconds, and re-sends the keep-alive as
+    soon as it is back.  The keep-alive is re-sent ``keepalive_margin`` before
+    the firmware's interval expires.
+    """
+
+    def __init__(self, opener: Callable[[], HidLike], clock: Callable[[], float], *, keepalive_ms: int = pk.DEFAULT_KEEPALIVE_MS,
+                 keepalive_margin: float = 0.2, reconnect_interval: float = 0.5, simulated: bool = False, dk1: bool = False):
+        if not 0 < keepalive_margin < 1:
+            raise DeviceError("keep-alive margin must be a fraction of the interval between 0 and 1")
+        self._opener = opener
+        self._clock = clock
+        self.keepalive_ms = keepalive_ms
+        self._resend_after = keepalive_ms / 1000.0 * (1.0 - keepalive_margin)
+        self.reconnect_interval = reconnect_interval
+        self.simulated = simulated
+        self.dk1 = dk1
+        self._dev: HidLike | None = None
+        self._last_keepalive = -math.inf
+        self._next_attempt = -math.inf
+        self._command_id = 0
+        self.reports = 0
+        self.bad_reports = 0
+        self.reconnects = 0
+        self.connections = 0
+        self.last_report_time = math.nan
+        self.last_error = ""
+        self.optics = pk.HeadsetOptics()
+
+    # --- connection ------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._dev is not None
+
+    def _connect(self, now: float) -> bool:
+        self._next_attempt = now + self.reconnect_interval
+        try:
+            dev = self._opener()
+            dev.set_nonblocking(1)
+        except (OSError, ValueError) as exc:
+            self.last_error = f"headset not available ({exc})"
+            return False
+        self._dev = dev
+        self.connections += 1
+        if self.connections > 1:
+            self.reconnects += 1
+        self.last_error = ""
+        self._last_keepalive = -math.inf
+        self._read_optics()
+        return True
+
+    def _read_optics(self) -> None:
+        """Display info and lens profile, for the lens pass; defaults stay when the headset does not answer."""
+        display, lens = self.optics.display, self.optics.lenses
+        try:
+            display = pk.decode_display_info(bytes(self._dev.get_feature_report(pk.DISPLAY_INFO_REPORT_ID, pk.DISPLAY_INFO_REPORT_SIZE)))
+            lens = (pk.decode_lens_distortion(bytes(self._dev.get_feature_report(pk.LENS_DISTORTION_REPORT_ID, pk.LENS_DISTORTION_REPORT_SIZE))),)
+        except (OSError, ValueError) as exc:   # HeadsetPacketError is a ValueError
+            log.info("headset optics not read, using DK2 defaults: %s", exc)
+        self.optics = pk.HeadsetOptics(display, lens)
+
+    def _disconnect(self, reason: str) -> None:
+        if self._dev is not None:
+            try:
+                self._dev.close()
+            except OSError:
+                pass
+        self._dev = None
+        self.last_error = reason
+        log.warning("headset disconnected: %s", reason)
+
+    def close(self) -> None:
+        self._disconnect("closed")
+
+    # --- keep-alive ------------------------------------------------------------------------
+    def _keepalive(self, now: float) -> None:
+        if now - self._last_keepalive < self._resend_after:
+            return
+        self._command_id = (self._command_id + 1) & 0xFFFF
+        self._dev.send_feature_report(pk.encode_keepalive(pk.KeepAlive(self._command_id, self.keepalive_ms, dk1=self.dk1)))
+        self._last_keepalive = now
+
+    # --- the loop --------------------------------------------------------------------------
+    def poll(self) -> list[TimedReport]:
+        """Reports that arrived since the last call, oldest first (empty while disconnected)."""
+        now = self._clock()
+        if self._dev is None and (now < self._next_attempt or not self._connect(now)):
+            return []
+        out: list[TimedReport] = []
+        try:
+            self._keepalive(now)
+            for _ in range(MAX_REPORTS_PER_POLL):
+                data = self._dev.read(READ_SIZE, 0)
+                if not data:
+                    break
+                arrived = self._clock()
+                try:
+                    report = pk.decode_input_report(bytes(data))
+                except pk.HeadsetPacketError as exc:
+                    self.bad_reports += 1
+                    if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
+                        log.warning("headset report dropped: %s", exc)
+                    continue
+                out.append(TimedReport(arrived, report))
+        except OSError as exc:
+            self._disconnect(f"unplugged or not answering ({exc})")
+            self._next_attempt = now + self.reconnect_interval
+        self.reports += len(out)
+        if out:
+            self.last_report_time = out[-1].host_time
+        return out
+
+    def status(self) -> HeadsetStatus:
+        if self.connected:
+            msg = "streaming" if self.reports else "connected, waiting for reports"
+        else:
+            msg = self.last_error or "not connected"
+        return HeadsetStatus(self.connected, self.simulated, self.reports, self.bad_reports, self.reconnects, self.last_report_time, msg)

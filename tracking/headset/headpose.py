@@ -1,0 +1,150 @@
+"""Head pose for each display frame: position from the fused Head joint, orientation from the IMU (thesis §2.4.1).
+
+    p_eyes(t) = smooth(p_Head) + R_world_head(t) · d_head→eyes        (thesis §2.4.1)
+    R_world_head(t) = Rz(−θ0) · R_earth_head(t_imu) · exp([ω] (t − t_imu))   (θ0: §2.2.4)
+
+World frame ``W`` (z up, metres); head frame = DK2 IMU frame (x right, y up,
+z toward the back of the head).  The Head joint arrives at the fusion rate
+(30 Hz of the sensors, stepped at the loop rate); it is smoothed by a moving
+average over ``position_window_s`` (default 1/30 s, one sensor frame), whose
+latency on a steady motion is half the window — under one sensor frame.  The
+offset is rotated by the *current* IMU orientation, so turning the head moves
+the eyes without waiting for the camera.  Orientation runs at the IMU rate and
+can be predicted forward to the display time from the bias-corrected gyro.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.files import HeadsetCalibration
+from tracking.headset.orientation import ImuOrientation, OrientationSample, earth_to_world, estimate_yaw_offset, predict_rotation
+from tracking.headset.packet import SensorReport
+from tracking.headset.settings import HeadsetSettings
+
+#: The IMU is considered lost when its newest sample is older than this, s.
+IMU_STALE_S = 0.1
+#: The Head joint is considered lost when its newest update is older than this, s.
+POSITION_STALE_S = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class HeadPose:
+    """The eye-centre pose for one display frame.
+
+    time : LSL s the pose is for; position : (3,) eye centre, world m; rotation : (3, 3) R_world_head;
+    imu_time : LSL s of the newest IMU sample used; predicted_s : how far the rotation was extrapolated;
+    imu_ok / position_ok : False while that input is stale (the last value is held).
+    """
+
+    time: float
+    position: np.ndarray
+    rotation: np.ndarray
+    imu_time: float = math.nan
+    predicted_s: float = 0.0
+    imu_ok: bool = False
+    position_ok: bool = False
+
+    @property
+    def T_world_head(self) -> np.ndarray:
+        """(4, 4) pose of the eye centre, world ← head."""
+        pose = np.eye(4)
+        pose[:3, :3] = self.rotation
+        pose[:3, 3] = self.position
+        return pose
+
+
+class MovingAverage3:
+    """Time-window moving average of (3,) samples; latency = window / 2 on a steady motion."""
+
+    def __init__(self, window_s: float):
+        self.window_s = window_s
+        self._buf: deque[tuple[float, np.ndarray]] = deque()
+
+    def add(self, t: float, value: np.ndarray) -> None:
+        self._buf.append((t, np.asarray(value, dtype=np.float64)))
+        while self._buf and self._buf[0][0] < t - self.window_s:
+            self._buf.popleft()
+
+    def reset(self) -> None:
+        self._buf.clear()
+
+    @property
+    def last_time(self) -> float:
+        return self._buf[-1][0] if self._buf else math.nan
+
+    def value(self) -> np.ndarray | None:
+        if not self._buf:
+            return None
+        return np.mean([v for _, v in self._buf], axis=0)
+
+
+class HeadPoseEstimator:
+    """Combines the fused Head joint and the headset IMU into the eye pose for each display frame.
+
+    Feed it ``add_report`` (each decoded IMU report with its LSL arrival time)
+    and ``update_head`` (the fused Head joint each loop step); ask ``pose(t)``.
+    """
+
+    def __init__(self, calibration: HeadsetCalibration | None = None, settings: HeadsetSettings | None = None,
+                 orientation: ImuOrientation | None = None):
+        self.calibration = calibration or HeadsetCalibration()
+        self.settings = settings or HeadsetSettings()
+        self.orientation = orientation or ImuOrientation(tau_acc=self.settings.tau_acc, use_magnetometer=self.settings.use_magnetometer)
+        self.yaw_offset = self.calibration.yaw_offset
+        self.head_to_eye = np.asarray(self.calibration.head_to_eye, dtype=np.float64)
+        self._position = MovingAverage3(self.settings.position_window_s)
+        self._last_rotation = np.eye(3)
+
+    # --- inputs -----------------------------------------------------------------------------
+    def add_report(self, report: SensorReport, host_time: float) -> OrientationSample:
+        return self.orientation.update(report, host_time)
+
+    def update_head(self, time: float, head_position: np.ndarray) -> None:
+        """The fused Head joint (3,), world m, at LSL ``time``; NaNs (joint lost) are ignored."""
+        p = np.asarray(head_position, dtype=np.float64)
+        if p.shape == (3,) and np.isfinite(p).all():
+            self._position.add(time, p)
+
+    def restart_stream(self) -> None:
+        """Call after the headset reconnects: orientation is held, the device clock is re-learnt."""
+        self.orientation.restart_stream()
+
+    def calibrate_yaw(self, true_heading: float = 0.0) -> float:
+        """Thesis §2.2.4: with the headset facing world heading ``true_heading`` (x_W: 0), store θ0 and return it."""
+        latest = self.orientation.latest
+        if latest is None:
+            return self.yaw_offset
+        self.yaw_offset = estimate_yaw_offset(latest.rotation, true_heading)
+        return self.yaw_offset
+
+    # --- output -----------------------------------------------------------------------------
+    def rotation(self, display_time: float | None = None) -> tuple[np.ndarray, float, float, bool]:
+        """(R_world_head, imu_time, predicted_s, imu_ok) at ``display_time`` (None: the newest sample, no prediction)."""
+        latest = self.orientation.latest
+        if latest is None:
+            return self._last_rotation, math.nan, 0.0, False
+        R = earth_to_world(latest.rotation, self.yaw_offset)
+        dt = 0.0
+        ok = display_time is None or display_time - latest.time <= IMU_STALE_S
+        if display_time is not None and self.settings.predict and ok:
+            dt = float(np.clip(display_time - latest.time, 0.0, self.settings.max_prediction_s))
+            if dt > 0:
+                R = predict_rotation(R, latest.gyro, dt)
+        self._last_rotation = R
+        return R, latest.time, dt, ok
+
+    def pose(self, display_time: float) -> HeadPose:
+        """The eye-centre pose for the frame shown at LSL ``display_time``."""
+        R, imu_time, dt, imu_ok = self.rotation(display_time)
+        head = self._position.value()
+        position_ok = head is not None and display_time - self._position.last_time <= POSITION_STALE_S
+        if head is None:
+            head = np.full(3, np.nan)
+        # p_eyes = p_Head + R_world_head · d   (thesis §2.4.1)
+        eyes = head + R @ self.head_to_eye
+        return HeadPose(display_time, eyes, R, imu_time, dt, imu_ok, bool(position_ok))

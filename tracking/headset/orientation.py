@@ -1,0 +1,228 @@
+"""Head orientation from the DK2 IMU (gyro + accelerometer) and the device → LSL clock mapping.
+
+Frames: the DK2 IMU frame ``H`` (x right, y up, z toward the wearer — the head
+frame of ``calibration.files``), VQF's sensor frame ``S`` (x forward, y left,
+z up when the headset is level) and VQF's earth frame ``E`` (z up, heading
+arbitrary: the heading the headset had when the filter started).  The world
+``W`` (z up) differs from ``E`` by the yaw offset θ0 of thesis §2.2.4:
+``R_world_head = Rz(−θ0) · R_earth_head``.
+
+Why VQF (Laidig & Seel 2023, the ``vqf`` package) rather than Madgwick/Mahony
+(``imufusion``, ``ahrs``): the headset is worn for whole sessions and, without
+the magnetometer (unreliable indoors, thesis §2.2.4), yaw is the integral of
+the gyro alone, so gyro bias is the dominant error.  VQF estimates that bias
+both at rest (its rest detector: the patient standing still between
+repetitions) and during motion, and corrects tilt from gravity in an
+almost-inertial frame so the head's own accelerations disturb it little.  Its
+C++ core runs one sample in microseconds from Python, at the IMU's 1 kHz.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import vqf
+from scipy.spatial.transform import Rotation
+
+from tracking.headset.packet import IMU_RATE_HZ, SAMPLE_COUNT_MODULUS, TIMESTAMP_SCALE_S, SensorReport
+
+#: v_S = DK2_TO_VQF @ v_H: forward (−z_H) → x_S, left (−x_H) → y_S, up (y_H) → z_S.  det = +1.
+DK2_TO_VQF = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+DK2_TO_VQF.setflags(write=False)
+
+#: Gaps longer than this many samples are not bridged by repeating the newest sample (the head may have moved).
+MAX_BRIDGED_SAMPLES = 50
+
+
+def yaw_rotation(theta: float) -> np.ndarray:
+    """(3, 3) rotation by ``theta`` radians about +z."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def heading(R_frame_head: np.ndarray) -> float:
+    """Heading (rad, about +z, from +x) of the headset's forward axis −z_H expressed in a z-up frame."""
+    forward = -np.asarray(R_frame_head)[:, 2]
+    return math.atan2(forward[1], forward[0])
+
+
+def estimate_yaw_offset(R_earth_head: np.ndarray, true_heading: float = 0.0) -> float:
+    """θ0 of thesis §2.2.4: the IMU heading read while the headset faces a known world direction (x_W by default).
+
+    θ0 = heading_E(forward) − heading_W(forward), wrapped to (−π, π].
+    """
+    d = heading(R_earth_head) - true_heading
+    return math.atan2(math.sin(d), math.cos(d))
+
+
+def earth_to_world(R_earth_head: np.ndarray, yaw_offset: float) -> np.ndarray:
+    """R_world_head = Rz(−θ0) · R_earth_head  (thesis §2.2.4: remove θ0 from later readings)."""
+    return yaw_rotation(-yaw_offset) @ R_earth_head
+
+
+class DeviceClock:
+    """Maps the headset's wrapping µs counter to the LSL clock, tracking the oscillator drift.
+
+    Each report gives a pair (device time d, host arrival time h); ``h − d`` is
+    the clock offset plus a non-negative USB/OS delay, so the lowest offsets are
+    the truest.  Offsets are binned (``bin_s``), each bin keeps its minimum, and
+    a line through the bin minima of the last ``window_s`` seconds gives
+    offset(d) = a + b·d (b = relative drift).  ``reset()`` on reconnect: the
+    device counter restarts when the headset is replugged.
+    """
+
+    def __init__(self, window_s: float = 30.0, bin_s: float = 0.5):
+        self.window_s = window_s
+        self.bin_s = bin_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._last_raw: int | None = None
+        self._epoch_us = 0
+        self._bins: OrderedDict[int, tuple[float, float]] = OrderedDict()
+        self._fit: tuple[float, float, float] | None = None   # (a, b, d_ref)
+
+    def unwrap(self, timestamp_us: int, wrap_us: int) -> float:
+        """Device seconds since the first report, continuous across counter wraps."""
+        if self._last_raw is not None and timestamp_us < self._last_raw and self._last_raw - timestamp_us > wrap_us // 2:
+            self._epoch_us += wrap_us
+        self._last_raw = timestamp_us
+        return (self._epoch_us + timestamp_us) * TIMESTAMP_SCALE_S
+
+    def observe(self, device_s: float, host_s: float) -> None:
+        """Add one (device, host-arrival) pair, seconds."""
+        key = int(device_s // self.bin_s)
+        offset = host_s - device_s
+        old = self._bins.get(key)
+        if old is None or offset < old[1]:
+            self._bins[key] = (device_s, offset)
+            self._fit = None
+        while self._bins and next(iter(self._bins)) < key - self.window_s / self.bin_s:
+            self._bins.popitem(last=False)
+            self._fit = None
+
+    def _solve(self) -> tuple[float, float, float]:
+        pts = np.array(list(self._bins.values()))
+        d_ref = float(pts[-1, 0])
+        if len(pts) < 3:
+            return float(pts[:, 1].min()), 0.0, d_ref
+        # offset(d) = a + b (d − d_ref): least squares through the per-bin minima
+        A = np.column_stack([np.ones(len(pts)), pts[:, 0] - d_ref])
+        (a, b), *_ = np.linalg.lstsq(A, pts[:, 1], rcond=None)
+        return float(a), float(b), d_ref
+
+    @property
+    def drift(self) -> float:
+        """Estimated relative rate error of the device clock (s/s); 0 until enough data."""
+        if not self._bins:
+            return 0.0
+        self._fit = self._fit or self._solve()
+        return self._fit[1]
+
+    def to_host(self, device_s: float) -> float:
+        """LSL time of a device time; before any observation, NaN."""
+        if not self._bins:
+            return math.nan
+        self._fit = self._fit or self._solve()
+        a, b, d_ref = self._fit
+        return device_s + a + b * (device_s - d_ref)
+
+
+@dataclass(frozen=True)
+class OrientationSample:
+    """The newest fused orientation.
+
+    time : LSL seconds of the newest IMU sample; rotation : (3, 3) R_earth_head;
+    gyro : (3,) bias-corrected angular rate, rad/s, head frame; bias : (3,) rad/s, head frame;
+    at_rest : VQF's rest detector.
+    """
+
+    time: float
+    rotation: np.ndarray
+    gyro: np.ndarray
+    bias: np.ndarray
+    at_rest: bool
+
+
+class ImuOrientation:
+    """VQF fed with every IMU sample of every report, DK2 axes mapped to VQF's z-up convention.
+
+    Reports with more samples than slots (``num_samples`` > 2) feed slot 0
+    (the average of the older samples) ``num_samples − 1`` times, then the
+    newest; missing samples (a jump in ``sample_count``) up to
+    MAX_BRIDGED_SAMPLES are bridged with the newest sample so the integrated
+    yaw keeps the elapsed time right.
+    """
+
+    def __init__(self, rate_hz: float = IMU_RATE_HZ, tau_acc: float = 3.0, rest_bias: bool = True, motion_bias: bool = True,
+                 clock: DeviceClock | None = None, use_magnetometer: bool = False):
+        self.rate_hz = rate_hz
+        self.use_magnetometer = use_magnetometer
+        self._params = dict(tauAcc=tau_acc, restBiasEstEnabled=rest_bias, motionBiasEstEnabled=motion_bias)
+        self.clock = clock or DeviceClock()
+        self.samples = 0
+        self.lost_samples = 0
+        self._next_count: int | None = None
+        self._filter = vqf.VQF(1.0 / rate_hz, **self._params)
+        self._latest: OrientationSample | None = None
+
+    def restart_stream(self) -> None:
+        """After a reconnect: new device clock epoch and sample counter, but keep the orientation state."""
+        self.clock.reset()
+        self._next_count = None
+
+    def _feed(self, gyr_h: np.ndarray, acc_h: np.ndarray, repeat: int, mag_h: np.ndarray | None = None) -> None:
+        g = np.ascontiguousarray(DK2_TO_VQF @ gyr_h)
+        a = np.ascontiguousarray(DK2_TO_VQF @ acc_h)
+        if self.use_magnetometer and mag_h is not None:
+            m = np.ascontiguousarray(DK2_TO_VQF @ mag_h)
+            for _ in range(repeat):
+                self._filter.update(g, a, m)
+        else:
+            for _ in range(repeat):
+                self._filter.update(g, a)
+        self.samples += repeat
+
+    def update(self, report: SensorReport, host_time: float) -> OrientationSample:
+        """Fuse one report received at LSL time ``host_time``; returns the newest orientation."""
+        n = max(report.num_samples, report.slots)
+        if self._next_count is not None:
+            # sample_count counts the samples taken before this report
+            gap = (report.sample_count - self._next_count) % SAMPLE_COUNT_MODULUS
+            if gap < SAMPLE_COUNT_MODULUS // 2:
+                if 0 < gap <= MAX_BRIDGED_SAMPLES:
+                    self._feed(report.gyro[-1], report.accel[-1], gap)
+                self.lost_samples += gap
+        self._next_count = (report.sample_count + n) % SAMPLE_COUNT_MODULUS
+        mag = report.mag
+        if report.slots == 1:
+            self._feed(report.gyro[0], report.accel[0], 1, mag)
+        elif n > report.slots:
+            self._feed(report.gyro[0], report.accel[0], n - 1, mag)
+            self._feed(report.gyro[-1], report.accel[-1], 1, mag)
+        else:
+            for i in range(report.slots):
+                self._feed(report.gyro[i], report.accel[i], 1, mag)
+        device_s = self.clock.unwrap(report.timestamp_us, report.timestamp_wrap_us)
+        self.clock.observe(device_s, host_time)
+        bias_s = np.asarray(self._filter.getBiasEstimate()[0])
+        bias_h = DK2_TO_VQF.T @ bias_s
+        q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
+        R_es = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+        R_eh = R_es @ DK2_TO_VQF
+        R_eh.setflags(write=False)
+        gyro = report.gyro[-1] - bias_h
+        self._latest = OrientationSample(self.clock.to_host(device_s), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
+        return self._latest
+
+    @property
+    def latest(self) -> OrientationSample | None:
+        return self._latest
+
+
+def predict_rotation(rotation: np.ndarray, gyro_head: np.ndarray, dt: float) -> np.ndarray:
+    """Constant-rate prediction: R(t + dt) = R(t) · exp([ω_H]× dt), ω in the head frame, rad/s."""
+    return rotation @ Rotation.from_rotvec(np.asarray(gyro_head) * dt).as_matrix()
