@@ -193,7 +193,7 @@ class KinectModel:
             bodies = [(pos, st), self._one_body(other, heading_frames(np.nan_to_num(other)), rng, t, bias=True, mirror=False)]
         positions = np.stack([b[0] for b in bodies], axis=1)
         states = np.stack([b[1] for b in bodies], axis=1)
-        present = np.isfinite(positions).all(axis=-1).any(axis=-1)
+        present = (np.isfinite(positions).all(axis=-1) & (states > NOT_TRACKED)).any(axis=-1)
         positions[~present] = np.nan
         states[~present] = NOT_TRACKED
         body_ids = _tracking_ids(present, rng)
@@ -234,8 +234,10 @@ class KinectModel:
         k, states = self._view_limits(k, truth, states, rng, t)
         if fx.dropouts:
             k[self._dropouts(t, rng)] = np.nan
-        absent = ~np.isfinite(k).all(axis=-1).all(axis=-1)
-        states[absent] = NOT_TRACKED
+        missing = ~np.isfinite(k).all(axis=-1)
+        k[missing] = np.nan
+        states[missing] = NOT_TRACKED
+        k[missing.all(axis=1)] = np.nan
         return k, states
 
     def _view_limits(self, k: np.ndarray, truth: np.ndarray, states: np.ndarray, rng: np.random.Generator,

@@ -58,8 +58,11 @@ class Motion:
     def at(self, times: np.ndarray) -> np.ndarray:
         """(N,) seconds → (N, 25, 3) positions by cubic spline, NaN outside the take."""
         times = np.asarray(times, dtype=np.float64)
-        spline = CubicSpline(self.times, self.positions, axis=0, extrapolate=False)
-        return spline(times)
+        if np.isfinite(self.positions).all():
+            return CubicSpline(self.times, self.positions, axis=0, extrapolate=False)(times)
+        from tracking.analysis.resample import resample_cubic
+
+        return resample_cubic(self.times, self.positions, times, max_gap=0.25)
 
     def extra_at(self, key: str, times: np.ndarray) -> np.ndarray:
         """An extras channel sampled at ``times`` (linear for floats, nearest for ints/bools)."""

@@ -1,0 +1,136 @@
+"""``rehabvr simulate``: a simulated session — XDF recording, calibration.toml and ground-truth TRC."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+from tracking.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from tracking.sim.effects import SWITCHES
+    from tracking.sim.exercises import EXERCISES
+
+    p = sub.add_parser(
+        "simulate", help="simulate a session: four Kinects watching an exercise → session.xdf, calibration.toml, truth.trc",
+        description="Play one of the thesis's ten exercises (or a BVH/C3D capture) in front of the simulated Kinect v2 "
+                    "sensors and write the recording (XDF, one layout-A MoCap stream per sensor), the calibration and the "
+                    "ground truth (TRC, anatomical joint centres).  Defaults come from the [simulation] section of rehabvr.toml.")
+    p.add_argument("--exercise", choices=EXERCISES, help="exercise to play (default: [simulation] exercise)")
+    p.add_argument("--output", "-o", required=True, help="folder to write session.xdf, calibration.toml and truth.trc into")
+    p.add_argument("--duration", type=float, help="take length, seconds (default: the exercise's natural length)")
+    p.add_argument("--seed", type=int, help="random seed (default: [simulation] seed)")
+    p.add_argument("--height", type=float, help="subject height, metres")
+    p.add_argument("--speed", type=float, help="tempo factor of the motion")
+    p.add_argument("--repetitions", type=int, help="repetitions (laps when walking)")
+    p.add_argument("--calibration-error", action="store_true",
+                   help="write calibration.toml with a realistic extrinsic error (the true one goes to calibration_true.toml)")
+    p.add_argument("--layout", metavar="CALIBRATION", help="calibration.toml whose cameras are the sensor layout")
+    p.add_argument("--bvh", metavar="FILE", help="drive the simulator with this BVH motion instead of an exercise")
+    p.add_argument("--c3d", metavar="FILE", help="drive the simulator with this C3D capture (joint centres or mapped markers)")
+    p.add_argument("--mapping", metavar="TOML", help="file-point → Kinect-joint mapping for --bvh/--c3d")
+    p.add_argument("--without", action="append", default=[], choices=SWITCHES, metavar="EFFECT",
+                   help=f"switch one sensor effect off (repeatable): {', '.join(SWITCHES)}")
+    p.add_argument("--ideal", action="store_true", help="switch every sensor effect off (perfect sensors)")
+    p.add_argument("--config", metavar="TOML", help="rehabvr.toml to read [simulation] from")
+    p.add_argument("--live", action="store_true",
+                   help="also stream the session live over LSL (one MoCap outlet per sensor, on 127.0.0.1 unless LSLAPICFG is set)")
+    p.add_argument("--loop", action="store_true", help="with --live: repeat the take until interrupted")
+    p.set_defaults(func=run)
+
+
+def build_layout(settings, layout_file: str | None):
+    """The sensor layout: a calibration file, [simulation] sensor_positions, or the thesis layout."""
+    from calibration.files import load_calibration
+    from tracking.sim.layout import default_layout, layout_from_positions
+
+    path = layout_file or settings.layout_file
+    if path:
+        return load_calibration(path)
+    if settings.sensor_positions:
+        pitch = None if settings.sensor_pitch_deg < 0 else settings.sensor_pitch_deg
+        return layout_from_positions(list(settings.sensor_positions), pitch_deg=pitch)
+    return default_layout()
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from app.config import load_config
+    from calibration.files import save_calibration
+    from tracking.io.trc import write_trc
+    from tracking.io.xdf import write_mocap_xdf
+    from tracking.sim.effects import SensorEffects
+    from tracking.sim.session import simulate_session
+    from tracking.skeleton import JOINT_NAMES
+
+    console = Console()
+    settings = load_config(args.config).simulation
+    effects = SensorEffects.ideal() if args.ideal else settings.effects
+    if args.without:
+        effects = dataclasses.replace(effects, **{name: False for name in args.without})
+    motion = None
+    if args.bvh and args.c3d:
+        raise ConfigError("give --bvh or --c3d, not both")
+    if args.bvh or args.c3d:
+        from tracking.sim.motion import Motion
+
+        motion = Motion.from_bvh(args.bvh, args.mapping) if args.bvh else Motion.from_c3d(args.c3d, args.mapping)
+    exercise = args.exercise or settings.exercise
+    duration = args.duration if args.duration is not None else (settings.duration or None)
+    seed = args.seed if args.seed is not None else settings.seed
+    motion_args = {"speed": args.speed or settings.speed}
+    reps = args.repetitions if args.repetitions is not None else (settings.repetitions or None)
+    if reps:
+        motion_args["repetitions"] = reps
+    error = (settings.calibration_error_deg, settings.calibration_error_m) if args.calibration_error else False
+    layout = build_layout(settings, args.layout)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    with console.status(f"simulating {motion.name if motion else exercise} with {len(layout.cameras)} sensors…"):
+        session = simulate_session(exercise, duration, seed, effects, layout, error, args.height or settings.subject_height,
+                                   motion, 0.0, **({} if motion else motion_args))
+        write_mocap_xdf(out / "session.xdf", session.tracks, overwrite=True)
+        save_calibration(session.calibration_used, out / "calibration.toml")
+        if args.calibration_error:
+            save_calibration(session.calibration, out / "calibration_true.toml")
+        truth = session.truth
+        write_trc(out / "truth.trc", truth.times, truth.positions, JOINT_NAMES, units="m", rate=truth.rate)
+    console.print(f"[green]wrote[/] {out / 'session.xdf'} ({len(session.tracks)} streams, {truth.duration:.1f} s), "
+                  f"{out / 'calibration.toml'}, {out / 'truth.trc'}")
+    for st in session.sensor_tracks:
+        present = (st.body_ids >= 0).any(axis=1).mean()
+        console.print(f"  {st.name}: {st.times.size} frames, body present {100 * present:.0f} %, mirrored {100 * st.mirrored.mean():.0f} %")
+    if args.live:
+        return _live(console, exercise, duration, seed, effects, layout, motion, args.loop)
+    return 0
+
+
+def _live(console, exercise, duration, seed, effects, layout, motion, loop: bool) -> int:
+    """Stream the simulation over LSL through the network engineer's ``MocapOutlet`` (one per sensor)."""
+    from app.lslconfig import use_loopback
+
+    use_loopback()
+    try:
+        from tracking.sources.outlet import MocapOutlet
+    except ImportError:
+        raise ConfigError("live streaming needs tracking.sources.outlet, which this installation lacks; use `rehabvr sensor-node`") from None
+    import pylsl
+
+    from tracking.sim.session import iter_frames
+
+    outlets = {cam.name: MocapOutlet(cam.name, cam.source_id or f"sim-{cam.name}", "A", cam.hostname) for cam in layout.cameras}
+    start = pylsl.local_clock()
+    console.print(f"streaming {len(outlets)} MoCap outlets live (Ctrl-C stops)…")
+    try:
+        for capture, sensor, frame in iter_frames(exercise, duration, seed, effects, layout, start_time=start, loop=loop, motion=motion):
+            wait = capture - pylsl.local_clock()
+            if wait > 0:
+                time.sleep(wait)
+            outlets[sensor].push(frame, frame.time)
+    except KeyboardInterrupt:
+        pass
+    return 0
