@@ -30,6 +30,7 @@ class Material:
     emissive : (3,) float — added unlit, linear RGB
     double_sided : bool — no back-face culling
     unlit : bool — skip lighting (skeleton overlays, markers)
+    casts_shadow : bool — drawn into the shadow map (off for walls and ceiling, so the sun reaches the room)
     """
 
     name: str = "material"
@@ -40,6 +41,7 @@ class Material:
     emissive: tuple = (0.0, 0.0, 0.0)
     double_sided: bool = False
     unlit: bool = False
+    casts_shadow: bool = True
     uid: int = field(default_factory=lambda: next(_IDS))
 
     def __post_init__(self) -> None:

@@ -139,7 +139,7 @@ class Renderer:
         vp = _mat4(self._light_vp)
         for node in scene.mesh_nodes():
             mesh = node.mesh
-            if mesh.mode != "triangles" or mesh.material.unlit or aabb_outside(planes, self._world_bounds(node)):
+            if mesh.mode != "triangles" or mesh.material.unlit or not mesh.material.casts_shadow or aabb_outside(planes, self._world_bounds(node)):
                 continue
             prog, members = self._program("depth", mesh.skinned, mesh.instances is not None)
             self._bind_skin(mesh)

@@ -1,0 +1,123 @@
+"""Scene description files (TOML): which models make the environment, lights, effector, avatar, cameras.
+
+A clinic swaps the virtual environment (the lab, a workplace, a public space;
+thesis §2.4.2) by writing one of these files, no code.  Positions are lab
+world (Z up, metres), angles degrees, paths relative to the file.  Every key
+is checked: an unknown key or a wrong type is a FormatError naming the file.
+The default lab is ``assets/scenes/lab.toml``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tracking.errors import FormatError
+
+DEFAULT_SCENE_FILE = Path(__file__).resolve().parent.parent / "assets" / "scenes" / "lab.toml"
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    name: str
+    file: Path
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class LightEntry:
+    name: str = "sun"
+    direction: tuple[float, float, float] = (-0.4, -0.3, -1.0)
+    color: tuple[float, float, float] = (1.0, 0.97, 0.92)
+    intensity: float = 0.85
+    shadow_extent: float = 0.0
+
+
+@dataclass(frozen=True)
+class CameraEntry:
+    name: str
+    position: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov_deg: float = 55.0
+
+
+@dataclass(frozen=True)
+class SceneDescription:
+    """A parsed scene description file."""
+
+    name: str
+    source: Path
+    ambient: tuple[float, float, float] = (0.4, 0.4, 0.43)
+    background: tuple[float, float, float] = (0.6, 0.66, 0.72)
+    models: tuple[ModelEntry, ...] = ()
+    lights: tuple[LightEntry, ...] = ()
+    effector: ModelEntry | None = None
+    avatar: Path | None = None
+    cameras: tuple[CameraEntry, ...] = field(default_factory=tuple)
+
+
+def _check(table: dict, allowed: dict[str, type], where: str, required: tuple[str, ...] = ()) -> dict:
+    if not isinstance(table, dict):
+        raise FormatError(f"{where} must be a table")
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise FormatError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(allowed))})")
+    for key in required:
+        if key not in table:
+            raise FormatError(f"{where}: missing key {key!r}")
+    out = {}
+    for key, value in table.items():
+        kind = allowed[key]
+        if kind is tuple:
+            if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+                raise FormatError(f"{where}.{key} must be an array of 3 numbers, got {value!r}")
+            value = tuple(float(v) for v in value)
+        elif kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise FormatError(f"{where}.{key} must be a number, got {value!r}")
+            value = float(value)
+        elif not isinstance(value, kind):
+            raise FormatError(f"{where}.{key} must be a {kind.__name__}, got {value!r}")
+        out[key] = value
+    return out
+
+
+def _model(table: dict, base: Path, where: str) -> ModelEntry:
+    t = _check(table, {"name": str, "file": str, "position": tuple, "yaw_deg": float}, where, ("name", "file"))
+    path = (base / t.pop("file")).resolve()
+    if not path.exists():
+        raise FormatError(f"{where}: model file {path} does not exist")
+    return ModelEntry(file=path, **t)
+
+
+def load_description(path: str | Path = DEFAULT_SCENE_FILE) -> SceneDescription:
+    """Parse a scene description file; raises FormatError naming the file and key on any problem."""
+    path = Path(path).resolve()
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FormatError(f"scene description {path} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise FormatError(f"scene description {path} is not valid TOML: {exc}") from None
+    where = str(path)
+    _check(doc, {"scene": dict, "light": list, "model": list, "effector": dict, "avatar": dict, "camera": list}, where)
+    base = path.parent
+    head = _check(doc.get("scene", {}), {"name": str, "ambient": tuple, "background": tuple}, f"{where}: [scene]")
+    models = tuple(_model(m, base, f"{where}: [[model]] {i}") for i, m in enumerate(doc.get("model", [])))
+    lights = tuple(LightEntry(**_check(t, {"name": str, "direction": tuple, "color": tuple, "intensity": float, "shadow_extent": float},
+                                       f"{where}: [[light]] {i}")) for i, t in enumerate(doc.get("light", [])))
+    cameras = tuple(CameraEntry(**_check(t, {"name": str, "position": tuple, "target": tuple, "fov_deg": float},
+                                         f"{where}: [[camera]] {i}", ("name", "position", "target")))
+                    for i, t in enumerate(doc.get("camera", [])))
+    effector = _model(doc["effector"], base, f"{where}: [effector]") if "effector" in doc else None
+    avatar = None
+    if "avatar" in doc:
+        a = _check(doc["avatar"], {"file": str}, f"{where}: [avatar]", ("file",))
+        avatar = (base / a["file"]).resolve()
+        if not avatar.exists():
+            raise FormatError(f"{where}: [avatar] file {avatar} does not exist")
+    return SceneDescription(name=head.get("name", path.stem), source=path, ambient=head.get("ambient", (0.4, 0.4, 0.43)),
+                            background=head.get("background", (0.6, 0.66, 0.72)), models=models, lights=lights,
+                            effector=effector, avatar=avatar, cameras=cameras)

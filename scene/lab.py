@@ -1,0 +1,154 @@
+"""The default virtual environment: the lab, the robot's effector as a milk crate, the avatar, skeleton overlays.
+
+``build_default_scene()`` reads ``assets/scenes/lab.toml`` (or any scene
+description file) and returns a ``LabScene``: the ``Scene`` plus handles the
+main loop updates each frame — ``set_effector_pose`` (the crate, exactly
+where the robot's handles are; thesis §2.4.3), ``set_skeleton`` (the avatar
+and the fused-skeleton overlay; §2.4.4), ``set_raw_skeletons`` (one colour per
+sensor, operator view) and the operator camera.  Lab world W, Z up, metres.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scene.avatar import Avatar
+from scene.camera import look_at
+from scene.components import Camera, Light
+from scene.description import DEFAULT_SCENE_FILE, SceneDescription, load_description
+from scene.gltf import load_gltf
+from scene.graph import Node, Scene
+from scene.overlay import FUSED_COLOR, SENSOR_COLORS, SkeletonOverlay
+from tracking.errors import FormatError
+
+
+def _yaw_pose(position, yaw_deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    p = np.eye(4)
+    p[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    p[:3, 3] = position
+    return p
+
+
+def _light_pose(direction) -> np.ndarray:
+    """Pose whose −z axis is the light's travel direction."""
+    d = np.asarray(direction, dtype=np.float64)
+    return look_at(-d, (0.0, 0.0, 0.0), (0.0, 1.0, 0.0) if abs(d[2]) > 0.99 * np.linalg.norm(d) else (0.0, 0.0, 1.0))
+
+
+class LabScene:
+    """A built environment and the handles the main loop updates.
+
+    scene : Scene
+    avatar : Avatar or None
+    effector : Node or None — the crate (its pose is ``T_world_effector``)
+    fused_overlay : SkeletonOverlay — the fused skeleton as bones and joints (hidden in the headset)
+    cameras : dict[str, Node] — cameras of the description (``"operator"``)
+    """
+
+    def __init__(self, description: SceneDescription) -> None:
+        self.description = description
+        self.scene = Scene(description.name, ambient=description.ambient, background=description.background)
+        for light in description.lights:
+            self.scene.add(Node(light.name, _light_pose(light.direction),
+                                light=Light(light.color, light.intensity, True, light.shadow_extent)))
+        for m in description.models:
+            asset = load_gltf(m.file, prefix=f"{m.name}/")
+            holder = Node(m.name, _yaw_pose(m.position, m.yaw_deg))
+            holder.add(asset.root)
+            self.scene.add(holder)
+        self.effector: Node | None = None
+        if description.effector is not None:
+            e = description.effector
+            self.effector = Node("effector", _yaw_pose(e.position, e.yaw_deg))
+            self.effector.add(load_gltf(e.file, prefix="effector/").root)
+            self.scene.add(self.effector)
+        self.avatar: Avatar | None = None
+        if description.avatar is not None:
+            asset = load_gltf(description.avatar, prefix="avatar/")
+            if asset.rig is None or asset.skinned_mesh is None:
+                raise FormatError(f"{description.avatar} has no skinned mesh with Kinect v2 joints")
+            node = next(n for n in asset.root.walk() if n.mesh is asset.skinned_mesh)
+            node.parent.remove(node)
+            node.set_pose(np.eye(4))  # skinning matrices place the mesh in world
+            holder = self.scene.add(Node("avatar"))
+            holder.add(node)
+            self.avatar = Avatar(asset.rig, asset.skinned_mesh, holder)
+            self.avatar.reset()
+        self.fused_overlay = SkeletonOverlay("fused_skeleton", FUSED_COLOR).attach(self.scene)
+        self.fused_overlay.group.visible = False
+        self._raw: dict[str, SkeletonOverlay] = {}
+        self.cameras: dict[str, Node] = {}
+        for c in description.cameras:
+            node = Node(f"camera/{c.name}", look_at(c.position, c.target), camera=Camera(yfov=np.radians(c.fov_deg)))
+            self.scene.add(node)
+            self.cameras[c.name] = node
+        if "operator" not in self.cameras:
+            self.cameras["operator"] = self.scene.add(Node("camera/operator", look_at((2.6, -2.9, 2.1), (0, 0.2, 0.9)), camera=Camera()))
+
+    # -- per-frame updates --------------------------------------------------------------------------------
+    def set_effector_pose(self, T_world_effector: np.ndarray | None) -> None:
+        """Place the crate (4, 4 ``T_world_effector``, metres); None hides it (robot link lost)."""
+        if self.effector is None:
+            return
+        if T_world_effector is None:
+            self.effector.visible = False
+            return
+        self.effector.visible = True
+        self.effector.set_pose(T_world_effector)
+
+    def set_skeleton(self, positions: np.ndarray | None, valid: np.ndarray | None = None, coasting: np.ndarray | None = None) -> None:
+        """Pose the avatar and the fused overlay from (25, 3) fused joints, world m (None hides both)."""
+        if positions is None:
+            if self.avatar is not None:
+                self.avatar.node.visible = False
+            self.fused_overlay.update(np.full((25, 3), np.nan))
+            return
+        if self.avatar is not None:
+            self.avatar.node.visible = True
+            self.avatar.update(positions, valid, coasting)
+        self.fused_overlay.update(positions, valid)
+
+    def set_fused(self, fused: Any) -> None:
+        """Same as ``set_skeleton`` from a ``FusedSkeleton`` (or None)."""
+        if fused is None:
+            self.set_skeleton(None)
+        else:
+            self.set_skeleton(fused.positions, None, getattr(fused, "coasting", None))
+
+    def set_raw_skeletons(self, skeletons: dict[str, np.ndarray]) -> None:
+        """Per-sensor raw skeletons in world (name → (25, 3) m), each in its own colour; absent names hide."""
+        for name, pos in skeletons.items():
+            if name not in self._raw:
+                color = SENSOR_COLORS[len(self._raw) % len(SENSOR_COLORS)]
+                self._raw[name] = SkeletonOverlay(f"raw/{name}", color, joint_radius=0.018, bone_radius=0.007).attach(self.scene)
+            self._raw[name].update(pos)
+        for name, overlay in self._raw.items():
+            if name not in skeletons:
+                overlay.group.visible = False
+
+    def raw_color(self, name: str) -> tuple:
+        return self._raw[name].color if name in self._raw else FUSED_COLOR
+
+    # -- view modes ---------------------------------------------------------------------------------------
+    def operator_mode(self, skeleton: bool = True, raw: bool = True) -> None:
+        """Show overlays for the operator (the fused skeleton, raw skeletons)."""
+        self.fused_overlay.group.visible = skeleton and self.fused_overlay.joints.mesh.instances is not None and len(self.fused_overlay.joints.mesh.instances) > 0
+        for o in self._raw.values():
+            o.group.visible = raw and o.joints.mesh.instances is not None and len(o.joints.mesh.instances) > 0
+
+    def headset_mode(self, avatar: bool = True) -> None:
+        """Hide the overlays: the patient sees the lab, the crate and their avatar."""
+        self.fused_overlay.group.visible = False
+        for o in self._raw.values():
+            o.group.visible = False
+        if self.avatar is not None:
+            self.avatar.node.visible = avatar
+
+
+def build_default_scene(path: str | Path | None = None) -> LabScene:
+    """The lab of ``assets/scenes/lab.toml`` (or the scene description file at ``path``)."""
+    return LabScene(load_description(DEFAULT_SCENE_FILE if path in (None, "default") else path))

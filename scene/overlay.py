@@ -1,0 +1,56 @@
+"""Skeletons drawn as joints and bones (operator view): instanced spheres and cylinders, one node pair per skeleton.
+
+``SkeletonOverlay.update`` takes (25, 3) joint positions in lab world (Z up,
+metres) and a validity mask and rewrites the instance matrices; missing
+joints and the bones touching them are simply not drawn.  The fused skeleton
+is drawn in one colour, each sensor's raw skeleton in its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scene.components import Material
+from scene.graph import Node, Scene
+from scene.primitives import cylinder, segment_pose, sphere, to_mesh
+from tracking.skeleton import BONES, N_JOINTS
+
+#: Colours (linear RGBA) given to raw per-sensor skeletons in order.
+SENSOR_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.25, 0.80, 0.30, 1.0), (0.25, 0.45, 0.95, 1.0), (0.95, 0.80, 0.20, 1.0),
+                 (0.80, 0.35, 0.90, 1.0), (0.20, 0.85, 0.85, 1.0))
+FUSED_COLOR = (1.0, 1.0, 1.0, 1.0)
+
+
+class SkeletonOverlay:
+    """Two instanced nodes (``<name>_joints``, ``<name>_bones``) under a group node ``name``.
+
+    joint_radius, bone_radius : metres
+    """
+
+    def __init__(self, name: str, color=FUSED_COLOR, joint_radius: float = 0.025, bone_radius: float = 0.012) -> None:
+        self.name = name
+        self.color = tuple(color)
+        self.joint_radius, self.bone_radius = joint_radius, bone_radius
+        self.group = Node(name)
+        self.joints = self.group.add(Node(f"{name}_joints", mesh=to_mesh(sphere(1.0, 8, 12), Material(f"{name}_joint", self.color, roughness=0.4))))
+        self.bones = self.group.add(Node(f"{name}_bones", mesh=to_mesh(cylinder(1.0, 1.0, 10, caps=False), Material(f"{name}_bone", self.color, roughness=0.5))))
+        self.update(np.full((N_JOINTS, 3), np.nan))
+
+    def attach(self, scene: Scene) -> SkeletonOverlay:
+        scene.add(self.group)
+        return self
+
+    def update(self, positions: np.ndarray, valid: np.ndarray | None = None) -> None:
+        """Place joints and bones at (25, 3) world positions, metres (NaN / invalid rows hidden)."""
+        p = np.asarray(positions, dtype=np.float64)
+        ok = np.isfinite(p).all(axis=1) if valid is None else (np.asarray(valid, bool) & np.isfinite(p).all(axis=1))
+        j = np.flatnonzero(ok)
+        m = np.tile(np.eye(4), (len(j), 1, 1))
+        m[:, :3, :3] *= self.joint_radius
+        m[:, :3, 3] = p[j]
+        self.joints.mesh.set_instances(m)
+        bones = [(a, b) for a, b in BONES if ok[a] and ok[b] and np.linalg.norm(p[b] - p[a]) > 1e-6]
+        bm = np.array([segment_pose(p[a], p[b]) @ np.diag([self.bone_radius, self.bone_radius, np.linalg.norm(p[b] - p[a]), 1.0])
+                       for a, b in bones]).reshape(-1, 4, 4)
+        self.bones.mesh.set_instances(bm)
+        self.group.visible = bool(len(j))
