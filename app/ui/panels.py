@@ -1,0 +1,175 @@
+"""The operator window's ImGui panels, drawn from ``OperatorModel`` (they only read it and call its actions).
+
+Layout over the third-person 3-D view: a red banner across the top while
+anything is degraded; on the left the session panel (exercise and its
+instructions, subject ID, recording, markers, haptics, raw skeletons) and the
+calibration steps; on the right the sensor table and the frame timing; along
+the bottom the live leg and back angle plots (ImPlot).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from imgui_bundle import imgui, implot
+
+from app.loop import STAGES
+from app.ui.model import CALIBRATION_LABELS, CALIBRATION_STEPS
+
+RED = imgui.ImVec4(0.75, 0.1, 0.1, 0.92)
+GREEN = imgui.ImVec4(0.4, 0.9, 0.4, 1.0)
+AMBER = imgui.ImVec4(1.0, 0.75, 0.2, 1.0)
+GREY = imgui.ImVec4(0.7, 0.7, 0.7, 1.0)
+LEFT_W, RIGHT_W = 340.0, 430.0
+PLOT_H = 190.0
+
+
+def _fmt(value: float, spec: str = ".1f") -> str:
+    return "-" if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def _place(x: float, y: float, w: float, h: float) -> None:
+    imgui.set_next_window_pos(imgui.ImVec2(x, y), imgui.Cond_.first_use_ever)
+    imgui.set_next_window_size(imgui.ImVec2(w, h), imgui.Cond_.first_use_ever)
+
+
+def draw_banner(model: Any, width: float) -> float:
+    """The degraded-state banner; returns its height (0 when all is well)."""
+    if not model.banner:
+        return 0.0
+    height = 14.0 + 18.0 * len(model.banner)
+    imgui.set_next_window_pos(imgui.ImVec2(0, 0))
+    imgui.set_next_window_size(imgui.ImVec2(width, height))
+    imgui.push_style_color(imgui.Col_.window_bg, RED)
+    flags = (imgui.WindowFlags_.no_title_bar | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_move
+             | imgui.WindowFlags_.no_saved_settings | imgui.WindowFlags_.no_focus_on_appearing | imgui.WindowFlags_.no_nav)
+    imgui.begin("##degraded", None, flags)
+    for message in model.banner:
+        imgui.text(f"DEGRADED  {message}")
+    imgui.end()
+    imgui.pop_style_color()
+    return height
+
+
+def draw_session(model: Any, top: float, height: float) -> None:
+    _place(8, top, LEFT_W, height)
+    imgui.begin("Session")
+    current = model.exercises.index(model.exercise) if model.exercise in model.exercises else 0
+    changed, index = imgui.combo("exercise", current, list(model.exercises))
+    if changed:
+        model.select_exercise(model.exercises[index])
+    imgui.text_wrapped(model.instructions)
+    imgui.separator()
+    changed, text = imgui.input_text("subject ID", model.subject)
+    if changed:
+        model.subject = text.strip()
+    if model.recording:
+        if imgui.button("Stop recording"):
+            model.stop_recording()
+        imgui.same_line()
+        imgui.text_colored(RED, "REC")
+        imgui.text_wrapped(str(model.recording_path.name if model.recording_path else ""))
+    elif imgui.button("Start recording"):
+        try:
+            model.start_recording(model.subject)
+        except Exception as exc:  # an invalid subject ID is shown, not raised
+            model.notices.append(str(exc))
+    changed, text = imgui.input_text("##marker", model.marker_text)
+    if changed:
+        model.marker_text = text
+    imgui.same_line()
+    if imgui.button("Add marker"):
+        model.add_marker()
+    imgui.separator()
+    imgui.text("Haptics (sent to the robot)")
+    changed_m, mass = imgui.slider_float("weight kg", model.mass, 0.0, 20.0, "%.1f")
+    changed_f, friction = imgui.slider_float("friction N.s/m", model.friction, 0.0, 20.0, "%.1f")
+    if changed_m or changed_f:
+        model.set_haptics(mass, friction)
+    _, model.show_raw = imgui.checkbox("show each sensor's raw skeleton", model.show_raw)
+    for note in model.notices[-3:]:
+        imgui.text_colored(AMBER, note)
+    imgui.end()
+
+
+def draw_calibration(model: Any, top: float, height: float) -> None:
+    _place(8, top, LEFT_W, height)
+    imgui.begin("Calibration")
+    for step in CALIBRATION_STEPS:
+        if imgui.button(CALIBRATION_LABELS[step]):
+            model.run_calibration_step(step)
+        result = model.calibration_results.get(step)
+        if result is not None:
+            imgui.text_colored(GREEN if result.ok else AMBER, ("pass  " if result.ok else "fail  ") + result.summary)
+    imgui.end()
+
+
+def draw_sensors(model: Any, x: float, top: float, height: float) -> None:
+    _place(x, top, RIGHT_W, height)
+    imgui.begin("Sensors")
+    flags = imgui.TableFlags_.borders | imgui.TableFlags_.row_bg | imgui.TableFlags_.sizing_fixed_fit
+    if imgui.begin_table("sensors", 8, flags):
+        for title in ("sensor", "Hz", "lat ms", "offset ms", "joints", "quality", "mirror", "state"):
+            imgui.table_setup_column(title)
+        imgui.table_headers_row()
+        for row in model.sensors.values():
+            imgui.table_next_row()
+            cells = (row.name, _fmt(row.rate), _fmt(row.latency_ms), _fmt(row.clock_offset_ms, ".2f"), str(row.tracked_joints),
+                     _fmt(row.quality, ".2f"), str(row.mirror_events))
+            for i, cell in enumerate(cells):
+                imgui.table_set_column_index(i)
+                if i == 0:
+                    imgui.text_colored(imgui.ImVec4(*row.colour, 1.0), cell)
+                else:
+                    imgui.text(cell)
+            imgui.table_set_column_index(7)
+            imgui.text_colored(GREEN if row.connected and not row.degraded else AMBER, "ok" if row.connected and not row.degraded else "!")
+        imgui.end_table()
+    for row in model.sensors.values():
+        for reason in row.degraded:
+            imgui.text_colored(AMBER, f"{row.name}: {reason}")
+    imgui.end()
+
+
+def draw_timing(model: Any, x: float, top: float, height: float) -> None:
+    _place(x, top, RIGHT_W, height)
+    imgui.begin("Frame timing")
+    s = model.frame_summary
+    if s:
+        imgui.text(f"frames {s['frames']}   missed {s['missed']}   within budget {_fmt(100 * s['within_budget'], '.0f')} %")
+        imgui.text(f"CPU per frame: median {_fmt(s['cpu']['median'], '.2f')} ms, p95 {_fmt(s['cpu']['p95'], '.2f')} ms")
+        imgui.text(f"capture-to-display latency: median {_fmt(s['latency']['median'])} ms")
+        for stage in STAGES:
+            v = s["stages"][stage]
+            imgui.text(f"  {stage:<10} {_fmt(v['median'], '.2f'):>6} ms  (p95 {_fmt(v['p95'], '.2f')})")
+    imgui.end()
+
+
+def draw_plots(model: Any, width: float, height: float) -> None:
+    _place(LEFT_W + 16, height - PLOT_H - 8, max(200.0, width - LEFT_W - RIGHT_W - 32), PLOT_H)
+    imgui.begin("Leg and back angles")
+    t = np.asarray(model.plot_time, dtype=np.float64)
+    if implot.begin_plot("##angles", imgui.ImVec2(-1, -1)):
+        implot.setup_axes("time (s)", "angle (deg)")
+        if t.size:
+            x = t - t[-1]
+            implot.setup_axis_limits(implot.ImAxis_.x1, -model.plot_seconds, 0.0, imgui.Cond_.always)
+            implot.setup_axis_limits(implot.ImAxis_.y1, -5.0, 120.0, imgui.Cond_.once)
+            for key, label in (("knee_left", "left knee"), ("knee_right", "right knee"), ("back", "back")):
+                implot.plot_line(label, x, np.asarray(model.plots[key], dtype=np.float64))
+        implot.end_plot()
+    imgui.end()
+
+
+def draw_operator_ui(model: Any, size: tuple[int, int]) -> None:
+    """Every panel, for an operator window of ``size`` (w, h) pixels; call between new_frame and render."""
+    w, h = float(size[0]), float(size[1])
+    top = draw_banner(model, w) + 8.0
+    avail = h - top - PLOT_H - 24.0
+    draw_session(model, top, max(200.0, avail * 0.6))
+    draw_calibration(model, top + max(200.0, avail * 0.6) + 8, max(120.0, avail * 0.4))
+    draw_sensors(model, w - RIGHT_W - 8, top, max(160.0, avail * 0.5))
+    draw_timing(model, w - RIGHT_W - 8, top + max(160.0, avail * 0.5) + 8, max(160.0, avail * 0.5))
+    draw_plots(model, w, h)

@@ -1,0 +1,296 @@
+"""The application's two windows: the headset (patient) window and the operator window, through glfw.
+
+``WindowSystem`` is the one owner of glfw in the process (``glfw.init`` and
+``glfw.terminate`` exactly once).  The headset window goes fullscreen on the
+headset's monitor when one is found — a DK2 in extended mode is a 1920×1080
+monitor, often rotated to 1080×1920, named "Rift DK2" or similar — otherwise
+it is a normal window showing the patient's view.  The operator window is
+created with ``share=`` the headset window, so buffers and textures are
+shared; each window still has its own moderngl context object, its own VAOs
+and framebuffers.  Closing the operator window ends the session cleanly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+from collections.abc import Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Monitor names a DK2 / Rift reports in extended mode.
+HEADSET_MONITOR_NAMES = ("rift", "dk2", "oculus", "ovr")
+#: Panel sizes of a DK2 in extended mode (landscape or rotated).
+HEADSET_MODES = ((1920, 1080), (1080, 1920))
+ORBIT_RAD_PER_PX = 0.008
+
+
+def pick_headset_monitor(monitors: list[tuple[Any, str, tuple[int, int], bool]]) -> Any:
+    """Choose the headset's monitor among (handle, name, (w, h), is_primary); None when there is none.
+
+    A monitor named like a Rift wins; otherwise a non-primary monitor with a
+    DK2 panel size (1920×1080 or its rotation 1080×1920).
+    """
+    for handle, name, _size, _primary in monitors:
+        if any(key in name.lower() for key in HEADSET_MONITOR_NAMES):
+            return handle
+    for handle, _name, size, primary in monitors:
+        if not primary and tuple(size) in HEADSET_MODES:
+            return handle
+    return None
+
+
+class WindowSystem:
+    """The single owner of glfw: init once, windows, terminate once."""
+
+    _instances = 0
+
+    def __init__(self) -> None:
+        import glfw
+
+        if WindowSystem._instances:
+            raise RuntimeError("glfw already has an owner in this process")
+        self.glfw = glfw
+        glfw.set_error_callback(lambda code, text: log.warning("glfw error %s: %s", code, text))
+        if not glfw.init():
+            from tracking.errors import DeviceError
+
+            raise DeviceError("cannot initialise glfw: no display available (use --headless)")
+        WindowSystem._instances += 1
+        self.windows: list[Any] = []
+
+    def monitors(self) -> list[tuple[Any, str, tuple[int, int], bool]]:
+        glfw = self.glfw
+        primary = glfw.get_primary_monitor()
+        out = []
+        for m in glfw.get_monitors() or []:
+            mode = glfw.get_video_mode(m)
+            name = glfw.get_monitor_name(m)
+            name = name.decode() if isinstance(name, bytes) else str(name or "")
+            out.append((m, name, (mode.size.width, mode.size.height), m == primary))
+        return out
+
+    def _hints(self) -> None:
+        glfw = self.glfw
+        glfw.default_window_hints()
+        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+
+    def create_window(self, title: str, size: tuple[int, int], monitor: Any = None, share: Any = None) -> Any:
+        glfw = self.glfw
+        self._hints()
+        if monitor is not None:
+            mode = glfw.get_video_mode(monitor)
+            size = (mode.size.width, mode.size.height)
+            glfw.window_hint(glfw.REFRESH_RATE, mode.refresh_rate)
+        window = glfw.create_window(int(size[0]), int(size[1]), title, monitor, share)
+        if not window:
+            from tracking.errors import DeviceError
+
+            raise DeviceError(f"cannot open the {title!r} window (OpenGL 3.3 core needed)")
+        self.windows.append(window)
+        return window
+
+    def close_window(self, window: Any) -> None:
+        if window in self.windows:
+            self.windows.remove(window)
+            self.glfw.destroy_window(window)
+
+    def terminate(self) -> None:
+        for window in list(self.windows):
+            self.close_window(window)
+        self.glfw.terminate()
+        WindowSystem._instances = max(0, WindowSystem._instances - 1)
+
+
+class AppWindows:
+    """The headset and operator windows with their moderngl contexts and the operator's input.
+
+    fullscreen : look for the headset's monitor and go fullscreen on it
+    """
+
+    def __init__(self, system: WindowSystem, headset_size: tuple[int, int], operator_size: tuple[int, int], fullscreen: bool = True) -> None:
+        import moderngl
+
+        glfw = system.glfw
+        self.system = system
+        monitor = pick_headset_monitor(system.monitors()) if fullscreen else None
+        self.headset_on_monitor = monitor is not None
+        title = "rehabvr — headset" if monitor is not None else "rehabvr — patient view (no headset display found)"
+        self.headset = system.create_window(title, headset_size, monitor=monitor)
+        self.operator = system.create_window("rehabvr — operator", operator_size, share=self.headset)
+        glfw.make_context_current(self.headset)
+        glfw.swap_interval(0)  # the loop paces frames itself
+        self.headset_ctx = moderngl.create_context(require=330)
+        glfw.make_context_current(self.operator)
+        glfw.swap_interval(0)
+        self.operator_ctx = moderngl.create_context(require=330)
+        self.ui: Any = None
+        self.orbit: Any = None
+        self._drag: tuple[float, float] | None = None
+        self._install_input()
+
+    # -- input ---------------------------------------------------------------------------------
+    def _install_input(self) -> None:
+        glfw = self.system.glfw
+        win = self.operator
+
+        def io():
+            if self.ui is None:
+                return None
+            self.ui.activate()
+            from imgui_bundle import imgui
+
+            return imgui.get_io()
+
+        def on_cursor(_w, x, y):
+            i = io()
+            if i is not None:
+                i.add_mouse_pos_event(float(x), float(y))
+            if self._drag is not None and self.orbit is not None:
+                dx, dy = x - self._drag[0], y - self._drag[1]
+                self.orbit.orbit(-dx * ORBIT_RAD_PER_PX, dy * ORBIT_RAD_PER_PX)
+                self._drag = (x, y)
+
+        def on_button(_w, button, action, _mods):
+            i = io()
+            if i is not None:
+                i.add_mouse_button_event(int(button), action == glfw.PRESS)
+            over_ui = self.ui is not None and self.ui.wants_mouse
+            if button == glfw.MOUSE_BUTTON_LEFT:
+                self._drag = glfw.get_cursor_pos(win) if action == glfw.PRESS and not over_ui else None
+
+        def on_scroll(_w, dx, dy):
+            i = io()
+            if i is not None:
+                i.add_mouse_wheel_event(float(dx), float(dy))
+            if self.orbit is not None and not (self.ui is not None and self.ui.wants_mouse):
+                self.orbit.zoom(math.exp(-0.1 * dy))
+
+        def on_char(_w, char):
+            i = io()
+            if i is not None:
+                i.add_input_character(int(char))
+
+        def on_key(_w, key, _scancode, action, _mods):
+            i = io()
+            if i is None:
+                return
+            from imgui_bundle import imgui
+
+            keys = {glfw.KEY_BACKSPACE: imgui.Key.backspace, glfw.KEY_ENTER: imgui.Key.enter, glfw.KEY_TAB: imgui.Key.tab,
+                    glfw.KEY_LEFT: imgui.Key.left_arrow, glfw.KEY_RIGHT: imgui.Key.right_arrow, glfw.KEY_DELETE: imgui.Key.delete,
+                    glfw.KEY_ESCAPE: imgui.Key.escape, glfw.KEY_HOME: imgui.Key.home, glfw.KEY_END: imgui.Key.end}
+            if key in keys and action in (glfw.PRESS, glfw.RELEASE):
+                i.add_key_event(keys[key], action == glfw.PRESS)
+
+        glfw.set_cursor_pos_callback(win, on_cursor)
+        glfw.set_mouse_button_callback(win, on_button)
+        glfw.set_scroll_callback(win, on_scroll)
+        glfw.set_char_callback(win, on_char)
+        glfw.set_key_callback(win, on_key)
+
+    # -- per frame -----------------------------------------------------------------------------
+    def operator_closed(self) -> bool:
+        return bool(self.system.glfw.window_should_close(self.operator))
+
+    def poll(self) -> None:
+        self.system.glfw.poll_events()
+
+    def close(self) -> None:
+        glfw = self.system.glfw
+        if self.ui is not None:
+            glfw.make_context_current(self.operator)
+            self.ui.release()
+            self.ui = None
+        for win in (self.operator, self.headset):
+            self.system.close_window(win)
+
+
+class WindowedViews:
+    """The loop's views drawn into the two windows (same interface as ``app.views.OffscreenViews``)."""
+
+    def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any) -> None:
+        self.windows = windows
+        self.headset_views, self.operator_views = headset_views, operator_views
+        windows.orbit = operator_views.orbit
+
+    def update_scene(self, state: Any, model: Any) -> None:
+        self.headset_views.update_scene(state, model)
+        if self.operator_views is not self.headset_views:
+            self.operator_views.update_scene(state, model)
+
+    def skin(self) -> None:
+        self.headset_views.skin()
+
+    def draw(self, state: Any, model: Any) -> float:
+        glfw = self.windows.system.glfw
+        w = self.windows
+        glfw.make_context_current(w.headset)
+        fb = glfw.get_framebuffer_size(w.headset)
+        w.headset_ctx.screen.use()
+        w.headset_ctx.clear(0.08, 0.08, 0.1, 1.0, depth=1.0)
+        if fb[0] > 0 and fb[1] > 0:
+            self.headset_views.draw_headset(tuple(fb))
+        glfw.swap_buffers(w.headset)
+        glfw.make_context_current(w.operator)
+        fb = glfw.get_framebuffer_size(w.operator)
+        size = glfw.get_window_size(w.operator)
+        w.operator_ctx.screen.use()
+        w.operator_ctx.clear(0.12, 0.12, 0.14, 1.0, depth=1.0)
+        if fb[0] > 0 and fb[1] > 0:
+            self.operator_views.draw_operator(tuple(fb))
+            if w.ui is not None:
+                w.ui.draw(model, tuple(size), tuple(fb))
+        glfw.swap_buffers(w.operator)
+        w.poll()
+        if w.operator_closed():
+            model.request_quit()
+        return self.headset_views.clock()
+
+
+def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]) -> dict:
+    """Run ``runner``'s session in two windows until the operator closes the window (or ``duration`` s)."""
+    from app import parts
+    from app.loop import MainLoop
+    from app.ui.overlay import UiOverlay
+    from app.views import SceneViews
+
+    app = runner.config.app
+    system = WindowSystem()
+    try:
+        windows = AppWindows(system, app.headset_size, app.operator_size, app.fullscreen_headset)
+        if not windows.headset_on_monitor:
+            say("no headset display found: the patient view opens in a normal window")
+        renderer_cls = parts.load("renderer")
+        system.glfw.make_context_current(windows.headset)
+        headset_renderer = renderer_cls(windows.headset_ctx)
+        system.glfw.make_context_current(windows.operator)
+        operator_renderer = renderer_cls(windows.operator_ctx)
+        windows.ui = UiOverlay(windows.operator_ctx)
+        headset_views = SceneViews(headset_renderer, runner.rig.calibration, runner.rig.clock)
+        operator_views = SceneViews(operator_renderer, runner.rig.calibration, runner.rig.clock)
+        views = WindowedViews(windows, headset_views, operator_views)
+        runner.loop = MainLoop(runner.rig, views, runner.model, hz=runner.hz)
+        runner.start()
+        say("windows open: close the operator window to end the session")
+        try:
+            runner.loop.run(duration)
+        finally:
+            runner.stop()
+            windows.close()
+        return runner.loop.stats.summary()
+    finally:
+        system.terminate()
+
+
+def frame_of(ctx: Any, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 image of the bound default framebuffer (for screenshots and tests)."""
+    w, h = size
+    data = np.frombuffer(ctx.screen.read(viewport=(0, 0, w, h), components=3, alignment=1), dtype=np.uint8)
+    return data.reshape(h, w, 3)[::-1].copy()
