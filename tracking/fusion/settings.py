@@ -1,17 +1,115 @@
-"""``[fusion]`` section of rehabvr.toml."""
+"""``[fusion]`` section of rehabvr.toml: every parameter of alignment, correspondence,
+quality weighting and the particle filters (thesis §2.3).  Distances are metres,
+speeds metres per second, times seconds.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
 class FusionSettings:
     """Real-time and offline particle-filter fusion (thesis §2.3)."""
 
+    # --- particle filter (thesis Algorithm 2, §2.3.4) ---
     #: Particles per joint in real time.
     particles: int = 1024
     #: Particles per joint offline.
     offline_particles: int = 4096
     #: Seeds the filter's random generator.
     seed: int = 0
+    #: State estimate: "mean" (weighted mean of the particles) or "max_weight" (the thesis's highest-weight particle).
+    estimate: Literal["mean", "max_weight"] = "mean"
+    #: Resampling scheme: "systematic" or "stratified".
+    resampling: Literal["systematic", "stratified"] = "systematic"
+    #: Resample a joint when its effective sample size falls below this fraction of the particles.
+    ess_threshold: float = 0.5
+    #: Observation model: "gaussian" (product of quality-weighted Gaussians) or "student" (heavy-tailed, robust to outliers, slower).
+    likelihood: Literal["gaussian", "student"] = "gaussian"
+    #: Standard deviation of one full-quality sensor observation, metres (a quality q scales its precision by q).
+    observation_sigma: float = 0.035
+    #: Degrees of freedom of the "student" likelihood.
+    student_dof: float = 4.0
+    #: Maximum joint speed of trunk and head joints, m/s (three-sigma rule: 3σ = v_max·dt).
+    max_speed_trunk: float = 2.0
+    #: Maximum joint speed of shoulders, elbows, hips and knees, m/s.
+    max_speed_limb: float = 4.0
+    #: Maximum joint speed of wrists, hands, ankles and feet, m/s.
+    max_speed_extremity: float = 6.0
+    #: Adapt the transition noise to each joint's recent speed (never above the maximum speed).
+    adaptive_noise: bool = False
+    #: Adaptive noise: the speed used is this many times the joint's recent speed, m/s per m/s.
+    adaptive_gain: float = 1.5
+    #: Adaptive noise: speed floor, m/s, so a still joint keeps exploring.
+    min_speed: float = 0.4
+    #: Fraction of the joint's recent velocity added as a deterministic drift in the transition (0 = pure random walk).
+    velocity_drift: float = 0.5
+    #: Spread of the particles drawn around the first good observation of a joint, metres.
+    init_spread: float = 0.05
+    #: Summed observation quality a joint needs before its filter is initialised.
+    init_quality: float = 0.5
+    #: A joint with no usable observation for longer than this coasts (flagged in the output), seconds.
+    coast_after: float = 0.2
+    #: Observations of lower quality than this are ignored.
+    min_quality: float = 0.05
+
+    # --- bone-length constraint (thesis §2.3.2, eq. 2.10) ---
+    #: Weigh particles by their distance |d_j − l| to the sphere around the parent joint.
+    bone_constraint: bool = True
+    #: Tolerance of the bone constraint (standard deviation around the sphere), metres.
+    bone_sigma: float = 0.025
+    #: Real time without a bones.toml: learn bone lengths from the fused skeleton as it runs.
+    online_bones: bool = True
+    #: Online bone lengths are used once this many well-observed poses have been averaged.
+    online_bones_after: int = 30
+
+    # --- quality weights (thesis "Mesure de qualité", figure 2.13) ---
+    #: Subject distance to the sensor with full image quality, [near, far] metres.
+    depth_band: tuple[float, float] = (1.0, 3.5)
+    #: Image quality reaches 0 this far outside the depth band (parabolic), metres.
+    depth_falloff: float = 1.5
+    #: Fraction of tracked joints above which skeleton quality is 1.
+    skeleton_full_fraction: float = 0.7
+    #: Skeleton quality reaches 0 this far below the full fraction (parabolic).
+    skeleton_falloff: float = 0.7
+    #: Joint-state factor of an inferred joint (tracked = 1, not tracked = 0).
+    inferred_weight: float = 0.3
+    #: Distance to the reference joint with full joint quality, metres.
+    reference_band: float = 0.08
+    #: Joint quality reaches 0 this far beyond the reference band (parabolic), metres.
+    reference_falloff: float = 0.25
+    #: Anti-jitter: a rising quality moves only this fraction of the way up per frame (falls at once).
+    quality_rise: float = 0.5
+
+    # --- correspondence (thesis "Correspondance") ---
+    #: Start-up reference: "frontal" (the sensor the subject faces most) or "sensor" (the skeleton of reference_sensor).
+    reference: Literal["frontal", "sensor"] = "frontal"
+    #: Camera name used when reference = "sensor".
+    reference_sensor: str = ""
+    #: A body whose median joint distance to the reference exceeds this is another person, metres.
+    max_body_distance: float = 0.5
+    #: The mirrored skeleton must be this much closer (mean lateral-joint distance) to be chosen, metres.
+    mirror_margin: float = 0.01
+
+    # --- bad input ---
+    #: Joints farther than this outside the cameras' bounding box (horizontally) are outside the room, metres.
+    room_margin: float = 1.5
+    #: Lowest and highest plausible joint height in world, metres.
+    height_range: tuple[float, float] = (-0.3, 2.6)
+    #: A sensor frame stamped more than this ahead of the newest time seen is a clock jump, seconds.
+    clock_jump: float = 1.0
+
+    # --- offline mode (thesis "Fusion des poses en post-traitement") ---
+    #: Output rate of offline fusion when --rate is not given, Hz.
+    offline_rate: float = 30.0
+    #: Gaps in a sensor's joint longer than this stay gaps after spline resampling, seconds.
+    max_gap: float = 0.2
+    #: Run the filter forward and backward in time and combine both (inverse-variance weighting).
+    smoothing: bool = True
+    #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
+    reference_particles: int = 256
+    #: Transition noise is read from a pool of this many steps' worth of Gaussian values (random window per
+    #: step, a quarter step's worth redrawn each step); 0 draws all of it fresh every step (slower).
+    noise_pool: int = 16

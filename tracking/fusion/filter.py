@@ -1,0 +1,294 @@
+"""Vectorised bootstrap particle filter over many joints at once (thesis §1.4.1 Algorithm 2, §2.3.4).
+
+One filter per joint, all joints advanced together: the particles of ``J``
+joints are held as one float32 array in world coordinates (metres).  The
+array is stored component-major, ``(3, J, P)``, because numpy reduces over a
+trailing axis of length 3 slowly; ``ParticleBank.particles`` gives the
+``(J, P, 3)`` view.  Each step is transition (random walk with optional
+drift, noise from the three-sigma rule), weighting by a log-likelihood,
+normalisation, estimate, and resampling when the effective sample size falls
+below a threshold.  All randomness comes from an explicit ``np.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracking.fusion.settings import FusionSettings
+from tracking.skeleton import JOINT_NAMES
+
+#: Joints whose speed limit is ``max_speed_trunk``; limb joints use ``max_speed_limb``, the rest ``max_speed_extremity``.
+TRUNK_JOINTS = ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "Head")
+LIMB_JOINTS = ("ShoulderLeft", "ShoulderRight", "ElbowLeft", "ElbowRight", "HipLeft", "HipRight", "KneeLeft", "KneeRight")
+
+
+def max_speeds(settings: FusionSettings) -> np.ndarray:
+    """(25,) maximum speed of each joint, m/s."""
+    return np.array([settings.max_speed_trunk if n in TRUNK_JOINTS else settings.max_speed_limb if n in LIMB_JOINTS
+                     else settings.max_speed_extremity for n in JOINT_NAMES])
+
+
+def transition_sigma(dt: float, v_max: np.ndarray, recent_speed: np.ndarray | None, settings: FusionSettings) -> np.ndarray:
+    """Per-axis standard deviation of the random-walk transition, metres.
+
+    dt : s;  v_max : (J,) m/s;  recent_speed : (J,) m/s or None
+    The largest step a joint can make in dt is v·dt; by the three-sigma rule σ = v·dt / 3 (thesis §2.3.4),
+    with v = v_max, or adaptively v = clip(gain · recent speed, min_speed, v_max).
+    """
+    v = np.asarray(v_max, dtype=np.float64)
+    if settings.adaptive_noise and recent_speed is not None:
+        v = np.clip(settings.adaptive_gain * np.nan_to_num(recent_speed, nan=np.inf), settings.min_speed, v)
+    return v * max(dt, 1e-4) / 3.0
+
+
+class NoisePool:
+    """Standard-normal float32 values for the transition, drawn from ``rng``.
+
+    With ``steps > 0`` the pool holds ``steps × n`` values; each draw returns a window at a random
+    offset (values within one window are distinct draws) and redraws a quarter window of the pool,
+    so the pool is wholly renewed every ``4 × steps`` draws.  This trades exact independence between
+    steps for a 4× cheaper transition; ``steps = 0`` draws every value fresh.
+    """
+
+    def __init__(self, rng: np.random.Generator, n: int, steps: int = 16):
+        self.rng, self.n, self.steps = rng, int(n), int(steps)
+        self._cursor = 0
+        self.pool = rng.standard_normal(self.n * (self.steps + 1), dtype=np.float32) if self.steps > 0 else None
+        self._buffer = None if self.steps > 0 else np.zeros(self.n, dtype=np.float32)
+
+    def draw(self, n: int) -> np.ndarray:
+        """(n,) float32 standard-normal values (a view, valid until the next draw)."""
+        if n > self.n:
+            raise ValueError(f"noise pool sized for {self.n} values, asked for {n}")
+        if self.pool is None:
+            out = self._buffer[:n]
+            self.rng.standard_normal(out=out, dtype=np.float32)
+            return out
+        chunk = max(1, self.n // 4)
+        end = min(self._cursor + chunk, self.pool.size)
+        self.pool[self._cursor:end] = self.rng.standard_normal(end - self._cursor, dtype=np.float32)
+        self._cursor = 0 if end >= self.pool.size else end
+        start = int(self.rng.integers(0, self.pool.size - n + 1))
+        return self.pool[start:start + n]
+
+
+# ---------------------------------------------------------------- likelihoods
+
+def combine_observations(observations: np.ndarray, qualities: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Quality-weighted mean of K sensor observations per joint.
+
+    observations : (K, J, 3) world m (NaN missing);  qualities : (K, J) in [0, 1]
+    returns : (mean (J, 3) world m, NaN without observation;  total quality (J,))
+    Σ_k q_k |x − y_k|² = Q |x − ȳ|² + const with Q = Σ q_k, ȳ = Σ q_k y_k / Q, so a product of
+    quality-weighted Gaussians is one Gaussian at ȳ with precision Q / σ².
+    """
+    obs = np.asarray(observations, dtype=np.float64)
+    q = np.where(np.isfinite(obs).all(axis=-1), np.asarray(qualities, dtype=np.float64), 0.0)
+    total = q.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.einsum("kj,kjc->jc", q, np.nan_to_num(obs)) / total[:, None]
+    return np.where(total[:, None] > 0, mean, np.nan), total
+
+
+def gaussian_loglik(x: np.ndarray, mean: np.ndarray, total_quality: np.ndarray, sigma: float) -> np.ndarray:
+    """Log-likelihood of particles under quality-weighted Gaussian observations.
+
+    x : (3, J, P) float32 world m;  mean : (J, 3);  total_quality : (J,);  sigma : observation σ, m
+    returns : (J, P) — 0 for joints without observation
+    """
+    # log p(y|x) = −α Σ_k q_k d_k²,  α = 1 / (2σ²)  — eq. 2.10 as a proper (Gaussian) likelihood
+    q = np.where(total_quality > 0, total_quality, 0.0)
+    m = np.nan_to_num(mean).T.astype(np.float32)[:, :, None]
+    d = x - m
+    d *= d
+    s = d[0] + d[1] + d[2]
+    return s * (-(q / (2.0 * sigma * sigma))).astype(np.float32)[:, None]
+
+
+def student_loglik(x: np.ndarray, observations: np.ndarray, qualities: np.ndarray, sigma: float, dof: float) -> np.ndarray:
+    """Heavy-tailed log-likelihood: each observation a quality-weighted 3-D Student t.
+
+    x : (3, J, P) float32;  observations : (K, J, 3) world m;  qualities : (K, J)
+    returns : (J, P):  Σ_k −q_k (ν + 3)/2 · log(1 + d_k² / (ν σ²))
+    """
+    out = np.zeros(x.shape[1:], dtype=np.float32)
+    obs = np.asarray(observations)
+    for k in range(obs.shape[0]):
+        q = np.where(np.isfinite(obs[k]).all(axis=-1), qualities[k], 0.0)
+        if not (q > 0).any():
+            continue
+        d = x - np.nan_to_num(obs[k]).T.astype(np.float32)[:, :, None]
+        d *= d
+        s = (d[0] + d[1] + d[2]) / np.float32(dof * sigma * sigma)
+        out -= np.log1p(s) * (q * (dof + 3.0) / 2.0).astype(np.float32)[:, None]
+    return out
+
+
+def bone_loglik(x: np.ndarray, parent: np.ndarray, length: np.ndarray, sigma: float) -> np.ndarray:
+    """Log-likelihood of the bone constraint: distance of each particle to the parent's sphere.
+
+    x : (3, J, P) float32;  parent : (J, 3) world m (NaN = no constraint);  length : (J,) m (NaN = unknown)
+    returns : (J, P):  −β |d_j − l|²,  β = 1 / (2σ²)   (thesis §2.3.2, fig. 2.15, eq. 2.10)
+    """
+    active = np.isfinite(parent).all(axis=1) & np.isfinite(length)
+    d = x - np.nan_to_num(parent).T.astype(np.float32)[:, :, None]
+    d *= d
+    r = np.sqrt(d[0] + d[1] + d[2])
+    r -= np.nan_to_num(length).astype(np.float32)[:, None]
+    r *= r
+    return r * np.where(active, -1.0 / (2.0 * sigma * sigma), 0.0).astype(np.float32)[:, None]
+
+
+# ---------------------------------------------------------------- weights and resampling
+
+def normalise(logw: np.ndarray) -> np.ndarray:
+    """(J, P) log-weights → (J, P) float64 weights summing to 1 per joint."""
+    w = np.exp(logw - logw.max(axis=1, keepdims=True), dtype=np.float64)
+    w /= w.sum(axis=1, keepdims=True)
+    return w
+
+
+def effective_sample_size(weights: np.ndarray) -> np.ndarray:
+    """(J, P) normalised weights → (J,) ESS = 1 / Σ w²."""
+    return 1.0 / np.einsum("jp,jp->j", weights, weights)
+
+
+def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling: one uniform per joint, positions (u + i)/P.
+
+    weights : (J, P) normalised;  returns : (J, P) int — particle indices within each row, sorted
+    """
+    n_rows, p = weights.shape
+    cum = np.cumsum(weights, axis=1)
+    u = rng.random((n_rows, 1))
+    # number of positions (u + i)/P ≤ c  =  floor(c·P − u) + 1
+    below = np.clip(np.floor(cum * p - u).astype(np.int64) + 1, 0, p)
+    below[:, -1] = p
+    counts = np.diff(below, axis=1, prepend=0)
+    flat = np.repeat(np.arange(n_rows * p), counts.ravel())
+    return (flat - np.repeat(np.arange(n_rows) * p, p)).reshape(n_rows, p)
+
+
+def stratified_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Stratified resampling: one uniform per particle, positions (i + u_i)/P.  Same shapes as systematic."""
+    n_rows, p = weights.shape
+    cum = np.cumsum(weights, axis=1)
+    cum[:, -1] = 1.0
+    positions = (np.arange(p) + rng.random((n_rows, p))) / p
+    offset = np.arange(n_rows)[:, None]
+    idx = np.searchsorted((cum + offset).ravel(), (positions + offset).ravel(), side="right")
+    return np.clip(idx.reshape(n_rows, p) - offset * p, 0, p - 1)
+
+
+RESAMPLERS = {"systematic": systematic_resample, "stratified": stratified_resample}
+
+
+class ParticleBank:
+    """The particle clouds of ``n_joints`` joint filters, advanced together.
+
+    x : (3, J, P) float32 — particles, world m (``particles`` is the (J, P, 3) view)
+    logw : (J, P) float64 — log-weights (0 after resampling)
+    initialised : (J,) bool — joints whose cloud has been placed on a first good observation
+    """
+
+    def __init__(self, n_joints: int, n_particles: int, rng: np.random.Generator, settings: FusionSettings,
+                 pool: NoisePool | None = None):
+        self.n_joints, self.n_particles, self.rng, self.settings = int(n_joints), int(n_particles), rng, settings
+        self.x = np.zeros((3, self.n_joints, self.n_particles), dtype=np.float32)
+        self.logw = np.zeros((self.n_joints, self.n_particles))
+        self.weights = np.full((self.n_joints, self.n_particles), 1.0 / self.n_particles)
+        self.initialised = np.zeros(self.n_joints, dtype=bool)
+        self.pool = pool or NoisePool(rng, 3 * self.n_joints * self.n_particles, settings.noise_pool)
+        self.resample_count = 0
+
+    @property
+    def particles(self) -> np.ndarray:
+        """(J, P, 3) view of the particles, world m."""
+        return self.x.transpose(1, 2, 0)
+
+    def _noise(self) -> np.ndarray:
+        return self.pool.draw(self.x.size).reshape(self.x.shape)
+
+    def initialise(self, mask: np.ndarray, centres: np.ndarray, spread: float) -> None:
+        """Place the clouds of joints ``mask`` (J,) bool around ``centres`` (J, 3) world m with σ = ``spread``."""
+        mask = np.asarray(mask, dtype=bool) & ~self.initialised & np.isfinite(centres).all(axis=1)
+        if not mask.any():
+            return
+        noise = self._noise()[:, mask, :]
+        self.x[:, mask, :] = np.asarray(centres, dtype=np.float32)[mask].T[:, :, None] + np.float32(spread) * noise
+        self.logw[mask] = 0.0
+        self.weights[mask] = 1.0 / self.n_particles
+        self.initialised |= mask
+
+    def predict(self, sigma: np.ndarray, drift: np.ndarray | None = None) -> None:
+        """Transition x_t = x_{t−1} + drift + σ ε, ε ~ N(0, I).  sigma : (J,) m;  drift : (J, 3) m or None."""
+        noise = self._noise()
+        noise *= np.asarray(sigma, dtype=np.float32)[None, :, None]
+        self.x += noise
+        if drift is not None:
+            self.x += np.nan_to_num(np.asarray(drift, dtype=np.float32)).T[:, :, None]
+
+    def weigh(self, loglik: np.ndarray) -> np.ndarray:
+        """Add (J, P) log-likelihoods, normalise, and return the (J, P) normalised weights."""
+        self.logw += loglik
+        self.weights = normalise(self.logw)
+        return self.weights
+
+    def estimate(self, how: str = "mean") -> tuple[np.ndarray, np.ndarray]:
+        """State estimate and spread per joint.
+
+        returns : (positions (J, 3) world m — weighted mean or highest-weight particle;
+                   sigma (J,) m — RMS distance of the weighted particles to the estimate)
+        NaN / inf for joints not initialised.
+        """
+        w = self.weights.astype(np.float32)
+        if how == "max_weight":
+            best = np.argmax(w, axis=1)
+            est = self.x[:, np.arange(self.n_joints), best].T.astype(np.float64)
+        else:
+            est = np.einsum("cjp,jp->jc", self.x, w).astype(np.float64)
+        d = self.x - est.T.astype(np.float32)[:, :, None]
+        d *= d
+        spread = np.sqrt(np.einsum("jp,jp->j", d[0] + d[1] + d[2], w).astype(np.float64))
+        est[~self.initialised] = np.nan
+        spread[~self.initialised] = np.inf
+        return est, spread
+
+    def resample(self) -> np.ndarray:
+        """Resample the joints whose ESS is below ``ess_threshold × P``; returns the (J,) bool mask of those."""
+        need = effective_sample_size(self.weights) < self.settings.ess_threshold * self.n_particles
+        need &= self.initialised
+        if not need.any():
+            return need
+        rows = np.flatnonzero(need)
+        idx = RESAMPLERS[self.settings.resampling](self.weights[rows], self.rng)
+        flat = (idx + (np.arange(len(rows)) * self.n_particles)[:, None]).ravel()
+        if len(rows) == self.n_joints:
+            self.x = np.take(self.x.reshape(3, -1), flat, axis=1).reshape(self.x.shape)
+        else:
+            sub = self.x[:, rows, :].reshape(3, -1)
+            self.x[:, rows, :] = np.take(sub, flat, axis=1).reshape(3, len(rows), self.n_particles)
+        self.logw[rows] = 0.0
+        self.weights[rows] = 1.0 / self.n_particles
+        self.resample_count += 1
+        return need
+
+
+def log_likelihood(x: np.ndarray, observations: np.ndarray, qualities: np.ndarray, parent: np.ndarray | None,
+                   lengths: np.ndarray | None, settings: FusionSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Full log-likelihood of eq. 2.10: observations (K, J, 3) with qualities (K, J), plus the bone term.
+
+    x : (3, J, P);  parent : (J, 3) world m or None;  lengths : (J,) m or None
+    returns : (loglik (J, P), observed (J,) bool — joints with at least one usable observation)
+    """
+    q = np.where(np.asarray(qualities) >= settings.min_quality, qualities, 0.0)
+    mean, total = combine_observations(observations, q)
+    observed = total > 0
+    if settings.likelihood == "student":
+        loglik = student_loglik(x, observations, q, settings.observation_sigma, settings.student_dof)
+    else:
+        loglik = gaussian_loglik(x, mean, total, settings.observation_sigma)
+    if settings.bone_constraint and parent is not None and lengths is not None:
+        loglik += bone_loglik(x, parent, lengths, settings.bone_sigma)
+    return loglik, observed
+

@@ -1,0 +1,328 @@
+"""Real-time fusion: one particle-filter step per display tick from each sensor's latest frame
+(thesis §2.3.3 "Fusion des poses en temps réel", §2.3.4).
+
+``RealtimeFusion.update(frame)`` files each arriving sensor skeleton (Kinect,
+camera or depth space) after aligning it to world and dropping bad input;
+``step(t)`` runs one filter iteration for all 25 joints at once with the
+frames that arrived since the previous step — no interpolation, no waiting —
+and returns the fused skeleton in world coordinates (metres).  The reference
+skeleton for correspondence and quality is the previous fused pose, predicted
+to ``t``; at start-up it is one configured sensor's skeleton or the most
+frontal one.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibration.files import Calibration
+from tracking.fusion.align import frame_to_world
+from tracking.fusion.bones import BoneLengths
+from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored
+from tracking.fusion.filter import ParticleBank, combine_observations, log_likelihood, max_speeds, transition_sigma
+from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
+from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
+from tracking.fusion.settings import FusionSettings
+from tracking.skeleton import BONES, JOINT_INDEX, N_JOINTS, PARENT, SkeletonFrame, bone_lengths
+
+log = logging.getLogger(__name__)
+
+#: Joints needed in the reference before the previous fused pose replaces the start-up reference.
+MIN_REFERENCE_JOINTS = 8
+#: Smoothing factor of the joint-velocity estimate (exponential moving average per step).
+VELOCITY_SMOOTHING = 0.5
+#: A sensor frame this close in time to the sensor's latest capture belongs to that capture (another body), s.
+SAME_CAPTURE_S = 1e-6
+
+HEAD, NECK = JOINT_INDEX["Head"], JOINT_INDEX["Neck"]
+
+
+@dataclass(frozen=True, eq=False)
+class FusedSkeleton:
+    """The fused pose at one instant.
+
+    time : s (LSL clock);  positions : (25, 3) world m (NaN until a joint is first observed)
+    sigma : (25,) m — RMS spread of the joint's particles (inf before initialisation)
+    coasting : (25,) bool — no usable observation for longer than ``coast_after``
+    quality : (25,) in [0, 1] — 1 − Π_k (1 − q_k) over this step's observations
+    """
+
+    time: float
+    positions: np.ndarray
+    sigma: np.ndarray
+    coasting: np.ndarray
+    quality: np.ndarray
+
+    @property
+    def head(self) -> np.ndarray:
+        """(3,) fused Head joint, world m."""
+        return self.positions[HEAD]
+
+    @property
+    def neck(self) -> np.ndarray:
+        """(3,) fused Neck joint, world m."""
+        return self.positions[NECK]
+
+
+@dataclass
+class SensorDiagnostics:
+    """What the fusion did with one sensor's frames (shown to the operator)."""
+
+    frames: int = 0
+    used: int = 0
+    mirror_events: int = 0
+    mirrored: bool = False
+    body_id: int | None = None
+    other_people: int = 0
+    quality: float = 0.0
+    last_time: float | None = None
+    skipped: dict = field(default_factory=dict)
+
+
+@dataclass
+class _SensorState:
+    quality: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    latest_time: float = -np.inf
+    pending: dict = field(default_factory=dict)  # body_id → world SkeletonFrame of the latest capture
+    diag: SensorDiagnostics = field(default_factory=SensorDiagnostics)
+
+
+class OnlineBones:
+    """Running mean of the fused bone lengths over well-observed poses (used when there is no bones.toml)."""
+
+    def __init__(self) -> None:
+        self.sum = np.zeros(len(BONES))
+        self.count = np.zeros(len(BONES))
+
+    def add(self, positions: np.ndarray, good: np.ndarray) -> None:
+        """positions (25, 3) world m;  good (25,) bool — joints observed this step and not coasting."""
+        lengths = bone_lengths(positions)
+        ok = np.array([good[p] and good[c] for p, c in BONES]) & np.isfinite(lengths)
+        self.sum[ok] += lengths[ok]
+        self.count[ok] += 1
+
+    def per_joint(self, min_count: int) -> np.ndarray:
+        """(25,) learnt length of the bone ending at each joint, NaN until ``min_count`` poses."""
+        out = np.full(N_JOINTS, np.nan)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.sum / self.count
+        for (_, child), m, n in zip(BONES, mean, self.count):
+            if n >= min_count:
+                out[child] = m
+        return out
+
+
+class RealtimeFusion:
+    """Per-joint particle filters for all 25 joints, stepped at the display rate.
+
+    calibration : the lab's cameras (a frame's ``sensor`` is a camera name)
+    settings : ``[fusion]`` settings;  rng : the filter's random generator
+    bones : calibrated bone lengths (optional; else learnt online when ``online_bones``)
+    particles : particles per joint (default ``settings.particles``)
+    """
+
+    def __init__(self, calibration: Calibration, settings: FusionSettings | None = None, rng: np.random.Generator | None = None,
+                 bones: BoneLengths | None = None, particles: int | None = None):
+        self.settings = settings or FusionSettings()
+        self.rng = rng if rng is not None else np.random.default_rng(self.settings.seed)
+        self.cameras = {cam.name: cam for cam in calibration.cameras}
+        self.bounds = RoomBounds.from_calibration(calibration, self.settings)
+        positions = np.array([cam.position for cam in calibration.cameras]) if calibration.cameras else np.zeros((1, 3))
+        self.room_centre = positions.mean(axis=0)
+        self.bank = ParticleBank(N_JOINTS, particles or self.settings.particles, self.rng, self.settings)
+        self.v_max = max_speeds(self.settings)
+        self.skips = SkipLog()
+        self.bones = bones
+        self.online_bones = OnlineBones()
+        self._sensors: dict[str, _SensorState] = {}
+        self._estimate = np.full((N_JOINTS, 3), np.nan)
+        self._sigma = np.full(N_JOINTS, np.inf)
+        self._velocity = np.zeros((N_JOINTS, 3))
+        self._last_observed = np.full(N_JOINTS, -np.inf)
+        self._last_step: float | None = None
+        self._newest_frame = -np.inf
+        self.last: FusedSkeleton | None = None
+        if self.settings.reference == "sensor" and self.settings.reference_sensor not in self.cameras:
+            log.warning("fusion: reference sensor %r is not in the calibration; using the frontal heuristic", self.settings.reference_sensor)
+
+    # ------------------------------------------------------------------ input
+    def _state(self, sensor: str) -> _SensorState:
+        return self._sensors.setdefault(sensor, _SensorState())
+
+    def update(self, frame: SkeletonFrame) -> bool:
+        """File one sensor skeleton; returns False when it was skipped (the reason is counted)."""
+        camera = self.cameras.get(frame.sensor)
+        state = self._state(frame.sensor)
+        state.diag.frames += 1
+        t = float(frame.time)
+        if camera is None:
+            self.skips.skip(frame.sensor, "uncalibrated", detail=f"known cameras: {', '.join(self.cameras) or 'none'}")
+            return False
+        if not np.isfinite(t):
+            self.skips.skip(frame.sensor, "non_finite_time")
+            return False
+        now = self._last_step if self._last_step is not None else self._newest_frame
+        if np.isfinite(now) and abs(t - now) > self.settings.clock_jump:
+            self.skips.skip(frame.sensor, "clock_jump", detail=f"frame at {t:.3f} s, fusion clock at {now:.3f} s")
+            return False
+        if t < state.latest_time - SAME_CAPTURE_S:
+            self.skips.skip(frame.sensor, "out_of_order")
+            return False
+        same_capture = abs(t - state.latest_time) <= SAME_CAPTURE_S
+        if same_capture and frame.body_id in state.pending:
+            self.skips.skip(frame.sensor, "duplicate")
+            return False
+        world = frame_to_world(frame, camera)
+        pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
+        if not same_capture:
+            state.pending = {}
+            state.latest_time = t
+        state.pending[frame.body_id] = SkeletonFrame(t, frame.sensor, frame.body_id, pos, st, "world")
+        self._newest_frame = max(self._newest_frame, t)
+        return True
+
+    # ------------------------------------------------------------------ correspondence
+    def _reference(self, t: float) -> np.ndarray | None:
+        """(25, 3) previous fused pose predicted to ``t``, or None before enough joints are initialised."""
+        if self.bank.initialised.sum() < MIN_REFERENCE_JOINTS or self._last_step is None:
+            return None
+        return self._estimate + self._velocity * (t - self._last_step)
+
+    def _startup_reference(self, candidates: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, np.ndarray] | None:
+        """Pick the start-up reference among each sensor's nearest-to-centre body: (sensor, (25, 3)) or None."""
+        if self.settings.reference == "sensor" and self.settings.reference_sensor in self.cameras:
+            name = self.settings.reference_sensor
+            return (name, candidates[name][0]) if name in candidates else None
+        if not candidates:
+            return None
+        scores = {name: frontal_score(pos, st, self.cameras[name].position) for name, (pos, st) in candidates.items()}
+        best = max(scores, key=scores.get)
+        return best, candidates[best][0]
+
+    def _observations(self, t: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Correspond, mirror-correct and weigh each sensor's pending skeleton: (K, 25, 3), (K, 25), names.
+
+        Vectorised over every body of every sensor: one body-distance call, one mirror test,
+        one quality evaluation for the K sensors with a new frame.
+        """
+        reference = self._reference(t)
+        owners, ids, frames = [], [], []
+        for name, state in self._sensors.items():
+            for body_id, fr in state.pending.items():
+                owners.append(name)
+                ids.append(body_id)
+                frames.append(fr)
+            state.pending = {}
+        empty = (np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), [])
+        if not frames:
+            return empty
+        cands = np.stack([f.positions for f in frames])
+        cand_states = np.stack([f.states for f in frames])
+        if reference is not None:
+            dist = body_distance(cands, reference)
+        else:
+            dist = np.linalg.norm(body_centre(cands)[:, :2] - self.room_centre[:2], axis=-1)
+            dist = np.where(np.isfinite(dist), dist, np.inf)
+        names: list[str] = []
+        pick: list[int] = []
+        owner_arr = np.array(owners)
+        for name in dict.fromkeys(owners):
+            rows = np.flatnonzero(owner_arr == name)
+            best = rows[np.argmin(dist[rows])]
+            ok = np.isfinite(dist[best]) and (reference is None or dist[best] <= self.settings.max_body_distance)
+            self._sensors[name].diag.other_people += len(rows) - int(ok)
+            if ok:
+                names.append(name)
+                pick.append(int(best))
+        if not names:
+            return empty
+        pos, st = cands[pick], cand_states[pick]
+        slack: np.ndarray | float = 0.0
+        if reference is None:
+            start = self._startup_reference({n: (pos[i], st[i]) for i, n in enumerate(names)})
+            if start is None:
+                return empty
+            reference = start[1]
+        else:
+            slack = 3.0 * np.where(np.isfinite(self._sigma), self._sigma, 1.0)
+        mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
+        pos, st = apply_mirror(pos, st, mirrored)
+        sensor_positions = np.array([self.cameras[n].position for n in names])
+        raw = observation_quality(pos, st, sensor_positions, reference[None], self.settings, slack)
+        previous = np.stack([self._sensors[n].quality for n in names])
+        quality = anti_jitter(previous, raw, self.settings.quality_rise)
+        for i, name in enumerate(names):
+            state = self._sensors[name]
+            state.quality = quality[i]
+            d = state.diag
+            d.used += 1
+            d.mirror_events += int(mirrored[i])
+            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirrored[i]), ids[pick[i]], float(quality[i].mean()), frames[pick[i]].time
+        return pos, quality, names
+
+    # ------------------------------------------------------------------ filter step
+    def bone_lengths_per_joint(self) -> np.ndarray:
+        """(25,) bone length used for each joint's constraint (NaN = none yet), metres."""
+        if self.bones is not None:
+            return self.bones.per_joint()
+        if self.settings.online_bones:
+            return self.online_bones.per_joint(self.settings.online_bones_after)
+        return np.full(N_JOINTS, np.nan)
+
+    def step(self, t: float) -> FusedSkeleton:
+        """Advance every joint filter to time ``t`` (s) with the frames filed since the last step."""
+        s = self.settings
+        dt = 1.0 / 30.0 if self._last_step is None else max(t - self._last_step, 1e-4)
+        obs, q, _ = self._observations(t)
+        q = np.where(q >= s.min_quality, q, 0.0)
+        if len(obs):
+            mean, total = combine_observations(obs, q)
+            self.bank.initialise(total >= s.init_quality, mean, s.init_spread)
+        prev = self._estimate.copy()
+        coasting_before = (t - self._last_observed) > s.coast_after
+        speed = np.linalg.norm(self._velocity, axis=1)
+        drift = s.velocity_drift * self._velocity * dt
+        drift[coasting_before] = 0.0
+        self.bank.predict(transition_sigma(dt, self.v_max, speed, s), drift)
+        parent = None
+        lengths = self.bone_lengths_per_joint()
+        if s.bone_constraint and np.isfinite(lengths).any():
+            parent = np.full((N_JOINTS, 3), np.nan)
+            has_parent = PARENT >= 0
+            parent[has_parent] = (self._estimate + self._velocity * dt)[PARENT[has_parent]]
+        loglik, observed = log_likelihood(self.bank.x, obs.reshape(-1, N_JOINTS, 3), q, parent, lengths, s)
+        self.bank.weigh(loglik)
+        est, sigma = self.bank.estimate(s.estimate)
+        self.bank.resample()
+        self._last_observed[observed & self.bank.initialised] = t
+        coasting = ((t - self._last_observed) > s.coast_after) | ~self.bank.initialised
+        if self._last_step is not None:
+            v = (est - prev) / dt
+            ok = np.isfinite(v).all(axis=1)
+            self._velocity[ok] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * self._velocity[ok]
+        self._velocity[coasting] *= 0.5
+        if self.bones is None and s.online_bones:
+            self.online_bones.add(est, observed & ~coasting)
+        self._estimate, self._sigma, self._last_step = est, sigma, t
+        quality = combined_quality(q) if len(q) else np.zeros(N_JOINTS)
+        self.last = FusedSkeleton(t, est.copy(), sigma.copy(), coasting, quality)
+        return self.last
+
+    # ------------------------------------------------------------------ outputs
+    def head_at(self, t: float) -> tuple[np.ndarray, float]:
+        """Head joint extrapolated to ``t`` with its velocity (cheap, for 75 Hz headset frames): ((3,) world m, σ m)."""
+        if self._last_step is None:
+            return np.full(3, np.nan), float("inf")
+        return self._estimate[HEAD] + self._velocity[HEAD] * (t - self._last_step), float(self._sigma[HEAD])
+
+    def diagnostics(self) -> dict[str, SensorDiagnostics]:
+        """Per sensor: frames seen and used, mirror events, chosen body, mean quality, skipped input by reason."""
+        skipped = self.skips.by_sensor()
+        out = {}
+        for name, state in self._sensors.items():
+            state.diag.skipped = skipped.get(name, {})
+            out[name] = state.diag
+        return out
