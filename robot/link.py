@@ -115,7 +115,7 @@ class RobotLink:
         self.lost_time = math.nan
         self.needs_calibration = False
         self.received = self.bad_packets = self.duplicates = self.out_of_order = self.missed = 0
-        self.refused_commands = self.restarts = 0
+        self.refused_commands = self.restarts = self.foreign_packets = 0
         self.sent: list[tuple[float, rp.MessageType]] = []   # (time, type) of every datagram sent, newest last (bounded)
 
     @property
@@ -201,6 +201,9 @@ class RobotLink:
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 raise
+            if addr != self.robot_address:
+                self.foreign_packets += 1
+                continue
             try:
                 pkt = rp.decode(data)
             except rp.RobotPacketError as exc:
