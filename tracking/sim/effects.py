@@ -87,7 +87,7 @@ class SensorEffects:
     @classmethod
     def ideal(cls, **overrides: object) -> SensorEffects:
         """Every effect off (perfect sensors), then ``overrides`` applied (e.g. ``mirror=True``)."""
-        return replace(cls(), **{name: False for name in SWITCHES}, **overrides)
+        return replace(cls(), **{**{name: False for name in SWITCHES}, **overrides})
 
     @classmethod
     def only(cls, *names: str, **overrides: object) -> SensorEffects:
