@@ -53,6 +53,8 @@ class NodeSample:
     t: float
     frames: list[SkeletonFrame] = field(default_factory=list)
     absolute: bool = False
+    #: seconds between the capture instant and the timestamp the sensor gives it (simulated stamping error)
+    stamp_delta: float = 0.0
 
 
 def track_source(track: MocapTrack, sensor: str, loop: bool = False) -> Iterator[NodeSample]:
@@ -104,16 +106,18 @@ def simulated_source(camera: CameraCalibration, exercise: str = "lifting", durat
     except ImportError:
         iter_frames = None
     if iter_frames is not None:
+        from calibration.files import Calibration
+
         params = inspect.signature(iter_frames).parameters
-        wanted = {"exercise": exercise, "duration": duration, "seed": seed, "rate": rate, "sensors": [camera.name],
-                  "sensor": camera.name}
+        wanted = {"exercise": exercise, "duration": duration, "seed": seed, "sensors": (camera.name,), "loop": loop,
+                  "layout": Calibration((camera,))}
         kwargs = {k: v for k, v in wanted.items() if k in params}
         first = None
         for capture_time, sensor, frame in iter_frames(**kwargs):
             if sensor != camera.name:
                 continue
             first = capture_time if first is None else first
-            yield NodeSample(float(capture_time - first), [frame])
+            yield NodeSample(float(capture_time - first), [frame], stamp_delta=float(frame.time - capture_time))
         return
     from tracking.sim.motion import make_motion
 
@@ -261,7 +265,7 @@ class SensorNode:
             frames = list(sample.frames)
             if self.space == "depth":
                 frames = to_depth_space(frames, self.camera.matrix, self.camera.distortions)
-            self.publisher.push(frames, capture + self.clock_offset)
+            self.publisher.push(frames, capture + sample.stamp_delta + self.clock_offset)
             report.samples += 1
             report.frames += len(frames)
             report.first_capture = capture if report.samples == 1 else report.first_capture

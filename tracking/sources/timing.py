@@ -28,6 +28,9 @@ MS = 1e3
 HISTORY = 256
 #: Consecutive samples outside the on-clock window before a stream is declared re-timed.
 RETIME_EVIDENCE = 3
+#: A sample may seem to arrive this long before it was captured (clock-offset uncertainty) before its
+#: sender is judged off-clock, seconds; a sample from the future is impossible on a shared clock.
+FUTURE_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,7 @@ class StreamClock:
                 self.retimed = True
             self._pairs.clear()
         if not self.retimed:
-            self._evidence = self._evidence + 1 if not (-0.05 < newest_lag < threshold) else 0
+            self._evidence = self._evidence + 1 if not (-FUTURE_TOLERANCE < newest_lag < threshold) else 0
             if self._evidence >= RETIME_EVIDENCE:
                 self.retimed = True
                 self._pairs.clear()

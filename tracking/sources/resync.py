@@ -1,0 +1,228 @@
+"""Offline time offsets between the sensor tracks of a recording, by cross-correlating joint speeds.
+
+A sensor whose timestamps were not on its LSL clock (the LSL-KinectV2 client
+stamps relative to its broadcast start; a node with a wrong clock) cannot be
+fused as recorded.  Joint speeds do not depend on where a sensor stands — a
+rigid change of frame keeps them — so no calibration is needed: for each track
+the summed speed of the joints it sees is resampled on a uniform grid,
+low-pass filtered and normalised, and its lag against a reference track is the
+peak of their cross-correlation, refined to a fraction of a sample by a
+parabola (Pose2Sim synchronises video cameras the same way).  Each track is
+searched on its own time axis, so any clock gap (hundreds of seconds) is found.
+
+``estimate_offsets`` returns, per track key, the seconds to add to that track's
+times; ``apply_offsets`` applies the ones that matter and says which.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.ndimage import median_filter
+from scipy.signal import butter, correlate, sosfiltfilt
+
+from tracking.io.track import MocapRecording, MocapTrack
+from tracking.skeleton import JOINT_NAMES, LEFT_JOINTS, MIRROR
+
+LEFT = np.array(LEFT_JOINTS)
+RIGHT = MIRROR[LEFT]
+MIDLINE = np.array([j for j in range(len(JOINT_NAMES)) if MIRROR[j] == j])
+
+#: Uniform rate of the speed signals, Hz.
+SYNC_RATE = 100.0
+#: Low-pass cut-off applied to the speed signals, Hz (human movement lives below it).
+CUTOFF_HZ = 6.0
+#: A correlation peak below this is too weak to trust: the offset is reported as NaN.
+MIN_CORRELATION = 0.3
+#: Tracks closer than this to the reference are left alone by ``apply_offsets``, seconds.
+MIN_APPLIED_OFFSET = 0.05
+#: Longer stretches without the body are left out of the correlation, seconds.
+MAX_GAP = 0.15
+#: Median-filter window and jump size that mark a single-frame outlier, seconds and metres.
+DESPIKE_S = 0.2
+DESPIKE_M = 0.12
+#: Bodies farther than this from the usual body position are someone else, metres.
+MAX_WANDER = 1.0
+ROOT_JOINT = 0
+#: The tracks must overlap by at least this fraction of the shorter one at the chosen lag.
+MIN_OVERLAP = 0.5
+
+
+@dataclass(frozen=True)
+class OffsetEstimate:
+    """offset : seconds to add to the track's times; correlation : normalised peak (0–1); reference : track key."""
+
+    offset: float
+    correlation: float
+    reference: str
+
+
+def _features(pos: np.ndarray) -> np.ndarray:
+    """(N, 25, 3) joints → (N, F, 3) points whose motion ignores left/right swaps (mirror effect, thesis §2.3.1).
+
+    Midline joints, the midpoint of each left/right pair, and each pair's separation as a length on x
+    (so a swap, which flips the separation vector, leaves every feature unchanged).
+    """
+    mid = pos[:, MIDLINE]
+    centre = 0.5 * (pos[:, LEFT] + pos[:, RIGHT])
+    spread = np.linalg.norm(pos[:, LEFT] - pos[:, RIGHT], axis=-1, keepdims=True)
+    spread = np.concatenate([spread, np.zeros_like(spread), np.zeros_like(spread)], axis=-1)
+    return np.concatenate([mid, centre, spread], axis=1)
+
+
+def speed_signal(track: MocapTrack, rate: float = SYNC_RATE) -> tuple[float, np.ndarray]:
+    """(t0, (M,) float) — normalised mirror-invariant speed of a track on a uniform grid t0 + k / rate (own clock).
+
+    Feature positions are resampled on the grid (linear interpolation over the samples where they were
+    seen) and low-pass filtered *before* differentiating: depth noise differentiated at 30 Hz would
+    otherwise swamp the motion.
+    """
+    times = track.times
+    if len(track) < 4:
+        return float(times[0]) if len(track) else 0.0, np.zeros(0)
+    valid = np.isfinite(track.positions).all(axis=-1) & (track.states > 0)  # (N, B, 25)
+    # follow the patient: the body nearest to where bodies usually are (a person crossing the lab is not)
+    root = np.where(valid[..., ROOT_JOINT, None], track.positions[:, :, ROOT_JOINT], np.nan)  # (N, B, 3)
+    if not np.isfinite(root).any():
+        return float(times[0]), np.zeros(0)
+    home = np.nanmedian(root.reshape(-1, 3), axis=0)
+    dist = np.linalg.norm(root - home, axis=-1)
+    slot = np.argmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
+    idx = np.arange(len(track))
+    seen = (dist[idx, slot] < MAX_WANDER)[:, None] & valid[idx, slot]
+    pos = np.where(seen[..., None], track.positions[idx, slot], np.nan)
+    feats = _features(pos).reshape(len(track), -1)  # (N, 3F), NaN where not seen
+    grid = np.arange(times[0], times[-1], 1.0 / rate)
+    if grid.size < 8:
+        return float(times[0]), np.zeros(0)
+    present = seen.any(axis=1)
+    # grid points farther than MAX_GAP from any sample with the body are gaps (dropouts, body lost)
+    near = np.searchsorted(times[present], grid)
+    before = times[present][np.clip(near - 1, 0, None)]
+    after = times[present][np.clip(near, None, present.sum() - 1)]
+    in_gap = np.minimum(np.abs(grid - before), np.abs(after - grid)) > MAX_GAP
+    sos = butter(2, min(CUTOFF_HZ, 0.45 * rate), fs=rate, output="sos")
+    width = max(3, int(DESPIKE_S * rate) | 1)
+    columns = []
+    for col in feats.T:
+        ok = np.isfinite(col)
+        if ok.sum() < 0.5 * len(col):
+            continue
+        x = np.interp(grid, times[ok], col[ok])
+        med = median_filter(x, size=width, mode="nearest")
+        x = np.where(np.abs(x - med) > DESPIKE_M, med, x)  # single-frame gross outliers
+        columns.append(sosfiltfilt(sos, x) if x.size > 15 else x)
+    if not columns:
+        return float(grid[0]), np.zeros(0)
+    smooth = np.stack(columns, axis=1)
+    # s(t) = Σ_f |d x_f / dt| over the smoothed features (summed feature speed)
+    speed = np.abs(np.gradient(smooth, 1.0 / rate, axis=0)).sum(axis=1)
+    keep = ~in_gap
+    if keep.sum() < 8:
+        return float(grid[0]), np.zeros(0)
+    sig = np.where(keep, speed - speed[keep].mean(), 0.0)
+    std = sig[keep].std()
+    return float(grid[0]), sig / std if std > 0 else sig
+
+
+def lag_between(ref: np.ndarray, other: np.ndarray, rate: float, max_lag: float | None = None,
+                min_overlap: float = MIN_OVERLAP) -> tuple[float, float]:
+    """(lag s, peak correlation) such that other[k] lines up with ref[k + lag·rate] (grids starting at 0).
+
+    The score at each lag is the Pearson-style normalised correlation over the overlapping part only,
+    weighted by the overlap fraction so a short chance match cannot beat the true alignment of a whole take.
+    """
+    if ref.size < 4 or other.size < 4:
+        return float("nan"), 0.0
+    xc = correlate(ref, other, mode="full", method="fft")
+    lags = np.arange(-other.size + 1, ref.size)
+    lo, hi = np.maximum(0, lags), np.minimum(ref.size, lags + other.size)  # overlap in ref indices
+    c_ref = np.concatenate(([0.0], np.cumsum(ref**2)))
+    c_oth = np.concatenate(([0.0], np.cumsum(other**2)))
+    e_ref = c_ref[hi] - c_ref[lo]
+    e_oth = c_oth[hi - lags] - c_oth[lo - lags]
+    overlap = hi - lo
+    usable = (overlap >= max(20, min_overlap * min(ref.size, other.size))) & (e_ref > 0) & (e_oth > 0)
+    if max_lag is not None:
+        usable &= np.abs(lags) <= max_lag * rate
+    if not usable.any():
+        return float("nan"), 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # ρ(L) = Σ a_{k+L} b_k / sqrt(Σ a² Σ b²) over the overlap, weighted by overlap / shorter length
+        corr = xc / np.sqrt(e_ref * e_oth)
+        score = np.where(usable, corr * np.sqrt(overlap / min(ref.size, other.size)), -np.inf)
+    k = int(np.argmax(score))
+    frac = 0.0
+    if 0 < k < score.size - 1 and np.isfinite(score[k - 1]) and np.isfinite(score[k + 1]):
+        a, b, c = score[k - 1], score[k], score[k + 1]
+        denom = a - 2 * b + c
+        # parabola through the peak and its neighbours: vertex at k + (a − c) / (2 (a − 2b + c))
+        frac = 0.5 * (a - c) / denom if denom < 0 else 0.0
+    return float((lags[k] + frac) / rate), float(corr[k])
+
+
+def _reference(tracks: list[MocapTrack]) -> int:
+    """The track whose time span overlaps most others (ties: most samples) — the best-clocked one."""
+    spans = [(t.times[0], t.times[-1]) if len(t) else (np.nan, np.nan) for t in tracks]
+
+    def overlaps(i: int) -> int:
+        a0, a1 = spans[i]
+        return sum(1 for j, (b0, b1) in enumerate(spans) if j != i and min(a1, b1) > max(a0, b0))
+
+    return max(range(len(tracks)), key=lambda i: (overlaps(i), len(tracks[i])))
+
+
+def estimate_offset_details(recording: MocapRecording, rate: float = SYNC_RATE, max_lag: float | None = None,
+                            reference: str | None = None) -> dict[str, OffsetEstimate]:
+    """Per track key: the offset to add to its times so its motion lines up with the reference track."""
+    tracks = [t for t in recording.tracks if len(t) >= 4]
+    if not tracks:
+        return {}
+    ref_i = next((i for i, t in enumerate(tracks) if reference in (t.key, t.name, t.sensor)), None) if reference else None
+    ref_i = _reference(tracks) if ref_i is None else ref_i
+    ref = tracks[ref_i]
+    ref_t0, ref_sig = speed_signal(ref, rate)
+    out = {ref.key: OffsetEstimate(0.0, 1.0, ref.key)}
+    for i, track in enumerate(tracks):
+        if i == ref_i:
+            continue
+        t0, sig = speed_signal(track, rate)
+        lag, corr = lag_between(ref_sig, sig, rate, max_lag)
+        # other's grid start t0 lines up with reference time ref_t0 + lag  →  offset = ref_t0 + lag − t0
+        offset = ref_t0 + lag - t0 if corr >= MIN_CORRELATION else float("nan")
+        out[track.key] = OffsetEstimate(float(offset), corr, ref.key)
+    if reference is None:
+        out = _majority_clock(out)
+    return out
+
+
+def _majority_clock(estimates: dict[str, OffsetEstimate]) -> dict[str, OffsetEstimate]:
+    """Re-express offsets relative to the largest group of tracks that already agree (the shared LSL clock)."""
+    keys = [k for k, e in estimates.items() if np.isfinite(e.offset)]
+    offs = np.array([estimates[k].offset for k in keys])
+    groups = [np.abs(offs - o) < MIN_APPLIED_OFFSET for o in offs]
+    best = max(range(len(keys)), key=lambda i: (int(groups[i].sum()), -abs(offs[i])))
+    shift = float(np.median(offs[groups[best]]))
+    ref = keys[best]
+    return {k: OffsetEstimate(e.offset - shift if np.isfinite(e.offset) else e.offset, e.correlation, ref) for k, e in estimates.items()}
+
+
+def estimate_offsets(recording: MocapRecording, rate: float = SYNC_RATE, max_lag: float | None = None) -> dict[str, float]:
+    """Per track key: seconds to add to its times (0 for the reference; NaN when the motion does not correlate)."""
+    return {k: e.offset for k, e in estimate_offset_details(recording, rate, max_lag).items()}
+
+
+def apply_offsets(recording: MocapRecording, offsets: dict[str, float], min_offset: float = MIN_APPLIED_OFFSET
+                  ) -> tuple[MocapRecording, dict[str, float]]:
+    """A copy with every track whose finite offset exceeds ``min_offset`` re-timed; returns it and the offsets applied."""
+    applied: dict[str, float] = {}
+    tracks = []
+    for t in recording.tracks:
+        off = offsets.get(t.key, float("nan"))
+        if np.isfinite(off) and abs(off) >= min_offset:
+            tracks.append(t.with_times(t.times + off))
+            applied[t.key] = float(off)
+        else:
+            tracks.append(t)
+    return replace(recording, tracks=tracks), applied
