@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 READ_SIZE = 64                   # largest input report
 MAX_REPORTS_PER_POLL = 256       # bounded work per call (a 1 kHz stream and a 75 Hz loop give ~14)
 MAX_BAD_REPORTS_LOGGED = 5
+SILENT_AFTER_S = 0.25            # a connected headset with no report for this long is reported silent
 
 
 class HidLike(Protocol):
@@ -56,6 +57,8 @@ class TimedReport:
 
     host_time: float
     report: pk.SensorReport
+    #: Which connection (1, 2, … after each reconnect) the report came from: a new one means a restarted device clock.
+    connection: int = 1
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,7 @@ class HeadsetDevice:
         self.connections = 0
         self.last_report_time = math.nan
         self.last_error = ""
+        self._disconnect_reason = ""
         self.optics = pk.HeadsetOptics()
 
     # --- connection ------------------------------------------------------------------------
@@ -122,6 +126,7 @@ class HeadsetDevice:
         if self.connections > 1:
             self.reconnects += 1
         self.last_error = ""
+        self._disconnect_reason = ""
         self._last_keepalive = -math.inf
         self._read_optics()
         return True
@@ -144,6 +149,7 @@ class HeadsetDevice:
                 pass
         self._dev = None
         self.last_error = reason
+        self._disconnect_reason = reason
         log.warning("headset disconnected: %s", reason)
 
     def close(self) -> None:
@@ -178,7 +184,7 @@ class HeadsetDevice:
                     if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
                         log.warning("headset report dropped: %s", exc)
                     continue
-                out.append(TimedReport(arrived, report))
+                out.append(TimedReport(arrived, report, self.connections))
         except OSError as exc:
             self._disconnect(f"unplugged or not answering ({exc})")
             self._next_attempt = now + self.reconnect_interval
@@ -189,7 +195,10 @@ class HeadsetDevice:
 
     def status(self) -> HeadsetStatus:
         if self.connected:
-            msg = "streaming" if self.reports else "connected, waiting for reports"
+            silent = not math.isfinite(self.last_report_time) or self._clock() - self.last_report_time > SILENT_AFTER_S
+            msg = "connected, no reports" if silent else "streaming"
+        elif self._disconnect_reason:
+            msg = f"disconnected: {self._disconnect_reason}; retrying every {self.reconnect_interval:g} s"
         else:
             msg = self.last_error or "not connected"
         return HeadsetStatus(self.connected, self.simulated, self.reports, self.bad_reports, self.reconnects, self.last_report_time, msg)

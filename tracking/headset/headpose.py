@@ -99,9 +99,17 @@ class HeadPoseEstimator:
         self.head_to_eye = np.asarray(self.calibration.head_to_eye, dtype=np.float64)
         self._position = MovingAverage3(self.settings.position_window_s)
         self._last_rotation = np.eye(3)
+        self._connection: int | None = None
+        #: True after a reconnection until ``calibrate_yaw`` runs again (the operator window shows it).
+        self.needs_yaw_calibration = False
 
     # --- inputs -----------------------------------------------------------------------------
-    def add_report(self, report: SensorReport, host_time: float) -> OrientationSample:
+    def add_report(self, report: SensorReport, host_time: float, connection: int | None = None) -> OrientationSample:
+        """One decoded IMU report received at LSL ``host_time``; a new ``connection`` (after a replug) restarts the clock mapping."""
+        if connection is not None and connection != self._connection:
+            if self._connection is not None:
+                self.restart_stream()
+            self._connection = connection
         return self.orientation.update(report, host_time)
 
     def update_head(self, time: float, head_position: np.ndarray) -> None:
@@ -111,8 +119,10 @@ class HeadPoseEstimator:
             self._position.add(time, p)
 
     def restart_stream(self) -> None:
-        """Call after the headset reconnects: orientation is held, the device clock is re-learnt."""
+        """After the headset reconnects: orientation is held, the device clock is re-learnt, and since the
+        head may have turned while nothing was measured, yaw is flagged for re-alignment (thesis §2.2.4)."""
         self.orientation.restart_stream()
+        self.needs_yaw_calibration = True
 
     def calibrate_yaw(self, true_heading: float = 0.0) -> float:
         """Thesis §2.2.4: with the headset facing world heading ``true_heading`` (x_W: 0), store θ0 and return it."""
@@ -120,6 +130,7 @@ class HeadPoseEstimator:
         if latest is None:
             return self.yaw_offset
         self.yaw_offset = estimate_yaw_offset(latest.rotation, true_heading)
+        self.needs_yaw_calibration = False
         return self.yaw_offset
 
     # --- output -----------------------------------------------------------------------------

@@ -33,6 +33,13 @@ from tracking.headset.packet import IMU_RATE_HZ, SAMPLE_COUNT_MODULUS, TIMESTAMP
 DK2_TO_VQF = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 DK2_TO_VQF.setflags(write=False)
 
+#: A device/host disagreement larger than this means the device clock restarted, s.
+CLOCK_JUMP_S = 1.0
+
+#: Tilt-correction time constant used right after a reconnection, and for how long, s.
+FAST_TAU_ACC_S = 0.2
+FAST_TILT_S = 1.0
+
 #: Gaps longer than this many samples are not bridged by repeating the newest sample (the head may have moved).
 MAX_BRIDGED_SAMPLES = 50
 
@@ -96,6 +103,10 @@ class DeviceClock:
         """Add one (device, host-arrival) pair, seconds."""
         key = int(device_s // self.bin_s)
         offset = host_s - device_s
+        if self._bins and abs(self.to_host(device_s) - host_s) > CLOCK_JUMP_S:
+            # the device counter restarted (replug, firmware reset): learn the mapping again
+            self._bins.clear()
+            self._fit = None
         old = self._bins.get(key)
         if old is None or offset < old[1]:
             self._bins[key] = (device_s, offset)
@@ -107,8 +118,9 @@ class DeviceClock:
     def _solve(self) -> tuple[float, float, float]:
         pts = np.array(list(self._bins.values()))
         d_ref = float(pts[-1, 0])
-        if len(pts) < 3:
+        if len(pts) < 4:
             return float(pts[:, 1].min()), 0.0, d_ref
+        pts = pts[:-1]   # the newest bin is still filling: its minimum is not yet a good one
         # offset(d) = a + b (d − d_ref): least squares through the per-bin minima
         A = np.column_stack([np.ones(len(pts)), pts[:, 0] - d_ref])
         (a, b), *_ = np.linalg.lstsq(A, pts[:, 1], rcond=None)
@@ -168,11 +180,15 @@ class ImuOrientation:
         self._next_count: int | None = None
         self._filter = vqf.VQF(1.0 / rate_hz, **self._params)
         self._latest: OrientationSample | None = None
+        self._fast_until: int | None = None
 
     def restart_stream(self) -> None:
-        """After a reconnect: new device clock epoch and sample counter, but keep the orientation state."""
+        """After a reconnect: new device clock epoch and sample counter; the orientation state is kept, and the
+        tilt correction runs fast (``FAST_TAU_ACC_S``) for ``FAST_TILT_S`` to re-learn the unseen pitch and roll."""
         self.clock.reset()
         self._next_count = None
+        self._filter.setTauAcc(FAST_TAU_ACC_S)
+        self._fast_until = self.samples + int(FAST_TILT_S * self.rate_hz)
 
     def _feed(self, gyr_h: np.ndarray, acc_h: np.ndarray, repeat: int, mag_h: np.ndarray | None = None) -> None:
         g = np.ascontiguousarray(DK2_TO_VQF @ gyr_h)
@@ -185,6 +201,9 @@ class ImuOrientation:
             for _ in range(repeat):
                 self._filter.update(g, a)
         self.samples += repeat
+        if self._fast_until is not None and self.samples >= self._fast_until:
+            self._filter.setTauAcc(self._params["tauAcc"])
+            self._fast_until = None
 
     def update(self, report: SensorReport, host_time: float) -> OrientationSample:
         """Fuse one report received at LSL time ``host_time``; returns the newest orientation."""

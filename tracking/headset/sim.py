@@ -115,7 +115,7 @@ def synthetic_trajectory(duration: float = 20.0, heading: float = math.pi / 2, r
     roll = ramp * 0.08 * np.sin(2 * w * (t - rest_s))
     pos = np.stack([0.03 * ramp * np.sin(2 * w * t), 0.02 * ramp * np.sin(4 * w * t), head_height + 0.01 * ramp * np.sin(6 * w * t)], axis=1)
     # R_world_head: forward (−z_H) along `yaw` in the horizontal plane, then pitch about x_H, roll about −z_H
-    base = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).T   # H axes in a frame facing +x_W
+    base = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])   # R_world_head of a level head facing +x_W
     rots = np.stack([yaw_rotation(a) @ base @ Rotation.from_euler("xz", [p, r]).as_matrix() for a, p, r in zip(yaw, pitch, roll)])
     return HeadTrajectory(t, pos, rots, periodic=rest_s == 0.0)
 
