@@ -1,0 +1,96 @@
+"""SessionRecorder: every stream in one XDF, readable by read_mocap_xdf; SIGKILL loses at most the last second."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tests.tolerances import TOL
+from tracking.io.xdf import read_mocap_xdf
+from tracking.skeleton import SkeletonFrame
+from tracking.sources.recorder import FUSED_STREAM, HEADSET_STREAM, MARKER_STREAM, ROBOT_STATE_STREAM, ROBOT_STREAM, SessionRecorder
+
+RATE = 100.0
+T0 = 1000.0
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def sample_frames(i: int) -> list[SkeletonFrame]:
+    """Deterministic frames of instant i: sensor "a" sees two bodies, "b" one (depth space)."""
+    t = T0 + i / RATE
+    base = np.linspace(0.0, 1.0, 75).reshape(25, 3) + i * 1e-3
+    states = np.ones(25)
+    return [SkeletonFrame(t, "a", 7, base, states), SkeletonFrame(t, "a", 9, base + 0.5, states),
+            SkeletonFrame(t, "b", 3, np.column_stack([base[:, :2] * 100, base[:, 2] + 1]), states, "depth")]
+
+
+@dataclass
+class Fused:
+    time: float
+    positions: np.ndarray
+    sigma: np.ndarray
+    coasting: np.ndarray
+    quality: np.ndarray
+
+
+def test_everything_recorded_reads_back(tmp_path):
+    path = tmp_path / "session.xdf"
+    with SessionRecorder(path, header={"session": "s1"}) as rec:
+        rec.marker(T0, "calibration: sphere 1")
+        for i in range(20):
+            t = T0 + i / RATE
+            for f in sample_frames(i):
+                rec.record_sensor(f)
+            rec.record_fused(Fused(t, sample_frames(i)[0].positions, np.full(25, 0.02), np.zeros(25), np.full(25, 0.8)))
+            rec.record_headset(t, np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.1, 0.2, 1.6]))
+            pose = np.eye(4)
+            pose[:3, 3] = [0.5, 0.0, 0.8 + i * 1e-3]
+            rec.record_robot(t, pose, {"mass": 5.0, "friction": 2.0 if i < 10 else 3.0})
+        rec.marker(T0 + 0.2, "exercise stop")
+    recording = read_mocap_xdf(path)
+    a = recording.track("a")
+    assert len(a) == 20 and a.layout == "B"
+    assert list(a.body_ids[0][:3]) == [7, 9, -1]
+    np.testing.assert_allclose(a.positions[5, 1], sample_frames(5)[1].positions, atol=TOL.float32)
+    np.testing.assert_allclose(a.times, T0 + np.arange(20) / RATE, atol=TOL.time_s)
+    b = recording.track("b")
+    assert b.space == "depth" and len(b) == 20
+    fused = recording.track(FUSED_STREAM)  # its own MoCap stream: layout A, world frame, Conf = fusion quality
+    assert len(fused) == 20 and fused.info.get("stream_id") is not None
+    np.testing.assert_allclose(fused.states[0, 0], 0.8, atol=TOL.float32)
+    assert len(recording.stream(HEADSET_STREAM)) == 20
+    robot = recording.stream(ROBOT_STREAM)
+    np.testing.assert_allclose(np.asarray(robot.values)[3, :3], [0.5, 0.0, 0.803], atol=TOL.float32)
+    assert len(recording.stream(ROBOT_STATE_STREAM)) == 2  # written only when the haptic settings change
+    markers = recording.stream(MARKER_STREAM)
+    assert [m[0] for m in markers.values] == ["calibration: sphere 1", "exercise stop"]
+
+
+def test_sigkill_keeps_all_but_the_last_second(tmp_path):
+    path = tmp_path / "killed.xdf"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    child = subprocess.Popen([sys.executable, "-m", "tests.tracking.sources._record_child", str(path)], cwd=ROOT, env=env,
+                             stdout=subprocess.PIPE, text=True)
+    last = -1
+    deadline = time.monotonic() + 30
+    while last < int(2.2 * RATE) and time.monotonic() < deadline:
+        line = child.stdout.readline()
+        if not line:
+            break
+        last = int(line)
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    assert last >= int(2.2 * RATE), "the recording child did not run"
+    recording = read_mocap_xdf(path, strict=False)
+    a = recording.track("a")
+    # everything up to one second before the kill is on disk, and what is there is intact
+    assert len(a) >= last - RATE
+    expected = T0 + np.arange(len(a)) / RATE
+    np.testing.assert_allclose(a.times, expected, atol=TOL.time_s)
+    np.testing.assert_allclose(a.positions[-1, 0], sample_frames(len(a) - 1)[0].positions, atol=TOL.float32)
+    assert recording.stream(MARKER_STREAM).values[0][0] == "exercise start"
