@@ -26,6 +26,7 @@ SHELF_HEIGHTS = (0.75, 1.30)      # exercise shelf heights, metres
 TABLE_HEIGHT = 0.75
 CRATE_SIZE = (0.30, 0.36, 0.28)   # milk crate outer size x (handle to handle), y, z, metres
 HANDLE_OFFSET = 0.02              # handle bars stand this far out of the ±x faces, metres
+CRATE_HANDLE_DROP = 0.06          # handle bars are this far below the rim, metres
 
 
 @dataclass
@@ -150,24 +151,27 @@ def _sensor_stand(P: Parts, xy: np.ndarray, k: int) -> None:
 
 
 def build_crate() -> dict[str, Geometry]:
-    """Milk crate with two handle bars, origin at its centre = the robot's effector point.
+    """Milk crate with two handle bars; origin = the midpoint between the handles = the robot's effector point.
 
-    The handle bars run along y on the ±x faces at mid-height, x = ±(size_x/2 + HANDLE_OFFSET) = ±0.17 m,
-    where the robot's two real handles are (the simulator's hands grasp ±0.17 m about the same centre).
+    The handle bars run along y on the ±x faces, x = ±(size_x/2 + HANDLE_OFFSET) = ±0.17 m, at z = 0,
+    CRATE_HANDLE_DROP below the rim (where a milk crate's hand slots are): the body spans
+    z = −(size_z − CRATE_HANDLE_DROP) … +CRATE_HANDLE_DROP.  tracking.sim puts the hands at ±0.17 m about
+    the same point, so the avatar's hands close on the bars.
     """
     sx, sy, sz = CRATE_SIZE
     t = 0.012
+    zc = CRATE_HANDLE_DROP - sz / 2  # centre of the body
     P = Parts()
-    P.add("crate", box((sx, sy, t), (0, 0, -sz / 2 + t / 2)))
-    P.add("crate", box((sx, t, sz), (0, -sy / 2 + t / 2, 0)))
-    P.add("crate", box((sx, t, sz), (0, sy / 2 - t / 2, 0)))
-    P.add("crate", box((t, sy, sz), (-sx / 2 + t / 2, 0, 0)))
-    P.add("crate", box((t, sy, sz), (sx / 2 - t / 2, 0, 0)))
-    # thick top rim
+    P.add("crate", box((sx, sy, t), (0, 0, zc - sz / 2 + t / 2)))
+    P.add("crate", box((sx, t, sz), (0, -sy / 2 + t / 2, zc)))
+    P.add("crate", box((sx, t, sz), (0, sy / 2 - t / 2, zc)))
+    P.add("crate", box((t, sy, sz), (-sx / 2 + t / 2, 0, zc)))
+    P.add("crate", box((t, sy, sz), (sx / 2 - t / 2, 0, zc)))
+    top = zc + sz / 2
     for y in (-sy / 2 + 0.015, sy / 2 - 0.015):
-        P.add("crate_rim", box((sx, 0.03, 0.03), (0, y, sz / 2 - 0.015)))
+        P.add("crate_rim", box((sx, 0.03, 0.03), (0, y, top - 0.015)))
     for x in (-sx / 2 + 0.015, sx / 2 - 0.015):
-        P.add("crate_rim", box((0.03, sy, 0.03), (x, 0, sz / 2 - 0.015)))
+        P.add("crate_rim", box((0.03, sy, 0.03), (x, 0, top - 0.015)))
     for x in (-1, 1):
         bar = cylinder(0.014, sy * 0.6, segments=14)
         hx = x * (sx / 2 + HANDLE_OFFSET)

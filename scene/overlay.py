@@ -12,13 +12,30 @@ import numpy as np
 
 from scene.components import Material
 from scene.graph import Node, Scene
-from scene.primitives import cylinder, segment_pose, sphere, to_mesh
+from scene.primitives import cylinder, sphere, to_mesh
 from tracking.skeleton import BONES, N_JOINTS
 
 #: Colours (linear RGBA) given to raw per-sensor skeletons in order.
 SENSOR_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.25, 0.80, 0.30, 1.0), (0.25, 0.45, 0.95, 1.0), (0.95, 0.80, 0.20, 1.0),
                  (0.80, 0.35, 0.90, 1.0), (0.20, 0.85, 0.85, 1.0))
 FUSED_COLOR = (1.0, 1.0, 1.0, 1.0)
+
+
+_PARENTS = np.array([a for a, _ in BONES])
+_CHILDREN = np.array([b for _, b in BONES])
+
+
+def segment_matrices(starts: np.ndarray, vectors: np.ndarray, lengths: np.ndarray, radius: float) -> np.ndarray:
+    """(K, 4, 4) instance matrices mapping the unit cylinder (z from 0 to 1, radius 1) onto segments."""
+    z = vectors / np.maximum(lengths, 1e-12)[:, None]
+    helper = np.where((np.abs(z[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    m = np.zeros((len(z), 4, 4))
+    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x * radius, y * radius, z * lengths[:, None], starts
+    m[:, 3, 3] = 1.0
+    return m
 
 
 class SkeletonOverlay:
@@ -49,8 +66,9 @@ class SkeletonOverlay:
         m[:, :3, :3] *= self.joint_radius
         m[:, :3, 3] = p[j]
         self.joints.mesh.set_instances(m)
-        bones = [(a, b) for a, b in BONES if ok[a] and ok[b] and np.linalg.norm(p[b] - p[a]) > 1e-6]
-        bm = np.array([segment_pose(p[a], p[b]) @ np.diag([self.bone_radius, self.bone_radius, np.linalg.norm(p[b] - p[a]), 1.0])
-                       for a, b in bones]).reshape(-1, 4, 4)
-        self.bones.mesh.set_instances(bm)
+        a, b = _PARENTS, _CHILDREN
+        seg = p[b] - p[a]
+        length = np.linalg.norm(seg, axis=1)
+        keep = ok[a] & ok[b] & (length > 1e-6)
+        self.bones.mesh.set_instances(segment_matrices(p[a][keep], seg[keep], length[keep], self.bone_radius))
         self.group.visible = bool(len(j))

@@ -32,7 +32,9 @@ direction of the owned segment by ``L_j / L⁰_j``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -63,6 +65,11 @@ TWIST: dict[int, tuple[int, int]] = {
 #: A twist reference more parallel than this to the segment (|sin| below) is ignored.
 MIN_TWIST_SIN = 0.25
 _BONE_OF_CHILD = {c: i for i, (_, c) in enumerate(BONES)}
+_BONE_CHILDREN = np.array([c for _, c in BONES])
+_BONE_OF_PRIMARY = np.array([_BONE_OF_CHILD.get(int(c), 0) for c in PRIMARY_CHILD])
+_PARENT_L = PARENT.tolist()
+_PRIMARY_L = PRIMARY_CHILD.tolist()
+_EYE3 = np.eye(3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,10 +81,32 @@ class Rig:
 
     rest: np.ndarray
 
-    @property
+    @cached_property
     def rest_lengths(self) -> np.ndarray:
         """(24,) float — rest bone lengths in ``BONES`` order, metres."""
         return np.array([np.linalg.norm(self.rest[c] - self.rest[p]) for p, c in BONES])
+
+    @cached_property
+    def rest_directions(self) -> np.ndarray:
+        """(25, 3) unit rest direction of the segment each joint owns (zeros for end joints)."""
+        d = np.zeros((N_JOINTS, 3))
+        has = PRIMARY_CHILD >= 0
+        v = self.rest[PRIMARY_CHILD[has]] - self.rest[has]
+        d[has] = v / np.linalg.norm(v, axis=1, keepdims=True)
+        return d
+
+    @cached_property
+    def rest_twist_frames(self) -> dict[int, np.ndarray]:
+        """F(d₀, s₀) of each joint with a twist reference."""
+        return {j: _frame(self.rest_directions[j], self.rest[b] - self.rest[a]) for j, (a, b) in TWIST.items()}
+
+    @cached_property
+    def offsets(self) -> np.ndarray:
+        """(25, 3) rest offset of each joint from its parent (zeros for the root), metres."""
+        off = np.zeros((N_JOINTS, 3))
+        child = PARENT >= 0
+        off[child] = self.rest[child] - self.rest[PARENT[child]]
+        return off
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,24 +131,24 @@ def rest_pose(rig: Rig) -> SkeletonPose:
     return SkeletonPose(eye, rig.rest.copy(), np.tile(np.eye(4), (N_JOINTS, 1, 1)), np.zeros(N_JOINTS, bool))
 
 
-def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
-    n = float(np.linalg.norm(v))
-    return (v / n if n > 1e-9 else v), n
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross is slow for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _frame(axis: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
-    """(3, 3) columns (axis, ref ⟂ axis, axis × ref); None when ref is (nearly) parallel to axis."""
-    a, _ = _unit(axis)
-    r = ref - a * (ref @ a)
-    r, n = _unit(r)
-    if n < MIN_TWIST_SIN * max(float(np.linalg.norm(ref)), 1e-9):
+    """(3, 3) columns (axis, ref ⟂ axis, axis × ref) for a unit axis; None when ref is (nearly) parallel to it."""
+    r = ref - axis * float(ref @ axis)
+    n = math.sqrt(float(r @ r))
+    if n < MIN_TWIST_SIN * math.sqrt(float(ref @ ref)) or n < 1e-12:
         return None
-    return np.stack([a, r, np.cross(a, r)], axis=1)
+    r = r / n
+    return np.array([axis, r, _cross(axis, r)]).T
 
 
 def swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(3, 3) shortest rotation taking unit vector a onto unit vector b (Rodrigues' formula)."""
-    v = np.cross(a, b)
+    v = _cross(a, b)
     c = float(a @ b)
     if c < -1 + 1e-9:  # opposite: half-turn about any axis perpendicular to a
         axis = np.cross(a, [1.0, 0, 0]) if abs(a[0]) < 0.9 else np.cross(a, [0, 1.0, 0])
@@ -145,72 +174,77 @@ def solve_pose(rig: Rig, positions: np.ndarray, valid: np.ndarray | None = None,
     ok = np.isfinite(pos).all(axis=1)
     if valid is not None:
         ok &= np.asarray(valid, dtype=bool)
-    firm = ok & ~(np.zeros(N_JOINTS, bool) if coasting is None else np.asarray(coasting, dtype=bool))
-    rest = rig.rest
+    firm = ok if coasting is None else ok & ~np.asarray(coasting, dtype=bool)
+    ok_l, firm_l = ok.tolist(), firm.tolist()
     lengths0 = rig.rest_lengths
-    lengths = lengths0 if bone_lengths is None else np.where(np.isfinite(bone_lengths) & (np.asarray(bone_lengths) > 0), bone_lengths, lengths0)
+    lengths = lengths0
+    if bone_lengths is not None:
+        bl = np.asarray(bone_lengths, dtype=np.float64)
+        lengths = np.where(np.isfinite(bl) & (bl > 0), bl, lengths0)
+    d0_all, F0_all = rig.rest_directions, rig.rest_twist_frames
+    # unit measured directions of every owned segment at once
+    seg = np.zeros((N_JOINTS, 3))
+    has = PRIMARY_CHILD >= 0
+    seg[has] = pos[PRIMARY_CHILD[has]] - pos[has]
+    seg_len = np.linalg.norm(seg, axis=1)
+    seg_dir = seg / np.where(seg_len > 1e-6, seg_len, 1.0)[:, None]
     R = np.zeros((N_JOINTS, 3, 3))
     known = np.zeros(N_JOINTS, bool)
+    prev_R = previous.rotations if previous is not None else None
     for j in TREE_ORDER:
-        Rp = np.eye(3) if PARENT[j] < 0 else R[PARENT[j]]
-        c = PRIMARY_CHILD[j]
-        if c < 0 or not (ok[j] and ok[c]):
-            R[j] = previous.rotations[j] if (previous is not None and c >= 0) else Rp
+        p = _PARENT_L[j]
+        Rp = _EYE3 if p < 0 else R[p]
+        c = _PRIMARY_L[j]
+        if c < 0:
+            R[j] = Rp
             continue
-        d0, _ = _unit(rest[c] - rest[j])
-        d, n = _unit(pos[c] - pos[j])
-        if n < 1e-6:
-            R[j] = previous.rotations[j] if previous is not None else Rp
+        if not (ok_l[j] and ok_l[c]) or seg_len[j] < 1e-6:
+            # fallback: hold the last rotation, else keep the rest pose relative to the parent
+            R[j] = prev_R[j] if prev_R is not None else Rp
             continue
         known[j] = True
+        d = seg_dir[j]
         twist = TWIST.get(j)
-        if twist is not None and firm[twist[0]] and firm[twist[1]]:
+        if twist is not None and firm_l[twist[0]] and firm_l[twist[1]] and F0_all[j] is not None:
             F = _frame(d, pos[twist[1]] - pos[twist[0]])
-            F0 = _frame(d0, rest[twist[1]] - rest[twist[0]])
-            if F is not None and F0 is not None:
+            if F is not None:
                 # swing + twist in one: R = F(d, s) F(d0, s0)^T
-                R[j] = F @ F0.T
+                R[j] = F @ F0_all[j].T
                 continue
         # swing only: shortest arc from the parent-carried rest direction, twist inherited
-        R[j] = swing(Rp @ d0, d) @ Rp
-    # root position: measured, else held, else the rest height under the mean of what is seen
-    if ok[ROOT]:
+        R[j] = swing(Rp @ d0_all[j], d) @ Rp
+    # root position: measured, else held, else the mean of what is seen
+    if ok_l[ROOT]:
         root = pos[ROOT]
     elif previous is not None:
         root = previous.joints[ROOT]
     elif ok.any():
         root = pos[ok].mean(axis=0)
     else:
-        root = rest[ROOT]
+        root = rig.rest[ROOT]
+    # X_j = X_p + R_p (r_j - r_p) L_j / L0_j, parents first
+    ratio = lengths / lengths0
+    scaled = rig.offsets.copy()
+    scaled[_BONE_CHILDREN] *= ratio[:, None]
     X = np.zeros((N_JOINTS, 3))
     X[ROOT] = root
-    scale = np.ones(N_JOINTS)
     for j in TREE_ORDER[1:]:
-        p = PARENT[j]
-        b = _BONE_OF_CHILD[j]
-        # X_j = X_p + R_p (r_j - r_p) L_j / L0_j
-        X[j] = X[p] + R[p] @ (rest[j] - rest[p]) * (lengths[b] / max(lengths0[b], 1e-9))
-    for j in range(N_JOINTS):
-        c = PRIMARY_CHILD[j]
-        if c >= 0:
-            b = _BONE_OF_CHILD[int(c)]
-            scale[j] = lengths[b] / max(lengths0[b], 1e-9)
-    M = skinning_matrices(rig, R, X, scale)
-    return SkeletonPose(R, X, M, known)
+        p = _PARENT_L[j]
+        X[j] = X[p] + R[p] @ scaled[j]
+    stretch = np.ones(N_JOINTS)
+    stretch[has] = ratio[_BONE_OF_PRIMARY[has]]
+    return SkeletonPose(R, X, skinning_matrices(rig, R, X, stretch), known)
 
 
 def skinning_matrices(rig: Rig, rotations: np.ndarray, joints: np.ndarray, stretch: np.ndarray) -> np.ndarray:
     """(25, 4, 4) M_j = [R_j S_j | X_j − R_j S_j r_j] with S_j = I + (s_j − 1) d₀ d₀ᵀ along the owned segment."""
-    M = np.tile(np.eye(4), (N_JOINTS, 1, 1))
-    for j in range(N_JOINTS):
-        c = PRIMARY_CHILD[j]
-        S = np.eye(3)
-        if c >= 0 and stretch[j] != 1.0:
-            d0, _ = _unit(rig.rest[c] - rig.rest[j])
-            S += (stretch[j] - 1.0) * np.outer(d0, d0)
-        A = rotations[j] @ S
-        M[j, :3, :3] = A
-        M[j, :3, 3] = joints[j] - A @ rig.rest[j]
+    d0 = rig.rest_directions
+    S = np.eye(3) + (stretch - 1.0)[:, None, None] * np.einsum("ja,jb->jab", d0, d0)
+    A = rotations @ S
+    M = np.zeros((N_JOINTS, 4, 4))
+    M[:, :3, :3] = A
+    M[:, :3, 3] = joints - np.einsum("jab,jb->ja", A, rig.rest)
+    M[:, 3, 3] = 1.0
     return M
 
 

@@ -252,13 +252,11 @@ class Renderer:
                 normal_matrix = np.linalg.inv(world[:3, :3]).T
                 prog["u_normal_matrix"].write(np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
             mat = mesh.material
-            prog["u_base_color"].value = tuple(mat.base_color)
-            prog["u_emissive"].value = tuple(mat.emissive)
-            if "u_shininess" in members:
-                prog["u_shininess"].value = mat.shininess
-                prog["u_metalness"].value = mat.metalness
-            prog["u_unlit"].value = mat.unlit
-            prog["u_has_texture"].value = mat.texture is not None
+            for name, value in (("u_base_color", tuple(mat.base_color)), ("u_emissive", tuple(mat.emissive)),
+                                ("u_shininess", mat.shininess), ("u_metalness", mat.metalness), ("u_unlit", mat.unlit),
+                                ("u_has_texture", mat.texture is not None)):
+                if name in members:
+                    prog[name].value = value
             self.resources.texture(mat).use(location=0)
             if mat.double_sided or mesh.mode == "lines":
                 ctx.disable(moderngl.CULL_FACE)

@@ -129,43 +129,37 @@ DEPTH_FRAGMENT = """
 void main() {}
 """
 
-FULLSCREEN_VERTEX = """
-out vec2 v_uv;
+DISTORTION_VERTEX = """
+// One vertex of the lens pre-warp grid (scene.stereo.HeadsetOptics.distortion_mesh): half-panel NDC
+// position and where the red, green and blue channels sample the eye image.
+in vec2 in_ndc;
+in vec2 in_uv_r;
+in vec2 in_uv_g;
+in vec2 in_uv_b;
+out vec2 v_uv_r;
+out vec2 v_uv_g;
+out vec2 v_uv_b;
 void main() {
-    // one triangle covering the viewport, no vertex buffer needed
-    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
-    v_uv = p;
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+    v_uv_r = in_uv_r;
+    v_uv_g = in_uv_g;
+    v_uv_b = in_uv_b;
+    gl_Position = vec4(in_ndc, 0.0, 1.0);
 }
 """
 
 DISTORTION_FRAGMENT = """
-// Barrel lens-distortion pre-warp with per-channel chromatic aberration (PanoTools polynomial,
-// as OpenHMD applies it for the Rift).  v_uv covers one eye's half of the panel, 0..1.
 uniform sampler2D u_eye;
-uniform vec2 u_half_size_m;      // physical size of one eye's half of the panel, metres
-uniform vec2 u_lens_center_m;    // lens centre inside that half, metres from its lower-left corner
-uniform float u_warp_scale_m;    // radius (metres) that the polynomial maps to r = 1
-uniform vec4 u_k;                // r_src = r (k0 r^3 + k1 r^2 + k2 r + k3) ... stored as (a, b, c, d)
-uniform vec3 u_aberration;       // per-channel radial scale (red, green, blue)
-uniform vec2 u_tan_scale;        // eye texture: metres on the panel → texture uv (from the eye FOV)
-uniform vec2 u_tan_offset;
-in vec2 v_uv;
+in vec2 v_uv_r;
+in vec2 v_uv_g;
+in vec2 v_uv_b;
 out vec4 f_color;
-
+float inside(vec2 uv) {
+    return float(all(greaterThanEqual(uv, vec2(0.0))) && all(lessThanEqual(uv, vec2(1.0))));
+}
 void main() {
-    vec2 r = (v_uv * u_half_size_m - u_lens_center_m) / u_warp_scale_m;
-    float rm = length(r);
-    float scale = ((u_k.x * rm + u_k.y) * rm + u_k.z) * rm + u_k.w;
-    vec2 src = r * scale * u_warp_scale_m;
-    vec2 uv_r = src * u_aberration.r * u_tan_scale + u_tan_offset;
-    vec2 uv_g = src * u_aberration.g * u_tan_scale + u_tan_offset;
-    vec2 uv_b = src * u_aberration.b * u_tan_scale + u_tan_offset;
-    if (any(lessThan(uv_b, vec2(0.0))) || any(greaterThan(uv_b, vec2(1.0)))) {
-        f_color = vec4(0.0, 0.0, 0.0, 1.0);
-        return;
-    }
-    f_color = vec4(texture(u_eye, uv_r).r, texture(u_eye, uv_g).g, texture(u_eye, uv_b).b, 1.0);
+    // per-channel sampling = chromatic-aberration correction; outside the eye image stays black
+    f_color = vec4(texture(u_eye, v_uv_r).r * inside(v_uv_r), texture(u_eye, v_uv_g).g * inside(v_uv_g),
+                   texture(u_eye, v_uv_b).b * inside(v_uv_b), 1.0);
 }
 """
 
