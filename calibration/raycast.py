@@ -17,6 +17,14 @@ MAT_NONE, MAT_DIFFUSE, MAT_MARKER, MAT_BRIGHT = 0, 1, 2, 3
 _EPS = 1e-9
 
 
+def _rays_near(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) bool: unit rays passing within ``radius`` of ``centre`` (bounding-sphere culling)."""
+    oc = np.asarray(centre, dtype=np.float64) - origin
+    along = dirs @ oc
+    # distance² from the centre to the ray's line = |oc|² − (d·oc)²
+    return (oc @ oc - along**2 < radius**2) & (along > -radius)
+
+
 @dataclass(frozen=True, eq=False)
 class Plane:
     """Infinite plane through ``point`` with unit ``normal`` (world, metres)."""
@@ -42,6 +50,12 @@ class Sphere:
     material: int = MAT_DIFFUSE
 
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        out = np.full(len(dirs), np.inf)
+        near_rays = _rays_near(origin, dirs, np.asarray(self.centre), self.radius)
+        out[near_rays] = self._intersect(origin, dirs[near_rays])
+        return out
+
+    def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         oc = origin - np.asarray(self.centre)
         # |o + t d − c|² = r²  with |d| = 1:  t² + 2 (d·oc) t + |oc|² − r² = 0
         b = dirs @ oc
@@ -61,6 +75,12 @@ class Box:
     material: int = MAT_DIFFUSE
 
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        out = np.full(len(dirs), np.inf)
+        near_rays = _rays_near(origin, dirs, self.pose[:3, 3], float(np.linalg.norm(self.half)))
+        out[near_rays] = self._intersect(origin, dirs[near_rays])
+        return out
+
+    def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         r, p = self.pose[:3, :3], self.pose[:3, 3]
         o = r.T @ (origin - p)
         d = dirs @ r

@@ -1,0 +1,193 @@
+"""Fine extrinsics: ICP of every camera against a reference camera (thesis §2.2.2 "Alignement fin", eq. 2.1–2.2).
+
+Each camera's depth images of a non-symmetric object at several poses are
+back-projected, stripped of the empty-scene background, carried to the world
+by the coarse pose and cropped to the central volume all cameras share; the
+poses' clouds are accumulated.  ICP then moves each camera's cloud onto the
+reference camera's, and the correction is composed with the coarse pose
+(``T_world_cam ← ΔT · T_world_cam``), so the reference keeps its world pose
+and errors do not chain from camera to camera.  A refinement that makes the
+sphere-centre residuals of the coarse step worse is refused: ICP happily
+slides symmetric shapes onto each other (the thesis's figure 2.7).
+World metres throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from calibration.backproject import depth_to_metres, depth_to_points_image
+from calibration.camera import CameraCalibration
+from calibration.frames import invert_pose, matrix_to_rodrigues, transform_points
+from calibration.icp import ICPResult, estimate_normals, icp, orient_normals, voxel_down
+from calibration.rigid import pose_difference
+from tracking.errors import CalibrationError
+
+#: Points this close to the floor are dropped from the ICP clouds (the floor is a plane: it slides), metres.
+FLOOR_MARGIN = 0.03
+#: A depth step larger than this between neighbouring pixels marks an edge (flying pixels), metres.
+EDGE_JUMP = 0.02
+#: Rounds of "every camera against all the others" ICP (stops earlier once no camera moves).
+ROUNDS = 12
+#: A round that moves no camera more than this is the last, metres at 2 m (≈ 0.015°).
+ROUND_SETTLED = 0.0005
+#: ICP iterations of the polishing rounds.
+POLISH_ITERATIONS = 8
+#: Source points per ICP call (random subset; targets keep every point).
+SOURCE_POINTS = 6000
+
+
+@dataclass(frozen=True)
+class SharedVolume:
+    """World box kept for ICP: |x − cx|, |y − cy| ≤ half_xy and floor_margin < z ≤ z_max, metres."""
+
+    centre_xy: tuple[float, float]
+    half_xy: float
+    z_max: float
+    floor_margin: float = FLOOR_MARGIN
+
+    def crop(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points)
+        keep = (np.abs(p[:, 0] - self.centre_xy[0]) <= self.half_xy) & (np.abs(p[:, 1] - self.centre_xy[1]) <= self.half_xy)
+        keep &= (p[:, 2] > self.floor_margin) & (p[:, 2] <= self.z_max)
+        return p[keep]
+
+
+def shared_volume(cameras: list[CameraCalibration], half_xy: float, z_max: float) -> SharedVolume:
+    """The central volume: centred under the mean of the camera positions."""
+    centre = np.mean([c.position for c in cameras], axis=0)
+    return SharedVolume((float(centre[0]), float(centre[1])), half_xy, z_max)
+
+
+def edge_pixels(depth_m: np.ndarray, jump: float = EDGE_JUMP) -> np.ndarray:
+    """(H, W) bool: pixels whose depth differs from a 4-neighbour by more than ``jump`` — where flying pixels live."""
+    z = np.nan_to_num(depth_m, nan=0.0)
+    edge = np.zeros(z.shape, dtype=bool)
+    dv, du = np.abs(np.diff(z, axis=0)) > jump, np.abs(np.diff(z, axis=1)) > jump
+    edge[1:] |= dv
+    edge[:-1] |= dv
+    edge[:, 1:] |= du
+    edge[:, :-1] |= du
+    return edge
+
+
+def object_cloud(camera: CameraCalibration, depth_images: list[np.ndarray], volume: SharedVolume, voxel: float,
+                 background: np.ndarray | None = None, margin: float = 0.05) -> np.ndarray:
+    """(M, 3) world cloud of the object over every pose, cropped to ``volume`` and voxel-averaged (coarse pose).
+
+    Depth-edge pixels (flying pixels) and pixels within ``margin`` of the empty-scene background are dropped.
+    """
+    clouds = []
+    zb = depth_to_metres(background) if background is not None else None
+    for img in depth_images:
+        pts = depth_to_points_image(camera, img)
+        keep = np.isfinite(pts).all(axis=2) & ~edge_pixels(depth_to_metres(img))
+        if zb is not None:
+            keep &= ~(np.isfinite(zb) & (depth_to_metres(img) > zb - margin))
+        clouds.append(volume.crop(camera.camera_to_world(pts[keep])))
+    return voxel_down(np.vstack(clouds), voxel) if clouds else np.zeros((0, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraRefinement:
+    """ICP outcome for one camera: the fit, the pose change and the sphere check, metres/degrees."""
+
+    name: str
+    icp: ICPResult
+    change_m: float
+    change_deg: float
+    sphere_rms_before: float
+    sphere_rms_after: float
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Refinement:
+    """The refined cameras (refused ones keep their coarse pose) and a per-camera report."""
+
+    cameras: tuple[CameraCalibration, ...]
+    reference: str
+    reports: dict[str, CameraRefinement] = field(default_factory=dict)
+
+
+def _sphere_rms(pose: np.ndarray, centres: np.ndarray | None, world: np.ndarray | None) -> float:
+    if centres is None or world is None:
+        return float("nan")
+    return float(np.sqrt(np.mean(np.sum((transform_points(pose, centres) - world) ** 2, axis=1))))
+
+
+def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.ndarray], reference: str, max_distance: float,
+                      iterations: int, method: str, sphere_centres: dict[str, np.ndarray] | None = None,
+                      world_positions: np.ndarray | None = None, max_worsening: float = 0.003,
+                      rng: np.random.Generator | None = None) -> Refinement:
+    """ICP every camera's world cloud onto the reference's.
+
+    clouds : name → (M, 3) world cloud through the coarse pose, metres
+    sphere_centres : name → (N, 3) camera-frame centres of the coarse step; world_positions (N, 3) world
+    max_worsening : a refinement raising the camera's sphere RMS by more than this (metres) is refused
+    rng : draws the source subsets (seeded; default seed 0)
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    names = [c.name for c in cameras]
+    if reference not in names:
+        raise CalibrationError(f"refine: reference camera {reference!r} is not calibrated (known: {', '.join(names)})")
+    if len(clouds.get(reference, ())) < 30:
+        raise CalibrationError(f"refine: the reference camera {reference!r} sees too little of the object in the shared volume")
+    coarse = {c.name: c.T_world_camera for c in cameras}
+    current = dict(coarse)
+    local = {}
+    for c in cameras:
+        cloud = clouds.get(c.name, np.zeros((0, 3)))
+        if len(cloud) < 30:
+            raise CalibrationError(f"refine: camera {c.name!r} sees too little of the object in the shared volume ({len(cloud)} points)")
+        normals = orient_normals(cloud, estimate_normals(cloud), c.position)
+        # Keep each cloud in its own camera frame so a pose change moves its points and normals.
+        t_cw = invert_pose(coarse[c.name])
+        local[c.name] = (transform_points(t_cw, cloud), normals @ t_cw[:3, :3].T)
+    fits: dict[str, ICPResult] = {}
+    # Every non-reference camera is pulled onto the union of all the others (reference included, fixed):
+    # opposite cameras share little surface, the union always overlaps; the reference anchors the world.
+    for round_ in range(ROUNDS if len(cameras) > 2 else 1):
+        # Round 1 runs the full shrinking-distance schedule; later rounds polish at the final distance.
+        dist, iters = (max_distance, iterations) if round_ == 0 else (max_distance / 3.0, min(iterations, POLISH_ITERATIONS))
+        moved = 0.0
+        for c in cameras:
+            if c.name == reference:
+                continue
+            others = [k for k in names if k != c.name]
+            tgt = np.vstack([transform_points(current[k], local[k][0]) for k in others])
+            tgt_n = np.vstack([local[k][1] @ current[k][:3, :3].T for k in others])
+            src, src_n = local[c.name]
+            if len(src) > SOURCE_POINTS:
+                pick = rng.choice(len(src), SOURCE_POINTS, replace=False)
+                src, src_n = src[pick], src_n[pick]
+            fit = icp(src, tgt, current[c.name], dist, iters, method, target_normals=tgt_n, source_normals=src_n,
+                      final_distance=max_distance / 3.0, what=f"refine of camera {c.name!r}")
+            dm, ddeg = pose_difference(current[c.name], fit.pose)
+            moved = max(moved, dm, np.radians(ddeg) * 2.0)
+            current[c.name] = fit.pose
+            fits[c.name] = fit
+        if moved < ROUND_SETTLED:
+            break
+    out, reports = [], {}
+    for cam in cameras:
+        if cam.name == reference:
+            out.append(cam)
+            continue
+        before, after = coarse[cam.name], current[cam.name]
+        dm, ddeg = pose_difference(before, after)
+        centres = None if sphere_centres is None else sphere_centres.get(cam.name)
+        rms_b, rms_a = _sphere_rms(before, centres, world_positions), _sphere_rms(after, centres, world_positions)
+        accepted, reason = True, ""
+        if np.isfinite(rms_b) and rms_a > rms_b + max_worsening:
+            accepted = False
+            reason = f"sphere residual would grow from {rms_b * 1000:.1f} to {rms_a * 1000:.1f} mm (ICP slid along a symmetric shape?)"
+        if accepted:
+            t_cw = invert_pose(after)
+            cam = replace(cam, rotation=matrix_to_rodrigues(t_cw[:3, :3]), translation=t_cw[:3, 3])
+        out.append(cam)
+        reports[cam.name] = CameraRefinement(cam.name, fits[cam.name], dm, ddeg, rms_b, rms_a, accepted, reason)
+    return Refinement(tuple(out), reference, reports)
