@@ -141,7 +141,7 @@ class HeadsetDevice:
             log.info("headset optics not read, using DK2 defaults: %s", exc)
         self.optics = pk.HeadsetOptics(display, lens)
 
-    def _disconnect(self, reason: str) -> None:
+    def _disconnect(self, reason: str, warn: bool = True) -> None:
         if self._dev is not None:
             try:
                 self._dev.close()
@@ -150,10 +150,11 @@ class HeadsetDevice:
         self._dev = None
         self.last_error = reason
         self._disconnect_reason = reason
-        log.warning("headset disconnected: %s", reason)
+        if warn:
+            log.warning("headset disconnected: %s", reason)
 
     def close(self) -> None:
-        self._disconnect("closed")
+        self._disconnect("closed", warn=False)
 
     # --- keep-alive ------------------------------------------------------------------------
     def _keepalive(self, now: float) -> None:

@@ -1,0 +1,86 @@
+"""``rehabvr robot-sim``: run the cable-robot simulator as its own process, on 127.0.0.1."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robot-sim", help="run the cable-robot simulator (UDP protocol v1 on 127.0.0.1)",
+                       description="Simulate the cable robot: eight winches at the lab frame's corners, an effector rendering the "
+                                   "configured mass, friction, walls and shelves, driven by HAND_INPUT packets (or a scripted lift "
+                                   "with --demo-lift). It answers the app on 127.0.0.1 only and goes to its safe state when the "
+                                   "app's heartbeats stop.")
+    p.add_argument("--config", metavar="FILE", help="rehabvr.toml whose [robot] section to use (default: built-in defaults)")
+    p.add_argument("--port", type=int, default=None, help="UDP port to listen on (default: [robot] port; 0 picks a free one)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    p.add_argument("--demo-lift", action="store_true", help="script a patient's hands lifting the crate between the shelves")
+    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+                   help="effector start position, world metres (the robot frame's origin)")
+    p.set_defaults(func=run)
+
+
+def _lift(period: float = 8.0):
+    """A scripted grasp: hold the crate, raise it onto the high shelf, release, come back."""
+    import numpy as np
+
+    low, high = np.array([-0.3, 0.65, 0.55]), np.array([0.3, 0.65, 1.30])
+
+    def hands(t: float):
+        phase = (t % period) / period
+        if phase < 0.1 or phase > 0.9:
+            return False, low
+        s = min(1.0, max(0.0, (phase - 0.1) / 0.35))
+        if phase < 0.5:
+            return True, low + (high - low) * (3 * s * s - 2 * s * s * s)
+        return (phase < 0.55), high
+
+    return hands
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import time
+
+    from rich.console import Console
+    from rich.live import Live
+    from rich.table import Table
+
+    from app.config import load_config
+    from robot.sim import RobotSimulator
+    from tracking.errors import ConfigError
+
+    settings = load_config(args.config).robot
+    if settings.host not in ("127.0.0.1", "localhost"):
+        raise ConfigError(f"the simulator only listens on 127.0.0.1, but [robot] host is {settings.host!r}")
+    port = settings.port if args.port is None else args.port
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--port {port} is not a UDP port")
+    start = tuple(args.start) if args.start else (-0.3, 0.65, 0.55)
+    try:
+        sim = RobotSimulator(dataclasses.replace(settings, port=port or settings.port), port=port, start_position=start,
+                             hand_source=_lift() if args.demo_lift else None)
+    except OSError as exc:
+        raise ConfigError(f"cannot listen on 127.0.0.1:{port} ({exc.strerror or exc})") from None
+    console = Console(stderr=True)
+    console.print(f"robot simulator on 127.0.0.1:{sim.port} (protocol v1), T_world_robot origin at {start}")
+    sim.start()
+    t0 = time.monotonic()
+
+    def table() -> Table:
+        tab = Table(title="robot simulator")
+        for col in ("state", "fault", "rendering", "effector (world, m)", "tensions N (min/max)", "client", "packets in"):
+            tab.add_column(col)
+        p = sim.effector_world()
+        tab.add_row(sim.state.name.lower(), sim.fault.name.lower(), str(sim.rendering), f"{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}",
+                    f"{sim.tensions.min():.0f}/{sim.tensions.max():.0f}", str(sim._client or "-"), str(len(sim.received)))
+        return tab
+
+    try:
+        with Live(table(), console=console, refresh_per_second=4) as live:
+            while args.duration is None or time.monotonic() - t0 < args.duration:
+                time.sleep(0.25)
+                live.update(table())
+    finally:
+        sim.stop()
+    return 0
