@@ -45,10 +45,13 @@ class NoisePool:
     """Standard-normal float32 values for the transition, drawn from ``rng``.
 
     With ``steps > 0`` the pool holds ``steps × n`` values; each draw returns a window at a random
-    offset (values within one window are distinct draws) and redraws a quarter window of the pool,
-    so the pool is wholly renewed every ``4 × steps`` draws.  This trades exact independence between
-    steps for a 4× cheaper transition; ``steps = 0`` draws every value fresh.
+    offset (values within one window are distinct draws) and redraws 1/``REFRESH`` of a window's worth,
+    so the pool is wholly renewed every ``REFRESH × steps`` draws.  This trades exact independence
+    between steps for a much cheaper transition; ``steps = 0`` draws every value fresh.
     """
+
+    #: Fraction (1/REFRESH) of one window redrawn per draw.
+    REFRESH = 4
 
     def __init__(self, rng: np.random.Generator, n: int, steps: int = 16):
         self.rng, self.n, self.steps = rng, int(n), int(steps)
@@ -64,7 +67,7 @@ class NoisePool:
             out = self._buffer[:n]
             self.rng.standard_normal(out=out, dtype=np.float32)
             return out
-        chunk = max(1, self.n // 4)
+        chunk = max(1, self.n // self.REFRESH)
         end = min(self._cursor + chunk, self.pool.size)
         self.pool[self._cursor:end] = self.rng.standard_normal(end - self._cursor, dtype=np.float32)
         self._cursor = 0 if end >= self.pool.size else end
@@ -153,20 +156,26 @@ def effective_sample_size(weights: np.ndarray) -> np.ndarray:
     return 1.0 / np.einsum("jp,jp->j", weights, weights)
 
 
+def _systematic_flat(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling as flat indices into ``weights.ravel()`` (row r's picks lie in row r)."""
+    n_rows, p = weights.shape
+    cum = np.cumsum(weights, axis=1)
+    cum *= p
+    cum += 1.0 - rng.random((n_rows, 1))
+    # number of positions (u + i)/P ≤ c  =  floor(c·P − u) + 1  =  trunc(c·P + 1 − u)  (the argument is > 0)
+    below = cum.astype(np.int64)
+    below[:, -1] = p
+    counts = np.diff(below, axis=1, prepend=0)
+    return np.repeat(np.arange(n_rows * p), counts.ravel())
+
+
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Systematic resampling: one uniform per joint, positions (u + i)/P.
 
     weights : (J, P) normalised;  returns : (J, P) int — particle indices within each row, sorted
     """
     n_rows, p = weights.shape
-    cum = np.cumsum(weights, axis=1)
-    u = rng.random((n_rows, 1))
-    # number of positions (u + i)/P ≤ c  =  floor(c·P − u) + 1
-    below = np.clip(np.floor(cum * p - u).astype(np.int64) + 1, 0, p)
-    below[:, -1] = p
-    counts = np.diff(below, axis=1, prepend=0)
-    flat = np.repeat(np.arange(n_rows * p), counts.ravel())
-    return (flat - np.repeat(np.arange(n_rows) * p, p)).reshape(n_rows, p)
+    return (_systematic_flat(weights, rng) - np.repeat(np.arange(n_rows) * p, p)).reshape(n_rows, p)
 
 
 def stratified_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -178,9 +187,6 @@ def stratified_resample(weights: np.ndarray, rng: np.random.Generator) -> np.nda
     offset = np.arange(n_rows)[:, None]
     idx = np.searchsorted((cum + offset).ravel(), (positions + offset).ravel(), side="right")
     return np.clip(idx.reshape(n_rows, p) - offset * p, 0, p - 1)
-
-
-RESAMPLERS = {"systematic": systematic_resample, "stratified": stratified_resample}
 
 
 class ParticleBank:
@@ -261,8 +267,11 @@ class ParticleBank:
         if not need.any():
             return need
         rows = np.flatnonzero(need)
-        idx = RESAMPLERS[self.settings.resampling](self.weights[rows], self.rng)
-        flat = (idx + (np.arange(len(rows)) * self.n_particles)[:, None]).ravel()
+        if self.settings.resampling == "systematic":
+            flat = _systematic_flat(self.weights[rows], self.rng)
+        else:
+            idx = stratified_resample(self.weights[rows], self.rng)
+            flat = (idx + (np.arange(len(rows)) * self.n_particles)[:, None]).ravel()
         if len(rows) == self.n_joints:
             self.x = np.take(self.x.reshape(3, -1), flat, axis=1).reshape(self.x.shape)
         else:

@@ -1,0 +1,407 @@
+"""Offline fusion of a recording (thesis §2.3.3 "Fusion des poses en post-traitement").
+
+Every sensor's skeletons are aligned to world and cleaned, matched to a
+reference skeleton (a quick real-time pass) to pick the subject's body and
+undo mirroring, weighted by quality, and resampled with cubic splines onto
+one fixed time grid (gaps longer than ``max_gap`` stay gaps).  The joints are
+then fused level by level down the skeleton tree from SpineBase, each joint's
+particles weighted by the sensors and by its bone-length constraint to the
+parent fused at the same instant, with more particles than in real time;
+optionally the same filter also runs backward in time and both passes are
+combined.  Outputs are world coordinates, metres, on the grid's times (s).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from calibration.files import Calibration
+from tracking.fusion.align import points_to_world
+from tracking.fusion.bones import BoneLengths
+from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
+from tracking.fusion.filter import ParticleBank, bone_loglik, combine_observations, gaussian_loglik, max_speeds, student_loglik, transition_sigma
+from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
+from tracking.fusion.quality import anti_jitter_series, combined_quality, observation_quality
+from tracking.fusion.realtime import VELOCITY_SMOOTHING, RealtimeFusion
+from tracking.fusion.settings import FusionSettings
+from tracking.skeleton import BONES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
+
+log = logging.getLogger(__name__)
+
+#: Rate of the quick real-time pass that provides the reference skeleton, Hz.
+REFERENCE_RATE_HZ = 15.0
+
+
+@dataclass(frozen=True, eq=False)
+class FusedTrajectory:
+    """A fused recording.
+
+    times : (T,) s;  positions : (T, 25, 3) world m (NaN where a joint was never seen)
+    sigma : (T, 25) m — particle spread;  coasting : (T, 25) bool — no usable observation near that time
+    quality : (T, 25) — combined observation quality;  skipped : {sensor: {reason: count}} bad input left out
+    offsets : {sensor: s} clock offsets applied before fusing;  bones : the lengths used by the constraint
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    sigma: np.ndarray
+    coasting: np.ndarray
+    quality: np.ndarray | None = None
+    skipped: dict = field(default_factory=dict)
+    offsets: dict = field(default_factory=dict)
+    bones: BoneLengths | None = None
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedTrack:
+    """One sensor's samples after cleaning: times (N,) s, positions (N, B, 25, 3) world m, states (N, B, 25)."""
+
+    sensor: str
+    position: np.ndarray
+    times: np.ndarray
+    positions: np.ndarray
+    states: np.ndarray
+
+
+def _camera_for(track, calibration: Calibration):
+    names = {c.name: c for c in calibration.cameras}
+    if getattr(track, "sensor", None) in names:
+        return names[track.sensor]
+    return calibration.match_stream(getattr(track, "source_id", None) or None, getattr(track, "hostname", None) or None,
+                                    getattr(track, "name", None))
+
+
+def prepare_tracks(recording, calibration: Calibration, settings: FusionSettings, skips: SkipLog) -> list[PreparedTrack]:
+    """Align, clean and time-check every track of ``recording`` (anything with ``.tracks`` of MocapTrack)."""
+    bounds = RoomBounds.from_calibration(calibration, settings)
+    out = []
+    for track in recording.tracks:
+        key = getattr(track, "sensor", None) or track.name
+        n = len(track.times)
+        if n == 0:
+            skips.skip(key, "empty")
+            continue
+        camera = _camera_for(track, calibration)
+        if camera is None:
+            skips.skip(key, "uncalibrated", n, f"known cameras: {', '.join(c.name for c in calibration.cameras) or 'none'}")
+            continue
+        pos = np.asarray(track.positions, dtype=np.float64)
+        states = np.asarray(track.states, dtype=np.float64)
+        if pos.ndim != 4 or pos.shape[2:] != (N_JOINTS, 3) or states.shape != pos.shape[:3] or pos.shape[0] != n:
+            skips.skip(camera.name, "bad_shape", n)
+            continue
+        keep = clean_times(track.times, skips, camera.name, settings.clock_jump)
+        if len(keep) == 0:
+            continue
+        space = "depth" if getattr(track, "space", "kinect") == "depth" else "kinect"
+        absent = np.asarray(track.body_ids)[keep] < 0
+        pos, states = pos[keep], states[keep].copy()
+        pos = np.where(absent[..., None, None], np.nan, pos)
+        states[absent] = 0.0
+        with np.errstate(invalid="ignore"):
+            world = points_to_world(pos, space, camera)
+        world, states = clean_joints(world, states, bounds, skips, camera.name)
+        out.append(PreparedTrack(camera.name, camera.position, np.asarray(track.times, dtype=np.float64)[keep], world, states))
+    spans = {t.sensor: (t.times[0], t.times[-1]) for t in out}
+    windows = clip_to_common_span(spans, max(settings.clock_jump, 1.0))
+    clipped = []
+    for t in out:
+        lo, hi = windows[t.sensor]
+        ok = (t.times >= lo) & (t.times <= hi)
+        skips.skip(t.sensor, "clock_jump", int((~ok).sum()), "samples far outside the other sensors' time span")
+        if ok.any():
+            clipped.append(PreparedTrack(t.sensor, t.position, t.times[ok], t.positions[ok], t.states[ok]))
+    return clipped
+
+
+def _interp_rows(t: np.ndarray, times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (T, ...) ``values`` at (N,) ``t`` (NaN outside), per column."""
+    flat = values.reshape(len(times), -1)
+    out = np.zeros((len(t), flat.shape[1]))
+    for k in range(flat.shape[1]):
+        ok = np.isfinite(flat[:, k])
+        out[:, k] = np.interp(t, times[ok], flat[ok, k], left=np.nan, right=np.nan) if ok.sum() >= 2 else np.nan
+    return out.reshape((len(t),) + values.shape[1:])
+
+
+def correspond_track(track: PreparedTrack, ref_times: np.ndarray, ref_positions: np.ndarray, ref_sigma: np.ndarray,
+                     settings: FusionSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """Pick the subject's body and undo mirroring for every sample of one track, then weigh it.
+
+    ref_* : reference skeleton (R, 25, 3) world m and spread (R, 25) m at ``ref_times``
+    returns : positions (N, 25, 3) world m, states (N, 25), quality (N, 25) after anti-jitter, stats
+    """
+    ref = _interp_rows(track.times, ref_times, ref_positions)
+    sig = _interp_rows(track.times, ref_times, np.where(np.isfinite(ref_sigma), ref_sigma, 1.0))
+    body = select_bodies(track.positions, ref, settings.max_body_distance)
+    n = len(track.times)
+    rows = np.arange(n)
+    pos = track.positions[rows, np.maximum(body, 0)]
+    st = track.states[rows, np.maximum(body, 0)].copy()
+    pos[body < 0] = np.nan
+    st[body < 0] = 0.0
+    mirrored = is_mirrored(pos, ref, settings.mirror_margin)
+    pos, st = apply_mirror(pos, st, mirrored)
+    slack = 3.0 * np.where(np.isfinite(sig), sig, 1.0)
+    raw = observation_quality(pos, st, track.position, ref, settings, slack)
+    quality = anti_jitter_series(raw, settings.quality_rise)
+    stats = {"frames": n, "mirrored": int(mirrored.sum()), "no_subject": int((body < 0).sum())}
+    return pos, st, quality, stats
+
+
+def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarray, grid: np.ndarray, max_gap: float,
+                    min_quality: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic-spline resampling of one sensor's joints and qualities onto ``grid``.
+
+    times : (N,) s increasing;  positions : (N, 25, 3) world m;  quality : (N, 25);  grid : (T,) s
+    Samples below ``min_quality`` count as missing.  A grid time whose bracketing usable samples are
+    more than ``max_gap`` apart, or outside the usable span, is a gap: NaN position, quality 0.
+    returns : (positions (T, 25, 3), quality (T, 25) in [0, 1])
+    """
+    out_p = np.full((len(grid), N_JOINTS, 3), np.nan)
+    out_q = np.zeros((len(grid), N_JOINTS))
+    for j in range(N_JOINTS):
+        ok = np.isfinite(positions[:, j]).all(axis=1) & (quality[:, j] >= min_quality)
+        t = times[ok]
+        if len(t) < 2:
+            continue
+        nxt = np.searchsorted(t, grid, side="left")
+        inside = (nxt > 0) & (nxt < len(t)) | (grid == t[0])
+        nxt_c = np.clip(nxt, 1, len(t) - 1)
+        gap = t[nxt_c] - t[nxt_c - 1]
+        exact = np.isin(grid, t)
+        usable = (inside & (gap <= max_gap)) | exact
+        if not usable.any():
+            continue
+        if len(t) >= 4:
+            spline = CubicSpline(t, np.column_stack([positions[ok, j], quality[ok, j]]), axis=0)
+            values = spline(grid[usable])
+        else:
+            values = np.column_stack([np.interp(grid[usable], t, c) for c in np.column_stack([positions[ok, j], quality[ok, j]]).T])
+        out_p[usable, j] = values[:, :3]
+        out_q[usable, j] = np.clip(values[:, 3], 0.0, 1.0)
+    return out_p, out_q
+
+
+def _depths() -> np.ndarray:
+    """(25,) depth of each joint in the tree (SpineBase 0): a joint's parent is one level up."""
+    depth = np.zeros(N_JOINTS, dtype=int)
+    for j in TREE_ORDER:
+        if PARENT[j] >= 0:
+            depth[j] = depth[PARENT[j]] + 1
+    return depth
+
+
+DEPTH = _depths()
+
+
+def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: list[np.ndarray], lengths: np.ndarray,
+                      settings: FusionSettings, particles: int, rng: np.random.Generator,
+                      observations: list[np.ndarray] | None = None, qualities: list[np.ndarray] | None = None,
+                      progress: Callable[[int, int], None] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Fuse grid-aligned observations joint by joint down the tree (thesis §2.3.2, fig. 2.14), for several sequences.
+
+    grids : S arrays (T,) s, increasing (a backward pass passes −reversed times);
+    means : S arrays (T, 25, 3) quality-weighted mean observation, world m;  totals : S arrays (T, 25) summed quality
+    observations, qualities : S arrays (K, T, 25, 3) and (K, T, 25), needed by the "student" likelihood
+    lengths : (25,) bone length ending at each joint, m (NaN: no constraint)
+    returns : per sequence (positions (T, 25, 3), sigma (T, 25), observed (T, 25) bool)
+
+    Each joint must see its parent's estimate of the same instant, so the tree is processed as a
+    wavefront: at pipeline step n a joint of depth d filters time n − d, its parent having filtered
+    that time at step n − 1.  Every joint of every sequence is thus advanced by one vectorised
+    ``ParticleBank`` call per step (the sequences share one bank of S × 25 joint filters).
+    """
+    s = settings
+    n_seq, n_t = len(grids), len(grids[0])
+    n_j = n_seq * N_JOINTS
+    depth = np.tile(DEPTH, n_seq)
+    parent = np.concatenate([np.where(PARENT >= 0, PARENT + k * N_JOINTS, -1) for k in range(n_seq)])
+    has_parent = parent >= 0
+    length = np.tile(lengths, n_seq)
+    joint = np.tile(np.arange(N_JOINTS), n_seq)
+    seq = np.repeat(np.arange(n_seq), N_JOINTS)
+    grid = np.stack(grids)              # (S, T)
+    mean = np.stack(means)              # (S, T, 25, 3)
+    total = np.stack(totals)            # (S, T, 25)
+    obs_all = np.stack(observations) if observations is not None else None   # (S, K, T, 25, 3)
+    q_all = np.stack(qualities) if qualities is not None else None
+    use_bones = s.bone_constraint and np.isfinite(lengths).any()
+    positions = np.full((n_seq, n_t, N_JOINTS, 3), np.nan)
+    sigma = np.full((n_seq, n_t, N_JOINTS), np.inf)
+    observed = total > 0
+    bank = ParticleBank(n_j, particles, rng, s)
+    v_max = np.tile(max_speeds(s), n_seq)
+    velocity = np.zeros((n_j, 3))
+    last_obs = np.full(n_j, -np.inf)
+    n_steps = n_t + int(DEPTH.max())
+    for n in range(n_steps):
+        t_idx = n - depth
+        active = (t_idx >= 0) & (t_idx < n_t)
+        ti = np.clip(t_idx, 0, n_t - 1)
+        now = grid[seq, ti]
+        m = np.where(active[:, None], mean[seq, ti, joint], np.nan)
+        tot = np.where(active, total[seq, ti, joint], 0.0)
+        bank.initialise(active & (tot >= s.init_quality), m, s.init_spread)
+        live = active & bank.initialised
+        if live.any():
+            dt = np.where(t_idx > 0, now - grid[seq, np.maximum(ti - 1, 0)], 1.0 / s.offline_rate)
+            coasting = (now - last_obs) > s.coast_after
+            drift = s.velocity_drift * velocity * dt[:, None]
+            drift[coasting | ~live] = 0.0
+            sig = np.where(live, transition_sigma(1.0, v_max, None, s) * dt, 0.0)
+            bank.predict(sig, drift)
+            if obs_all is None:
+                loglik = gaussian_loglik(bank.x, m, np.where(live, tot, 0.0), s.observation_sigma)
+            else:
+                o = obs_all[seq, :, ti, joint].transpose(1, 0, 2)
+                qq = np.where(live[None], q_all[seq, :, ti, joint].T, 0.0)
+                loglik = student_loglik(bank.x, o, qq, s.observation_sigma, s.student_dof)
+            if use_bones:
+                par = np.full((n_j, 3), np.nan)
+                par[has_parent] = positions[seq[has_parent], ti[has_parent], joint[parent[has_parent]]]
+                par[~live] = np.nan
+                loglik += bone_loglik(bank.x, par, length, s.bone_sigma)
+            bank.weigh(loglik)
+            est, spread = bank.estimate(s.estimate)
+            bank.resample()
+            lj = np.flatnonzero(live)
+            prev = positions[seq[lj], np.maximum(ti[lj] - 1, 0), joint[lj]]
+            v = (est[lj] - prev) / dt[lj, None]
+            ok = np.isfinite(v).all(axis=1) & (t_idx[lj] > 0)
+            velocity[lj[ok]] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * velocity[lj[ok]]
+            positions[seq[lj], ti[lj], joint[lj]] = est[lj]
+            sigma[seq[lj], ti[lj], joint[lj]] = spread[lj]
+        seen = active & observed[seq, ti, joint]
+        last_obs[seen] = now[seen]
+        velocity[active & ((now - last_obs) > s.coast_after)] *= 0.5
+        if progress is not None and (n % 50 == 0 or n == n_steps - 1):
+            progress(n + 1, n_steps)
+    return [(positions[k], sigma[k], observed[k]) for k in range(n_seq)]
+
+
+def _coasting(grid: np.ndarray, observed: np.ndarray, coast_after: float, both_sides: bool) -> np.ndarray:
+    """(T, 25) bool — no observation within ``coast_after`` before (and, when ``both_sides``, after) each time."""
+    out = np.zeros_like(observed)
+    for j in range(N_JOINTS):
+        t_obs = grid[observed[:, j]]
+        if not len(t_obs):
+            out[:, j] = True
+            continue
+        k = np.searchsorted(t_obs, grid, side="right")
+        before = np.where(k > 0, grid - t_obs[np.maximum(k - 1, 0)], np.inf)
+        after = np.where(k < len(t_obs), t_obs[np.minimum(k, len(t_obs) - 1)] - grid, np.inf)
+        out[:, j] = (np.minimum(before, after) if both_sides else before) > coast_after
+    return out
+
+
+def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settings: FusionSettings, rng: np.random.Generator,
+                   bones: BoneLengths | None, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quick real-time fusion over the recording: the reference skeleton (times, (R, 25, 3), (R, 25) sigma)."""
+    fusion = RealtimeFusion(calibration, settings, rng, bones, particles=settings.reference_particles)
+    frames = []
+    for tr in tracks:
+        for i in range(len(tr.times)):
+            for b in range(tr.positions.shape[1]):
+                if np.isfinite(tr.positions[i, b]).any():
+                    frames.append((tr.times[i], tr.sensor, b, i))
+    frames.sort(key=lambda f: f[0])
+    by_name = {tr.sensor: tr for tr in tracks}
+    steps = np.arange(t0, t1 + 0.5 / REFERENCE_RATE_HZ, 1.0 / REFERENCE_RATE_HZ)
+    pos = np.full((len(steps), N_JOINTS, 3), np.nan)
+    sig = np.full((len(steps), N_JOINTS), np.inf)
+    k = 0
+    for n, t in enumerate(steps):
+        while k < len(frames) and frames[k][0] <= t:
+            time, name, b, i = frames[k]
+            tr = by_name[name]
+            fusion.update(SkeletonFrame(time, name, b, tr.positions[i, b], tr.states[i, b], "world"))
+            k += 1
+        out = fusion.step(float(t))
+        pos[n], sig[n] = out.positions, out.sigma
+    return steps, pos, sig
+
+
+def fuse_recording(recording, calibration: Calibration, settings: FusionSettings | None = None, bones: BoneLengths | None = None,
+                   rate: float = 30.0, particles: int | None = None, progress: Callable[[int, int], None] | None = None,
+                   rng: np.random.Generator | None = None, offsets: dict[str, float] | None = None) -> FusedTrajectory:
+    """Fuse a whole recording offline.
+
+    recording : ``MocapRecording`` (``.tracks`` of ``MocapTrack``; positions in Kinect or depth space)
+    calibration : the lab's calibration;  settings : ``[fusion]``;  bones : calibrated lengths (else estimated)
+    rate : output grid rate, Hz;  particles : per joint (default ``settings.offline_particles``)
+    progress : called as progress(done, total) while filtering;  offsets : informational, already applied
+    Raises FusionInputError when no track has usable samples.
+    """
+    s = settings or FusionSettings()
+    rng = rng if rng is not None else np.random.default_rng(s.seed)
+    if not rate > 0:
+        raise FusionInputError(f"the output rate must be positive, got {rate} Hz")
+    skips = SkipLog()
+    tracks = prepare_tracks(recording, calibration, s, skips)
+    tracks = [t for t in tracks if np.isfinite(t.positions).any()]
+    if not tracks:
+        reasons = "; ".join(skips.lines()) or "the recording holds no skeleton samples"
+        raise FusionInputError(f"nothing usable to fuse in {getattr(recording, 'path', 'the recording')} ({reasons})")
+    t0 = min(t.times[0] for t in tracks)
+    t1 = max(t.times[-1] for t in tracks)
+    grid = t0 + np.arange(int(np.floor((t1 - t0) * rate + 1e-9)) + 1) / rate
+    ref_t, ref_p, ref_s = reference_pass(tracks, calibration, s, rng, bones, t0, t1)
+    obs, qual = [], []
+    for tr in tracks:
+        pos, _, q, stats = correspond_track(tr, ref_t, ref_p, ref_s, s)
+        log.info("fusion: %s: %d frames, %d mirrored, %d without the subject", tr.sensor, stats["frames"], stats["mirrored"], stats["no_subject"])
+        p_grid, q_grid = spline_resample(tr.times, pos, q, grid, s.max_gap, s.min_quality)
+        obs.append(p_grid)
+        qual.append(q_grid)
+    obs_a, qual_a = np.stack(obs), np.stack(qual)
+    if bones is None:
+        with np.errstate(invalid="ignore"):
+            ref_lengths = bone_lengths(ref_p)
+        good = np.isfinite(ref_s) & (ref_s < 0.05)
+        ok = np.array([good[:, p] & good[:, c] for p, c in BONES]).T
+        lengths24 = nanmedian(np.where(ok, ref_lengths, np.nan), axis=0)
+        lengths24 = np.where(np.isfinite(lengths24) & (lengths24 > 0.005), lengths24, np.nan)
+        bones_used = BoneLengths(lengths24, metadata={"estimated": "median fused bone lengths of the recording"})
+    else:
+        bones_used = bones
+    lengths = bones_used.per_joint()
+    n_particles = particles or s.offline_particles
+    q = np.where(qual_a >= s.min_quality, qual_a, 0.0)
+    k = obs_a.shape[0]
+    mean, total = combine_observations(obs_a.reshape(k, -1, 3), q.reshape(k, -1))
+    mean, total = mean.reshape(len(grid), N_JOINTS, 3), total.reshape(len(grid), N_JOINTS)
+    grids, means, totals = [grid], [mean], [total]
+    obs_list, q_list = ([obs_a], [q]) if s.likelihood == "student" else (None, None)
+    if s.smoothing:
+        grids.append(-grid[::-1])
+        means.append(mean[::-1])
+        totals.append(total[::-1])
+        if obs_list is not None:
+            obs_list.append(obs_a[:, ::-1])
+            q_list.append(q[:, ::-1])
+    passes = sequential_filter(grids, means, totals, lengths, s, n_particles, rng, obs_list, q_list, progress)
+    fwd_p, fwd_s, observed = passes[0]
+    coasting = _coasting(grid, observed, s.coast_after, both_sides=s.smoothing)
+    if s.smoothing:
+        bwd_p, bwd_s = passes[1][0][::-1], passes[1][1][::-1]
+        # two-pass combination: inverse-variance weighted mean of the forward and backward estimates
+        wf = np.where(np.isfinite(fwd_p).all(axis=-1), 1.0 / np.maximum(fwd_s, 1e-4) ** 2, 0.0)
+        wb = np.where(np.isfinite(bwd_p).all(axis=-1), 1.0 / np.maximum(bwd_s, 1e-4) ** 2, 0.0)
+        wsum = wf + wb
+        with np.errstate(invalid="ignore", divide="ignore"):
+            positions = (np.nan_to_num(fwd_p) * wf[..., None] + np.nan_to_num(bwd_p) * wb[..., None]) / wsum[..., None]
+            sigma = np.where(wsum > 0, 1.0 / np.sqrt(wsum), np.inf)
+        positions[wsum == 0] = np.nan
+    else:
+        positions, sigma = fwd_p, fwd_s
+    quality = combined_quality(qual_a)
+    return FusedTrajectory(grid, positions, sigma, coasting, quality, skips.by_sensor(), dict(offsets or {}), bones_used)
