@@ -28,7 +28,7 @@ J = Joint
 #: (x forward, y to the subject's left, z up along the segment), metres.  Hips sit high and wide, knees and
 #: ankles toward the skin surface, the spine toward the back (Kinect v2 vs. Vicon comparisons, thesis §3.3).
 JOINT_BIAS: dict[int, tuple[float, float, float]] = {
-    J.SpineBase: (-0.01, 0.0, 0.04), J.SpineMid: (-0.03, 0.0, 0.0), J.SpineShoulder: (-0.02, 0.0, 0.02),
+    J.SpineBase: (-0.01, 0.0, 0.03), J.SpineMid: (-0.015, 0.0, 0.03), J.SpineShoulder: (-0.02, 0.0, 0.02),
     J.Head: (0.01, 0.0, 0.02),
     J.HipLeft: (0.0, 0.025, 0.06), J.HipRight: (0.0, -0.025, 0.06),
     J.KneeLeft: (0.025, 0.0, 0.015), J.KneeRight: (0.025, 0.0, 0.015),

@@ -1,0 +1,106 @@
+"""``rehabvr validate``: compare a fused skeleton (and each sensor) with a reference capture, thesis §3.4–3.5."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tracking.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "validate", help="validate a fused skeleton against a reference capture (tables of thesis §3.5)",
+        description="Resample both captures (cubic splines), align them globally (eq. 3.1) and in time (brute-force lag), "
+                    "correct the skeleton-model bias per segment (eq. 3.2–3.7) and print the thesis's tables: mean joint "
+                    "error, share under 10 cm, leg/back angle errors, Pearson r — for the fusion and each single sensor.")
+    p.add_argument("fused", help="fused skeleton: .trc/.c3d export, or an .xdf session to fuse offline (needs --calibration)")
+    p.add_argument("--reference", required=True, help="reference capture: .c3d (Vicon joint centres or markers) or .trc")
+    p.add_argument("--mapping", help="TOML mapping reference points → Kinect joints (default: names and common aliases)")
+    p.add_argument("--sensors", metavar="RECORDING", help="XDF recording whose single-sensor streams are validated too "
+                                                          "(default: FUSED itself when it is an .xdf)")
+    p.add_argument("--calibration", help="calibration.toml of the recording (needed for --sensors and .xdf input)")
+    p.add_argument("--transform", default="fit",
+                   help="global alignment C: 'fit' (Kabsch on joints), 'identity', or a TOML file with T_reference_world = 4×4")
+    p.add_argument("--bias", choices=("none", "self", "still"), default=None,
+                   help="skeleton-model bias: none, estimated on this take (self), or from --still-* takes (default: still when "
+                        "given, else none)")
+    p.add_argument("--still-fused", help="fused still take (fixed pose) for the bias, same formats as FUSED")
+    p.add_argument("--still-reference", help="reference of the still take")
+    p.add_argument("--still-sensors", help="XDF of the still take, for each sensor's own bias")
+    p.add_argument("--exercise", default="", help="exercise name printed in the table titles")
+    p.add_argument("--output", "-o", help="folder for the CSV tables (default: next to FUSED)")
+    p.add_argument("--config", help="rehabvr.toml to read [analysis] from")
+    p.set_defaults(func=run)
+
+
+def load_transform(spec: str):
+    """'fit' → None, 'identity' → eye(4), else a TOML file holding T_reference_world."""
+    import tomllib
+
+    import numpy as np
+
+    from calibration.frames import check_pose
+
+    if spec == "fit":
+        return None
+    if spec == "identity":
+        return np.eye(4)
+    path = Path(spec)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return check_pose(np.asarray(doc["T_reference_world"], dtype=float), f"{path} T_reference_world")
+    except FileNotFoundError:
+        raise ConfigError(f"transform file {path} does not exist") from None
+    except (KeyError, tomllib.TOMLDecodeError, ValueError) as exc:
+        raise ConfigError(f"{path} must be TOML with T_reference_world = 4×4 ({exc})") from None
+
+
+def run_validation(args: argparse.Namespace, console):
+    """Load everything and validate; returns (results, tables)."""
+    from app.config import load_config
+    from calibration.files import load_calibration
+    from tracking.analysis.reference import load_reference, load_tracked, sensor_trajectories
+    from tracking.analysis.tables import take_tables
+    from tracking.analysis.validate import validate_all
+    from tracking.io.xdf import read_mocap_xdf
+
+    settings = load_config(args.config).analysis
+    calib = load_calibration(args.calibration) if args.calibration else None
+    with console.status("loading and fusing…"):
+        fused = load_tracked(args.fused, calib)
+        reference = load_reference(args.reference, args.mapping)
+        sensors_path = args.sensors or (args.fused if Path(args.fused).suffix.lower() == ".xdf" else None)
+        sensors = []
+        if sensors_path:
+            if calib is None:
+                raise ConfigError("validating single sensors needs --calibration")
+            sensors = sensor_trajectories(read_mocap_xdf(sensors_path, calib), calib)
+        still = None
+        mode = args.bias or ("still" if args.still_fused else "none")
+        if mode == "still":
+            if not (args.still_fused and args.still_reference):
+                raise ConfigError("--bias still needs --still-fused and --still-reference")
+            still_sensors = sensor_trajectories(read_mocap_xdf(args.still_sensors, calib), calib) if args.still_sensors and calib else []
+            still = (load_tracked(args.still_fused, calib), still_sensors, load_reference(args.still_reference, args.mapping))
+    with console.status("aligning and validating…"):
+        results = validate_all(fused, sensors, reference, settings, load_transform(args.transform), still, self_bias=mode == "self")
+    return results, take_tables([r.metrics for r in results], args.exercise)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from tracking.analysis.tables import to_rich, write_csv
+
+    console = Console()
+    results, tables = run_validation(args, console)
+    r0 = results[0]
+    console.print(f"lag {r0.lag:+.3f} s, {r0.times.size} samples compared after trimming; bias correction: "
+                  f"{'yes' if r0.bias is not None else 'no'}")
+    for t in tables:
+        console.print(to_rich(t))
+    out = Path(args.output) if args.output else Path(args.fused).with_suffix("").parent / (Path(args.fused).stem + "_validation")
+    paths = write_csv(tables, out)
+    console.print(f"[green]wrote[/] {len(paths)} CSV tables to {out}")
+    return 0

@@ -1,0 +1,182 @@
+"""Putting a tracked skeleton and a reference capture on the same frame, clock and skeleton model (thesis §3.4).
+
+Arrays are trajectories ``(T, 25, 3)`` in the world frame W (metres) sampled on
+a common uniform grid (see ``resample.py``), NaN where a joint is missing.
+
+- global alignment, eq. 3.1: ``F_M = C · F_K`` with ``C`` a rigid 4×4 transform, given
+  (sphere-centre calibration) or fitted to corresponding joints (Kabsch);
+- temporal alignment, §3.4.2: brute-force search of the lag minimising the mean
+  Euclidean distance, then trimming the non-overlap and 2 s at each end;
+- skeleton-model alignment, §3.4.3 eq. 3.2–3.7: the bias of each joint in the local
+  frame of its reference segment, measured on a still take and removed;
+- moving-average smoothing of the (noisy) particle-filter output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.rigid import fit_rigid
+from tracking.errors import CalibrationError, FormatError
+from tracking.skeleton import N_JOINTS, PARENT, Joint
+
+J = Joint
+
+
+def apply_transform(transform: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Eq. 3.1: F_M = C · F_K in homogeneous coordinates; (4, 4) C and (..., 3) points → (..., 3)."""
+    c = np.asarray(transform, dtype=np.float64)
+    return np.asarray(positions, dtype=np.float64) @ c[:3, :3].T + c[:3, 3]
+
+
+def fit_alignment(tracked: np.ndarray, reference: np.ndarray, joints: tuple[int, ...] | None = None) -> np.ndarray:
+    """Rigid C (4, 4) with ``reference ≈ C · tracked``, by Kabsch over every sample where both have the joint.
+
+    tracked, reference : (T, 25, 3) on the same time grid, metres
+    """
+    sel = list(joints) if joints is not None else list(range(N_JOINTS))
+    a = np.asarray(tracked, dtype=np.float64)[:, sel].reshape(-1, 3)
+    b = np.asarray(reference, dtype=np.float64)[:, sel].reshape(-1, 3)
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    if ok.sum() < 3:
+        raise CalibrationError("global alignment needs at least three joint samples seen by both systems")
+    return fit_rigid(a[ok], b[ok], what="global alignment of the tracked skeleton to the reference").pose
+
+
+def mean_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean Euclidean distance over the samples and joints both have (NaN when none)."""
+    d = np.linalg.norm(a - b, axis=-1)
+    return float(np.nanmean(d)) if np.isfinite(d).any() else float("nan")
+
+
+def _lag_cost(a: np.ndarray, b: np.ndarray, lag: int, min_overlap: int) -> float:
+    """Mean distance between a[k + lag] and b[k] over their overlap."""
+    x, y = (a[lag:], b) if lag >= 0 else (a, b[-lag:])
+    n = min(x.shape[0], y.shape[0])
+    if n < min_overlap:
+        return float("inf")
+    d = np.linalg.norm(x[:n] - y[:n], axis=-1)
+    return float(np.nanmean(d)) if np.isfinite(d).any() else float("inf")
+
+
+def find_lag(tracked: np.ndarray, reference: np.ndarray, rate: float, max_lag: float = 10.0, min_overlap: float = 2.0) -> float:
+    """§3.4.2 brute force: the delay (s) with ``tracked(t + lag) ≈ reference(t)`` minimising the mean distance.
+
+    Both trajectories (T, 25, 3) start at the same nominal instant on the same ``rate`` Hz grid.  Every
+    integer-sample lag in ±``max_lag`` s is tried (coarse pass at ~10 Hz first, then every sample around the best).
+    """
+    a, b = np.asarray(tracked, float), np.asarray(reference, float)
+    n_max = int(round(max_lag * rate))
+    overlap = max(int(min_overlap * rate), 1)
+    step = max(1, int(rate // 10))
+    coarse = range(-n_max, n_max + 1, step)
+    costs = [_lag_cost(a, b, k, overlap) for k in coarse]
+    if not np.isfinite(costs).any():
+        raise FormatError("temporal alignment: the two captures never overlap with common joints")
+    best = list(coarse)[int(np.argmin(costs))]
+    fine = range(max(-n_max, best - step), min(n_max, best + step) + 1)
+    costs = [_lag_cost(a, b, k, overlap) for k in fine]
+    return list(fine)[int(np.argmin(costs))] / rate
+
+
+def shift_and_trim(times: np.ndarray, tracked: np.ndarray, reference: np.ndarray, lag: float, rate: float,
+                   trim: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Apply ``lag`` (from ``find_lag``), keep the overlap, and cut ``trim`` s at both ends.
+
+    returns : (times (N,) of the reference clock, tracked (N, 25, 3), reference (N, 25, 3))
+    """
+    k = int(round(lag * rate))
+    if k >= 0:
+        a, b, t = tracked[k:], reference, times
+    else:
+        a, b, t = tracked, reference[-k:], times[-k:]
+    n = min(a.shape[0], b.shape[0], t.shape[0])
+    cut = int(round(trim * rate))
+    if n - 2 * cut < 1:
+        raise FormatError(f"after temporal alignment only {n / rate:.1f} s overlap, less than twice the {trim:g} s trim")
+    sl = slice(cut, n - cut)
+    return t[sl], a[sl], b[sl]
+
+
+# --- skeleton-model alignment (eq. 3.2–3.7) ---------------------------------------------------------------------
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def segment_frames(reference: np.ndarray) -> np.ndarray:
+    """R_s of the reference segment each joint is attached to: (T, 25, 3) → (T, 25, 3, 3), columns x, y, z.
+
+    z runs along the segment from the joint toward its parent (the root and hips use the pelvis's vertical,
+    SpineBase→SpineMid, or world up when that is missing); y is the pelvis's left axis (HipRight→HipLeft)
+    made orthogonal to z; x = y × z (forward).  Like the Vicon triads of thesis §3.4.3, each frame moves
+    rigidly with its segment.
+    """
+    p = np.asarray(reference, dtype=np.float64)
+    t = p.shape[0]
+    up = np.broadcast_to([0.0, 0.0, 1.0], (t, 3))
+    pelvis_z = _unit(p[:, J.SpineMid] - p[:, J.SpineBase])
+    pelvis_z = np.where(np.isfinite(pelvis_z).all(axis=1, keepdims=True), pelvis_z, up)
+    left = _unit(p[:, J.HipLeft] - p[:, J.HipRight])
+    frames = np.full((t, N_JOINTS, 3, 3), np.nan)
+    for j in range(N_JOINTS):
+        if j in (J.SpineBase, J.HipLeft, J.HipRight):
+            z = pelvis_z
+        else:
+            z = _unit(p[:, PARENT[j]] - p[:, j])
+        y = left - np.einsum("ti,ti->t", left, z)[:, None] * z
+        y = _unit(y)
+        x = np.cross(y, z)
+        frames[:, j] = np.stack([x, y, z], axis=-1)
+    return frames
+
+
+def local_offsets(tracked: np.ndarray, reference: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Eq. 3.2–3.3: F_L = T_j⁻¹ F_M = R_sᵀ (f − t_j), the tracked joint in its reference segment frame; (T, 25, 3)."""
+    return np.einsum("tjia,tji->tja", frames, np.asarray(tracked, float) - np.asarray(reference, float))
+
+
+def estimate_segment_bias(tracked: np.ndarray, reference: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 3.4: d_j = mean over the still take of F_L; (T, 25, 3) → (25, 3) metres (NaN for joints never seen)."""
+    frames = segment_frames(reference) if frames is None else frames
+    local = local_offsets(tracked, reference, frames)
+    out = np.full((N_JOINTS, 3), np.nan)
+    seen = np.isfinite(local).all(axis=-1).any(axis=0)
+    out[seen] = np.nanmean(local[:, seen], axis=0)
+    return out
+
+
+def correct_segment_bias(tracked: np.ndarray, reference: np.ndarray, bias: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 3.5–3.7: F_MC = T_j (T_j⁻¹ F_M − d_j) = f − R_s d_j; joints without a bias are left unchanged."""
+    frames = segment_frames(reference) if frames is None else frames
+    d = np.nan_to_num(np.asarray(bias, dtype=np.float64))
+    return np.asarray(tracked, float) - np.einsum("tjab,jb->tja", frames, d)
+
+
+def moving_average(positions: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average over ``window`` samples (odd, ≥ 1), NaN-aware; (T, ...) → (T, ...)."""
+    if window <= 1:
+        return np.asarray(positions, dtype=np.float64).copy()
+    from scipy.ndimage import uniform_filter1d
+
+    x = np.asarray(positions, dtype=np.float64)
+    ok = np.isfinite(x)
+    num = uniform_filter1d(np.where(ok, x, 0.0), int(window), axis=0, mode="constant")
+    den = uniform_filter1d(ok.astype(float), int(window), axis=0, mode="constant")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    out[~ok] = np.nan
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Alignment:
+    """How a tracked capture was put on the reference's frame, clock and model."""
+
+    transform: np.ndarray
+    lag: float
+    bias: np.ndarray | None

@@ -1,0 +1,189 @@
+"""The validation pipeline of thesis §3.4, from two trajectories to the metrics of §3.5.
+
+Steps, each in ``align.py`` / ``resample.py`` / ``metrics.py``:
+
+1. resample tracked and reference skeletons to ``rate`` Hz by cubic splines;
+2. global alignment (eq. 3.1) by a given transform C, or C fitted by Kabsch on
+   corresponding joints (a first lag from rotation-invariant joint speeds makes the fit possible);
+3. temporal alignment by brute-force lag search, trimming non-overlap and 2 s at each end;
+4. optional moving-average smoothing of the tracked skeleton;
+5. angle metrics (before model correction, as the thesis reports them);
+6. skeleton-model bias correction in segment frames (eq. 3.2–3.7) from a still take;
+7. position metrics.
+
+All positions are in the reference's world frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.analysis import align
+from tracking.analysis.metrics import SystemMetrics, compute_metrics
+from tracking.analysis.reference import Trajectory
+from tracking.analysis.resample import resample_cubic, uniform_times
+from tracking.analysis.settings import AnalysisSettings
+from tracking.errors import FormatError
+from tracking.skeleton import Joint
+
+J = Joint
+
+
+@dataclass(frozen=True, eq=False)
+class ValidationResult:
+    """One system validated on one take.
+
+    times : (N,) s on the reference clock;  tracked, reference : (N, 25, 3) aligned, bias-corrected, metres
+    transform : (4, 4) C of eq. 3.1;  lag : s with tracked(t + lag) ≈ reference(t);  bias : (25, 3) d_j or None
+    """
+
+    name: str
+    metrics: SystemMetrics
+    times: np.ndarray
+    tracked: np.ndarray
+    reference: np.ndarray
+    transform: np.ndarray
+    lag: float
+    bias: np.ndarray | None
+
+
+def _grid(traj: Trajectory, rate: float, max_gap: float) -> tuple[np.ndarray, np.ndarray]:
+    t = uniform_times(traj.times[0], traj.times[-1], rate)
+    return t, resample_cubic(traj.times, traj.positions, t, max_gap)
+
+
+def _speed_profile(positions: np.ndarray) -> np.ndarray:
+    """(T,) mean joint speed — invariant to the rigid misalignment, so it can time-align unaligned captures."""
+    v = np.linalg.norm(np.diff(positions, axis=0), axis=-1)
+    ok = np.isfinite(v)
+    n = ok.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, np.where(ok, v, 0.0).sum(axis=1) / n, np.nan)
+    return np.concatenate([[np.nan], mean])
+
+
+def _speed_lag(a: np.ndarray, b: np.ndarray, rate: float, max_lag: float) -> int:
+    """Integer-sample lag maximising the correlation of the two speed profiles."""
+    sa, sb = _speed_profile(a), _speed_profile(b)
+    best, best_r = 0, -np.inf
+    n_max = int(round(max_lag * rate))
+    for k in range(-n_max, n_max + 1, max(1, int(rate // 20))):
+        x, y = (sa[k:], sb) if k >= 0 else (sa, sb[-k:])
+        n = min(x.size, y.size)
+        if n < rate:
+            continue
+        x, y = x[:n], y[:n]
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.sum() < rate:
+            continue
+        r = np.corrcoef(x[ok], y[ok])[0, 1]
+        if np.isfinite(r) and r > best_r:
+            best, best_r = k, r
+    return best
+
+
+def _pair(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    x, y = (a[k:], b) if k >= 0 else (a, b[-k:])
+    n = min(x.shape[0], y.shape[0])
+    return x[:n], y[:n]
+
+
+def global_transform(tracked: np.ndarray, reference: np.ndarray, rate: float, max_lag: float) -> np.ndarray:
+    """C (4, 4) of eq. 3.1 fitted by Kabsch on joints paired at the speed-profile lag, then refined at the brute-force lag."""
+    k = _speed_lag(tracked, reference, rate, max_lag)
+    c = align.fit_alignment(*_pair(tracked, reference, k))
+    lag = align.find_lag(align.apply_transform(c, tracked), reference, rate, max_lag)
+    return align.fit_alignment(*_pair(tracked, reference, int(round(lag * rate))))
+
+
+def prepare(tracked: Trajectory, reference: Trajectory, settings: AnalysisSettings, transform: np.ndarray | None = None,
+            lag: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Steps 1–4: resampled, globally and temporally aligned, trimmed, smoothed.
+
+    The tracked grid starts at the reference's first instant (offset by the difference of start times), so
+    ``lag`` is the residual clock offset between the two systems.
+    returns : (times (N,), tracked (N, 25, 3), reference (N, 25, 3), C (4, 4), lag s)
+    """
+    rate = settings.rate
+    t_ref, ref = _grid(reference, rate, settings.max_gap)
+    # both grids share the reference's origin; the tracked one covers its own span
+    start = t_ref[0] + np.ceil((tracked.times[0] - t_ref[0]) * rate - 1e-9) / rate
+    t_trk = uniform_times(start, tracked.times[-1], rate)
+    trk = resample_cubic(tracked.times, tracked.positions, t_trk, settings.max_gap)
+    # express the tracked grid as samples offset from the reference grid's origin
+    offset = int(round((t_trk[0] - t_ref[0]) * rate))
+    if offset > 0:
+        trk = np.concatenate([np.full((offset, 25, 3), np.nan), trk])
+    elif offset < 0:
+        trk = trk[-offset:]
+    if transform is None:
+        if settings.alignment == "none":
+            transform = np.eye(4)
+        else:
+            transform = global_transform(trk, ref, rate, settings.max_lag)
+    trk = align.apply_transform(transform, trk)
+    if lag is None:
+        lag = align.find_lag(trk, ref, rate, settings.max_lag)
+    times, trk, ref = align.shift_and_trim(t_ref, trk, ref, lag, rate, settings.trim)
+    trk = align.moving_average(trk, settings.smooth_window)
+    return times, trk, ref, np.asarray(transform), float(lag)
+
+
+def still_bias(tracked_still: Trajectory, reference_still: Trajectory, settings: AnalysisSettings, transform: np.ndarray | None) -> np.ndarray:
+    """d_j (25, 3) of eq. 3.4 from a still calibration take (the thesis's fixed pose), aligned like the take itself."""
+    _, trk, ref, _, _ = prepare(tracked_still, reference_still, settings, transform)
+    return align.estimate_segment_bias(trk, ref)
+
+
+def validate(tracked: Trajectory, reference: Trajectory, settings: AnalysisSettings | None = None, transform: np.ndarray | None = None,
+             bias: np.ndarray | str | None = None, lag: float | None = None, name: str | None = None) -> ValidationResult:
+    """Validate one tracked trajectory against the reference.
+
+    transform : (4, 4) C, or None to fit it (``settings.alignment``)
+    bias : (25, 3) d_j from ``still_bias``, "self" to estimate it on this take (an optimistic upper bound), or None
+    lag : known lag, s, or None to search it
+    """
+    s = settings or AnalysisSettings()
+    times, trk, ref, c, found_lag = prepare(tracked, reference, s, transform, lag)
+    if not np.isfinite(trk).any():
+        raise FormatError(f"{tracked.name}: no joint overlaps the reference after alignment")
+    raw = trk
+    if isinstance(bias, str):
+        if bias != "self":
+            raise FormatError(f"bias must be an array, 'self' or None, not {bias!r}")
+        bias = align.estimate_segment_bias(trk, ref)
+    corrected = align.correct_segment_bias(trk, ref, bias) if bias is not None else trk
+    label = name or tracked.name
+    metrics = compute_metrics(label, corrected, ref, s.error_threshold, angles_tracked=raw, angles_reference=ref)
+    return ValidationResult(label, metrics, times, corrected, ref, c, found_lag, bias)
+
+
+def validate_all(fused: Trajectory, sensors: list[Trajectory], reference: Trajectory, settings: AnalysisSettings | None = None,
+                 transform: np.ndarray | None = None, still: tuple[Trajectory, list[Trajectory], Trajectory] | None = None,
+                 self_bias: bool = False) -> list[ValidationResult]:
+    """The fusion and every single sensor on the same take (thesis tables: Fusion beside KA…KD).
+
+    Sensors reuse the fusion's transform and lag (they share its clock and calibration); each gets its own
+    skeleton-model bias from the still take when ``still`` = (fused still, sensors still, reference still) is given.
+    """
+    s = settings or AnalysisSettings()
+    bias_f = still_bias(still[0], still[2], s, transform) if still else ("self" if self_bias else None)
+    first = validate(fused, reference, s, transform, bias_f, name="Fusion")
+    out = [first]
+    still_sensors = {t.name: t for t in still[1]} if still else {}
+    for sensor in sensors:
+        b = None
+        if sensor.name in still_sensors:
+            try:
+                b = still_bias(still_sensors[sensor.name], still[2], s, first.transform)
+            except FormatError:
+                b = None
+        elif self_bias:
+            b = "self"
+        try:
+            out.append(validate(sensor, reference, s, first.transform, b, lag=first.lag, name=sensor.name))
+        except FormatError:
+            continue
+    return out
