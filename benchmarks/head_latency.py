@@ -1,0 +1,123 @@
+"""Head-pose latency and jitter on the simulated DK2 (rehabvr issue 8).
+
+Runs the simulated headset in real time through the real driver loop
+(``HeadsetDevice`` → ``packet`` decoder → VQF ``ImuOrientation`` →
+``HeadPoseEstimator``) at the display rate, and prints:
+
+- IMU-sample-to-head-pose latency: for every display frame, the age of the
+  newest IMU sample (its device time mapped to the host clock) when the pose is
+  computed, and the CPU time of decoding + fusing one report;
+- orientation error against the simulator's truth, with and without the
+  gyro prediction to display time;
+- head-position jitter: a standing patient's Head joint with Kinect-like noise
+  (30 Hz frames, held between the 75 Hz loop steps) before and after the moving
+  average, and the smoothing's lag.
+
+Usage: ``.venv/bin/python benchmarks/head_latency.py [--quick] [--seconds S]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calibration.files import HeadsetCalibration
+from tracking.headset.device import HeadsetDevice
+from tracking.headset.headpose import HeadPoseEstimator
+from tracking.headset.settings import HeadsetSettings
+from tracking.headset.sim import SimulatedHeadset, synthetic_trajectory
+
+KINECT_HZ = 30.0
+KINECT_NOISE_M = 0.006
+
+
+def pct(a, q):
+    return float(np.percentile(np.asarray(a), q))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="5 s run (default 20 s)")
+    ap.add_argument("--seconds", type=float, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    seconds = args.seconds or (5.0 if args.quick else 20.0)
+    settings = HeadsetSettings()
+    frame = 1.0 / settings.refresh_hz
+    rng = np.random.default_rng(args.seed)
+
+    clock = time.monotonic
+    traj = synthetic_trajectory(max(seconds, 10.0), rest_s=2.0)
+    sim = SimulatedHeadset(traj, clock, seed=args.seed, samples_per_report=settings.sim_samples_per_report)
+    dev = HeadsetDevice(sim.open, clock, simulated=True)
+    est = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), settings)
+    no_pred = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), HeadsetSettings(predict=False),
+                                orientation=est.orientation)
+
+    ages, report_cpu, frame_cpu, err_pred, err_raw = [], [], [], [], []
+    pos_raw, pos_smooth, pos_true, times = [], [], [], []
+    next_kinect, held = 0.0, None
+    t_start = clock()
+    next_frame = t_start
+    while clock() - t_start < seconds:
+        next_frame += frame
+        while clock() < next_frame:
+            time.sleep(0.0005)
+        f0 = time.perf_counter()
+        reports = dev.poll()
+        for r in reports:
+            c0 = time.perf_counter()
+            est.add_report(r.report, r.host_time, r.connection)
+            report_cpu.append(time.perf_counter() - c0)
+        now = clock()
+        tt = now - sim.start_time
+        # the fused Head joint: Kinect frames at 30 Hz with noise, held between frames
+        if tt >= next_kinect:
+            held = traj.position(tt) + rng.normal(0.0, KINECT_NOISE_M, 3)
+            next_kinect += 1.0 / KINECT_HZ
+        est.update_head(now, held)
+        display = now + frame        # the frame is shown about one refresh later (scan-out)
+        pose = est.pose(display)
+        frame_cpu.append(time.perf_counter() - f0)
+        if tt < 3.0 or est.orientation.latest is None:
+            continue
+        ages.append(now - est.orientation.latest.time)
+        truth = traj.rotation(tt + frame)
+        err_pred.append(math.degrees(Rotation.from_matrix(truth.T @ pose.rotation).magnitude()))
+        err_raw.append(math.degrees(Rotation.from_matrix(truth.T @ no_pred.pose(display).rotation).magnitude()))
+        pos_smooth.append(pose.position - pose.rotation @ est.head_to_eye)
+        pos_raw.append(held)
+        pos_true.append(traj.position(tt + frame))
+        times.append(now)
+
+    pos_raw, pos_smooth, pos_true = map(np.asarray, (pos_raw, pos_smooth, pos_true))
+
+    def jitter(p):
+        # frame-to-frame displacement noise: RMS of (Δp − Δp_true), mm
+        return 1e3 * float(np.sqrt(np.mean(np.sum((np.diff(p, axis=0) - np.diff(pos_true, axis=0)) ** 2, axis=1))))
+
+    def rms_err(p):
+        return 1e3 * float(np.sqrt(np.mean(np.sum((p - pos_true) ** 2, axis=1))))
+
+    print(f"simulated DK2, {seconds:.0f} s real time, {dev.reports} reports ({dev.reports / seconds:.0f}/s), "
+          f"display {settings.refresh_hz:.0f} Hz, {len(ages)} frames measured")
+    print(f"IMU sample age at pose time    : median {1e3 * pct(ages, 50):.2f} ms, p95 {1e3 * pct(ages, 95):.2f} ms, "
+          f"max {1e3 * max(ages):.2f} ms")
+    print(f"decode+fuse one report (CPU)   : median {1e6 * pct(report_cpu, 50):.0f} µs, p99 {1e6 * pct(report_cpu, 99):.0f} µs")
+    print(f"whole frame: poll+fuse+pose    : median {1e3 * pct(frame_cpu, 50):.2f} ms, p99 {1e3 * pct(frame_cpu, 99):.2f} ms")
+    print(f"orientation error at display time (+{1e3 * frame:.1f} ms): predicted median {pct(err_pred, 50):.2f}°, p95 {pct(err_pred, 95):.2f}°; "
+          f"unpredicted median {pct(err_raw, 50):.2f}°, p95 {pct(err_raw, 95):.2f}°")
+    print(f"head position jitter (Δ/frame) : raw {jitter(pos_raw):.2f} mm, smoothed {jitter(pos_smooth):.2f} mm "
+          f"(window {1e3 * settings.position_window_s:.0f} ms, nominal lag {1e3 * settings.position_window_s / 2:.1f} ms "
+          f"≤ one sensor frame {1e3 / KINECT_HZ:.1f} ms)")
+    print(f"head position RMS error        : raw {rms_err(pos_raw):.2f} mm, smoothed {rms_err(pos_smooth):.2f} mm "
+          f"(Kinect noise σ {1e3 * KINECT_NOISE_M:.0f} mm per axis)")
+    print("note: timings on a shared, loaded machine are inflated")
+
+
+if __name__ == "__main__":
+    main()
