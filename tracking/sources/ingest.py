@@ -130,16 +130,19 @@ class LiveIngest:
     calibration : the lab's calibration (sensors and their stream identities)
     settings : the ``[network]`` section
     recorder : optional SessionRecorder receiving every stream's raw samples and clock offsets
+    predicate : optional extra LSL XPath condition on the streams to take, e.g. ``"starts-with(source_id,'lab2')"``
     """
 
-    def __init__(self, calibration: Calibration, settings: NetworkSettings = NetworkSettings(), recorder=None) -> None:
+    def __init__(self, calibration: Calibration, settings: NetworkSettings = NetworkSettings(), recorder=None,
+                 predicate: str | None = None) -> None:
         import pylsl
 
         self._pylsl = pylsl
         self.calibration = calibration
         self.settings = settings
         self.recorder = recorder
-        self._resolver = pylsl.ContinuousResolver(prop="type", value=settings.stream_type, forget_after=max(5.0, 4 * settings.stale_after))
+        pred = f"type='{settings.stream_type}'" + (f" and {predicate}" if predicate else "")
+        self._resolver = pylsl.ContinuousResolver(pred=pred, forget_after=max(5.0, 4 * settings.stale_after))
         self._streams: dict[str, StreamConnection] = {}
         self._by_uid: dict[str, str] = {}
         self._last_scan = -math.inf
@@ -160,20 +163,24 @@ class LiveIngest:
                 continue
             key = self._key(info)
             old = self._streams.get(key)
-            if old is not None and old.inlet is not None and info.source_id():
-                # same source_id, new uid: the node restarted; liblsl's recovery re-attaches the inlet
-                self._by_uid[uid] = key
-                old.restarts += 1
-                old.problems["node restarted"] = now
-                continue
-            if old is not None:
+            if old is not None and old.inlet is not None:
+                # same identity, new outlet instance: the node restarted.  Switch once the old instance is
+                # silent (two frame periods), so two live outlets sharing a source_id cannot make us flap.
+                period = 1.0 / old.nominal_rate if old.nominal_rate > 0 else 0.05
+                if math.isfinite(old.last_arrival) and now - old.last_arrival < max(2 * period, 0.05):
+                    continue
                 self._retire(old)
             self._by_uid[uid] = key
-            self._open(key, info, restarts=(old.restarts + 1) if old is not None else 0)
+            self._open(key, info, previous=old)
 
-    def _open(self, key: str, info, restarts: int = 0) -> None:
+    def _open(self, key: str, info, previous: StreamConnection | None = None) -> None:
         conn = StreamConnection(key=key, name=info.name(), source_id=info.source_id(), hostname=info.hostname(), uid=info.uid(),
-                                nominal_rate=info.nominal_srate(), channel_count=info.channel_count(), restarts=restarts)
+                                nominal_rate=info.nominal_srate(), channel_count=info.channel_count())
+        if previous is not None:
+            # a restart: keep the counters and any chunks not yet handed out
+            conn.restarts, conn.frames, conn.bad_samples = previous.restarts + 1, previous.frames, previous.bad_samples
+            conn.queue, conn.problems = previous.queue, dict(previous.problems)
+            conn.problems["node restarted"] = time.monotonic()
         cam = self.calibration.match_stream(conn.source_id or None, conn.hostname or None, conn.name)
         if cam is not None:
             taken = [c for c in self._streams.values() if c.sensor == cam.name and c.key != key]
@@ -218,10 +225,10 @@ class LiveIngest:
         return True
 
     def _retire(self, conn: StreamConnection) -> None:
+        """Stop a stream's receiver without waiting (its thread ends within one pull wait)."""
         conn.stop.set()
-        if conn.thread is not None:
-            conn.thread.join(timeout=1.0)
-        conn.inlet = None
+        if conn.thread is None:
+            conn.inlet = None
 
     # -- receiving ----------------------------------------------------------------------------
     def _check_clock(self, conn: StreamConnection, now: float, timeout: float = 0.0) -> None:
@@ -257,6 +264,7 @@ class LiveIngest:
             except Exception as exc:  # a lost stream: liblsl recovers it; note and retry
                 conn.problems[f"inlet error: {exc}"] = time.monotonic()
                 conn.stop.wait(0.1)
+        conn.inlet = None
 
     # -- the main-loop API --------------------------------------------------------------------
     def poll(self) -> list[SkeletonFrame]:
@@ -300,13 +308,15 @@ class LiveIngest:
             return []
         try:
             data = np.asarray(chunk.samples, dtype=np.float64)
-            finite = np.isfinite(data)
-            bad = ~finite.all(axis=1)
+            bad = ~np.isfinite(data).all(axis=1)
+            positions, states, body_ids = conn.channel_map.decode(data)
             if bad.any():
                 conn.bad_samples += int(bad.sum())
                 conn.problems["samples with NaN/Inf values (those joints dropped)"] = time.monotonic()
-                data = np.where(finite, data, 0.0)
-            positions, states, body_ids = conn.channel_map.decode(data)
+                broken = ~np.isfinite(positions).all(axis=-1) | ~np.isfinite(states)
+                positions[broken] = np.nan
+                states[broken] = 0.0
+            states = np.clip(states, 0.0, 1.0)
         except FormatError as exc:
             conn.problems[str(exc)] = time.monotonic()
             return []

@@ -31,6 +31,8 @@ RETIME_EVIDENCE = 3
 #: A sample may seem to arrive this long before it was captured (clock-offset uncertainty) before its
 #: sender is judged off-clock, seconds; a sample from the future is impossible on a shared clock.
 FUTURE_TOLERANCE = 0.02
+#: Sample times may step back this much without counting as a clock jump (clock-offset re-estimates), seconds.
+BACKWARD_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,7 @@ class StreamClock:
         threshold = self.settings.retime_threshold
         newest_lag = arrival - float(sent[-1])
         steps = np.diff(np.concatenate(([self._last_sent], sent)))
-        if np.isfinite(self._last_sent) and (steps < -1e-9).any():
+        if np.isfinite(self._last_sent) and (steps < -BACKWARD_TOLERANCE).any():
             jump = float(-steps.min())
             self.backward_jumps += 1
             self._event(f"clock jumped backwards by {jump:.3f} s")
