@@ -31,8 +31,8 @@ def _palette(t: np.ndarray, a, b) -> np.ndarray:
 def wood(rng: np.random.Generator, size: int = 256) -> np.ndarray:
     """Light oak: growth rings bent by low-frequency noise, plus fine pores along the grain."""
     y, x = np.mgrid[0:size, 0:size] / size
-    warp = _noise(rng, size, size / 10) * 2.5
-    rings = 0.5 + 0.5 * np.sin(2 * np.pi * (6 * y + warp + 0.3 * np.sin(2 * np.pi * x)))
+    warp = _noise(rng, size, size / 8) * 0.9
+    rings = 0.5 + 0.5 * np.sin(2 * np.pi * (9 * y + 3 * warp + 0.15 * np.sin(2 * np.pi * x)))
     pores = gaussian_filter(rng.standard_normal((size, size)), (0.6, 6), mode="wrap")
     pores = (pores - pores.min()) / np.ptp(pores)
     t = 0.65 * rings**3 + 0.35 * pores

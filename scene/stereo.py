@@ -190,3 +190,31 @@ def level_head_rotation(yaw: float) -> np.ndarray:
     up = np.array([0.0, 0.0, 1.0])
     right = np.cross(forward, up)
     return np.stack([right, up, -forward], axis=1)
+
+
+#: Eyes relative to the fused Head joint (the head's centre), head frame metres: 8 cm forward, 3 cm up (generic; thesis §2.4.1).
+HEAD_TO_EYES = (0.0, 0.03, -0.08)
+
+
+def head_pose_from_skeleton(positions: np.ndarray, eyes_offset=HEAD_TO_EYES, pitch_deg: float = 0.0) -> np.ndarray | None:
+    """T_world_head of the eyes from a fused skeleton when no headset orientation is recorded.
+
+    positions : (25, 3) world m.  Yaw from the shoulder line, up from Neck → Head, then the eyes offset
+    (head frame) and an extra downward pitch (degrees).  None when Head or the shoulders are missing.
+    """
+    from tracking.skeleton import Joint
+
+    p = np.asarray(positions, dtype=np.float64)
+    need = [Joint.Head, Joint.Neck, Joint.ShoulderLeft, Joint.ShoulderRight]
+    if not np.isfinite(p[need]).all():
+        return None
+    right = p[Joint.ShoulderRight] - p[Joint.ShoulderLeft]
+    up = p[Joint.Head] - p[Joint.Neck]
+    up /= max(np.linalg.norm(up), 1e-9)
+    right -= up * (right @ up)
+    right /= max(np.linalg.norm(right), 1e-9)
+    back = np.cross(right, up)
+    R = np.stack([right, up, back], axis=1)
+    a = np.radians(-pitch_deg)
+    R = R @ np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    return head_pose(p[Joint.Head] + R @ np.asarray(eyes_offset, dtype=np.float64), R)
