@@ -102,3 +102,28 @@ def test_missing_inputs_give_flags_not_exceptions():
 def test_settings_validate():
     with pytest.raises(ValueError):
         HeadsetSettings(sim_samples_per_report=3)
+
+
+def test_tracker_wires_simulated_device_and_estimator():
+    from tracking.headset.sim import synthetic_trajectory
+    from tracking.headset.tracker import HeadsetTracker
+
+    class Clock:
+        t = 10.0
+
+        def __call__(self):
+            return self.t
+
+    clock = Clock()
+    tracker = HeadsetTracker.from_settings(HeadsetSettings(device="auto"), HeadsetCalibration(), clock,
+                                           trajectory=synthetic_trajectory(5.0))
+    assert tracker.simulated is not None          # no Rift on a test machine
+    assert tracker.orientation(clock.t) is None   # nothing streamed yet
+    for _ in range(20):
+        clock.t += 1 / 75
+        pose = tracker.pose(clock.t, np.array([0.0, 0.0, 1.6]))
+    assert tracker.orientation(clock.t).shape == (3, 3) and pose.imu_ok and pose.position_ok
+    tracker.simulated.unplug()
+    clock.t += 0.2
+    assert tracker.orientation(clock.t) is None and not tracker.status.connected
+    tracker.close()
