@@ -1,0 +1,89 @@
+"""``rehabvr fuse``: re-fuse a recorded session offline into joint trajectories (TRC, C3D or CSV)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fuse", help="fuse a recording's sensor skeletons offline into joint trajectories (TRC/C3D/CSV)",
+        description="Read an XDF recording, align every sensor to world with the calibration, resample them on one time grid "
+                    "with cubic splines and fuse the 25 joints with the sequential particle filter and bone-length "
+                    "constraints (thesis §2.3). Writes one marker per Kinect joint in world coordinates "
+                    "(TRC in OpenSim's Y-up convention); the format follows the output's extension.")
+    p.add_argument("recording", metavar="RECORDING.xdf", help="recorded session (XDF, ours or LabRecorder's)")
+    p.add_argument("--calibration", required=True, metavar="FILE", help="calibration.toml of the lab")
+    p.add_argument("--output", required=True, metavar="FILE", help="fused trajectories: .trc, .c3d or .csv")
+    p.add_argument("--bones", metavar="FILE", help="bones.toml of the subject (default: estimated from the recording)")
+    p.add_argument("--particles", type=int, metavar="N", help="particles per joint (default: [fusion] offline_particles)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="output rate (default: [fusion] offline_rate)")
+    p.add_argument("--config", metavar="FILE", help="rehabvr.toml to use (default: built-in defaults)")
+    p.add_argument("--no-smoothing", action="store_true", help="forward pass only (no backward pass)")
+    add_resync_option(p)
+    p.add_argument("--seed", type=int, help="seed of the filter (default: [fusion] seed)")
+    p.set_defaults(func=run)
+
+
+def add_resync_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resync", choices=("auto", "always", "never"), default="auto",
+                   help="re-time sensors from their joint speeds: 'auto' only those whose time span is off (default)")
+
+
+def fuse_file(args: argparse.Namespace, console, start: float | None = None, end: float | None = None):
+    """Shared by ``fuse`` and ``bones``: load, fuse with a progress bar, report; returns (trajectory, recording start)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from app.config import load_config
+    from calibration.files import load_calibration
+    from tracking.errors import ConfigError
+    from tracking.fusion.bones import load_bones
+    from tracking.fusion.files import crop_recording, load_recording, recording_start
+    from tracking.fusion.offline import fuse_recording
+
+    settings = load_config(args.config).fusion
+    if getattr(args, "no_smoothing", False):
+        settings = replace(settings, smoothing=False)
+    if getattr(args, "seed", None) is not None:
+        settings = replace(settings, seed=args.seed)
+    if args.particles is not None and args.particles < 16:
+        raise ConfigError("--particles must be at least 16")
+    rate = args.rate if args.rate is not None else settings.offline_rate
+    if not rate > 0:
+        raise ConfigError("--rate must be a positive number of Hz")
+    calibration = load_calibration(args.calibration)
+    bones = load_bones(args.bones) if getattr(args, "bones", None) else None
+    recording, offsets = load_recording(args.recording, calibration, resync=getattr(args, "resync", "auto"))
+    t_first = recording_start(recording)
+    for key, off in offsets.items():
+        console.print(f"re-timed {key} by {off:+.3f} s (its clock disagreed with the other sensors)")
+    if start is not None and np.isfinite(t_first):
+        recording = crop_recording(recording, t_first + start, t_first + (end if end is not None else np.inf))
+    with Progress(TextColumn("fusing"), BarColumn(), TextColumn("{task.percentage:>3.0f} %"), TimeRemainingColumn(),
+                  console=console, transient=True) as bar:
+        task = bar.add_task("fuse", total=1)
+        traj = fuse_recording(recording, calibration, settings, bones, rate=rate, particles=args.particles,
+                              progress=lambda done, total: bar.update(task, completed=done, total=total),
+                              rng=np.random.default_rng(settings.seed), offsets=offsets)
+    for sensor, reasons in traj.skipped.items():
+        console.print(f"skipped from {sensor}: " + ", ".join(f"{n} {r.replace('_', ' ')}" for r, n in reasons.items()))
+    return traj, t_first
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from rich.console import Console
+
+    from tracking.fusion.files import write_fused
+
+    console = Console(stderr=True)
+    traj, _ = fuse_file(args, console)
+    path = write_fused(args.output, traj.times, traj.positions)
+    seen = np.isfinite(traj.positions).all(axis=-1)
+    duration = traj.times[-1] - traj.times[0] if len(traj) else 0.0
+    print(f"{path}: {len(traj)} frames over {duration:.1f} s, {100 * seen.mean():.1f} % of joint samples fused, "
+          f"{100 * traj.coasting.mean():.1f} % coasting, median spread {100 * np.median(traj.sigma[seen]) if seen.any() else float('nan'):.1f} cm")
+    return 0
