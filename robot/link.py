@@ -27,6 +27,7 @@ import numpy as np
 
 from robot import protocol as rp
 from robot.settings import RobotSettings
+from tracking.errors import DeviceError
 
 log = logging.getLogger(__name__)
 
@@ -96,11 +97,18 @@ class RobotLink:
     """Client side of the robot protocol on a UDP socket bound to 127.0.0.1 (ephemeral port by default)."""
 
     def __init__(self, settings: RobotSettings | None = None, T_world_robot: np.ndarray | None = None, *,
-                 clock: Callable[[], float] = lsl_clock, bind: tuple[str, int] = ("127.0.0.1", 0)):
+                 clock: Callable[[], float] = lsl_clock, bind: tuple[str, int] | None = None):
         self.settings = settings or RobotSettings()
         self.T_world_robot = np.eye(4) if T_world_robot is None else np.asarray(T_world_robot, dtype=np.float64)
         self._clock = clock
-        self.robot_address = (self.settings.host, self.settings.port)
+        try:
+            host = socket.gethostbyname(self.settings.host)
+        except OSError as exc:
+            raise DeviceError(f"robot host {self.settings.host!r} cannot be resolved ({exc})") from None
+        self.robot_address = (host, self.settings.port)
+        # a robot on this machine (the simulator) is reached from loopback only; a lab robot from any interface
+        if bind is None:
+            bind = ("127.0.0.1", 0) if host.startswith("127.") else ("0.0.0.0", 0)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setblocking(False)
         self._sock.bind(bind)

@@ -257,6 +257,7 @@ class RobotSimulator:
         R = self.T_world_robot[:3, :3]
         p_r = R.T @ (self.position - self.T_world_robot[:3, 3])
         v_r = R.T @ self.velocity
+        # eight cables on one point: the crate is held level, its orientation is the robot frame's
         return rp.StateMessage(self.state, self.fault, self.rendering, self._hand[0], tuple(p_r), (1.0, 0.0, 0.0, 0.0), tuple(v_r),
                                tuple(float(t) for t in self.tensions), self._last_client_seq or 0)
 
