@@ -13,6 +13,7 @@ The caller must have called ``app.lslconfig.use_loopback()`` before pylsl is imp
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -31,6 +32,84 @@ log = logging.getLogger(__name__)
 
 #: Seconds given to the node processes to start streaming before the loop starts.
 NODE_START_TIMEOUT = 20.0
+#: Where the motion's crate rests (handle midpoint, world m) and the supports under it: the 75 cm table and the 1.30 m shelf.
+CRATE_SUPPORT_XY = ((0.2, 0.7), (-0.3, 0.3))
+CRATE_REST_HEIGHTS = (0.75, 1.30)
+CRATE_HALF_HEIGHT = 0.14
+#: Robot timing of a headless demo, whose software-rendered frames can last longer than the heartbeat timeout, s.
+SLOW_HEARTBEAT_TIMEOUT_S = 3.0
+SLOW_STALE_AFTER_S = 1.5
+SLOW_LOST_AFTER_S = 3.5
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def node_main(camera: Any, exercise: str, t0: float, seed: int, stop: Any) -> None:
+    """One simulated sensor node (a separate process): the simulator's view of the patient from ``camera``, live on LSL.
+
+    Capture times run from ``t0`` on the machine's LSL clock, shared by every node, the headset and the robot,
+    so all see the same patient at the same instant.
+    """
+    from app import lslconfig
+
+    lslconfig.use_loopback()
+    import pylsl
+
+    from calibration.files import Calibration
+    from tracking.sim.session import iter_frames
+    from tracking.sources.outlet import MocapOutlet
+
+    outlet = MocapOutlet(camera.name, camera.source_id or camera.name, "A", extra_desc={"sensor": camera.name})
+    try:
+        for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration((camera,)), start_time=t0, loop=True):
+            if stop.is_set():
+                break
+            wait = capture - pylsl.local_clock()
+            if wait < -0.2:
+                continue  # started late: skip to the present
+            if wait > 0:
+                time.sleep(wait)
+            outlet.push(frame, frame.time)
+    finally:
+        outlet.close()
+
+
+def robot_main(settings: Any, port: int, start_position: tuple, t0: float, exercise: str, seed: int, stop: Any) -> None:
+    """The robot simulator (a separate process) on 127.0.0.1:``port``, its effector pulled by the patient's hands."""
+    from app import lslconfig
+
+    lslconfig.use_loopback()
+    import pylsl
+
+    from robot.sim import RobotSimulator
+    from tracking.sim.motion import make_motion
+
+    motion = make_motion(exercise, seed=seed)
+    period = motion.duration + 1.0 / 30.0  # iter_frames restarts the take after this long
+
+    def hands(_sim_time: float) -> tuple[bool, np.ndarray]:
+        t = np.array([(pylsl.local_clock() - t0) % period])
+        return bool(motion.extra_at("crate_held", t)[0]), motion.extra_at("crate", t)[0]
+
+    sim = RobotSimulator(dataclasses.replace(settings, port=port), port=port, start_position=start_position,
+                         hand_source=hands, clock=pylsl.local_clock)
+    sim.start()
+    try:
+        stop.wait()
+    finally:
+        sim.stop()
+
+
+def demo_shelves() -> tuple[tuple[float, float, float, float, float], ...]:
+    """The supports the crate rests on in the lifting task (world: height, x_min, x_max, y_min, y_max, metres)."""
+    (x0, x1), (y0, y1) = CRATE_SUPPORT_XY
+    return tuple((h - CRATE_HALF_HEIGHT, x0, x1, y0, y1) for h in CRATE_REST_HEIGHTS)
 
 
 class SimulatedLab:
@@ -38,27 +117,50 @@ class SimulatedLab:
 
     exercise : name of the simulated patient's exercise
     calibration : Calibration of the simulated sensors (their true layout)
+    robot_settings : the [robot] section (haptics, walls); the demo adds the lifting task's shelves
     seed : seeds every simulated effect
     """
 
-    def __init__(self, exercise: str, calibration: Any, seed: int = 0, duration: float = 600.0) -> None:
+    def __init__(self, exercise: str, calibration: Any, robot_settings: Any, headset_settings: Any, seed: int = 0,
+                 slow_frames: bool = False) -> None:
         import pylsl
 
-        self.exercise, self.calibration, self.seed, self.duration = exercise, calibration, seed, duration
+        from calibration.files import HeadsetCalibration, RobotCalibration
+        from robot.sim import RobotSimulator
+        from tracking.headset.sim import SimulatedHeadset, trajectory_from_motion
+
+        self.exercise, self.seed = exercise, seed
         self._mp = multiprocessing.get_context("spawn")
         self._stop = self._mp.Event()
+        self._robot_stop: Any = None
         self.t0 = pylsl.local_clock() + 1.0
+        self.motion = parts.load("make_motion")(exercise, seed=seed)
         self.nodes: dict[int, Any] = {}
-        self.motion = parts.load("make_motion")(exercise)
-        self.headset: Any = None
-        self.robot: Any = None
+        self.robot_proc: Any = None
+        self.robot_settings = dataclasses.replace(robot_settings, host="127.0.0.1", port=_free_udp_port(), shelves=demo_shelves())
+        if slow_frames:
+            # Offscreen on a software renderer a frame can take longer than the robot's heartbeat timeout; the
+            # demo's robot then waits longer before going safe (a real session keeps the configured timing).
+            self.robot_settings = dataclasses.replace(self.robot_settings, heartbeat_timeout=SLOW_HEARTBEAT_TIMEOUT_S,
+                                                      stale_after=SLOW_STALE_AFTER_S, lost_after=SLOW_LOST_AFTER_S)
+        self.robot_start = tuple(float(v) for v in self.motion.extras["crate"][0]) if "crate" in self.motion.extras else (0.45, 0.0, 0.75)
+        # The robot frame starts where the effector is (thesis §2.2.3); the demo's calibration knows it exactly.
+        probe = RobotSimulator(self.robot_settings, port=0, start_position=self.robot_start)
+        T_world_robot = probe.T_world_robot.copy()
+        probe.stop()
+        traj = trajectory_from_motion(self.motion.times, self.motion.positions)
+        traj.periodic = True
+        self.headset = SimulatedHeadset(traj, pylsl.local_clock, seed=headset_settings.sim_seed,
+                                        samples_per_report=headset_settings.sim_samples_per_report, start_time=self.t0)
+        self.calibration = dataclasses.replace(
+            calibration, robot=RobotCalibration(T_world_robot, {"source": "robot simulator start pose"}),
+            headset=HeadsetCalibration(self.headset.true_yaw_offset, calibration.headset.head_to_eye, {"source": "simulated headset"}))
 
     # -- sensor nodes ----------------------------------------------------------------------------
     def start_node(self, index: int) -> None:
-        from app.standins.network import node_main
-
-        proc = self._mp.Process(target=node_main, args=(index, self.exercise, self.t0, self.duration, self.seed, self._stop),
-                                name=f"sensor-node-{index + 1}", daemon=True)
+        cam = self.calibration.cameras[index]
+        proc = self._mp.Process(target=node_main, args=(cam, self.exercise, self.t0, self.seed, self._stop),
+                                name=f"sensor-node-{cam.name}", daemon=True)
         proc.start()
         self.nodes[index] = proc
 
@@ -69,47 +171,68 @@ class SimulatedLab:
             proc.kill()
             proc.join(5.0)
 
+    # -- robot ----------------------------------------------------------------------------------------
+    def start_robot(self) -> None:
+        if self.robot_proc is not None and self.robot_proc.is_alive():
+            return
+        self._robot_stop = self._mp.Event()
+        self.robot_proc = self._mp.Process(target=robot_main, args=(self.robot_settings, self.robot_settings.port, self.robot_start,
+                                                                    self.t0, self.exercise, self.seed, self._robot_stop),
+                                           name="robot-simulator", daemon=True)
+        self.robot_proc.start()
+
+    def stop_robot(self) -> None:
+        """Fault: the robot controller goes away (no more state packets)."""
+        if self.robot_proc is not None:
+            self.robot_proc.kill()
+            self.robot_proc.join(5.0)
+            self.robot_proc = None
+
+    # -- headset ----------------------------------------------------------------------------------
+    def unplug_headset(self) -> None:
+        self.headset.unplug()
+
+    def plug_headset(self) -> None:
+        self.headset.replug()
+
     def start(self) -> None:
         for i in range(len(self.calibration.cameras)):
             self.start_node(i)
-        from app.standins.devices import SimHeadset, SimRobot
-
-        self.headset = SimHeadset(self.motion, self.t0)
-        self.robot = SimRobot(self.motion, self.t0)
-
-    # -- headset and robot faults ----------------------------------------------------------------
-    def unplug_headset(self) -> None:
-        self.headset.plugged = False
-
-    def plug_headset(self) -> None:
-        self.headset.plugged = True
-
-    def stop_robot(self) -> None:
-        self.robot.running = False
-
-    def start_robot(self) -> None:
-        self.robot.running = True
+        self.start_robot()
 
     def close(self) -> None:
         self._stop.set()
-        for proc in self.nodes.values():
+        if self._robot_stop is not None:
+            self._robot_stop.set()
+        procs = list(self.nodes.values()) + ([self.robot_proc] if self.robot_proc is not None else [])
+        for proc in procs:
             proc.join(3.0)
             if proc.is_alive():
                 proc.kill()
                 proc.join(2.0)
         self.nodes.clear()
+        self.robot_proc = None
 
 
 def build_rig(lab: SimulatedLab, config: Any) -> Rig:
-    """The rig of the demo: live LSL ingest of the lab's nodes, real-time fusion, simulated headset and robot."""
+    """The rig of the demo: live LSL ingest of the lab's nodes, real-time fusion, simulated DK2 and robot."""
     import pylsl
+
+    from app.devices import HeadTracker, RobotPort
+    from robot.link import RobotLink
+    from tracking.headset.device import HeadsetDevice
+    from tracking.headset.headpose import HeadPoseEstimator
 
     calibration = lab.calibration
     ingest = parts.load("ingest")(calibration, config.network)
     fusion = parts.load("fusion")(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
-    head_pose = parts.load("head_pose")(calibration.headset.head_to_eye)
-    rig = Rig(calibration, ingest, fusion, lab.headset, head_pose, lab.robot, pylsl.local_clock)
-    rig.closers.append(ingest.close)
+    hs = config.headset
+    device = HeadsetDevice(lab.headset.open, pylsl.local_clock, keepalive_ms=hs.keepalive_ms,
+                           reconnect_interval=hs.reconnect_interval, simulated=True)
+    tracker = HeadTracker(device, HeadPoseEstimator(calibration.headset, hs))
+    robot = RobotPort(RobotLink(lab.robot_settings, calibration.robot.T_world_robot, clock=pylsl.local_clock))
+    rig = Rig(calibration, ingest, fusion, tracker, tracker, robot, pylsl.local_clock)
+    rig.closers += [ingest.close, tracker.close, robot.close]
     return rig
 
 
@@ -120,7 +243,9 @@ def wait_for_sensors(rig: Rig, count: int, timeout: float = NODE_START_TIMEOUT) 
     while time.monotonic() < end and len(seen) < count:
         for frame in rig.ingest.poll():
             seen.add(frame.sensor)
-        time.sleep(0.05)
+        rig.robot.poll(rig.clock())  # keeps the robot's heartbeat alive while waiting
+        rig.headset.orientation(rig.clock())  # and the headset's keep-alive and report queue current
+        time.sleep(0.02)
     return len(seen)
 
 
@@ -151,10 +276,11 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
     folder = SessionFolder.create(output, "demo")
     folder.start_log()
     try:
-        folder.save_calibration(calibration)
         folder.save_config(config)
         say(f"session folder {folder.path}")
-        lab = SimulatedLab(exercise, calibration, seed=seed, duration=duration + 60.0)
+        headless = headless or not has_display()
+        lab = SimulatedLab(exercise, calibration, config.robot, config.headset, seed=seed, slow_frames=headless)
+        folder.save_calibration(lab.calibration)
         lab.start()
         rig = build_rig(lab, config)
         try:
@@ -162,7 +288,8 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
             n = wait_for_sensors(rig, len(calibration.cameras))
             say(f"{n} of {len(calibration.cameras)} sensors streaming")
             runner = SessionRunner(config, rig, folder, exercise=exercise)
-            summary = runner.run(duration, headless=headless or not has_display(), progress=say)
+            runner.lab = lab
+            summary = runner.run(duration, headless=headless, progress=say)
         finally:
             rig.close()
             lab.close()

@@ -23,7 +23,8 @@ def refuse_and_report(xdf_path: Path, calibration: Any, config: Any, folder: Any
     say = progress or (lambda text: None)
     notes: list[str] = []
     trc_path = folder.new_file("fused_offline")
-    from app.standins.processing import fuse_recording_file, write_report, write_trc
+    from app.standins.processing import fuse_recording_file, write_report
+    from tracking.io.trc import write_trc
     from tracking.skeleton import JOINT_NAMES
 
     parts.STANDINS["offline_fusion"] = "app.standins.processing:fuse_recording_file"

@@ -21,14 +21,12 @@ STANDINS: dict[str, str] = {}
 
 #: part name → (real "module:attribute" or None while the app has no adapter for it yet, stand-in or None).
 PARTS: dict[str, tuple[str | None, str | None]] = {
-    "layout": (None, "app.standins.sim:default_layout"),
-    "make_motion": (None, "app.standins.sim:make_motion"),
-    "exercises": (None, "app.standins.sim:EXERCISES"),
+    "layout": ("tracking.sim.layout:default_layout", None),
+    "make_motion": ("tracking.sim.motion:make_motion", None),
+    "exercises": ("tracking.sim.motion:EXERCISES", None),
     "ingest": ("tracking.sources.ingest:LiveIngest", None),
-    "recorder": (None, "app.standins.processing:SessionRecorder"),
-    "fusion": (None, "app.standins.processing:RealtimeFusion"),
-    "head_pose": (None, "app.standins.devices:HeadPoseEstimator"),
-    "renderer": (None, "app.standins.render:StandinRenderer"),
+    "recorder": ("tracking.sources.recorder:SessionRecorder", None),
+    "fusion": ("tracking.fusion.realtime:RealtimeFusion", None),
     "offscreen": ("headless_render.context:OffscreenContext", None),
     "knee_angle": (None, "app.standins.processing:knee_angle"),
     "back_angle": (None, "app.standins.processing:back_angle"),

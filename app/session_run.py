@@ -19,7 +19,7 @@ from app import parts
 from app.late import VideoSink
 from app.loop import MainLoop
 from app.ui.model import OperatorModel
-from app.views import OffscreenViews, SceneViews
+from app.views import OffscreenViews
 
 log = logging.getLogger(__name__)
 
@@ -37,12 +37,17 @@ class SessionRunner:
         app = config.app
         exercises = tuple(parts.load("exercises"))
         recorder_cls = parts.load("recorder")
-        self.model = OperatorModel(folder, rig, lambda path: recorder_cls(path), exercises,
+        def recorder(path: Path) -> Any:
+            header = {"session": folder.path.name, "software": "rehabvr"}
+            return recorder_cls(path, config.recording, header=header)
+
+        self.model = OperatorModel(folder, rig, recorder, exercises,
                                    exercise=exercise or app.demo_exercise, mass=config.robot.mass, friction=config.robot.friction,
                                    plot_seconds=app.plot_seconds, show_raw=app.show_raw_skeletons, head_stale_after=app.head_stale_after)
         self.record = record
         self.loop: MainLoop | None = None
         self.videos: list[Path] = []
+        self.lab: Any = None
 
     @property
     def hz(self) -> float:
@@ -59,7 +64,14 @@ class SessionRunner:
         return run_windowed(self, duration, say)
 
     def start(self) -> None:
-        """Send the haptic settings and start recording (when asked to)."""
+        """Re-arm the robot if it went safe while the app was starting, send the haptic settings, start recording."""
+        robot = self.rig.robot
+        try:
+            robot.poll(self.rig.clock())
+            if hasattr(robot, "rearm"):
+                robot.rearm()
+        except Exception as exc:  # a missing robot shows in the banner; the session still starts
+            log.warning("robot not ready at start: %s", exc)
         self.model.set_haptics(self.model.mass, self.model.friction)
         if self.record:
             self.model.start_recording("demo" if self.model.subject == "subject01" else None)
@@ -72,27 +84,24 @@ class SessionRunner:
         self.model.close()
 
     def _run_offscreen(self, duration: float | None, say: Callable[[str], None]) -> dict:
+        from app.ui.overlay import UiOverlay
+        from app.views import make_scene_views
+
         app = self.config.app
-        ctx = parts.load("offscreen")(backend="egl")
-        gl = getattr(ctx, "ctx", ctx)  # OffscreenContext wraps a moderngl context
-        renderer = parts.load("renderer")(gl)
-        scene_views = SceneViews(renderer, self.rig.calibration, self.rig.clock)
+        offscreen = parts.load("offscreen")(backend="egl")
+        gl = offscreen.ctx
+        hw, hh = app.headless_headset_size
+        scene_views = make_scene_views(gl, self.config, self.rig.clock, headset=True, eye_size=(hw // 2, hh))
         sinks = {
             "headset": VideoSink(self.folder.new_file("headset_video"), app.video_fps),
             "operator": VideoSink(self.folder.new_file("operator_video"), app.video_fps),
         }
-        ui = None
-        try:
-            from app.ui.overlay import UiOverlay
-
-            ui = UiOverlay(gl)
-        except ImportError:
-            ui = None
+        ui = UiOverlay(gl)
         views = OffscreenViews(gl, scene_views, app.headless_headset_size, app.headless_operator_size, sinks, app.video_fps, ui=ui)
         self.views = views
         self.loop = MainLoop(self.rig, views, self.model, hz=self.hz)
         self.start()
-        say(f"running the loop offscreen for {duration:.0f} s at {self.hz:.0f} Hz")
+        say(f"running the loop offscreen for {duration:.0f} s at {self.hz:.0f} Hz (EGL: {offscreen.renderer_name})")
         try:
             self.loop.run(duration)
         finally:
@@ -102,9 +111,9 @@ class SessionRunner:
                 if sink.error:
                     log.error("video %s: %s", sink.path, sink.error)
                 self.videos.append(sink.path)
-            if ui is not None:
-                ui.release()
+            ui.release()
             views.release()
+            offscreen.release()
         return self.loop.stats.summary()
 
     def finish(self, progress: Callable[[str], None] | None = None) -> list[str]:

@@ -15,65 +15,93 @@ from typing import Any
 
 import numpy as np
 
-from app.ui.orbit import OrbitCamera, eye_views, perspective
+from app.ui.orbit import OrbitCamera
 
 log = logging.getLogger(__name__)
 
-#: DK2 per-eye vertical field of view used for the eye projections, radians (about 100°).
-EYE_FOV_Y = np.deg2rad(100.0)
+#: Head pose used before the first fused head joint arrives: standing at the centre, facing +X, eyes at 1.65 m.
+DEFAULT_HEAD = np.array([[0.0, 0.0, -1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.65], [0.0, 0.0, 0.0, 1.0]])
 
 
 class SceneViews:
-    """The scene state shared by the headset and operator views, and how each is drawn.
+    """The lab scene shared by the headset and operator views, and how each is drawn in one GL context.
 
-    renderer : the scene renderer (scene.render.Renderer or its stand-in), bound to the context
-    calibration : Calibration — sensor positions are drawn in the operator view
+    lab : scene.lab.LabScene — the scene graph (numpy; shared by every context)
+    renderer : scene.render.Renderer bound to this context
+    stereo : scene.render.stereo.StereoRenderer over ``renderer`` (None: this context draws no headset view)
+    clock : callable → LSL seconds
     """
 
-    def __init__(self, renderer: Any, calibration: Any, clock: Any) -> None:
-        self.renderer = renderer
-        self.calibration = calibration
-        self.clock = clock
-        self.orbit = OrbitCamera()
-        self.scene: dict[str, Any] = {"sensors": [c.position for c in calibration.cameras]}
-        self.left_view = self.right_view = np.eye(4)
+    def __init__(self, lab: Any, renderer: Any, stereo: Any, clock: Any, operator_fov_deg: float = 55.0) -> None:
+        self.lab, self.renderer, self.stereo, self.clock = lab, renderer, stereo, clock
+        self.orbit = OrbitCamera(fov_y=np.radians(operator_fov_deg))
+        self.T_world_head = DEFAULT_HEAD.copy()
+        self._fused: Any = None
 
     def update_scene(self, state: Any, model: Any) -> None:
-        """Avatar bones, crate pose and eye cameras from one frame's state."""
+        """Fused-skeleton overlay, raw skeletons, crate pose and the head pose (eye cameras) from one frame."""
         fused = state.fused
-        self.scene["skeleton"] = None if fused is None else fused.positions
-        self.scene["crate_pose"] = state.effector_pose
-        self.scene["crate_stale"] = state.effector_stale
-        raw = []
-        if model.show_raw:
-            for name, joints in model.raw_world.items():
-                row = model.sensors.get(name)
-                raw.append((joints, row.colour if row else (1.0, 1.0, 1.0)))
-        self.scene["raw"] = raw
-        if state.head is not None:
-            self.left_view, self.right_view = eye_views(state.head.position, state.head.rotation)
+        self._fused = fused
+        lab = self.lab
+        lab.fused_overlay.update(fused.positions if fused is not None else np.full((25, 3), np.nan))
+        lab.set_raw_skeletons(dict(model.raw_world) if model.show_raw else {})
+        if state.effector_pose is not None:
+            lab.set_effector_pose(state.effector_pose)  # a stale pose stays where it was; the banner says so
+        head = state.head
+        if head is not None and np.isfinite(head.position).all():
+            self.T_world_head = head.T_world_head if hasattr(head, "T_world_head") else _pose(head.rotation, head.position)
         if fused is not None and np.isfinite(fused.positions[0]).all():
-            self.orbit.target = 0.9 * np.asarray(self.orbit.target) + 0.1 * fused.positions[0]
+            self.orbit.target = 0.9 * np.asarray(self.orbit.target) + 0.1 * (fused.positions[0] + [0.0, 0.0, 0.1])
 
     def skin(self) -> None:
-        """Bone matrices of the avatar (done by the renderer when it has an avatar)."""
+        """Avatar bone rotations and skinning matrices from the fused skeleton (uploaded by the renderer)."""
+        avatar = self.lab.avatar
+        if avatar is None:
+            return
+        fused = self._fused
+        if fused is None or not np.isfinite(fused.positions).any():
+            avatar.node.visible = False
+            return
+        avatar.node.visible = True
+        avatar.update(fused.positions, None, getattr(fused, "coasting", None))
 
-    def draw_headset(self, size: tuple[int, int]) -> None:
-        """Both eyes side by side into the bound framebuffer of ``size`` (w, h)."""
-        w, h = size
-        proj = perspective(EYE_FOV_Y, (w / 2) / h)
-        self.renderer.draw(self.left_view, proj, self.scene, (0, 0, w // 2, h))
-        self.renderer.draw(self.right_view, proj, self.scene, (w // 2, 0, w - w // 2, h))
+    def draw_headset(self, fbo: Any) -> None:
+        """Both eyes with the lens pre-warp into ``fbo`` (panel-sized), left eye on the left half."""
+        self.lab.headset_mode()
+        self.stereo.render_headset(self.lab.scene, self.T_world_head, fbo)
 
-    def draw_operator(self, size: tuple[int, int]) -> None:
-        """The third-person orbit view into the bound framebuffer of ``size`` (w, h)."""
-        w, h = size
-        self.renderer.draw(self.orbit.view(), self.orbit.projection(w / h), {**self.scene, "operator": True}, (0, 0, w, h))
+    def draw_operator(self, fbo: Any, show_raw: bool, reuse_shadows: bool = False) -> None:
+        """The third-person orbit view of lab, avatar, fused skeleton (and raw skeletons) into ``fbo``."""
+        from scene.camera import View
+
+        w, h = fbo.size
+        self.lab.operator_mode(skeleton=True, raw=show_raw)
+        view = View(self.orbit.view(), self.orbit.projection(w / max(h, 1)), self.orbit.eye())
+        self.renderer.render(self.lab.scene, view, fbo, reuse_shadows=reuse_shadows)
 
 
-def read_rgb(fbo: Any, size: tuple[int, int]) -> np.ndarray:
+def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rotation, position
+    return pose
+
+
+def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size: tuple[int, int] | None = None,
+                     lab: Any = None, resources: Any = None) -> SceneViews:
+    """Renderer (and stereo renderer when ``headset``) for context ``ctx`` over a shared or new lab scene."""
+    from scene.lab import build_default_scene
+    from scene.render.renderer import Renderer
+    from scene.render.stereo import StereoRenderer
+
+    lab = lab if lab is not None else build_default_scene(config.render.scene)
+    renderer = Renderer(ctx, config.render, resources) if resources is not None else Renderer(ctx, config.render)
+    stereo = StereoRenderer(renderer, eye_size=eye_size) if headset else None
+    return SceneViews(lab, renderer, stereo, clock, config.render.operator_fov_deg)
+
+
+def read_rgb(fbo: Any) -> np.ndarray:
     """(H, W, 3) uint8 top-row-first image of a moderngl framebuffer."""
-    w, h = size
+    w, h = fbo.size
     data = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8)
     return data.reshape(h, w, 3)[::-1].copy()
 
@@ -82,14 +110,15 @@ class OffscreenViews:
     """Headless views: headset and operator framebuffers in an EGL context, written to MP4 at ``fps``.
 
     ctx : moderngl.Context (EGL standalone)
+    views : SceneViews with a stereo renderer
     sinks : dict with optional "headset" / "operator" VideoSink
     ui : optional app.ui.overlay.UiOverlay drawn over the operator view
     """
 
-    def __init__(self, ctx: Any, scene_views: SceneViews, headset_size: tuple[int, int], operator_size: tuple[int, int],
+    def __init__(self, ctx: Any, views: SceneViews, headset_size: tuple[int, int], operator_size: tuple[int, int],
                  sinks: dict[str, Any] | None = None, fps: float = 25.0, ui: Any = None) -> None:
         self.ctx = ctx
-        self.views = scene_views
+        self.views = views
         self.headset_size, self.operator_size = tuple(headset_size), tuple(operator_size)
         self.headset_fbo = ctx.simple_framebuffer(self.headset_size)
         self.operator_fbo = ctx.simple_framebuffer(self.operator_size)
@@ -107,13 +136,10 @@ class OffscreenViews:
 
     def draw(self, state: Any, model: Any) -> float:
         """Draw both views; at each video tick read them back and queue them. Returns the present time."""
-        self.headset_fbo.use()
-        self.headset_fbo.clear(0.08, 0.08, 0.1, 1.0, depth=1.0)
-        self.views.draw_headset(self.headset_size)
-        self.operator_fbo.use()
-        self.operator_fbo.clear(0.12, 0.12, 0.14, 1.0, depth=1.0)
-        self.views.draw_operator(self.operator_size)
+        self.views.draw_headset(self.headset_fbo)
+        self.views.draw_operator(self.operator_fbo, model.show_raw, reuse_shadows=True)
         if self.ui is not None:
+            self.operator_fbo.use()
             self.ui.draw(model, self.operator_size)
         now = self.views.clock()
         if self._next_video is None:
@@ -121,14 +147,18 @@ class OffscreenViews:
         if now >= self._next_video:
             copies = 1 + int((now - self._next_video) * self.fps)
             self._next_video += copies / self.fps
-            for name, fbo, size in (("headset", self.headset_fbo, self.headset_size), ("operator", self.operator_fbo, self.operator_size)):
-                image = read_rgb(fbo, size)
+            for name, fbo in (("headset", self.headset_fbo), ("operator", self.operator_fbo)):
+                image = read_rgb(fbo)
                 self.last_images[name] = image
                 if name in self.sinks:
                     self.sinks[name].push(image, copies)
         else:
             self.ctx.finish()
         return self.views.clock()
+
+    def capture(self) -> dict[str, np.ndarray]:
+        """Read both views now (screenshots, tests)."""
+        return {"headset": read_rgb(self.headset_fbo), "operator": read_rgb(self.operator_fbo)}
 
     def release(self) -> None:
         self.headset_fbo.release()

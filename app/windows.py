@@ -133,6 +133,7 @@ class AppWindows:
         self.ui: Any = None
         self.orbit: Any = None
         self._drag: tuple[float, float] | None = None
+        self._screens: dict[int, Any] = {}
         self._install_input()
 
     # -- input ---------------------------------------------------------------------------------
@@ -196,6 +197,15 @@ class AppWindows:
         glfw.set_key_callback(win, on_key)
 
     # -- per frame -----------------------------------------------------------------------------
+    def screen(self, ctx: Any, fb_size: tuple[int, int]) -> Any:
+        """The window's default framebuffer, re-detected when the window was resized."""
+        key = (id(ctx), tuple(fb_size))
+        cached = self._screens.get(id(ctx))
+        if cached is None or cached[0] != key:
+            cached = (key, ctx.detect_framebuffer(0))
+            self._screens[id(ctx)] = cached
+        return cached[1]
+
     def operator_closed(self) -> bool:
         return bool(self.system.glfw.window_should_close(self.operator))
 
@@ -213,7 +223,10 @@ class AppWindows:
 
 
 class WindowedViews:
-    """The loop's views drawn into the two windows (same interface as ``app.views.OffscreenViews``)."""
+    """The loop's views drawn into the two windows (same interface as ``app.views.OffscreenViews``).
+
+    headset_views / operator_views : app.views.SceneViews of the headset and operator contexts (one lab scene)
+    """
 
     def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any) -> None:
         self.windows = windows
@@ -222,30 +235,27 @@ class WindowedViews:
 
     def update_scene(self, state: Any, model: Any) -> None:
         self.headset_views.update_scene(state, model)
-        if self.operator_views is not self.headset_views:
-            self.operator_views.update_scene(state, model)
+        self.operator_views.update_scene(state, model)
 
     def skin(self) -> None:
-        self.headset_views.skin()
+        self.headset_views.skin()  # one lab scene: the avatar is skinned once for both windows
 
     def draw(self, state: Any, model: Any) -> float:
         glfw = self.windows.system.glfw
         w = self.windows
         glfw.make_context_current(w.headset)
         fb = glfw.get_framebuffer_size(w.headset)
-        w.headset_ctx.screen.use()
-        w.headset_ctx.clear(0.08, 0.08, 0.1, 1.0, depth=1.0)
         if fb[0] > 0 and fb[1] > 0:
-            self.headset_views.draw_headset(tuple(fb))
+            self.headset_views.draw_headset(w.screen(w.headset_ctx, fb))
         glfw.swap_buffers(w.headset)
         glfw.make_context_current(w.operator)
         fb = glfw.get_framebuffer_size(w.operator)
         size = glfw.get_window_size(w.operator)
-        w.operator_ctx.screen.use()
-        w.operator_ctx.clear(0.12, 0.12, 0.14, 1.0, depth=1.0)
         if fb[0] > 0 and fb[1] > 0:
-            self.operator_views.draw_operator(tuple(fb))
+            screen = w.screen(w.operator_ctx, fb)
+            self.operator_views.draw_operator(screen, model.show_raw)
             if w.ui is not None:
+                screen.use()
                 w.ui.draw(model, tuple(size), tuple(fb))
         glfw.swap_buffers(w.operator)
         w.poll()
@@ -256,26 +266,25 @@ class WindowedViews:
 
 def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]) -> dict:
     """Run ``runner``'s session in two windows until the operator closes the window (or ``duration`` s)."""
-    from app import parts
     from app.loop import MainLoop
     from app.ui.overlay import UiOverlay
-    from app.views import SceneViews
+    from app.views import make_scene_views
 
-    app = runner.config.app
     system = WindowSystem()
     try:
-        windows = AppWindows(system, app.headset_size, app.operator_size, app.fullscreen_headset)
+        windows = AppWindows(system, runner.config.app.headset_size, runner.config.app.operator_size, runner.config.app.fullscreen_headset)
         if not windows.headset_on_monitor:
             say("no headset display found: the patient view opens in a normal window")
-        renderer_cls = parts.load("renderer")
+        clock = runner.rig.clock
         system.glfw.make_context_current(windows.headset)
-        headset_renderer = renderer_cls(windows.headset_ctx)
+        headset_views = make_scene_views(windows.headset_ctx, runner.config, clock, headset=True)
         system.glfw.make_context_current(windows.operator)
-        operator_renderer = renderer_cls(windows.operator_ctx)
+        # Same lab scene; the operator context shares the headset context's buffers and textures (VAOs are its own).
+        operator_views = make_scene_views(windows.operator_ctx, runner.config, clock, headset=False, lab=headset_views.lab,
+                                          resources=headset_views.renderer.resources)
         windows.ui = UiOverlay(windows.operator_ctx)
-        headset_views = SceneViews(headset_renderer, runner.rig.calibration, runner.rig.clock)
-        operator_views = SceneViews(operator_renderer, runner.rig.calibration, runner.rig.clock)
         views = WindowedViews(windows, headset_views, operator_views)
+        runner.views = views
         runner.loop = MainLoop(runner.rig, views, runner.model, hz=runner.hz)
         runner.start()
         say("windows open: close the operator window to end the session")

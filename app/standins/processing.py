@@ -173,46 +173,30 @@ class SessionRecorder:
 
 
 def fuse_recording_file(xdf_path, calibration, rate: float = 30.0, progress=None) -> tuple[np.ndarray, np.ndarray]:
-    """Offline stand-in: bin every sensor's world joints on a fixed grid and average them."""
-    import pyxdf
+    """Offline stand-in: bin every sensor's world joints on a fixed grid and average them (weights: tracking state)."""
+    from tracking.io.xdf import read_mocap_xdf
 
-    streams, _ = pyxdf.load_xdf(str(xdf_path), synchronize_clocks=True, dejitter_timestamps=False)
+    recording = read_mocap_xdf(xdf_path, calibration)
     names = {c.name for c in calibration.cameras}
-    sensors = [s for s in streams if s["info"]["name"][0] in names and len(s["time_stamps"])]
-    if not sensors:
+    tracks = [t for t in recording.tracks if t.sensor in names and len(t.times)]
+    if not tracks:
         return np.zeros(0), np.zeros((0, N_JOINTS, 3))
-    t0 = min(s["time_stamps"][0] for s in sensors)
-    t1 = max(s["time_stamps"][-1] for s in sensors)
+    t0 = min(t.times[0] for t in tracks)
+    t1 = max(t.times[-1] for t in tracks)
     grid = np.arange(t0, t1, 1.0 / rate)
     acc = np.zeros((len(grid), N_JOINTS, 3))
     wsum = np.zeros((len(grid), N_JOINTS))
-    for s in sensors:
-        cam = calibration.camera(s["info"]["name"][0])
-        data = np.asarray(s["time_series"], float).reshape(-1, N_JOINTS, 4)
-        world = cam.kinect_to_world(data[..., :3])
-        idx = np.clip(np.round((s["time_stamps"] - t0) * rate).astype(int), 0, len(grid) - 1)
-        w = data[..., 3] * np.isfinite(world).all(-1)
+    for track in tracks:
+        cam = calibration.camera(track.sensor)
+        body = int(np.argmax(np.isfinite(track.positions).all(-1).sum(axis=(0, 2))))
+        world = cam.kinect_to_world(track.positions[:, body])
+        w = track.states[:, body] * np.isfinite(world).all(-1)
+        idx = np.clip(np.round((track.times - t0) * rate).astype(int), 0, len(grid) - 1)
         np.add.at(acc, idx, np.nan_to_num(world) * w[..., None])
         np.add.at(wsum, idx, w)
     pos = acc / np.maximum(wsum, 1e-9)[..., None]
     pos[wsum == 0] = np.nan
     return grid - grid[0], pos
-
-
-def write_trc(path, times, positions, names, units="m") -> None:
-    """TRC for OpenSim, Y up: (X, Y, Z)_trc = (X_w, Z_w, −Y_w)."""
-    rate = 1.0 / np.median(np.diff(times)) if len(times) > 1 else 30.0
-    n, m = positions.shape[:2]
-    lines = ["PathFileType\t4\t(X/Y/Z)\tfused_offline.trc",
-             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"{rate:.3f}\t{rate:.3f}\t{n}\t{m}\t{units}\t{rate:.3f}\t1\t{n}",
-             "Frame#\tTime\t" + "\t\t\t".join(names),
-             "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(m))]
-    trc = np.stack([positions[..., 0], positions[..., 2], -positions[..., 1]], -1)
-    for i in range(n):
-        lines.append(f"{i + 1}\t{times[i]:.5f}\t" + "\t".join("" if not np.isfinite(v) else f"{v:.5f}" for v in trc[i].reshape(-1)))
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
 
 
 def knee_angle(positions: np.ndarray, side: str = "Left") -> np.ndarray:

@@ -153,10 +153,9 @@ def draw_plots(model: Any, width: float, height: float) -> None:
     t = np.asarray(model.plot_time, dtype=np.float64)
     if implot.begin_plot("##angles", imgui.ImVec2(-1, -1)):
         implot.setup_axes("time (s)", "angle (deg)")
+        implot.setup_axes_limits(-model.plot_seconds, 0.0, -5.0, 120.0, imgui.Cond_.always)
         if t.size:
             x = t - t[-1]
-            implot.setup_axis_limits(implot.ImAxis_.x1, -model.plot_seconds, 0.0, imgui.Cond_.always)
-            implot.setup_axis_limits(implot.ImAxis_.y1, -5.0, 120.0, imgui.Cond_.once)
             for key, label in (("knee_left", "left knee"), ("knee_right", "right knee"), ("back", "back")):
                 implot.plot_line(label, x, np.asarray(model.plots[key], dtype=np.float64))
         implot.end_plot()

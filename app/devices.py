@@ -1,0 +1,104 @@
+"""The loop's device ports over the real drivers: the headset (HID IMU + head pose) and the robot link.
+
+``HeadTracker`` reads a ``tracking.headset.device.HeadsetDevice`` (a real DK2
+or the simulated one — same bytes, same decoder) without blocking, feeds its
+reports to ``tracking.headset.headpose.HeadPoseEstimator`` and answers the
+loop's two questions: the IMU orientation now (None while the headset is
+unplugged or silent) and the eye pose for this display frame.
+``RobotPort`` adapts ``robot.link.RobotLink`` (effector pose in world through
+``T_world_robot``, stale flag, haptic settings, go-safe).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class HeadTracker:
+    """Headset port (``orientation``, ``status``) and head-pose port (``update``) of the rig.
+
+    device : HeadsetDevice — non-blocking ``poll()`` of timed IMU reports, reconnects by itself
+    estimator : HeadPoseEstimator
+    """
+
+    def __init__(self, device: Any, estimator: Any) -> None:
+        self.device, self.estimator = device, estimator
+        self._was_connected = False
+        self.last_pose: Any = None
+
+    @property
+    def status(self) -> str:
+        st = self.device.status()
+        kind = "simulated DK2" if st.simulated else "DK2"
+        return f"{kind}: {st.message}"
+
+    def orientation(self, t: float) -> np.ndarray | None:
+        """R_world_head (3, 3) at display time ``t`` (LSL s), or None while the IMU is unplugged or stale."""
+        reports = self.device.poll()
+        connected = self.device.connected
+        if connected and not self._was_connected and self.device.connections > 1:
+            self.estimator.restart_stream()  # a replugged headset restarts its µs counter
+        self._was_connected = connected
+        for r in reports:
+            self.estimator.add_report(r.report, r.host_time)
+        rotation, _imu_time, _predicted, ok = self.estimator.rotation(t)
+        return rotation if ok and connected else None
+
+    def update(self, t: float, head_joint: np.ndarray, rotation: np.ndarray) -> Any:
+        """The eye pose for display time ``t`` from the fused Head joint (3,) world m (NaN when lost)."""
+        self.estimator.update_head(t, head_joint)
+        self.last_pose = self.estimator.pose(t)
+        return self.last_pose
+
+    def calibrate_yaw(self, true_heading: float = 0.0) -> float:
+        """Thesis §2.2.4: store θ0 with the headset held along ``true_heading`` (0 = world +X); returns θ0, rad."""
+        return float(self.estimator.calibrate_yaw(true_heading))
+
+    def close(self) -> None:
+        self.device.close()
+
+
+class RobotPort:
+    """Robot port of the rig over a ``RobotLink``: poll, world pose + stale flag, haptics, go-safe."""
+
+    def __init__(self, link: Any) -> None:
+        self.link = link
+
+    @property
+    def status(self) -> str:
+        st = self.link.status()
+        if st.lost:
+            return "robot link lost (haptics disabled until re-armed)"
+        return f"robot {st.robot_state}" + (f", fault {st.fault}" if st.fault != "none" else "")
+
+    def poll(self, t: float) -> None:
+        self.link.poll()
+
+    def effector_pose_world(self) -> tuple[np.ndarray | None, bool]:
+        """((4, 4) T_world_effector or None before any pose, stale)."""
+        if self.link.state is None:
+            return None, True
+        return self.link.effector_pose_world(), bool(self.link.stale or self.link.lost)
+
+    def send_haptics(self, mass: float, friction: float) -> None:
+        """Weight (kg) and viscous friction (N·s/m) of the virtual crate, with the configured walls and shelves."""
+        message = dataclasses.replace(self.link.haptics_from_settings(), mass=float(mass), friction=float(friction))
+        if not self.link.send_haptics(message):
+            from tracking.errors import DeviceError
+
+            raise DeviceError("the robot link is stale or lost: haptic settings refused (re-arm the robot first)")
+
+    def rearm(self) -> bool:
+        return bool(self.link.rearm())
+
+    def go_safe(self) -> None:
+        self.link.go_safe()
+
+    def close(self) -> None:
+        self.link.close()
