@@ -177,6 +177,7 @@ class SimulatedHeadset:
         self._us0 = start
         self._next_sample = 0                 # index of the next IMU sample since power-on
         self._keepalive_until = -math.inf     # firmware streams only while a keep-alive is fresh
+        self._dk1_format = False
         self._chunk: tuple[int, np.ndarray, np.ndarray] | None = None
 
     def unplug(self) -> None:
@@ -230,14 +231,19 @@ class SimulatedHeadset:
         first = self._next_sample
         acc, gyr = self._samples(first, n)
         self._next_sample += n
+        if self._dk1_format:
+            # a DK2 sent the DK1 keep-alive streams DK1 reports: a u16 ms counter instead of the µs clock
+            return pk.encode_dk1_sensor_report(acc, gyr, counter=first, temperature_centi_c=self.temperature_centi_c,
+                                               raw_mag=(2500, -1200, 3000))
         device_us = self._us0 + int(round((first + n - 1) / pk.IMU_RATE_HZ * (1.0 + self.noise.clock_drift) * 1e6))
         return pk.encode_dk2_sensor_report(acc, gyr, sample_count=first, timestamp_us=device_us, temperature_centi_c=self.temperature_centi_c,
                                            raw_mag=(2500, -1200, 3000))
 
     def _feature(self, data: bytes) -> None:
-        if data[:1] == bytes([pk.DK2_KEEPALIVE_REPORT_ID]):
+        if data[:1] in (bytes([pk.DK2_KEEPALIVE_REPORT_ID]), bytes([pk.DK1_KEEPALIVE_REPORT_ID])):
             keep = pk.decode_keepalive(data)
             self._keepalive_until = self.clock() + keep.interval_ms / 1000.0
+            self._dk1_format = keep.dk1
         elif data[:1] == bytes([pk.CONFIG_REPORT_ID]):
             self.config = pk.decode_config(data)
 

@@ -147,3 +147,21 @@ def test_open_failure_is_a_status_not_an_exception():
     dev = HeadsetDevice(no_headset, clock)
     assert dev.poll() == [] and not dev.status().connected
     assert "no Rift" in dev.status().message
+
+
+def test_dk1_keepalive_switches_to_dk1_reports_and_still_tracks(trajectory):
+    clock = ManualClock()
+    sim = SimulatedHeadset(trajectory, clock, seed=4, samples_per_report=2)
+    dev = HeadsetDevice(sim.open, clock, simulated=True, dk1=True)
+    est = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset))
+    seen = []
+    errors = []
+    for _ in range(int(3.0 * 75)):
+        clock.t += 1 / 75
+        for r in dev.poll():
+            seen.append(r.report.report_id)
+            est.add_report(r.report, r.host_time, r.connection)
+        truth = sim.trajectory.rotation(clock.t - sim.start_time)
+        errors.append(np.degrees(Rotation.from_matrix(truth.T @ est.pose(clock.t).rotation).magnitude()))
+    assert set(seen) == {pk.DK1_SENSOR_REPORT_ID}
+    assert est.orientation.lost_samples == 0 and max(errors[75:]) < 1.5
