@@ -56,13 +56,48 @@ def build_layout(settings, layout_file: str | None):
     return default_layout()
 
 
+MARKER_STREAM = "rehabvr-markers"
+ROBOT_STREAM = "rehabvr-robot"
+
+
+def write_session_xdf(path: Path, session, exercise: str) -> Path:
+    """session.xdf: one layout-A MoCap stream per sensor, 'exercise start/stop' markers, and the crate's pose
+    (as the robot effector stream, T_world_effector position + wxyz quaternion) for lifting tasks."""
+    import numpy as np
+
+    from tracking.io.xdf import add_mocap_stream
+    from tracking.io.xdf_writer import XdfWriter
+
+    truth = session.truth
+    with XdfWriter(path, flush_interval=0, overwrite=True) as writer:
+        for t in session.tracks:
+            sid, cmap = add_mocap_stream(writer, t.name, t.source_id, t.layout, t.bodies, False, t.space, t.nominal_rate,
+                                         t.hostname or None)
+            if len(t):
+                writer.append(sid, t.times, cmap.encode(t.positions, t.states, t.body_ids))
+        mid = writer.add_stream(MARKER_STREAM, "Markers", 1, 0.0, "string", MARKER_STREAM,
+                                [{"label": "event", "type": "Marker", "unit": ""}])
+        t0, t1 = session.start_time + truth.times[0], session.start_time + truth.times[-1]
+        writer.append(mid, [t0, t1], [[f"exercise start {exercise}"], [f"exercise stop {exercise}"]])
+        if "crate" in truth.extras:
+            labels = ["x", "y", "z", "qw", "qx", "qy", "qz", "stale"]
+            chans = [{"label": lb, "type": "Position" if lb in "xyz" else "Orientation" if lb.startswith("q") else "Flag",
+                      "unit": "meters" if lb in "xyz" else ""} for lb in labels]
+            rid = writer.add_stream(ROBOT_STREAM, "Pose", len(labels), truth.rate, "float32", ROBOT_STREAM, chans,
+                                    {"frame": "world", "quaternion_order": "wxyz", "simulated": "crate handle midpoint"})
+            yaw = np.asarray(truth.extras["crate_yaw"], float)
+            n = yaw.size
+            sample = np.column_stack([truth.extras["crate"], np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.zeros(n)])
+            writer.append(rid, session.start_time + truth.times, sample)
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from app.config import load_config
     from calibration.files import save_calibration
     from tracking.io.trc import write_trc
-    from tracking.io.xdf import write_mocap_xdf
     from tracking.sim.effects import SensorEffects
     from tracking.sim.session import simulate_session
     from tracking.skeleton import JOINT_NAMES
@@ -93,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     with console.status(f"simulating {motion.name if motion else exercise} with {len(layout.cameras)} sensors…"):
         session = simulate_session(exercise, duration, seed, effects, layout, error, args.height or settings.subject_height,
                                    motion, 0.0, **({} if motion else motion_args))
-        write_mocap_xdf(out / "session.xdf", session.tracks, overwrite=True)
+        write_session_xdf(out / "session.xdf", session, motion.name if motion else exercise)
         save_calibration(session.calibration_used, out / "calibration.toml")
         if args.calibration_error:
             save_calibration(session.calibration, out / "calibration_true.toml")
