@@ -60,7 +60,7 @@ def main() -> None:
 
     ages, report_cpu, frame_cpu, err_pred, err_raw = [], [], [], [], []
     pos_raw, pos_smooth, pos_true, times = [], [], [], []
-    next_kinect, held = 0.0, None
+    next_kinect, held, calibrated = 0.0, None, False
     t_start = clock()
     next_frame = t_start
     while clock() - t_start < seconds:
@@ -83,6 +83,10 @@ def main() -> None:
         display = now + frame        # the frame is shown about one refresh later (scan-out)
         pose = est.pose(display)
         frame_cpu.append(time.perf_counter() - f0)
+        if not calibrated and tt >= 1.9 and est.orientation.latest is not None:
+            # thesis §2.2.4: with the headset still and facing a known heading, store θ0
+            no_pred.yaw_offset = est.calibrate_yaw(true_heading=traj.initial_heading)
+            calibrated = True
         if tt < 3.0 or est.orientation.latest is None:
             continue
         ages.append(now - est.orientation.latest.time)
