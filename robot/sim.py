@@ -120,6 +120,11 @@ class RobotSimulator:
     def port(self) -> int:
         return self._sock.getsockname()[1]
 
+    @property
+    def client(self) -> tuple[str, int] | None:
+        """Address of the application the simulator answers (None before the first valid packet)."""
+        return self._client
+
     # --- inputs the demo can drive directly ------------------------------------------------
     def set_hand(self, grasped: bool, position_world: np.ndarray, stiffness: float = 800.0) -> None:
         """The avatar's hand midpoint (world m) and whether the hands grasp the crate."""

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             tab.add_column(col)
         p = sim.effector_world()
         tab.add_row(sim.state.name.lower(), sim.fault.name.lower(), str(sim.rendering), f"{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}",
-                    f"{sim.tensions.min():.0f}/{sim.tensions.max():.0f}", str(sim._client or "-"), str(len(sim.received)))
+                    f"{sim.tensions.min():.0f}/{sim.tensions.max():.0f}", str(sim.client or "-"), str(len(sim.received)))
         return tab
 
     try:

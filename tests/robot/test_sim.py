@@ -151,3 +151,13 @@ def test_simulator_runs_in_its_own_thread():
     finally:
         link.close()
         sim.stop()
+
+
+def test_hand_input_packets_drive_the_effector(pair):
+    sim, link, clock = pair
+    assert wait_for_state(sim, link, clock, lambda s: s.haptics_active)
+    target = np.array([0.0, 0.3, 1.0])                       # world
+    run(sim, link, clock, 1.5, each=lambda: link.send_hand_input(True, target, stiffness=1500.0))
+    assert link.state.grasped
+    sag = 5.0 * GRAVITY_M_S2 / 1500.0
+    assert np.allclose(link.effector_pose_world()[:3, 3], target - [0, 0, sag], atol=0.01)
