@@ -56,15 +56,18 @@ class FrameStats:
     def __init__(self, budget_s: float, keep: int = 100_000) -> None:
         self.budget_s = budget_s
         self.stage_ms: dict[str, collections.deque] = {s: collections.deque(maxlen=keep) for s in STAGES}
+        self.stage_wall_ms: dict[str, collections.deque] = {s: collections.deque(maxlen=keep) for s in STAGES}
         self.cpu_ms: collections.deque = collections.deque(maxlen=keep)
         self.wall_ms: collections.deque = collections.deque(maxlen=keep)
         self.latency_ms: collections.deque = collections.deque(maxlen=keep)
         self.frames = 0
         self.missed = 0
 
-    def add_frame(self, stages: dict[str, float], wall_s: float, cpu_s: float) -> None:
+    def add_frame(self, stages: dict[str, float], wall_s: float, cpu_s: float, stage_wall: dict[str, float] | None = None) -> None:
         for name, value in stages.items():
             self.stage_ms[name].append(value * MS)
+        for name, value in (stage_wall or {}).items():
+            self.stage_wall_ms[name].append(value * MS)
         self.cpu_ms.append(cpu_s * MS)
         self.wall_ms.append(wall_s * MS)
         self.frames += 1
@@ -83,6 +86,7 @@ class FrameStats:
             "missed": self.missed,
             "within_budget": float(np.mean(wall <= self.budget_s * MS)) if wall.size else float("nan"),
             "stages": {s: stat(v) for s, v in self.stage_ms.items()},
+            "stages_wall": {s: stat(v) for s, v in self.stage_wall_ms.items()},
             "cpu": stat(self.cpu_ms),
             "wall": stat(self.wall_ms),
             "latency": stat(self.latency_ms),
@@ -129,14 +133,15 @@ class MainLoop:
         """Compute and draw one frame; returns its state."""
         rig, model = self.rig, self.model
         stages: dict[str, float] = {}
+        walls: dict[str, float] = {}
         wall0, cpu0 = time.perf_counter(), time.thread_time()
-        mark = cpu0
+        mark, wall_mark = cpu0, wall0
 
         def lap(name: str) -> None:
-            nonlocal mark
-            now_cpu = time.thread_time()
-            stages[name] = now_cpu - mark
-            mark = now_cpu
+            nonlocal mark, wall_mark
+            now_cpu, now_wall = time.thread_time(), time.perf_counter()
+            stages[name], walls[name] = now_cpu - mark, now_wall - wall_mark
+            mark, wall_mark = now_cpu, now_wall
 
         now = rig.clock()
         state = FrameState(now)
@@ -175,14 +180,14 @@ class MainLoop:
                 self.stats.latency_ms.append((present - state.newest_capture) * MS)
         else:
             for name in ("scene", "skinning", "draw"):
-                stages[name] = 0.0
+                stages[name] = walls[name] = 0.0
 
         model.record_frame(state)
         lap("record")
         model.update_from_frame(state, rig, self)
         lap("ui")
 
-        self.stats.add_frame(stages, time.perf_counter() - wall0, time.thread_time() - cpu0)
+        self.stats.add_frame(stages, time.perf_counter() - wall0, time.thread_time() - cpu0, walls)
         self.state = state
         return state
 

@@ -32,7 +32,7 @@ class SessionRunner:
     folder : app.session.SessionFolder
     """
 
-    def __init__(self, config: Any, rig: Any, folder: Any, exercise: str | None = None, record: bool = True) -> None:
+    def __init__(self, config: Any, rig: Any, folder: Any, exercise: str | None = None, record: bool = True, subject: str = "demo") -> None:
         self.config, self.rig, self.folder = config, rig, folder
         app = config.app
         exercises = tuple(parts.load("exercises"))
@@ -44,6 +44,7 @@ class SessionRunner:
         self.model = OperatorModel(folder, rig, recorder, exercises,
                                    exercise=exercise or app.demo_exercise, mass=config.robot.mass, friction=config.robot.friction,
                                    plot_seconds=app.plot_seconds, show_raw=app.show_raw_skeletons, head_stale_after=app.head_stale_after)
+        self.model.subject = subject
         self.record = record
         self.loop: MainLoop | None = None
         self.videos: list[Path] = []
@@ -74,7 +75,7 @@ class SessionRunner:
             log.warning("robot not ready at start: %s", exc)
         self.model.set_haptics(self.model.mass, self.model.friction)
         if self.record:
-            self.model.start_recording("demo" if self.model.subject == "subject01" else None)
+            self.model.start_recording()
             self.model.add_marker(f"exercise start {self.model.exercise}")
 
     def stop(self) -> None:

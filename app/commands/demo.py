@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         stage_text = ", ".join(f"{k} {v['median']:.2f}" for k, v in st.items())
         print(f"frames: {s['frames']}, missed {s['missed']}, within {1e3 / 75:.1f} ms budget: {100 * s['within_budget']:.0f} %")
         print(f"median CPU ms per stage: {stage_text}")
+        print("median wall ms per stage: " + ", ".join(f"{k} {v['median']:.2f}" for k, v in s.get("stages_wall", {}).items()))
         print(f"median capture-to-display latency: {s['latency']['median']:.1f} ms")
     for note in result.notes:
         print(f"note: {note}")
