@@ -152,6 +152,7 @@ def correspond_track(track: PreparedTrack, ref_times: np.ndarray, ref_positions:
     pos, st = apply_mirror(pos, st, mirrored)
     slack = 3.0 * np.where(np.isfinite(sig), sig, 1.0)
     raw = observation_quality(pos, st, track.position, ref, settings, slack)
+    raw *= np.where(mirrored, settings.mirrored_weight, 1.0)[:, None]
     quality = anti_jitter_series(raw, settings.quality_rise)
     stats = {"frames": n, "mirrored": int(mirrored.sum()), "no_subject": int((body < 0).sum())}
     return pos, st, quality, stats
@@ -239,7 +240,7 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     sigma = np.full((n_seq, n_t, N_JOINTS), np.inf)
     observed = total > 0
     bank = ParticleBank(n_j, particles, rng, s)
-    v_max = np.tile(max_speeds(s), n_seq)
+    v_max = np.tile(max_speeds(s), n_seq) * s.offline_speed_scale
     velocity = np.zeros((n_j, 3))
     last_obs = np.full(n_j, -np.inf)
     n_steps = n_t + int(DEPTH.max())

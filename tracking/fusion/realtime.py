@@ -252,6 +252,7 @@ class RealtimeFusion:
         pos, st = apply_mirror(pos, st, mirrored)
         sensor_positions = np.array([self.cameras[n].position for n in names])
         raw = observation_quality(pos, st, sensor_positions, reference[None], self.settings, slack)
+        raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
         previous = np.stack([self._sensors[n].quality for n in names])
         quality = anti_jitter(previous, raw, self.settings.quality_rise)
         for i, name in enumerate(names):

@@ -80,6 +80,8 @@ class FusionSettings:
     reference_band: float = 0.08
     #: Joint quality reaches 0 this far beyond the reference band (parabolic), metres.
     reference_falloff: float = 0.25
+    #: Quality factor of a skeleton that had to be mirrored: it was seen from behind, where Kinect tracks worse.
+    mirrored_weight: float = 0.5
     #: Anti-jitter: a rising quality moves only this fraction of the way up per frame (falls at once).
     quality_rise: float = 0.5
 
@@ -108,6 +110,9 @@ class FusionSettings:
     max_gap: float = 0.2
     #: Run the filter forward and backward in time and combine both (inverse-variance weighting).
     smoothing: bool = True
+    #: Offline, the maximum joint speeds are scaled by this (the backward pass removes the lag a slower
+    #: transition would cause in real time, so it can average more).
+    offline_speed_scale: float = 0.6
     #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
     reference_particles: int = 256
     #: Transition noise is read from a pool of this many steps' worth of Gaussian values (random window per

@@ -1,0 +1,155 @@
+"""Fusion speed: real-time step time and offline throughput, vectorised vs a per-joint Python loop.
+
+Real time: one ``RealtimeFusion.step`` for 25 joints × 4 sensors (each sensor
+with a new frame every step) at 256, 1024 and 4096 particles per joint, and
+the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
+Offline: ``fuse_recording`` frames per second and × real time at 4096
+particles (with and without the backward pass), and the loop version of the
+sequential filter.  Pinned to one thread.  Targets (issue 3): real-time step
+≤ 2 ms median at 1024 particles; offline ≥ 20× real time at 4096.
+
+    .venv/bin/python benchmarks/fusion_speed.py [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from tracking.fusion.filter import combine_observations, max_speeds, transition_sigma  # noqa: E402
+from tracking.fusion.loopfilter import LoopParticleFilter  # noqa: E402
+from tracking.fusion.offline import fuse_recording  # noqa: E402
+from tracking.fusion.realtime import RealtimeFusion  # noqa: E402
+from tracking.fusion.settings import FusionSettings  # noqa: E402
+from tracking.skeleton import N_JOINTS, PARENT, TREE_ORDER  # noqa: E402
+
+
+def _session(duration: float, seed: int = 0):
+    from tracking.sim.session import session_frames, simulate_session
+
+    s = simulate_session("walking", duration=duration, seed=seed)
+    return s, [f for _, _, f in session_frames(s)]
+
+
+def _frames_by_tick(frames, rate: float = 30.0):
+    """Group the sensor frames into display ticks: [(t, [frames since the previous tick])]."""
+    t_end = frames[-1].time
+    ticks, i = [], 0
+    for t in np.arange(frames[0].time + 1 / rate, t_end, 1 / rate):
+        batch = []
+        while i < len(frames) and frames[i].time <= t:
+            batch.append(frames[i])
+            i += 1
+        ticks.append((float(t), batch))
+    return ticks
+
+
+def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSettings, warmup: int = 20) -> np.ndarray:
+    """Per-step wall time of RealtimeFusion.step (update() excluded), ms."""
+    fusion = RealtimeFusion(calibration, settings, np.random.default_rng(0), particles=particles)
+    out = []
+    for n, (t, batch) in enumerate(ticks):
+        for f in batch:
+            fusion.update(f)
+        t0 = time.perf_counter()
+        fusion.step(t)
+        if n >= warmup:
+            out.append(time.perf_counter() - t0)
+    return 1e3 * np.array(out)
+
+
+def loop_step_ms(particles: int, steps: int, settings: FusionSettings, rng: np.random.Generator) -> np.ndarray:
+    """Per-step wall time of the per-joint loop filter on 25 joints × 4 noisy sensors, ms."""
+    truth = rng.normal(0, 0.3, (N_JOINTS, 3)) + [1.5, 1.5, 1.0]
+    filt = LoopParticleFilter(N_JOINTS, particles, rng, settings)
+    for j in range(N_JOINTS):
+        filt.initialise(j, truth[j], 0.05)
+    sigma = transition_sigma(1 / 30, max_speeds(settings), None, settings)
+    lengths = np.full(N_JOINTS, 0.3)
+    out = []
+    for _ in range(steps):
+        obs = truth[None] + rng.normal(0, 0.02, (4, N_JOINTS, 3))
+        parent = np.where((PARENT >= 0)[:, None], truth[np.maximum(PARENT, 0)], np.nan)
+        t0 = time.perf_counter()
+        filt.step(obs, np.ones((4, N_JOINTS)), sigma, parent, lengths)
+        out.append(time.perf_counter() - t0)
+    return 1e3 * np.array(out)
+
+
+def loop_offline_fps(particles: int, frames: int, settings: FusionSettings, rng: np.random.Generator) -> float:
+    """Grid frames per second of the sequential filter written as loops (joint by joint down TREE_ORDER)."""
+    truth = rng.normal(0, 0.3, (N_JOINTS, 3)) + [1.5, 1.5, 1.0]
+    filt = LoopParticleFilter(N_JOINTS, particles, rng, settings)
+    for j in range(N_JOINTS):
+        filt.initialise(j, truth[j], 0.05)
+    sigma = transition_sigma(1 / 30, max_speeds(settings), None, settings)
+    lengths = np.full(N_JOINTS, 0.3)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        obs = truth[None] + rng.normal(0, 0.02, (4, N_JOINTS, 3))
+        mean, total = combine_observations(obs, np.ones((4, N_JOINTS)))
+        est = np.full((N_JOINTS, 3), np.nan)
+        for j in TREE_ORDER:  # one joint at a time, each after its parent
+            sub = LoopParticleFilter.__new__(LoopParticleFilter)
+            sub.rng, sub.settings, sub.n_particles = filt.rng, settings, filt.n_particles
+            sub.particles, sub.logw, sub.initialised = [filt.particles[j]], [filt.logw[j]], [True]
+            parent = est[PARENT[j]][None] if PARENT[j] >= 0 else None
+            e, _ = sub.step(mean[None, j:j + 1], total[None, j:j + 1], sigma[j:j + 1], parent, lengths[j:j + 1])
+            filt.particles[j], filt.logw[j] = sub.particles[0], sub.logw[0]
+            est[j] = e[0]
+    return frames / (time.perf_counter() - t0)
+
+
+def offline_rate(session, particles: int, settings: FusionSettings) -> tuple[float, float, float]:
+    """(frames per second, × real time, duration s) of fuse_recording on the simulated session."""
+    class _Rec:
+        tracks = session.tracks
+        path = "<simulated>"
+
+    t0 = time.perf_counter()
+    traj = fuse_recording(_Rec, session.calibration_used, settings, rate=30.0, particles=particles, rng=np.random.default_rng(0))
+    elapsed = time.perf_counter() - t0
+    duration = traj.times[-1] - traj.times[0]
+    return len(traj) / elapsed, duration / elapsed, duration
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short runs (a few seconds each)")
+    args = parser.parse_args(argv)
+    settings = FusionSettings()
+    rng = np.random.default_rng(0)
+    duration = 6.0 if args.quick else 20.0
+    session, frames = _session(duration)
+    ticks = _frames_by_tick(frames)
+    loop_steps = 10 if args.quick else 40
+    print(f"load average now: {', '.join(f'{v:.2f}' for v in os.getloadavg())} (timings are inflated by other processes)")
+    print("real-time step, 25 joints x 4 sensors (median / 90th percentile, ms):")
+    print(f"  {'particles':>9}  {'vectorised':>18}  {'per-joint loop':>18}  {'speed-up':>8}")
+    for particles in (256, 1024, 4096):
+        vec = realtime_step_ms(session.calibration_used, ticks, particles, settings)
+        loop = loop_step_ms(particles, loop_steps, settings, rng)
+        print(f"  {particles:>9}  {np.median(vec):8.2f} / {np.percentile(vec, 90):7.2f}  {np.median(loop):8.2f} / {np.percentile(loop, 90):7.2f}"
+              f"  {np.median(loop) / np.median(vec):7.1f}x")
+    print("  target: <= 2 ms median at 1024 particles")
+    print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz:")
+    for particles in (1024, 4096):
+        for smoothing in (False, True):
+            fps, xrt, _ = offline_rate(session, particles, replace(settings, smoothing=smoothing))
+            print(f"  {particles:>5} particles, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s = {xrt:5.1f}x real time")
+    fps_loop = loop_offline_fps(4096, 5 if args.quick else 15, settings, rng)
+    print(f"  4096 particles, per-joint loop, forward only: {fps_loop:7.1f} frames/s = {fps_loop / 30:5.2f}x real time (filter only)")
+    print("  target: >= 20x real time at 4096 particles")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
