@@ -12,6 +12,8 @@ from pathlib import Path
 from tracking.errors import ConfigError, DeviceError
 
 SOURCES = ("simulate", "xdf", "csv", "sdk", "pattern")
+#: Seconds the stream stays up after the last sample, so the main PC receives it before the outlet goes.
+LINGER_S = 0.5
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "broadcast-relative timestamps)")
     p.add_argument("--clock-offset", type=float, default=0.0, help="add this many seconds to every timestamp (tests a wrong node clock)")
     p.add_argument("--lsl-config", help="liblsl config for the lab network (sets LSLAPICFG; see docs/network.md)")
+    p.add_argument("--wait-for-consumers", type=float, default=0.0, metavar="SECONDS",
+                   help="wait up to this long for the main PC to connect before publishing (default: start at once)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run)
 
@@ -122,6 +126,12 @@ def run(args: argparse.Namespace) -> int:
         publisher = MocapOutlet(args.name or args.sensor, source_id, args.layout, hostname, args.space, rate or 30.0,
                                 extra_desc={"sensor": args.sensor})
     runner = node.SensorNode(publisher, source, args.sensor, args.space, camera, args.clock_offset, rate)
+    if args.wait_for_consumers > 0:
+        import time
+
+        deadline = time.monotonic() + args.wait_for_consumers
+        while not publisher.have_consumers() and time.monotonic() < deadline:
+            time.sleep(0.01)
     label = f"{publisher.name} ({source_id})"
     try:
         if args.quiet or not sys.stderr.isatty():
@@ -134,6 +144,6 @@ def run(args: argparse.Namespace) -> int:
                 report = runner.run(args.duration, on_sample=lambda r: status.update(
                     f"publishing {label}: {r.samples} samples, {r.frames} bodies") if r.samples % 15 == 0 else None)
     finally:
-        publisher.close()
+        publisher.close(linger=LINGER_S)
     print(f"sensor-node: {label} sent {report.samples} samples ({report.frames} bodies)", flush=True)
     return 0

@@ -118,6 +118,7 @@ class StreamConnection:
     problems: dict = field(default_factory=dict)  # reason → last time seen
     recorder_id: object = None
     events_seen: int = 0
+    held: list = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -320,14 +321,26 @@ class LiveIngest:
         except FormatError as exc:
             conn.problems[str(exc)] = time.monotonic()
             return []
-        if conn.sensor is None or conn.clock.suspect:
+        if conn.sensor is None:
             return []
+        if conn.clock.suspect:
+            # the sender may be off its LSL clock: hold these until the clock decides, then stamp them alike
+            conn.held.append((chunk.times + chunk.offset, positions, states, body_ids, chunk.arrival))
+            return []
+        out = []
+        while conn.held:
+            sent, h_pos, h_st, h_ids, h_arrival = conn.held.pop(0)
+            out += self._make_frames(conn, conn.clock.restamp(sent), h_pos, h_st, h_ids, h_arrival)
+        out += self._make_frames(conn, times, positions, states, body_ids, chunk.arrival)
+        return out
+
+    def _make_frames(self, conn: StreamConnection, times, positions, states, body_ids, arrival: float) -> list[SkeletonFrame]:
         space = conn.channel_map.space
         out = []
         for i, t in enumerate(times):
             for b in np.flatnonzero(body_ids[i] >= 0):
                 out.append(SkeletonFrame(float(t), conn.sensor, int(body_ids[i, b]), positions[i, b], states[i, b], space,
-                                         {"stream": conn.key, "arrival": chunk.arrival}))
+                                         {"stream": conn.key, "arrival": arrival}))
         conn.frames += len(out)
         return out
 

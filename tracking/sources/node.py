@@ -44,6 +44,8 @@ from tracking.sources.sdk import BodyTrackerSDK, TrackingIdMap, bodies_to_frames
 PROBE_JOINT = JOINT_NAMES.index("HandTipLeft")
 PROBE_SCALE = 1e-3
 KINECT_CLIENT_MARKER_STREAM = "EuroMov-Markers-Kinect"
+#: A replayed sample later than this behind schedule means the source stalled, seconds.
+STALL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -206,8 +208,13 @@ class KinectV2ClientOutlet:
             sample[0] = np.float32(time.time() * 1e3)
         self._outlet.push_sample(sample, capture_time - self.broadcast_start)
 
-    def close(self) -> None:
+    def have_consumers(self) -> bool:
+        return bool(self._outlet.have_consumers())
+
+    def close(self, linger: float = 0.0) -> None:
         self.marker("Stop", "Stop broadcasting")
+        if linger > 0:
+            time.sleep(linger)
         self._outlet = None
         self._markers = None
 
@@ -246,18 +253,28 @@ class SensorNode:
             on_sample: Callable[[NodeReport], None] | None = None) -> NodeReport:
         """Publish until the source ends, ``duration`` seconds passed or ``should_stop()`` says so."""
         report = NodeReport()
-        start = self._clock()
+        began = self._clock()
+        start = None
         next_due = -math.inf
         for sample in self.source:
             if should_stop is not None and should_stop():
                 break
+            now = self._clock()
+            if start is None:
+                start = now - sample.t  # the source's first sample is captured now
             capture = sample.t if sample.absolute else start + sample.t
-            if duration is not None and capture - start > duration:
+            if not sample.absolute and capture < now - STALL_S:
+                # the source stalled (e.g. the simulator computing its next take): a real sensor captures
+                # the next frame when it gets it, so re-anchor rather than send a backlog stamped in the past
+                start += now - capture
+                capture = now
+            if duration is not None and max(capture, now) - began > duration:
                 break
             if self.rate:
-                if capture < next_due - 1e-6:
+                # keep a sample when it is due (half a period of slack absorbs the source's own jitter)
+                if capture < next_due - 0.5 / self.rate:
                     continue
-                next_due = capture + 1.0 / self.rate
+                next_due = max(next_due + 1.0 / self.rate, capture + 0.5 / self.rate)
             if not sample.absolute:
                 wait = capture - self._clock()
                 if wait > 0:

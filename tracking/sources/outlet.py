@@ -108,6 +108,10 @@ class MocapOutlet:
     def have_consumers(self) -> bool:
         return bool(self._outlet.have_consumers())
 
-    def close(self) -> None:
-        """Withdraw the stream from the network."""
+    def close(self, linger: float = 0.0) -> None:
+        """Withdraw the stream from the network (after ``linger`` seconds, so consumers can drain the last samples)."""
+        if linger > 0 and self._outlet is not None:
+            import time
+
+            time.sleep(linger)
         self._outlet = None

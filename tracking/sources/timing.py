@@ -157,6 +157,11 @@ class StreamClock:
         self._record(out, arrival)
         return out
 
+    def restamp(self, times: np.ndarray) -> np.ndarray:
+        """Sample times held back while the clock was suspect, mapped with the decision made since."""
+        sent = np.asarray(times, dtype=np.float64)
+        return sent + self.offset if self.retimed else sent
+
     def _event(self, text: str) -> None:
         self.events.append(text)
         self.event_count += 1
