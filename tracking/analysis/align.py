@@ -18,7 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.rigid import fit_rigid
+from scipy.spatial.transform import Rotation
+
+from calibration.frames import make_pose
 from tracking.errors import CalibrationError, FormatError
 from tracking.skeleton import N_JOINTS, PARENT, Joint
 
@@ -42,7 +44,13 @@ def fit_alignment(tracked: np.ndarray, reference: np.ndarray, joints: tuple[int,
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     if ok.sum() < 3:
         raise CalibrationError("global alignment needs at least three joint samples seen by both systems")
-    return fit_rigid(a[ok], b[ok], what="global alignment of the tracked skeleton to the reference").pose
+    a, b = a[ok], b[ok]
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    # Kabsch with a proper rotation even for near-planar data (a still skeleton is almost flat, so a reflection can fit
+    # it as well; scipy's align_vectors always returns a rotation): R = argmin Σ ‖R (a_i − ā) − (b_i − b̄)‖²
+    rot, _ = Rotation.align_vectors(b - cb, a - ca)
+    r = rot.as_matrix()
+    return make_pose(r, cb - r @ ca)
 
 
 def mean_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -169,6 +169,9 @@ def validate_all(fused: Trajectory, sensors: list[Trajectory], reference: Trajec
     skeleton-model bias from the still take when ``still`` = (fused still, sensors still, reference still) is given.
     """
     s = settings or AnalysisSettings()
+    if transform is None and still:
+        # one lab calibration for both takes: C comes from the moving take, where the fit is well conditioned
+        transform = prepare(fused, reference, s)[3]
     bias_f = still_bias(still[0], still[2], s, transform) if still else ("self" if self_bias else None)
     first = validate(fused, reference, s, transform, bias_f, name="Fusion")
     out = [first]

@@ -181,7 +181,7 @@ def passerby(duration: float, rate: float, t_start: float, length: float, speed:
 
 
 def marching(duration: float | None, rate: float, reps: int, speed: float, rng: np.random.Generator) -> Plan:
-    """Marching in place: alternate hip and knee flexion with opposite arm swing (``reps`` × 10 steps)."""
+    """Marching in place: alternate hip and knee flexion with opposite arm swing (``reps`` × 10 steps of each leg)."""
     f = 0.7 * speed
     start = PREAMBLE_END + 0.5
     core = reps * 10 / f
@@ -190,8 +190,8 @@ def marching(duration: float | None, rate: float, reps: int, speed: float, rng: 
     _preamble(p)
     t = p.times
     end = start + core if duration is None else p.times[-1] + 10
-    go = ramp(t, start, 1.0) - ramp(t, end, 1.0)
-    phi = 2 * np.pi * f * (t - start)
+    go = ramp(t, start - 1.0, 1.0) - ramp(t, end - 1.0, 1.0)
+    phi = 2 * np.pi * f * np.maximum(t - start, 0.0)
     lift_l = np.maximum(np.sin(phi), 0.0) ** 2
     lift_r = np.maximum(np.sin(phi + np.pi), 0.0) ** 2
     for side, lift in (("L", lift_l), ("R", lift_r)):
