@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -22,8 +23,6 @@ class AnalysisSettings:
     #: Moving-average window applied to the tracked skeleton, samples at ``rate`` (1 = off).
     smooth_window: int = 5
     #: Global alignment when no transform is given: "fit" (Kabsch on corresponding joints) or "none".
-    alignment: str = "fit"
+    alignment: Literal["fit", "none"] = "fit"
     #: Knee-flexion rise that counts as one repetition in reports, degrees.
     repetition_threshold_deg: float = 20.0
-    #: Sensors' frames count as "seen" in coverage when at least this share of joints is tracked.
-    coverage_min_tracked: float = 0.5
