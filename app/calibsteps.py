@@ -25,6 +25,8 @@ from tracking.skeleton import BONE_NAMES, JOINT_INDEX
 
 #: A sensor whose skeleton is farther than this from the fused one fails the check, metres.
 CHECK_LIMIT_M = 0.06
+#: The headset must be held within this tilt of level for the yaw step, degrees.
+MAX_TILT_DEG = 20.0
 #: Hands within this distance of the effector count as holding it, metres.
 GRASP_DISTANCE_M = 0.25
 
@@ -51,10 +53,17 @@ def _headset_yaw(model: Any) -> StepResult:
     forward = -r[:, 2]  # head z points toward the back of the head
     if np.hypot(forward[0], forward[1]) < 0.3:
         return StepResult("headset_yaw", False, "headset is pointing up or down: hold it level along +X")
-    yaw = math.atan2(forward[1], forward[0])
     tilt = math.degrees(math.asin(np.clip(forward[2], -1.0, 1.0)))
-    return StepResult("headset_yaw", abs(tilt) < 20.0, f"θ0 = {math.degrees(yaw):.1f}°, tilt {tilt:.1f}°",
-                      {"yaw_offset_deg": math.degrees(yaw), "tilt_deg": tilt})
+    if abs(tilt) >= MAX_TILT_DEG:
+        return StepResult("headset_yaw", False, f"headset tilted {tilt:.0f}°: hold it level along +X", {"tilt_deg": tilt})
+    heading_error = math.degrees(math.atan2(forward[1], forward[0]))  # how far from +X the current θ0 leaves it
+    tracker = model.rig.headset
+    if hasattr(tracker, "calibrate_yaw"):
+        theta0 = math.degrees(tracker.calibrate_yaw(0.0))  # stores θ0 in the head-pose estimator (thesis §2.2.4)
+    else:
+        theta0 = heading_error
+    return StepResult("headset_yaw", True, f"θ0 = {theta0:.1f}° (heading was {heading_error:+.1f}° off +X), tilt {tilt:.1f}°",
+                      {"yaw_offset_deg": theta0, "heading_error_deg": heading_error, "tilt_deg": tilt})
 
 
 def _robot(model: Any) -> StepResult:

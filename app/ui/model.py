@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 #: The thesis's ten exercises (§3.3.1) with the instruction the operator reads to the patient.
 INSTRUCTIONS: dict[str, str] = {
-    "fixed": "Stand still in the centre, legs straight, back straight, arms along the body.",
+    "fixed_pose": "Stand still in the centre, legs straight, back straight, arms along the body.",
     "walking": "Walk slowly in a circle around the centre of the room.",
     "marching": "March on the spot: lift hip and knee alternately, swing the arms.",
     "flexion": "Bend the back to reach an object about 75 cm high, and hold the position for 20 s.",

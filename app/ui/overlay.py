@@ -31,6 +31,8 @@ class UiOverlay:
         self.renderer = ImguiRenderer(ctx)
         self._last = time.perf_counter()
         self.frames = 0
+        #: Where each tracked control was drawn last frame: key → (x0, y0, x1, y1) in ImGui units.
+        self.rects: dict[str, tuple[float, float, float, float]] = {}
 
     def activate(self) -> None:
         imgui.set_current_context(self.imgui_ctx)
@@ -40,7 +42,7 @@ class UiOverlay:
         """Build the panels from ``model`` and draw them into the bound framebuffer.
 
         size : (w, h) window size in ImGui units; fb_size : framebuffer pixels (default = size)
-        before_render : optional callback run after new_frame (e.g. to feed window input)
+        before_render : optional callback(io) run after new_frame, before the panels (e.g. injected input)
         """
         self.activate()
         io = imgui.get_io()
@@ -49,7 +51,9 @@ class UiOverlay:
         self._last = now
         io.display_size = imgui.ImVec2(float(size[0]), float(size[1]))
         imgui.new_frame()
-        draw_operator_ui(model, size)
+        if before_render is not None:
+            before_render(io)
+        draw_operator_ui(model, size, self.rects)
         imgui.render()
         self.renderer.render(imgui.get_draw_data(), fb_size or size)
         self.frames += 1

@@ -30,6 +30,13 @@ def _fmt(value: float, spec: str = ".1f") -> str:
     return "-" if value is None or not math.isfinite(value) else format(value, spec)
 
 
+def _track(rects: dict | None, key: str) -> None:
+    """Remember where the last item was drawn (ImGui units), so tests can click it through ImGui's own input."""
+    if rects is not None:
+        lo, hi = imgui.get_item_rect_min(), imgui.get_item_rect_max()
+        rects[key] = (lo.x, lo.y, hi.x, hi.y)
+
+
 def _place(x: float, y: float, w: float, h: float) -> None:
     imgui.set_next_window_pos(imgui.ImVec2(x, y), imgui.Cond_.first_use_ever)
     imgui.set_next_window_size(imgui.ImVec2(w, h), imgui.Cond_.first_use_ever)
@@ -53,11 +60,12 @@ def draw_banner(model: Any, width: float) -> float:
     return height
 
 
-def draw_session(model: Any, top: float, height: float) -> None:
+def draw_session(model: Any, top: float, height: float, rects: dict | None = None) -> None:
     _place(8, top, LEFT_W, height)
     imgui.begin("Session")
     current = model.exercises.index(model.exercise) if model.exercise in model.exercises else 0
     changed, index = imgui.combo("exercise", current, list(model.exercises))
+    _track(rects, "exercise")
     if changed:
         model.select_exercise(model.exercises[index])
     imgui.text_wrapped(model.instructions)
@@ -66,26 +74,35 @@ def draw_session(model: Any, top: float, height: float) -> None:
     if changed:
         model.subject = text.strip()
     if model.recording:
-        if imgui.button("Stop recording"):
+        clicked = imgui.button("Stop recording")
+        _track(rects, "stop_recording")
+        if clicked:
             model.stop_recording()
         imgui.same_line()
         imgui.text_colored(RED, "REC")
         imgui.text_wrapped(str(model.recording_path.name if model.recording_path else ""))
-    elif imgui.button("Start recording"):
-        try:
-            model.start_recording(model.subject)
-        except Exception as exc:  # an invalid subject ID is shown, not raised
-            model.notices.append(str(exc))
+    else:
+        clicked = imgui.button("Start recording")
+        _track(rects, "start_recording")
+        if clicked:
+            try:
+                model.start_recording(model.subject)
+            except Exception as exc:  # an invalid subject ID is shown, not raised
+                model.notices.append(str(exc))
     changed, text = imgui.input_text("##marker", model.marker_text)
     if changed:
         model.marker_text = text
     imgui.same_line()
-    if imgui.button("Add marker"):
+    clicked = imgui.button("Add marker")
+    _track(rects, "add_marker")
+    if clicked:
         model.add_marker()
     imgui.separator()
     imgui.text("Haptics (sent to the robot)")
     changed_m, mass = imgui.slider_float("weight kg", model.mass, 0.0, 20.0, "%.1f")
+    _track(rects, "weight")
     changed_f, friction = imgui.slider_float("friction N.s/m", model.friction, 0.0, 20.0, "%.1f")
+    _track(rects, "friction")
     if changed_m or changed_f:
         model.set_haptics(mass, friction)
     _, model.show_raw = imgui.checkbox("show each sensor's raw skeleton", model.show_raw)
@@ -94,15 +111,19 @@ def draw_session(model: Any, top: float, height: float) -> None:
     imgui.end()
 
 
-def draw_calibration(model: Any, top: float, height: float) -> None:
-    _place(8, top, LEFT_W, height)
+def draw_calibration(model: Any, top: float, height: float, rects: dict | None = None, x: float = 8.0) -> None:
+    _place(x, top, RIGHT_W, height)
     imgui.begin("Calibration")
     for step in CALIBRATION_STEPS:
-        if imgui.button(CALIBRATION_LABELS[step]):
+        clicked = imgui.button(CALIBRATION_LABELS[step])
+        _track(rects, f"calibration_{step}")
+        if clicked:
             model.run_calibration_step(step)
         result = model.calibration_results.get(step)
         if result is not None:
+            imgui.push_text_wrap_pos(0.0)
             imgui.text_colored(GREEN if result.ok else AMBER, ("pass  " if result.ok else "fail  ") + result.summary)
+            imgui.pop_text_wrap_pos()
     imgui.end()
 
 
@@ -162,13 +183,19 @@ def draw_plots(model: Any, width: float, height: float) -> None:
     imgui.end()
 
 
-def draw_operator_ui(model: Any, size: tuple[int, int]) -> None:
-    """Every panel, for an operator window of ``size`` (w, h) pixels; call between new_frame and render."""
+def draw_operator_ui(model: Any, size: tuple[int, int], rects: dict | None = None) -> None:
+    """Every panel, for an operator window of ``size`` (w, h) pixels; call between new_frame and render.
+
+    Left column: the session panel; right column: sensors, frame timing, calibration; bottom centre: angle plots.
+    """
     w, h = float(size[0]), float(size[1])
     top = draw_banner(model, w) + 8.0
-    avail = h - top - PLOT_H - 24.0
-    draw_session(model, top, max(200.0, avail * 0.6))
-    draw_calibration(model, top + max(200.0, avail * 0.6) + 8, max(120.0, avail * 0.4))
-    draw_sensors(model, w - RIGHT_W - 8, top, max(160.0, avail * 0.5))
-    draw_timing(model, w - RIGHT_W - 8, top + max(160.0, avail * 0.5) + 8, max(160.0, avail * 0.5))
+    avail = h - top - 8.0
+    draw_session(model, top, avail, rects)
+    x = w - RIGHT_W - 8
+    gap = 8.0
+    sensors_h, timing_h = max(150.0, 0.34 * avail), max(140.0, 0.30 * avail)
+    draw_sensors(model, x, top, sensors_h - gap)
+    draw_timing(model, x, top + sensors_h, timing_h - gap)
+    draw_calibration(model, top + sensors_h + timing_h, max(120.0, avail - sensors_h - timing_h), rects, x=x)
     draw_plots(model, w, h)
