@@ -1,0 +1,188 @@
+"""C3D marker files through ezc3d: export fused trajectories, read reference (Vicon-like) captures.
+
+C3D is Z up like the lab world W, so points are written as world coordinates
+(in mm by default, the C3D habit) and read back into world metres honouring
+``POINT:UNITS``.  A Vicon capture's markers can be turned into Kinect joint
+centres with a mapping file (TOML)::
+
+    # vicon_to_kinect.toml — each joint is the mean of the listed markers
+    [joints]
+    SpineBase = ["LASI", "RASI", "LPSI", "RPSI"]
+    KneeLeft = ["LKNE", "LKNM"]
+    Head = ["LFHD", "RFHD", "LBHD", "RBHD"]
+
+ezc3d can hang or read past the end on a cut-off file, so the 512-byte header
+is checked against the file size before ezc3d sees it.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+
+from tracking.errors import FormatError
+from tracking.skeleton import JOINT_INDEX, JOINT_NAMES, N_JOINTS
+
+#: Metres per C3D POINT:UNITS value.
+UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+C3D_BLOCK = 512
+C3D_KEY = 0x50
+PROCESSOR_INTEL = 84
+
+
+@dataclass(frozen=True, eq=False)
+class C3dData:
+    """A C3D file's points.
+
+    times : (T,) float64 — seconds from the first frame
+    positions : (T, M, 3) float64 — world W metres (Z up), NaN where a marker was not seen
+    names : M labels (joint names when read through a mapping)
+    rate : float — POINT:RATE, Hz
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    names: tuple[str, ...]
+    rate: float
+
+
+def write_c3d(path: str | os.PathLike, times: np.ndarray, positions: np.ndarray, names, rate: float | None = None,
+              units: str = "mm") -> Path:
+    """Write trajectories to a C3D file.
+
+    times : (T,) float — seconds (used for the rate when ``rate`` is None)
+    positions : (T, M, 3) float — world W metres; NaN → marker absent in that frame (residual −1)
+    names : M labels;  units : "mm" (default) or "m"
+    """
+    path = Path(path)
+    times = np.asarray(times, dtype=np.float64).reshape(-1)
+    pos = np.asarray(positions, dtype=np.float64)
+    names = [str(n) for n in names]
+    if units not in UNIT_SCALE_M:
+        raise FormatError(f"{path}: C3D units must be mm, cm or m, not {units!r}")
+    if pos.ndim != 3 or pos.shape[0] != times.size or pos.shape[1:] != (len(names), 3):
+        raise FormatError(f"{path}: positions {pos.shape} do not match {times.size} times and {len(names)} labels")
+    if rate is None:
+        dt = float(np.median(np.diff(times))) if times.size > 1 else 0.0
+        rate = 1.0 / dt if dt > 0 else 30.0
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(rate)]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = names
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    points = np.ones((4, len(names), times.size))
+    points[:3] = np.transpose(pos, (2, 1, 0)) / UNIT_SCALE_M[units]
+    c3d["data"]["points"] = points
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        c3d.write(str(path))
+    except (RuntimeError, OSError) as exc:
+        raise FormatError(f"cannot write C3D file {path} ({exc})") from None
+    return path
+
+
+def _check_header(path: Path) -> None:
+    """Refuse a file whose header promises more data than it holds (ezc3d would hang or misread)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(C3D_BLOCK)
+        if len(head) < C3D_BLOCK or head[1] != C3D_KEY:
+            raise FormatError(f"{path} is not a C3D file (bad or missing 512-byte header)")
+        param_block = head[0]
+        if param_block < 2 or param_block * C3D_BLOCK > size:
+            raise FormatError(f"{path} is truncated (its parameter section is missing)")
+        f.seek((param_block - 1) * C3D_BLOCK)
+        param_head = f.read(4)
+    if len(param_head) < 4:
+        raise FormatError(f"{path} is truncated (its parameter section is missing)")
+    n_param_blocks, processor = param_head[2], param_head[3]
+    if (param_block - 1 + n_param_blocks) * C3D_BLOCK > size:
+        raise FormatError(f"{path} is truncated inside its parameter section")
+    if processor != PROCESSOR_INTEL:
+        return  # DEC/MIPS number formats: leave the data-size check to ezc3d
+    n_points, n_analog, first, last = struct.unpack_from("<4H", head, 2)
+    scale = struct.unpack_from("<f", head, 12)[0]
+    data_block = struct.unpack_from("<H", head, 16)[0]
+    frames = max(0, last - first + 1)
+    value_bytes = 4 if scale < 0 else 2
+    frame_bytes = (n_points * 4 + n_analog) * value_bytes
+    expected = (max(data_block, 1) - 1) * C3D_BLOCK + frames * frame_bytes
+    if expected > size:
+        raise FormatError(f"{path} is truncated: its header promises {frames} frames ({expected} bytes) but the file has {size} bytes")
+
+
+def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
+    if isinstance(mapping, dict):
+        doc, where = mapping, "the marker mapping"
+    else:
+        where = str(mapping)
+        try:
+            doc = tomllib.loads(Path(mapping).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise FormatError(f"marker mapping file {mapping} does not exist") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise FormatError(f"marker mapping {mapping} is not valid TOML ({exc})") from None
+    joints = doc.get("joints", doc)
+    if not isinstance(joints, dict) or not joints:
+        raise FormatError(f"{where} has no [joints] table")
+    out: dict[str, list[str]] = {}
+    for joint, markers in joints.items():
+        if joint not in JOINT_INDEX:
+            raise FormatError(f"{where}: {joint!r} is not a Kinect v2 joint name")
+        markers = [markers] if isinstance(markers, str) else markers
+        if not isinstance(markers, list) or not markers or not all(isinstance(m, str) for m in markers):
+            raise FormatError(f"{where}: joint {joint} must list one or more marker labels")
+        out[joint] = markers
+    return out
+
+
+def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None = None) -> C3dData:
+    """Read a C3D file's points into world metres.
+
+    mapping : optional TOML file (or dict) ``[joints] Joint = ["MARKER", ...]``; when given the result has the
+        25 Kinect joints in ``JointType`` order (each the mean of its markers, NaN when unmapped or unseen)
+    Raises FormatError naming the file for a missing/truncated/non-C3D file or a mapping naming absent markers.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"C3D file {path} does not exist")
+    _check_header(path)
+    try:
+        c3d = ezc3d.c3d(str(path))
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise FormatError(f"{path} is not a readable C3D file ({exc})") from None
+    point = c3d["parameters"]["POINT"]
+    labels = tuple(str(s).strip() for s in point["LABELS"]["value"])
+    units = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point and point["UNITS"]["value"] else "mm"
+    if units not in UNIT_SCALE_M:
+        raise FormatError(f"{path}: POINT:UNITS {units!r} is not mm, cm or m")
+    rate = float(point["RATE"]["value"][0])
+    pts = np.asarray(c3d["data"]["points"], dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[1] != len(labels):
+        raise FormatError(f"{path}: {pts.shape[1] if pts.ndim == 3 else 0} points but {len(labels)} labels")
+    positions = np.transpose(pts[:3], (2, 1, 0)) * UNIT_SCALE_M[units]
+    residuals = c3d["data"]["meta_points"]["residuals"] if "meta_points" in c3d["data"] else None
+    if residuals is not None and np.shape(residuals) == (1,) + pts.shape[1:]:
+        positions[np.asarray(residuals)[0].T < 0] = np.nan  # residual −1 marks an unseen marker (C3D convention)
+    times = np.arange(positions.shape[0]) / rate if rate > 0 else np.arange(positions.shape[0], dtype=np.float64)
+    if mapping is None:
+        return C3dData(times, positions, labels, rate)
+    joints = _load_mapping(mapping)
+    index = {name: i for i, name in enumerate(labels)}
+    # strip a Vicon subject prefix ("Subject:LKNE") when the bare label is unambiguous
+    for i, name in enumerate(labels):
+        bare = name.split(":")[-1]
+        index.setdefault(bare, i)
+    out = np.full((positions.shape[0], N_JOINTS, 3), np.nan)
+    for joint, markers in joints.items():
+        missing = [m for m in markers if m not in index]
+        if missing:
+            raise FormatError(f"{path}: mapping for {joint} names marker(s) {', '.join(missing)} that the file does not have")
+        # joint centre = mean of its markers; NaN when any marker is unseen in a frame
+        out[:, JOINT_INDEX[joint]] = positions[:, [index[m] for m in markers]].mean(axis=1)
+    return C3dData(times, out, JOINT_NAMES, rate)
