@@ -112,7 +112,7 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
             fusion = None
     procs = start_nodes(calib, calib_path, tag, duration, rate, take)
     connected = ingest.wait_for_streams(n, timeout=30.0)
-    transport, added, total_lat, step_ms = [], [], [], []
+    transport, ingest_only, added, total_lat, step_ms = [], [], [], [], []
     received = 0
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     wall0 = time.perf_counter()
@@ -120,6 +120,7 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
     while True:
         frames = ingest.poll()
         if frames:
+            polled = pylsl.local_clock()
             last_data = time.monotonic()
             received += len(frames)
             if fusion is not None:
@@ -131,6 +132,7 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
             ready = pylsl.local_clock()
             for f in frames:
                 transport.append(f.extras["arrival"] - f.time)
+                ingest_only.append(polled - f.extras["arrival"])
                 added.append(ready - f.extras["arrival"])
                 total_lat.append(ready - f.time)
         elif all(p.poll() is not None for p in procs) and time.monotonic() - last_data > 0.5:
@@ -146,7 +148,7 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
     sent = sent_counts(procs)
     samples = sum(s.samples for s in stats.values())
     return {"nodes": n, "connected": connected, "sent": sent, "received": samples, "dropped": sent - samples, "frames": received,
-            "transport": np.array(transport) * MS, "added": np.array(added) * MS, "total": np.array(total_lat) * MS,
+            "transport": np.array(transport) * MS, "ingest": np.array(ingest_only) * MS, "added": np.array(added) * MS, "total": np.array(total_lat) * MS,
             "step_ms": np.array(step_ms), "cpu_pct": 100 * cpu / wall, "wall": wall, "fusion": fusion is not None,
             "stat_dropped": sum(s.dropped for s in stats.values())}
 
@@ -219,8 +221,8 @@ def main() -> int:
     print(f"latency run: {r['nodes']} nodes × {args.rate:g} Hz for {duration:g} s (separate processes), measured to {fused_to}")
     print(f"  connected {r['connected']}/{r['nodes']}, samples sent {r['sent']}, ingested {r['received']}, dropped {r['dropped']} "
           f"({r['frames']} bodies fused; gaps in the replayed take's own timestamps: {r['stat_dropped']})")
-    for key, label in (("transport", "transport (capture → pulled by receiver)"), ("added", "ingest + fusion (pulled → fused ready)"),
-                       ("total", "capture → fused ready")):
+    for key, label in (("transport", "transport (capture → pulled by receiver)"), ("ingest", "ingest (pulled → poll() returns it)"),
+                       ("added", "ingest + fusion (pulled → fused ready)"), ("total", "capture → fused ready")):
         a = r[key]
         print(f"  {label:42s} median {pct(a, 50):6.2f} ms   p95 {pct(a, 95):6.2f} ms   max {a.max() if a.size else float('nan'):7.2f} ms")
     if r["step_ms"].size:
@@ -236,7 +238,8 @@ def main() -> int:
         print(f"  connected {s['connected']}/{s['nodes']}, samples sent {s['sent']}, ingested {s['received']}, dropped {s['dropped']}, "
               f"timestamp gaps {s['stat_dropped']}")
         print(f"  ingest CPU {s['cpu_pct']:.1f} % of one core (target ≤ 10 % → {'PASS' if s['cpu_pct'] <= 10 else 'FAIL'}); "
-              f"transport median {pct(s['transport'], 50):.2f} ms, ingest adds median {pct(s['added'], 50):.2f} ms")
+              f"transport median {pct(s['transport'], 50):.2f} ms, ingest adds median {pct(s['added'], 50):.2f} ms "
+              f"(p95 {pct(s['added'], 95):.2f} ms; up to one loop period of waiting for poll())")
 
     if not args.skip_clock:
         c = run_clock(5.0 if args.quick else 20.0)

@@ -198,15 +198,19 @@ class KinectV2ClientOutlet:
         """A marker as the client sends it ("<Type> : <content>") at broadcast-relative time."""
         self._markers.push_sample([f"{kind} : {text}"], self._pylsl.local_clock() - self.broadcast_start)
 
-    def push(self, frames: list[SkeletonFrame], capture_time: float) -> None:
-        """The selected (first) body, or zeros; stamped relative to the broadcast start."""
+    def encode(self, frames: list[SkeletonFrame]) -> np.ndarray:
+        """(101,) float32: Unix ms then the first body's joints; all zeros when nobody is selected (as the client does)."""
         sample = np.zeros(self.channel_map.channel_count, dtype=np.float32)
         if frames:
             f = frames[0]
             pos = np.where(np.isfinite(f.positions), f.positions, 0.0)
             sample = self.channel_map.encode(pos[None], f.states[None])[0]
             sample[0] = np.float32(time.time() * 1e3)
-        self._outlet.push_sample(sample, capture_time - self.broadcast_start)
+        return sample
+
+    def push(self, frames: list[SkeletonFrame], capture_time: float) -> None:
+        """The selected (first) body, or zeros; stamped relative to the broadcast start."""
+        self._outlet.push_sample(self.encode(frames), capture_time - self.broadcast_start)
 
     def have_consumers(self) -> bool:
         return bool(self._outlet.have_consumers())
@@ -271,10 +275,14 @@ class SensorNode:
             if duration is not None and max(capture, now) - began > duration:
                 break
             if self.rate:
-                # keep a sample when it is due (half a period of slack absorbs the source's own jitter)
-                if capture < next_due - 0.5 / self.rate:
+                # keep a sample when it is due on the grid c0 + k / rate (a quarter period of slack absorbs source jitter)
+                if not math.isfinite(next_due):
+                    next_due = capture
+                if capture < next_due - 0.25 / self.rate:
                     continue
-                next_due = max(next_due + 1.0 / self.rate, capture + 0.5 / self.rate)
+                next_due += 1.0 / self.rate
+                if next_due < capture:
+                    next_due = capture + 1.0 / self.rate
             if not sample.absolute:
                 wait = capture - self._clock()
                 if wait > 0:
