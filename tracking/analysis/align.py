@@ -69,15 +69,24 @@ def _lag_cost(a: np.ndarray, b: np.ndarray, lag: int, min_overlap: int) -> float
     return float(np.nanmean(d)) if np.isfinite(d).any() else float("inf")
 
 
-def find_lag(tracked: np.ndarray, reference: np.ndarray, rate: float, max_lag: float = 10.0, min_overlap: float = 2.0) -> float:
+def _valid_span(x: np.ndarray) -> int:
+    """Samples from the first to the last one holding any finite joint."""
+    rows = np.flatnonzero(np.isfinite(x).any(axis=(1, 2)))
+    return int(rows[-1] - rows[0] + 1) if rows.size else 0
+
+
+def find_lag(tracked: np.ndarray, reference: np.ndarray, rate: float, max_lag: float = 10.0, min_overlap: float = 2.0,
+             min_overlap_share: float = 0.6) -> float:
     """§3.4.2 brute force: the delay (s) with ``tracked(t + lag) ≈ reference(t)`` minimising the mean distance.
 
     Both trajectories (T, 25, 3) start at the same nominal instant on the same ``rate`` Hz grid.  Every
     integer-sample lag in ±``max_lag`` s is tried (coarse pass at ~10 Hz first, then every sample around the best).
+    Lags leaving less than ``min_overlap`` s, or less than ``min_overlap_share`` of the shorter capture, overlapping
+    are not considered: a mean over a sliver of quiet standing would otherwise beat the true alignment.
     """
     a, b = np.asarray(tracked, float), np.asarray(reference, float)
     n_max = int(round(max_lag * rate))
-    overlap = max(int(min_overlap * rate), 1)
+    overlap = max(int(min_overlap * rate), int(min_overlap_share * min(_valid_span(a), _valid_span(b))), 1)
     step = max(1, int(rate // 10))
     coarse = range(-n_max, n_max + 1, step)
     costs = [_lag_cost(a, b, k, overlap) for k in coarse]
