@@ -144,6 +144,7 @@ class RealtimeFusion:
         self._last_observed = np.full(N_JOINTS, -np.inf)
         self._last_step: float | None = None
         self._newest_frame = -np.inf
+        self._first_frame: float | None = None
         self.last: FusedSkeleton | None = None
         if self.settings.reference == "sensor" and self.settings.reference_sensor not in self.cameras:
             log.warning("fusion: reference sensor %r is not in the calibration; using the frontal heuristic", self.settings.reference_sensor)
@@ -175,7 +176,8 @@ class RealtimeFusion:
         if same_capture and frame.body_id in state.pending:
             self.skips.skip(frame.sensor, "duplicate")
             return False
-        world = frame_to_world(frame, camera)
+        with np.errstate(invalid="ignore"):
+            world = frame_to_world(frame, camera)
         pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
         if not same_capture:
             state.pending = {}
@@ -190,6 +192,15 @@ class RealtimeFusion:
         if self.bank.initialised.sum() < MIN_REFERENCE_JOINTS or self._last_step is None:
             return None
         return self._estimate + self._velocity * (t - self._last_step)
+
+    def _waiting_for_sensors(self, t: float) -> bool:
+        """Before the first reference: keep the pending frames until every sensor reported or ``startup_wait`` passed."""
+        reporting = sum(1 for st in self._sensors.values() if st.pending)
+        if reporting == 0:
+            return True
+        if self._first_frame is None:
+            self._first_frame = t
+        return reporting < len(self.cameras) and (t - self._first_frame) < self.settings.startup_wait
 
     def _startup_reference(self, candidates: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, np.ndarray] | None:
         """Pick the start-up reference among each sensor's nearest-to-centre body: (sensor, (25, 3)) or None."""
@@ -209,6 +220,8 @@ class RealtimeFusion:
         one quality evaluation for the K sensors with a new frame.
         """
         reference = self._reference(t)
+        if reference is None and self._waiting_for_sensors(t):
+            return np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), []
         owners, ids, frames = [], [], []
         for name, state in self._sensors.items():
             for body_id, fr in state.pending.items():

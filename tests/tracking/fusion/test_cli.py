@@ -1,0 +1,67 @@
+"""`rehabvr fuse` and `rehabvr bones` on recordings written by the project's own XDF writer."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from calibration.files import save_calibration
+from tracking.fusion.bones import load_bones
+from tracking.fusion.testing import Effects, default_calibration, simulate
+from tracking.io.track import MocapTrack
+from tracking.io.xdf import write_mocap_xdf
+from tracking.skeleton import JOINT_NAMES
+
+
+def _tracks(rec):
+    return [MocapTrack(t.name, f"src-{t.name}", "", t.sensor, "A", "kinect", t.times, t.positions, t.states, t.body_ids, 30.0)
+            for t in rec.tracks]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fuse")
+    rec = simulate("standing", duration=3.0, seed=2, effects=Effects(outlier_rate=0.0, occlusion=False))
+    xdf = write_mocap_xdf(folder / "session.xdf", _tracks(rec))
+    calib = save_calibration(rec.calibration, folder / "calibration.toml")
+    return folder, xdf, calib, rec
+
+
+def test_fuse_writes_trc_with_every_joint(session, capsys):
+    folder, xdf, calib, rec = session
+    out = folder / "fused.trc"
+    assert main(["fuse", str(xdf), "--calibration", str(calib), "--output", str(out), "--particles", "64", "--rate", "15"]) == 0
+    from tracking.io.trc import read_trc
+
+    trc = read_trc(out)
+    assert tuple(trc.names) == JOINT_NAMES
+    assert np.isfinite(trc.positions[10:]).all()
+    truth = rec.truth_at(trc.times)
+    assert np.nanmedian(np.linalg.norm(trc.positions - truth, axis=-1)) < 0.05
+    assert "frames" in capsys.readouterr().out
+
+
+def test_bones_from_a_still_pose(session):
+    folder, xdf, calib, _ = session
+    out = folder / "bones.toml"
+    assert main(["bones", str(xdf), "--calibration", str(calib), "--start", "0.5", "--duration", "2", "--output", str(out),
+                 "--particles", "64"]) == 0
+    bones = load_bones(out)
+    from tracking.fusion.testing import TEMPLATE
+    from tracking.skeleton import bone_lengths
+
+    assert np.nanmedian(np.abs(bones.lengths - bone_lengths(TEMPLATE))) < 0.03
+
+
+def test_fuse_fails_with_one_sentence_when_nothing_is_usable(session, tmp_path, capsys):
+    folder, xdf, _, rec = session
+    other = replace(default_calibration(), cameras=tuple(replace(c, name=c.name + "_x") for c in rec.calibration.cameras))
+    calib = save_calibration(other, tmp_path / "other.toml")
+    assert main(["fuse", str(xdf), "--calibration", str(calib), "--output", str(tmp_path / "f.trc")]) == 1
+    err = capsys.readouterr().err
+    assert "nothing usable" in err and "Traceback" not in err and len(err.strip().splitlines()) <= 3
+    empty = write_mocap_xdf(tmp_path / "empty.xdf", [replace(t, times=t.times[:0], positions=t.positions[:0], states=t.states[:0],
+                                                            body_ids=t.body_ids[:0]) for t in _tracks(rec)])
+    assert main(["fuse", str(empty), "--calibration", str(folder / "calibration.toml"), "--output", str(tmp_path / "g.trc")]) == 1
+    assert main(["fuse", str(xdf), "--calibration", str(folder / "calibration.toml"), "--output", str(tmp_path / "g.xyz")]) == 1
