@@ -88,13 +88,20 @@ def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
 
 def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size: tuple[int, int] | None = None,
                      lab: Any = None, resources: Any = None) -> SceneViews:
-    """Renderer (and stereo renderer when ``headset``) for context ``ctx`` over a shared or new lab scene."""
+    """Renderer (and stereo renderer when ``headset``) for context ``ctx`` over a shared or new lab scene.
+
+    resources : the GpuResources of a context ``ctx`` shares objects with (glfw ``share=``), or None for its own
+    """
     from scene.lab import build_default_scene
     from scene.render.renderer import Renderer
     from scene.render.stereo import StereoRenderer
 
     lab = lab if lab is not None else build_default_scene(config.render.scene)
-    renderer = Renderer(ctx, config.render, resources) if resources is not None else Renderer(ctx, config.render)
+    if resources is not None:
+        from app.gpu_share import SharedGpuResources
+
+        resources = SharedGpuResources(ctx, resources)  # the other context's buffers and textures, seen from this one
+    renderer = Renderer(ctx, config.render, resources)
     stereo = StereoRenderer(renderer, eye_size=eye_size) if headset else None
     return SceneViews(lab, renderer, stereo, clock, config.render.operator_fov_deg)
 
