@@ -47,10 +47,33 @@ class Node:
         self._parent: Node | None = None
         self._children: list[Node] = []
         self._scene: Scene | None = None
-        self.mesh = mesh
+        self._mesh = mesh
         self.light = light
         self.camera = camera
-        self.visible = visible
+        self._visible = visible
+
+    @property
+    def mesh(self) -> Mesh | None:
+        return self._mesh
+
+    @mesh.setter
+    def mesh(self, mesh: Mesh | None) -> None:
+        self._mesh = mesh
+        if self._scene is not None:
+            self._scene._changed()
+
+    @property
+    def visible(self) -> bool:
+        """Hidden nodes and their subtrees are not drawn."""
+        return self._visible
+
+    @visible.setter
+    def visible(self, value: bool) -> None:
+        value = bool(value)
+        if value != self._visible:
+            self._visible = value
+            if self._scene is not None:
+                self._scene._changed()
 
     # -- pose -------------------------------------------------------------------------------------------
     @property
@@ -110,6 +133,7 @@ class Node:
             node = node._parent
         if self._scene is not None:
             self._scene._register(child)
+            self._scene._changed()
         child._parent = self
         self._children.append(child)
         child._invalidate()
@@ -122,6 +146,7 @@ class Node:
         child._parent = None
         if self._scene is not None:
             self._scene._unregister(child)
+            self._scene._changed()
         child._invalidate()
         child._world = None
 
@@ -152,6 +177,13 @@ class Scene:
         self.ambient = np.asarray(ambient, dtype=np.float64)
         self.background = np.asarray(background, dtype=np.float64)
         self._by_name: dict[str, Node] = {"__root__": self.root}
+        #: bumped whenever nodes are added, removed, shown or hidden, or a mesh is attached
+        self.version = 0
+        self._mesh_nodes: tuple[int, list[Node]] | None = None
+        self._lights: tuple[int, list[Node]] | None = None
+
+    def _changed(self) -> None:
+        self.version += 1
 
     def _register(self, node: Node) -> None:
         for n in node.walk():
@@ -191,18 +223,23 @@ class Scene:
 
     def visible_nodes(self) -> Iterator[Node]:
         """Nodes whose whole ancestor chain is visible."""
-        stack = [c for c in reversed(self.root.children) if c.visible]
+        stack = [c for c in reversed(self.root._children) if c._visible]
         while stack:
             n = stack.pop()
             yield n
-            stack.extend(c for c in reversed(n.children) if c.visible)
+            stack.extend(c for c in reversed(n._children) if c._visible)
 
     def mesh_nodes(self) -> list[Node]:
-        """Visible nodes carrying a mesh."""
-        return [n for n in self.visible_nodes() if n.mesh is not None]
+        """Visible nodes carrying a mesh (cached until the tree or a visibility changes; a fresh list each call)."""
+        if self._mesh_nodes is None or self._mesh_nodes[0] != self.version:
+            self._mesh_nodes = (self.version, [n for n in self.visible_nodes() if n.mesh is not None])
+        return list(self._mesh_nodes[1])
 
     def lights(self) -> list[Node]:
-        return [n for n in self.visible_nodes() if n.light is not None]
+        """Visible nodes carrying a light (cached like ``mesh_nodes``)."""
+        if self._lights is None or self._lights[0] != self.version:
+            self._lights = (self.version, [n for n in self.visible_nodes() if n.light is not None])
+        return list(self._lights[1])
 
     def cameras(self) -> list[Node]:
         return [n for n in self.nodes() if n.camera is not None]

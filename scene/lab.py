@@ -80,6 +80,7 @@ class LabScene:
             self.avatar.reset()
         self.fused_overlay = SkeletonOverlay("fused_skeleton", FUSED_COLOR).attach(self.scene)
         self.fused_overlay.group.visible = False
+        self._fused: tuple | None = None
         self._raw: dict[str, SkeletonOverlay] = {}
         self.cameras: dict[str, Node] = {}
         for c in description.cameras:
@@ -105,12 +106,15 @@ class LabScene:
         if positions is None:
             if self.avatar is not None:
                 self.avatar.node.visible = False
+            self._fused = None
             self.fused_overlay.update(np.full((25, 3), np.nan))
             return
         if self.avatar is not None:
             self.avatar.node.visible = True
             self.avatar.update(positions, valid, coasting)
-        self.fused_overlay.update(positions, valid)
+        self._fused = (positions, valid)
+        if self.fused_overlay.group.visible:  # hidden overlays are brought up to date when shown (operator_mode)
+            self.fused_overlay.update(positions, valid)
 
     def set_fused(self, fused: Any) -> None:
         """Same as ``set_skeleton`` from a ``FusedSkeleton`` (or None)."""
@@ -136,6 +140,8 @@ class LabScene:
     # -- view modes ---------------------------------------------------------------------------------------
     def operator_mode(self, skeleton: bool = True, raw: bool = True) -> None:
         """Show overlays for the operator (the fused skeleton, raw skeletons)."""
+        if skeleton and self._fused is not None:
+            self.fused_overlay.update(*self._fused)
         self.fused_overlay.group.visible = skeleton and self.fused_overlay.joints.mesh.instances is not None and len(self.fused_overlay.joints.mesh.instances) > 0
         for o in self._raw.values():
             o.group.visible = raw and o.joints.mesh.instances is not None and len(o.joints.mesh.instances) > 0

@@ -23,6 +23,7 @@ separation 63.5 mm, knots and chroma terms of the SDK 0.4 DK2 profile.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -135,7 +136,7 @@ class HeadsetOptics:
 
     def eye_projection(self, eye: int, znear: float = 0.05, zfar: float = 50.0) -> np.ndarray:
         """(4, 4) asymmetric OpenGL projection of one eye (covers ``fov_tangents``)."""
-        return frustum_from_tangents(*self.fov_tangents(eye), znear, zfar)
+        return _eye_projection(self, eye, znear, zfar).copy()
 
     def distortion_mesh(self, eye: int, columns: int = 40, rows: int = 40) -> tuple[np.ndarray, np.ndarray]:
         """Pre-warp grid over one eye's half panel, as the Oculus SDK draws it.
@@ -154,6 +155,11 @@ class HeadsetOptics:
         a = (r * c + q).ravel()
         idx = np.concatenate([np.stack([a, a + 1, a + c + 1], 1), np.stack([a, a + c + 1, a + c], 1)]).astype(np.uint32)
         return verts, idx
+
+
+@lru_cache(maxsize=64)
+def _eye_projection(optics: HeadsetOptics, eye: int, znear: float, zfar: float) -> np.ndarray:
+    return frustum_from_tangents(*optics.fov_tangents(eye), znear, zfar)
 
 
 def eye_poses(T_world_head: np.ndarray, ipd: float) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
-from scene.camera import View, aabb_outside, camera_projection, frustum_planes, look_at, orthographic
+from scene.camera import View, camera_projection, frustum_planes, look_at, orthographic
 from scene.graph import Node, Scene
 from scene.render.gpu import GpuResources
 from scene.render.shaders import DEPTH_FRAGMENT, MAX_BONES, SURFACE_FRAGMENT, SURFACE_VERTEX, program_source
@@ -49,7 +49,8 @@ class Renderer:
         self._members: dict[tuple, set[str]] = {}
         self._vaos: dict[tuple, moderngl.VertexArray] = {}
         self._msaa: dict[tuple, moderngl.Framebuffer] = {}
-        self._bounds_cache: dict[int, tuple[np.ndarray, int, np.ndarray]] = {}
+        self._bounds_cache: dict[int, tuple[np.ndarray, int, tuple]] = {}
+        self._material_cache: dict[tuple, list] = {}
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
         self._bones_owner: tuple[int, int] | None = None
         size = max(self.settings.shadow_map_size, 1)
@@ -106,15 +107,32 @@ class Renderer:
         return vao, n_inst
 
     # -- culling ----------------------------------------------------------------------------------------
-    def _world_bounds(self, node: Node) -> np.ndarray:
+    def _node_cache(self, node: Node) -> tuple[np.ndarray, bytes, bytes]:
+        """(world AABB (2, 3), model matrix bytes, normal matrix bytes), recomputed only when the node moved."""
         world = node.world_pose
         mesh = node.mesh
         cached = self._bounds_cache.get(id(node))
         if cached is not None and cached[0] is world and cached[1] == mesh.instance_version:
             return cached[2]
-        b = mesh.world_bounds(world)
-        self._bounds_cache[id(node)] = (world, mesh.instance_version, b)
-        return b
+        normal_matrix = np.linalg.inv(world[:3, :3]).T
+        entry = (mesh.world_bounds(world), _mat4(world), np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
+        self._bounds_cache[id(node)] = (world, mesh.instance_version, entry)
+        return entry
+
+    def _world_bounds(self, node: Node) -> np.ndarray:
+        return self._node_cache(node)[0]
+
+    def _visible(self, nodes: list[Node], view_projection: np.ndarray) -> list[tuple[Node, tuple]]:
+        """Nodes whose AABB is not entirely outside the frustum (all tested in one numpy pass), with their cache entries."""
+        if not nodes:
+            return []
+        entries = [self._node_cache(n) for n in nodes]
+        b = np.stack([e[0] for e in entries])                       # (N, 2, 3)
+        planes = frustum_planes(view_projection)                      # (6, 4)
+        # positive vertex of each box along each plane normal: (N, 6, 3)
+        pv = np.where(planes[None, :, :3] >= 0, b[:, None, 1, :], b[:, None, 0, :])
+        outside = ((pv * planes[None, :, :3]).sum(axis=2) + planes[None, :, 3] < 0).any(axis=1)
+        return [(n, e) for n, e, out in zip(nodes, entries, outside.tolist()) if not out]
 
     # -- shadows ------------------------------------------------------------------------------------------
     def update_shadows(self, scene: Scene) -> None:
@@ -125,7 +143,10 @@ class Renderer:
             return
         light = lights[0]
         to_light = light.world_pose[:3, 2] / np.linalg.norm(light.world_pose[:3, 2])
-        lo, hi = scene.bounds()
+        casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
+        boxes = [self._world_bounds(n) for n in casters] or [np.zeros((2, 3))]
+        lo = np.min([b[0] for b in boxes], axis=0)
+        hi = np.max([b[1] for b in boxes], axis=0)
         centre = (lo + hi) / 2
         radius = light.light.shadow_extent or max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
         up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
@@ -135,16 +156,13 @@ class Renderer:
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
-        planes = frustum_planes(self._light_vp)
         vp = _mat4(self._light_vp)
-        for node in scene.mesh_nodes():
+        for node, entry in self._visible([n for n in casters if n.mesh.material.casts_shadow], self._light_vp):
             mesh = node.mesh
-            if mesh.mode != "triangles" or mesh.material.unlit or not mesh.material.casts_shadow or aabb_outside(planes, self._world_bounds(node)):
-                continue
             prog, members = self._program("depth", mesh.skinned, mesh.instances is not None)
             self._bind_skin(mesh)
             prog["u_view_proj"].write(vp)
-            prog["u_model"].write(_mat4(node.world_pose))
+            prog["u_model"].write(entry[1])
             vao, n = self._vao(mesh, prog, members, ("depth", mesh.skinned, mesh.instances is not None))
             if n:
                 vao.render(moderngl.TRIANGLES, instances=n)
@@ -217,7 +235,6 @@ class Renderer:
             light_color = np.asarray(lights[0].light.color) * lights[0].light.intensity
         else:
             to_light, light_color = np.array([0.0, 0.0, 1.0]), np.zeros(3)
-        planes = frustum_planes(view.view_projection)
         vp, light_vp = _mat4(view.view_projection), _mat4(self._light_vp)
         self._shadow_tex.use(location=1)
         frame_uniforms = {
@@ -226,15 +243,16 @@ class Renderer:
             "u_shadow_texel": 1.0 / max(self.settings.shadow_map_size, 1),
         }
         prepared: set[tuple] = set()
-        drawn = culled = 0
         nodes = scene.mesh_nodes()
         # opaque first, then blended, so translucent overlays composite over the scene
         nodes.sort(key=lambda n: n.mesh.material.base_color[3] < 1.0)
-        for node in nodes:
+        visible = self._visible(nodes, view.view_projection)
+        culled = len(nodes) - len(visible)
+        drawn = 0
+        culling = False
+        ctx.disable(moderngl.CULL_FACE)
+        for node, entry in visible:
             mesh = node.mesh
-            if aabb_outside(planes, self._world_bounds(node)):
-                culled += 1
-                continue
             key = ("surface", mesh.skinned, mesh.instances is not None)
             prog, members = self._program(*key)
             if key not in prepared:
@@ -246,28 +264,34 @@ class Renderer:
                             prog[name].value = value
                 prepared.add(key)
             self._bind_skin(mesh)
-            world = node.world_pose
-            prog["u_model"].write(_mat4(world))
+            prog["u_model"].write(entry[1])
             if "u_normal_matrix" in members:
-                normal_matrix = np.linalg.inv(world[:3, :3]).T
-                prog["u_normal_matrix"].write(np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
+                prog["u_normal_matrix"].write(entry[2])
             mat = mesh.material
-            for name, value in (("u_base_color", tuple(mat.base_color)), ("u_emissive", tuple(mat.emissive)),
-                                ("u_shininess", mat.shininess), ("u_metalness", mat.metalness), ("u_unlit", mat.unlit),
-                                ("u_has_texture", mat.texture is not None)):
-                if name in members:
-                    prog[name].value = value
+            for name, value in self._material_uniforms(mat, key, members):
+                prog[name].value = value
             self.resources.texture(mat).use(location=0)
-            if mat.double_sided or mesh.mode == "lines":
-                ctx.disable(moderngl.CULL_FACE)
-            else:
-                ctx.enable(moderngl.CULL_FACE)
+            cull = not (mat.double_sided or mesh.mode == "lines")
+            if cull != culling:
+                (ctx.enable if cull else ctx.disable)(moderngl.CULL_FACE)
+                culling = cull
             vao, n = self._vao(mesh, prog, members, key)
             if n:
                 vao.render(moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, instances=n)
                 drawn += 1
         ctx.disable(moderngl.CULL_FACE)
         self.last_draw_count, self.last_culled = drawn, culled
+
+    def _material_uniforms(self, mat, key: tuple, members: set[str]) -> list[tuple[str, object]]:
+        """The uniform values of a material for one program variant (computed once per material)."""
+        ck = (mat.uid, key)
+        values = self._material_cache.get(ck)
+        if values is None:
+            values = [(n, v) for n, v in (("u_base_color", tuple(mat.base_color)), ("u_emissive", tuple(mat.emissive)),
+                                          ("u_shininess", mat.shininess), ("u_metalness", mat.metalness), ("u_unlit", mat.unlit),
+                                          ("u_has_texture", mat.texture is not None)) if n in members]
+            self._material_cache[ck] = values
+        return values
 
     def release(self) -> None:
         """Free this renderer's per-context objects (and the resources when it owns them)."""

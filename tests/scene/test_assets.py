@@ -63,7 +63,10 @@ def test_default_scene_has_lab_crate_avatar_light_and_operator_camera():
     assert not lab.effector.visible
     lab.set_skeleton(lab.avatar.rig.rest)
     np.testing.assert_allclose(lab.avatar.mesh.skin.matrices, np.tile(np.eye(4), (25, 1, 1)), atol=1e-6)
-    assert len(lab.fused_overlay.bones.mesh.instances) == len(BONES)
+    lab.operator_mode()
+    assert lab.fused_overlay.group.visible and len(lab.fused_overlay.bones.mesh.instances) == len(BONES)
+    lab.headset_mode()
+    assert not lab.fused_overlay.group.visible and lab.avatar.node.visible
     lab.set_raw_skeletons({"kinect_1": lab.avatar.rig.rest})
     assert lab.raw_color("kinect_1") != lab.raw_color("fused")
 
