@@ -12,11 +12,12 @@ frame by frame in capture order, for live streaming by sensor nodes.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from calibration.files import Calibration
+from tracking.errors import ConfigError
 from tracking.io.track import MocapTrack
 from tracking.sim.effects import SensorEffects
 from tracking.sim.kinect import KinectModel, SensorTrack
@@ -126,13 +127,20 @@ def session_frames(session: SimulatedSession) -> Iterator[tuple[float, str, Skel
 
 def iter_frames(exercise: str = "lifting", duration: float | None = None, seed: int = 0, effects: SensorEffects | None = None,
                 layout: Calibration | None = None, start_time: float = 0.0, loop: bool = False, sensors: tuple[str, ...] | None = None,
-                height: float = 1.75, motion: Motion | None = None) -> Iterator[tuple[float, str, SkeletonFrame]]:
+                height: float = 1.75, motion: Motion | None = None, rate: float | None = None) -> Iterator[tuple[float, str, SkeletonFrame]]:
     """Frames for live streaming: (capture_time s, sensor name, SkeletonFrame in Kinect space), in capture order.
 
     Times run from ``start_time`` (e.g. ``pylsl.local_clock()`` at start); the caller paces output by
     ``capture_time``.  ``loop`` repeats the take forever with fresh noise; ``sensors`` restricts to some sensors
-    (one sensor node streams only its own).  Frames with no body (dropouts, out of view) are skipped.
+    of ``layout`` (one sensor node streams only its own: pass its calibration as ``layout``); ``rate`` overrides
+    the sensors' frame rate, Hz.  Frames with no body (dropouts, out of view) are skipped.
     """
+    layout = layout or default_layout()
+    if sensors is not None and not set(sensors) & {c.name for c in layout.cameras}:
+        known = ", ".join(c.name for c in layout.cameras)
+        raise ConfigError(f"none of the sensors {', '.join(sensors)} is in the simulated layout (known: {known}); pass its calibration as layout")
+    if rate is not None:
+        effects = replace(effects or SensorEffects(), rate=float(rate))
     k = 0
     t0 = start_time
     while True:

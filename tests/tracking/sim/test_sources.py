@@ -193,6 +193,12 @@ def test_session_calibration_error_and_frame_iterator():
     looped = iter_frames("fixed_pose", duration=1.0, seed=4, loop=True)
     times = [next(looped)[0] for _ in range(4 * 31 * 2)]
     assert max(times) > 1.0
+    slow = list(iter_frames("fixed_pose", duration=2.0, seed=4, sensors=["kinect_1"], rate=15.0))
+    assert 25 <= len(slow) <= 31
+    from tracking.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="not|none"):
+        list(iter_frames("fixed_pose", duration=1.0, sensors=["nuc_9"]))
     frame = items[0][2]
     assert frame.frame == "kinect" and frame.positions.shape == (25, 3) and len(JOINT_NAMES) == 25
 
