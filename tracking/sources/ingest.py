@@ -148,7 +148,7 @@ class LiveIngest:
         self._by_uid: dict[str, str] = {}
         self._last_scan = -math.inf
         self._closed = False
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
 
     # -- discovery -----------------------------------------------------------------------------
     def _key(self, info) -> str:
@@ -219,10 +219,10 @@ class LiveIngest:
         except FormatError as exc:
             conn.refused = str(exc)
             log.warning("refused %s", exc)
-        if self.recorder is not None:
-            conn.recorder_id = self.recorder.add_raw_stream(conn.name, self.settings.stream_type, conn.channel_count, conn.nominal_rate,
-                                                            conn.source_id, conn.header, conn.sensor, conn.hostname, conn.key)
-        conn.ready.set()
+        with self._lock:
+            if self.recorder is not None:
+                self._register(conn)
+            conn.ready.set()
         return True
 
     def _retire(self, conn: StreamConnection) -> None:
@@ -242,8 +242,9 @@ class LiveIngest:
         conn.last_clock_check = now
         conn.clock_offset, conn.clock_uncertainty = offset, uncertainty
         conn.clock.set_transport_delay(uncertainty / 2.0)
-        if self.recorder is not None and conn.recorder_id is not None:
-            self.recorder.clock_offset(conn.recorder_id, now, offset)
+        recorder, sid = self.recorder, conn.recorder_id
+        if recorder is not None and sid is not None:
+            recorder.clock_offset(sid, now, offset)
 
     def _pull(self, conn: StreamConnection, timeout: float) -> None:
         kwargs = {"min_samples": 1} if timeout > 0 else {}
@@ -251,8 +252,9 @@ class LiveIngest:
         if len(times):
             arrival = self._pylsl.local_clock()
             chunk = _Chunk(np.asarray(times, dtype=np.float64), np.asarray(samples), arrival, conn.clock_offset)
-            if self.recorder is not None and conn.recorder_id is not None:
-                self.recorder.append_raw(conn.recorder_id, chunk.times, chunk.samples)
+            recorder, sid = self.recorder, conn.recorder_id
+            if recorder is not None and sid is not None:
+                recorder.append_raw(sid, chunk.times, chunk.samples)
             conn.queue.append(chunk)
 
     def _receive(self, conn: StreamConnection) -> None:
@@ -396,8 +398,11 @@ class LiveIngest:
                 out.append(f"{key}: {s.reasons[0] if s.reasons else s.state}")
         return out
 
-    def wait_for_streams(self, count: int, timeout: float | None = None) -> int:
-        """Block (start-up only, never in the loop) until ``count`` streams are connected; returns how many are."""
+    def wait_for_streams(self, count: int, timeout: float | None = None, matched_only: bool = True) -> int:
+        """Block (start-up only, never in the loop) until ``count`` streams are connected; returns how many are.
+
+        matched_only : count only streams matched to a calibrated sensor (False: every MoCap stream seen)
+        """
         deadline = time.monotonic() + (self.settings.resolve_timeout if timeout is None else timeout)
         while True:
             self._last_scan = -math.inf
@@ -405,10 +410,29 @@ class LiveIngest:
             for conn in list(self._streams.values()):
                 if not self.settings.receiver_thread and conn.inlet is not None and (conn.ready.is_set() or self._connect(conn)):
                     self._pull(conn, 0.0)
-            live = sum(1 for c in self._streams.values() if c.inlet is not None and c.ready.is_set())
+            live = sum(1 for c in self._streams.values() if c.inlet is not None and c.ready.is_set()
+                       and (c.sensor is not None or not matched_only))
             if live >= count or time.monotonic() > deadline:
                 return live
             time.sleep(0.02)
+
+    def attach_recorder(self, recorder) -> None:
+        """Record every stream as it arrives (raw, LabRecorder-style) into ``recorder`` from now on; None stops.
+
+        Frames of those streams are then skipped by ``recorder.record_sensor``, so calling both is safe.
+        """
+        with self._lock:
+            self.recorder = recorder
+            for conn in list(self._streams.values()):
+                conn.recorder_id = None
+                if recorder is not None and conn.ready.is_set():
+                    self._register(conn)
+
+    def _register(self, conn: StreamConnection) -> None:
+        conn.recorder_id = self.recorder.add_raw_stream(conn.name, self.settings.stream_type, conn.channel_count, conn.nominal_rate,
+                                                        conn.source_id, conn.header, conn.sensor, conn.hostname, conn.key)
+        if math.isfinite(conn.last_clock_check):
+            self.recorder.clock_offset(conn.recorder_id, self._pylsl.local_clock(), conn.clock_offset)
 
     def close(self) -> None:
         """Close every inlet and stop the receiver threads."""

@@ -8,7 +8,7 @@ one whose clock runs ahead, and one matching no calibrated sensor.  A SessionRec
 """
 
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pylsl
@@ -61,6 +61,8 @@ class Scenario:
     unknown: list = field(default_factory=list)
     recording: object = None
     pushed: dict = field(default_factory=dict)
+    polled: list = field(default_factory=list)
+    attached: object = None
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +88,12 @@ def scenario(tmp_path_factory):
     partial = raw_outlet(f"lay-{U}", [f"{j}_{c}" for j in ("SpineBase", "SpineMid") for c in ("X", "Y", "Z", "Conf")], f"{U}-lay")
     ingest = LiveIngest(calib, SETTINGS, recorder=recorder, predicate=f"contains(source_id,'{U}')")
     n_streams = len(outlets) + len(kv2) + 2
-    assert ingest.wait_for_streams(n_streams, timeout=8.0) == n_streams
+    assert ingest.wait_for_streams(n_streams, timeout=8.0, matched_only=False) == n_streams
+    # a second ingest pulling inside poll() only (no receiver threads), recording through attach_recorder
+    polled = LiveIngest(calib, replace(SETTINGS, receiver_thread=False), predicate=f"source_id='{U}-good'")
+    assert polled.wait_for_streams(1, timeout=5.0) == 1
+    recorder2 = SessionRecorder(path.with_name("attached.xdf"))
+    polled.attach_recorder(recorder2)
     sc = Scenario()
     pushed = {k: 0 for k in list(outlets) + ["kv2"]}
 
@@ -99,6 +106,7 @@ def scenario(tmp_path_factory):
         target = start + i / RATE
         while pylsl.local_clock() < target:
             sc.frames.extend(ingest.poll())
+            sc.polled.extend(polled.poll())
             pylsl_sleep = max(0.0, min(0.005, target - pylsl.local_clock()))
             if pylsl_sleep:
                 import time
@@ -134,6 +142,10 @@ def scenario(tmp_path_factory):
 
         time.sleep(0.01)
         sc.frames.extend(ingest.poll())
+        sc.polled.extend(polled.poll())
+    polled.close()
+    recorder2.close()
+    sc.attached = read_mocap_xdf(path.with_name("attached.xdf"), calib)
     time.sleep(SETTINGS.stale_after + 0.05)
     sc.frames.extend(ingest.poll())
     sc.stats = ingest.stats()
@@ -263,3 +275,11 @@ def test_recording_keeps_everything_that_arrived(scenario):
     assert len(kv2) == 4 and len({t.source_id for t in kv2}) == 4 and all(t.sender_ms is not None for t in kv2)
     markers = [m[0] for m in rec.stream("rehabvr-markers").values]
     assert any("re-stamped on arrival" in m for m in markers)
+
+
+def test_ingest_without_receiver_threads_and_attached_recorder(scenario):
+    got = [f for f in scenario.polled if f.sensor == f"good-{U}"]
+    assert len(got) == TICKS and not [f for f in scenario.polled if f.sensor != f"good-{U}"]
+    track = scenario.attached.track(f"good-{U}")
+    assert len(track) == TICKS and track.sensor == f"good-{U}"
+    np.testing.assert_allclose(track.times, [f.time for f in got], atol=1e-3)
