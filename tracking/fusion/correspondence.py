@@ -30,11 +30,14 @@ def _nanmean(x: np.ndarray, axis: int) -> np.ndarray:
 
 def nanmedian(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Median ignoring NaNs along ``axis`` (NaN where all are NaN); faster than np.nanmedian on small axes."""
-    s = np.sort(np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1), axis=-1)  # NaNs sort last
-    n = np.isfinite(s).sum(axis=-1, keepdims=True)
-    lo = np.take_along_axis(s, np.maximum((n - 1) // 2, 0), axis=-1)
-    hi = np.take_along_axis(s, np.maximum(n // 2, 0) - (n == 0), axis=-1)
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan)[..., 0]
+    moved = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
+    shape, n_ax = moved.shape[:-1], moved.shape[-1]
+    flat = np.sort(moved.reshape(-1, n_ax), axis=-1)  # NaNs sort last
+    n = np.isfinite(flat).sum(axis=-1)
+    rows = np.arange(flat.shape[0])
+    lo = flat[rows, np.maximum((n - 1) // 2, 0)]
+    hi = flat[rows, np.maximum(n // 2 - (n == 0), 0)]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan).reshape(shape)
 
 
 def mirror_distances(positions: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +57,8 @@ def mirror_distances(positions: np.ndarray, reference: np.ndarray) -> tuple[np.n
 def is_mirrored(positions: np.ndarray, reference: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """(...) bool — the mirrored skeleton is closer to the reference by more than ``margin`` metres."""
     direct, mirrored = mirror_distances(positions, reference)
-    return np.nan_to_num(mirrored + margin, nan=np.inf) < np.nan_to_num(direct, nan=np.inf)
+    m, d = mirrored + margin, direct
+    return np.where(np.isnan(m), np.inf, m) < np.where(np.isnan(d), np.inf, d)
 
 
 def apply_mirror(positions: np.ndarray, states: np.ndarray, mirrored: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +78,8 @@ def body_distance(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
     ref = np.asarray(reference, dtype=np.float64)
     direct = nanmedian(np.linalg.norm(pos - ref, axis=-1), -1)
     mirrored = nanmedian(np.linalg.norm(pos[..., MIRROR, :] - ref, axis=-1), -1)
-    return np.nan_to_num(np.fmin(direct, mirrored), nan=np.inf)
+    best = np.fmin(direct, mirrored)
+    return np.where(np.isnan(best), np.inf, best)
 
 
 def select_bodies(positions: np.ndarray, reference: np.ndarray, max_distance: float) -> np.ndarray:

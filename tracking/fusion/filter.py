@@ -89,7 +89,7 @@ def combine_observations(observations: np.ndarray, qualities: np.ndarray) -> tup
     q = np.where(np.isfinite(obs).all(axis=-1), np.asarray(qualities, dtype=np.float64), 0.0)
     total = q.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.einsum("kj,kjc->jc", q, np.nan_to_num(obs)) / total[:, None]
+        mean = np.einsum("kj,kjc->jc", q, np.where(np.isfinite(obs), obs, 0.0)) / total[:, None]
     return np.where(total[:, None] > 0, mean, np.nan), total
 
 
@@ -101,7 +101,7 @@ def gaussian_loglik(x: np.ndarray, mean: np.ndarray, total_quality: np.ndarray, 
     """
     # log p(y|x) = −α Σ_k q_k d_k²,  α = 1 / (2σ²)  — eq. 2.10 as a proper (Gaussian) likelihood
     q = np.where(total_quality > 0, total_quality, 0.0)
-    m = np.nan_to_num(mean).T.astype(np.float32)[:, :, None]
+    m = np.where(np.isfinite(mean), mean, 0.0).T.astype(np.float32)[:, :, None]
     d = x - m
     d *= d
     s = d[0] + d[1] + d[2]
@@ -134,10 +134,10 @@ def bone_loglik(x: np.ndarray, parent: np.ndarray, length: np.ndarray, sigma: fl
     returns : (J, P):  −β |d_j − l|²,  β = 1 / (2σ²)   (thesis §2.3.2, fig. 2.15, eq. 2.10)
     """
     active = np.isfinite(parent).all(axis=1) & np.isfinite(length)
-    d = x - np.nan_to_num(parent).T.astype(np.float32)[:, :, None]
+    d = x - np.where(active[:, None], parent, 0.0).T.astype(np.float32)[:, :, None]
     d *= d
     r = np.sqrt(d[0] + d[1] + d[2])
-    r -= np.nan_to_num(length).astype(np.float32)[:, None]
+    r -= np.where(active, length, 0.0).astype(np.float32)[:, None]
     r *= r
     return r * np.where(active, -1.0 / (2.0 * sigma * sigma), 0.0).astype(np.float32)[:, None]
 
@@ -232,7 +232,8 @@ class ParticleBank:
         noise *= np.asarray(sigma, dtype=np.float32)[None, :, None]
         self.x += noise
         if drift is not None:
-            self.x += np.nan_to_num(np.asarray(drift, dtype=np.float32)).T[:, :, None]
+            drift = np.asarray(drift, dtype=np.float32)
+            self.x += np.where(np.isfinite(drift), drift, 0.0).T[:, :, None]
 
     def weigh(self, loglik: np.ndarray) -> np.ndarray:
         """Add (J, P) log-likelihoods, normalise, and return the (J, P) normalised weights."""
