@@ -5,7 +5,7 @@ Both end up as a ``Motion``: the 25 Kinect v2 joints in the lab world frame W
 file (TOML)::
 
     [mapping]
-    scale = 0.001        # file units → metres (default: from the file: C3D POINT:UNITS, BVH cm guess)
+    scale = 0.01         # BVH/TRC units → metres (default: BVH centimetres guessed; C3D POINT:UNITS always honoured, then × scale)
     up = "z"             # the file's vertical axis: "z" (Vicon, C3D) or "y" (BVH)
     [joints]
     HipLeft = "LHJC"                 # one point …
@@ -105,6 +105,8 @@ def load_mapping(path: str | os.PathLike) -> JointMapping:
 def default_mapping(labels: list[str]) -> JointMapping:
     """Match ``labels`` to joints by Kinect name, then by ``ALIASES`` (case-insensitive)."""
     lower = {lab.strip().lower(): lab for lab in labels}
+    for lab in labels:
+        lower.setdefault(lab.strip().split(":")[-1].lower(), lab)
     joints = {}
     for name in JOINT_NAMES:
         for cand in (name, *ALIASES.get(name, ())):
@@ -118,6 +120,8 @@ def apply_mapping(labels: list[str], points: np.ndarray, mapping: JointMapping, 
     """(T, M, 3) file points named ``labels`` → (T, 25, 3) joints (NaN where unmapped), file units and axes."""
     index = {lab.strip(): i for i, lab in enumerate(labels)}
     lower = {lab.strip().lower(): i for i, lab in enumerate(labels)}
+    for i, lab in enumerate(labels):  # Vicon prefixes labels with the subject ("Subject:LKNE")
+        lower.setdefault(lab.strip().split(":")[-1].lower(), i)
     out = np.full((points.shape[0], N_JOINTS, 3), np.nan)
     for j, names in mapping.joints.items():
         cols = []
@@ -309,35 +313,17 @@ def load_c3d(path: str | os.PathLike, mapping: str | os.PathLike | None = None, 
     return _finish(times, complete_skeleton(joints), file_rate, Path(path).name, rate)
 
 
-#: C3D POINT:UNITS → metres.
-C3D_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
-
-
 def read_c3d_points(path: str | os.PathLike) -> tuple[list[str], np.ndarray, float, float]:
-    """(labels, points (T, M, 3) file units with NaN gaps, rate Hz, file-units → metres) of a C3D file, via ezc3d."""
-    import ezc3d
+    """(labels, points (T, M, 3) metres with NaN gaps, rate Hz, 1.0) of a C3D file, through ``tracking.io.c3d.read_c3d``
+    (ezc3d behind a truncation guard; POINT:UNITS honoured)."""
+    from tracking.io.c3d import read_c3d
 
-    path = Path(path)
-    if not path.exists():
-        raise FormatError(f"C3D file {path} does not exist")
-    try:
-        c3d = ezc3d.c3d(str(path))
-    except Exception as exc:  # ezc3d raises bare RuntimeError/IOError on damaged files
-        raise FormatError(f"{path} is not a readable C3D file ({exc})") from None
-    point = c3d["parameters"]["POINT"]
-    labels = [str(s).strip() for s in point["LABELS"]["value"]]
-    data = np.asarray(c3d["data"]["points"], dtype=np.float64)  # (4, M, T)
-    if data.ndim != 3 or data.shape[1] == 0:
+    data = read_c3d(path)
+    if data.positions.ndim != 3 or data.positions.shape[1] == 0:
         raise FormatError(f"{path} holds no 3D points")
-    xyz = np.transpose(data[:3], (2, 1, 0)).copy()
-    resid = c3d["data"].get("meta_points", {}).get("residuals")
-    if resid is not None:
-        r = np.transpose(np.asarray(resid)[0], (1, 0))
-        xyz[r < 0] = np.nan
-    xyz[np.all(xyz == 0, axis=-1)] = np.nan
-    rate = float(np.asarray(point["RATE"]["value"]).reshape(-1)[0])
-    units = str(point.get("UNITS", {}).get("value", ["mm"])[0]).strip().lower()
-    return labels[: xyz.shape[1]], xyz, rate, C3D_UNITS.get(units, 1e-3)
+    positions = data.positions.copy()
+    positions[np.all(positions == 0, axis=-1)] = np.nan  # some exporters write unseen markers as zeros
+    return list(data.names), positions, float(data.rate), 1.0
 
 
 def _finish(times: np.ndarray, joints: np.ndarray, file_rate: float, name: str, rate: float | None) -> Motion:
