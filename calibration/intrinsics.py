@@ -34,6 +34,10 @@ PLATE_BAND = 0.6
 MIN_CONTOUR_POINTS = 6
 #: Grid assignment: a centre farther than this (fraction of the spacing) from its grid node is not a hole.
 GRID_TOLERANCE = 0.3
+#: Plate ranges must spread this much (std, metres) to separate the depth offset from a scale error.
+MIN_RANGE_SPREAD = 0.15
+#: Rounds of perspective-bias correction of the hole centres.
+BIAS_ROUNDS = 2
 #: Pixels of plate kept away from plate and hole edges for the depth-offset estimate.
 OFFSET_ERODE = 3
 
@@ -71,6 +75,7 @@ class IntrinsicsResult:
     std_intrinsics : (fx, fy, cx, cy, k1, k2, p1, p2, k3) standard deviations
     used, rejected : view indices accepted / rejected with reasons
     depth_offset_std_mm : spread of per-view offsets, millimetres
+    range_scale_ppm : offset growth with range (focal or depth-scale disagreement), parts per million
     """
 
     camera: CameraCalibration
@@ -81,6 +86,7 @@ class IntrinsicsResult:
     rejected: dict[int, str] = field(default_factory=dict)
     depth_offset_std_mm: float = 0.0
     plate_poses: tuple[np.ndarray, ...] = ()
+    range_scale_ppm: float = 0.0
 
 
 def segment_plate(depth_m: np.ndarray) -> np.ndarray:
@@ -167,6 +173,29 @@ def detect_plate(depth_image: np.ndarray, plate: PlateGeometry) -> PlateDetectio
     return None if ordered is None else PlateDetection(ordered, mask)
 
 
+def centre_bias(camera_matrix: np.ndarray, dist: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, plate: PlateGeometry,
+                samples: int = 48) -> np.ndarray:
+    """(rows·cols, 2) perspective bias of the detected hole centres, pixels.
+
+    The centre of the ellipse a circle projects to is not the projection of the circle's centre (the
+    nearer half looks bigger).  The hole opening seen through the plate is the overlap of its front
+    and back circles, whose centre is near the mid-point of their two ellipse centres; the bias is
+    that point minus the projected mid-plane centre, to be subtracted from detections.
+    """
+    obj = plate.object_points().astype(np.float64)
+    a = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    ring = np.column_stack([np.cos(a), np.sin(a)]) * plate.hole_radius
+    ellipse_centres = np.zeros((len(obj), 2))
+    for z in (-plate.thickness / 2.0, plate.thickness / 2.0):
+        pts = (obj[:, None, :2] + ring[None]).reshape(-1, 2)
+        pts3 = np.column_stack([pts, np.full(len(pts), z)])
+        uv, _ = cv2.projectPoints(pts3, rvec, tvec, camera_matrix, dist)
+        uv = uv.reshape(len(obj), samples, 2).astype(np.float32)
+        ellipse_centres += np.array([cv2.fitEllipse(u)[0] for u in uv]) / 2.0
+    centre_uv, _ = cv2.projectPoints(obj, rvec, tvec, camera_matrix, dist)
+    return ellipse_centres - centre_uv.reshape(-1, 2)
+
+
 def _calibrate(obj: list, img: list, size: tuple[int, int]) -> tuple:
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
     return cv2.calibrateCameraExtended(obj, img, size, None, None, flags=0, criteria=criteria)
@@ -190,6 +219,26 @@ def plate_front_offset(camera: CameraCalibration, depth_image: np.ndarray, mask:
     measured = z[keep] * norm
     true = d_front / ((rays @ n) / norm)
     return measured - true
+
+
+def offset_from_views(offsets: np.ndarray, ranges: np.ndarray) -> tuple[float, float]:
+    """Depth offset (m) and range-proportional disagreement (dimensionless) from per-view offsets at plate ranges (m).
+
+    A focal-length error scales every plate pose, so it shows up as an offset growing with range:
+    offset_i = b + c · range_i.  With views spread in range, the intercept b is the sensor's constant
+    bias free of that scale error; otherwise the median of the views is used (c = 0).
+    """
+    if len(offsets) == 0:
+        return 0.0, 0.0
+    if len(offsets) < 6 or np.std(ranges) < MIN_RANGE_SPREAD:
+        return float(np.median(offsets)), 0.0
+    keep = np.ones(len(offsets), dtype=bool)
+    for _ in range(3):
+        c, b = np.polyfit(ranges[keep], offsets[keep], 1)
+        res = offsets - (b + c * ranges)
+        mad = np.median(np.abs(res[keep])) + 1e-4
+        keep = np.abs(res) < 4.0 * mad
+    return float(b), float(c)
 
 
 def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarray], plate: PlateGeometry, min_views: int = 8,
@@ -219,10 +268,15 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
     if len(views) < min_views:
         raise CalibrationError(f"{where}: only {len(views)} of {len(depth_images)} views show the whole plate, need {min_views}")
     keep = list(range(len(views)))
-    for _ in range(3):
+    bias = {k: np.zeros_like(detections[k].centres) for k in keep}
+    for round_ in range(3 + BIAS_ROUNDS):
         obj = [obj_pts] * len(keep)
-        img = [detections[k].centres.astype(np.float32).reshape(-1, 1, 2) for k in keep]
+        img = [(detections[k].centres - bias[k]).astype(np.float32).reshape(-1, 1, 2) for k in keep]
         rms, k_mat, dist, rvecs, tvecs, std_in, _, per_view = _calibrate(obj, img, (w, h))
+        if round_ < BIAS_ROUNDS:
+            # Re-calibrate on centres corrected for the perspective bias predicted by the current estimate.
+            bias = {k: centre_bias(k_mat, dist, rvecs[j], tvecs[j], plate) for j, k in enumerate(keep)}
+            continue
         per_view = per_view.ravel()
         limit = max(view_max_px, 3.0 * float(np.median(per_view)))
         bad = [keep[j] for j in np.nonzero(per_view > limit)[0]]
@@ -234,14 +288,16 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
         if len(keep) < min_views:
             raise CalibrationError(f"{where}: only {len(keep)} views left after rejecting inconsistent ones, need {min_views}")
     new = replace(camera, matrix=k_mat, distortions=dist.ravel()[:5], depth_offset=0.0)
-    offsets = []
+    offsets, ranges = [], []
     for j, k in enumerate(keep):
         diff = plate_front_offset(new, depth_images[views[k]], detections[k].plate_mask, rvecs[j], tvecs[j], plate.thickness)
         if len(diff):
             offsets.append(float(np.median(diff)))
-    offset = float(np.median(offsets)) if offsets else 0.0
+            ranges.append(float(np.linalg.norm(tvecs[j])))
+    offset, slope = offset_from_views(np.asarray(offsets), np.asarray(ranges))
     if abs(offset) > 0.2:
         raise CalibrationError(f"{where}: depth offset {offset * 1000:.0f} mm is implausible (check the plate thickness and spacing)")
     poses = tuple(np.hstack([cv2.Rodrigues(r)[0], t.reshape(3, 1)]) for r, t in zip(rvecs, tvecs))
     return IntrinsicsResult(replace(new, depth_offset=offset), float(rms), per_view, std_in.ravel()[:9],
-                            tuple(views[k] for k in keep), rejected, float(np.std(offsets) * 1000.0) if offsets else 0.0, poses)
+                            tuple(views[k] for k in keep), rejected, float(np.std(offsets) * 1000.0) if offsets else 0.0, poses,
+                            slope * 1e6)

@@ -64,6 +64,8 @@ class CalibrationSettings:
     icp_crop_z_max: float = 2.2
     #: Pass threshold on the ICP inlier RMSE, millimetres.
     icp_max_rmse_mm: float = 8.0
+    #: A refinement that raises a camera's sphere-centre RMS by more than this is refused, millimetres.
+    icp_max_sphere_worsening_mm: float = 3.0
     #: IR: pixel value above which a pixel is "bright" (0–65535), for the background mask and the markers.
     ir_threshold: int = 40000
     #: IR: opening kernel size for the background mask, pixels.

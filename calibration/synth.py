@@ -223,8 +223,8 @@ def object_poses(rng: np.random.Generator, n: int, centre: np.ndarray = np.array
 
 
 def plate_pose_in_view(camera: CameraCalibration, rng: np.random.Generator, cols: int, rows: int, spacing: float,
-                       cell: tuple[float, float] | None = None, distance: tuple[float, float] = (0.9, 1.7),
-                       max_tilt_deg: float = 35.0) -> np.ndarray:
+                       cell: tuple[float, float] | None = None, distance: tuple[float, float] = (0.8, 1.8),
+                       max_tilt_deg: float = 45.0) -> np.ndarray:
     """A random T_camera_plate whose whole plate projects inside the image, centred near ``cell`` (fractions of the image)."""
     w, h = camera.size
     width, height = (cols - 1) * spacing + 0.12, (rows - 1) * spacing + 0.12

@@ -1,0 +1,220 @@
+"""Calibration captures: a folder of depth/IR images plus a ``capture.toml`` manifest, or live sensors.
+
+Folder layout (one folder per step, written by ``rehabvr calibrate synth`` or a capture tool)::
+
+    extrinsics/
+      capture.toml
+      kinect_1/background.png        # 16-bit PNG (Kinect uint16 millimetres) or .npy
+      kinect_1/position_1.png ...
+
+``capture.toml``::
+
+    step = "extrinsics"              # intrinsics | extrinsics | refine | robot | headset | reference
+    format = 1
+    # step-level values, e.g. robot: T_robot_effector = [[...4x4...]];
+    # headset: quaternions = [[w, x, y, z], ...]; reference: markers = [[[x, y, z], ...], ...]
+    [[cameras]]
+    name = "kinect_1"
+    size = [512, 424]
+    background = ["kinect_1/background.png"]
+    positions = ["kinect_1/position_1.png", "kinect_1/position_2.png"]
+
+Each camera table maps a frame kind (``views``, ``background``, ``positions``,
+``poses``, ``background_ir``, ``ir``, ``depth``) to image paths relative to the
+folder.  Steps only use the ``CaptureSource`` interface, so live sensors can
+stand in for a folder (``LiveCapture``).
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import tomli_w
+
+from tracking.errors import CalibrationError, DeviceError
+
+MANIFEST = "capture.toml"
+FORMAT_VERSION = 1
+STEPS = ("intrinsics", "extrinsics", "refine", "robot", "headset", "reference")
+
+
+class CaptureSource(Protocol):
+    """What a calibration step reads: camera names, frames by kind, and step-level values."""
+
+    step: str
+
+    def cameras(self) -> list[str]: ...
+
+    def frames(self, camera: str, kind: str) -> list[np.ndarray]: ...
+
+    def value(self, key: str, default: Any = None) -> Any: ...
+
+
+def read_image(path: Path) -> np.ndarray:
+    """A 16-bit PNG or .npy depth/IR image → (H, W) array; CalibrationError naming the file otherwise."""
+    if not path.exists():
+        raise CalibrationError(f"capture image {path} does not exist")
+    if path.suffix == ".npy":
+        try:
+            img = np.load(path, allow_pickle=False)
+        except ValueError as exc:
+            raise CalibrationError(f"capture image {path} is not a valid .npy array ({exc})") from None
+    else:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise CalibrationError(f"capture image {path} cannot be read as an image")
+    if img.ndim != 2:
+        raise CalibrationError(f"capture image {path} must be a single-channel depth or IR image, got shape {img.shape}")
+    return img
+
+
+def write_image(path: Path, image: np.ndarray) -> str:
+    """Write a uint16 image as 16-bit PNG (float images as .npy); returns the file name used."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if image.dtype == np.uint16:
+        path = path.with_suffix(".png")
+        cv2.imwrite(str(path), image)
+    else:
+        path = path.with_suffix(".npy")
+        np.save(path, image)
+    return path.name
+
+
+class FolderCapture:
+    """A capture folder (``capture.toml`` + images) read on demand."""
+
+    def __init__(self, folder: str | os.PathLike, expected_step: str | None = None) -> None:
+        self.root = Path(folder)
+        manifest = self.root / MANIFEST
+        try:
+            doc = tomllib.loads(manifest.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise CalibrationError(f"{self.root} is not a capture folder: {MANIFEST} is missing (make one with `rehabvr calibrate synth`)") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise CalibrationError(f"{manifest} is not valid TOML ({exc})") from None
+        self.step = str(doc.get("step", ""))
+        if expected_step is not None and self.step != expected_step:
+            raise CalibrationError(f"{manifest} holds a {self.step or 'unnamed'!r} capture, not a {expected_step!r} one")
+        if int(doc.get("format", FORMAT_VERSION)) > FORMAT_VERSION:
+            raise CalibrationError(f"{manifest} has format {doc['format']}, newer than this rehabvr reads ({FORMAT_VERSION})")
+        tables = doc.get("cameras", [])
+        if not isinstance(tables, list) or not all(isinstance(t, dict) and "name" in t for t in tables):
+            raise CalibrationError(f"{manifest}: [[cameras]] tables must each have a name")
+        self._cameras = {str(t["name"]): t for t in tables}
+        self._doc = doc
+
+    def cameras(self) -> list[str]:
+        return list(self._cameras)
+
+    def frames(self, camera: str, kind: str) -> list[np.ndarray]:
+        table = self._cameras.get(camera)
+        if table is None:
+            raise CalibrationError(f"{self.root / MANIFEST}: no camera {camera!r}")
+        files = table.get(kind, [])
+        files = [files] if isinstance(files, str) else files
+        return [read_image(self.root / f) for f in files]
+
+    def camera_value(self, camera: str, key: str, default: Any = None) -> Any:
+        return self._cameras.get(camera, {}).get(key, default)
+
+    def value(self, key: str, default: Any = None) -> Any:
+        return self._doc.get(key, default)
+
+
+class CaptureWriter:
+    """Builds a capture folder: ``add(camera, kind, image)`` then ``close(**step_values)`` writes the manifest."""
+
+    def __init__(self, folder: str | os.PathLike, step: str) -> None:
+        if step not in STEPS:
+            raise CalibrationError(f"unknown capture step {step!r} (one of {', '.join(STEPS)})")
+        self.root = Path(folder)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.step = step
+        self._cameras: dict[str, dict[str, Any]] = {}
+
+    def add(self, camera: str, kind: str, image: np.ndarray, stem: str | None = None) -> None:
+        table = self._cameras.setdefault(camera, {"name": camera, "size": [int(image.shape[1]), int(image.shape[0])]})
+        files = table.setdefault(kind, [])
+        name = write_image(self.root / camera / (stem or f"{kind}_{len(files) + 1:02d}"), image)
+        files.append(f"{camera}/{name}")
+
+    def set_camera_value(self, camera: str, key: str, value: Any) -> None:
+        self._cameras.setdefault(camera, {"name": camera})[key] = value
+
+    def close(self, **values: Any) -> Path:
+        doc = {"step": self.step, "format": FORMAT_VERSION, **{k: _plain(v) for k, v in values.items()}, "cameras": list(self._cameras.values())}
+        path = self.root / MANIFEST
+        path.write_text(tomli_w.dumps(doc), encoding="utf-8")
+        return path
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+class DepthSensor(Protocol):
+    """One live depth camera: grabs a depth frame (uint16 mm) or an active-IR frame (uint16)."""
+
+    name: str
+
+    def grab_depth(self) -> np.ndarray: ...
+
+    def grab_ir(self) -> np.ndarray: ...
+
+
+class LiveCapture:
+    """A CaptureSource over live sensors: each frame kind is captured when a step asks for it.
+
+    ``plan`` says how many frames of each kind to take (e.g. ``{"positions": 4, "background": 1}``);
+    ``prompt(message)`` is called before each capture so the operator can move the sphere or plate.
+    """
+
+    def __init__(self, step: str, sensors: list[DepthSensor], plan: dict[str, int], prompt: Callable[[str], None],
+                 values: dict[str, Any] | None = None) -> None:
+        self.step = step
+        self._sensors = {s.name: s for s in sensors}
+        self._plan = plan
+        self._prompt = prompt
+        self._values = values or {}
+        self._cache: dict[str, dict[str, list[np.ndarray]]] = {}
+
+    def cameras(self) -> list[str]:
+        return list(self._sensors)
+
+    def _capture_kind(self, kind: str) -> None:
+        grabbed: dict[str, list[np.ndarray]] = {name: [] for name in self._sensors}
+        for i in range(self._plan.get(kind, 0)):
+            self._prompt(f"{self.step}: ready for {kind} {i + 1} of {self._plan[kind]} — press Enter")
+            for name, sensor in self._sensors.items():
+                grabbed[name].append(sensor.grab_ir() if kind in ("ir", "background_ir") else sensor.grab_depth())
+        for name, frames in grabbed.items():
+            self._cache.setdefault(name, {})[kind] = frames
+
+    def frames(self, camera: str, kind: str) -> list[np.ndarray]:
+        if kind not in self._cache.get(camera, {}):
+            self._capture_kind(kind)
+        return self._cache[camera][kind]
+
+    def value(self, key: str, default: Any = None) -> Any:
+        return self._values.get(key, default)
+
+
+def open_live_sensors(names: list[str]) -> list[DepthSensor]:
+    """Live Kinect v2 depth/IR sensors by name.
+
+    The sensor nodes stream skeletons over LSL; raw depth and IR frames need a Kinect v2 driver
+    (libfreenect2 or the Kinect SDK) on the machine the sensor is plugged into, which this build
+    does not bundle, so this raises DeviceError saying so.  Capture folders from the nodes work.
+    """
+    raise DeviceError("live depth/IR capture needs a Kinect v2 driver (libfreenect2 or the Kinect SDK) on the sensor's PC; "
+                      f"record a capture folder there for {', '.join(names) or 'the cameras'} and pass it instead")

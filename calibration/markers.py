@@ -1,0 +1,177 @@
+"""Retro-reflective markers in Kinect infrared images, and their triangulation (thesis §2.2.3).
+
+Background mask: several IR frames of the scene *without* markers are
+thresholded and summed into one binary image of everything that shines
+(lamps, shiny fittings), then opened (erosion + dilation) to drop isolated
+noisy pixels and dilated by a margin.  With the markers back, bright pixels
+outside the mask are grouped by their *outer* contours — a saturated marker
+reads dark in its centre on a Kinect v2, so only the outer boundary is
+meaningful — and each blob's centroid (contour moments) is kept when its
+radius matches the marker's expected size at the depth around it.
+
+Triangulation: each 2-D centre becomes a world ray from its camera; every pair
+of cameras gives the mid-point of the shortest segment between the two rays
+(thesis eq. 2.5–2.6); pairs whose gap exceeds a threshold are rejected and the
+rest averaged.  Images are (rows = v, cols = u); 3-D is world metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import cv2
+import numpy as np
+
+from calibration.backproject import depth_to_metres, rays
+from calibration.camera import CameraCalibration
+from tracking.errors import CalibrationError
+
+#: Rays closer to parallel than this (sine of their angle) give no triangulation.
+PARALLEL_SINE = 1e-3
+#: Depth annulus around a blob used to estimate its distance, in blob radii.
+DEPTH_RING = (1.5, 4.0)
+
+
+@dataclass(frozen=True)
+class MarkerBlob:
+    """One bright blob: centre (u, v) px, equivalent radius px, distance estimate m (NaN if unknown)."""
+
+    centre: tuple[float, float]
+    radius_px: float
+    depth_m: float
+
+
+def background_mask(ir_frames: list[np.ndarray], threshold: int, open_kernel: int = 3, dilate: int = 2) -> np.ndarray:
+    """(H, W) bool mask of pixels that shine without markers (True = ignore), from marker-free IR frames."""
+    if not ir_frames:
+        raise CalibrationError("robot: no marker-free infrared frames for the background mask")
+    # Σ_k [I_k > threshold] > 0, then opening to drop isolated noisy pixels (thesis §2.2.3)
+    bright = np.zeros(np.asarray(ir_frames[0]).shape, dtype=np.uint16)
+    for frame in ir_frames:
+        bright += np.asarray(frame) > threshold
+    binary = (bright > 0).astype(np.uint8)
+    k = max(1, int(open_kernel))
+    binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
+    if dilate > 0:
+        binary = cv2.dilate(binary, np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8))
+    return binary.astype(bool)
+
+
+def _blob_depth(depth_m: np.ndarray | None, centre: np.ndarray, radius: float) -> float:
+    """Distance of a blob from the valid depth in an annulus around it (markers themselves read no depth), metres."""
+    if depth_m is None:
+        return float("nan")
+    h, w = depth_m.shape
+    r_out = int(np.ceil(DEPTH_RING[1] * radius + 2))
+    u0, v0 = int(round(centre[0])), int(round(centre[1]))
+    us, vs = np.arange(max(0, u0 - r_out), min(w, u0 + r_out + 1)), np.arange(max(0, v0 - r_out), min(h, v0 + r_out + 1))
+    uu, vv = np.meshgrid(us, vs)
+    d = np.hypot(uu - centre[0], vv - centre[1])
+    ring = (d >= DEPTH_RING[0] * radius) & (d <= DEPTH_RING[1] * radius + 2)
+    z = depth_m[vv[ring], uu[ring]]
+    z = z[np.isfinite(z)]
+    # The marker's support (the effector) is the nearest surface around it.
+    return float(np.percentile(z, 20)) if len(z) >= 3 else float("nan")
+
+
+def detect_markers(camera: CameraCalibration, ir: np.ndarray, mask: np.ndarray | None, threshold: int, marker_radius: float,
+                   size_ratio: tuple[float, float] = (0.4, 2.5), depth_image: np.ndarray | None = None,
+                   default_depth: tuple[float, float] = (0.8, 4.5)) -> list[MarkerBlob]:
+    """Marker blobs of one IR image, outside ``mask``, whose size fits a marker of ``marker_radius`` metres.
+
+    The expected radius is f · R / Z with Z from the depth around the blob; without depth, any size a
+    marker could have between ``default_depth`` metres is accepted.
+    """
+    bright = (np.asarray(ir) > threshold)
+    if mask is not None:
+        bright &= ~mask
+    contours, _ = cv2.findContours(bright.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    depth_m = depth_to_metres(depth_image) if depth_image is not None else None
+    f = float(np.sqrt(camera.matrix[0, 0] * camera.matrix[1, 1]))
+    blobs = []
+    for contour in contours:
+        m = cv2.moments(contour)
+        if m["m00"] <= 0:
+            continue
+        centre = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+        # contourArea runs through the boundary pixel centres: add half a pixel of perimeter back.
+        radius = float(np.sqrt(m["m00"] / np.pi) + 0.5)
+        z = _blob_depth(depth_m, centre, radius)
+        if np.isfinite(z):
+            expected = f * marker_radius / z
+            ok = size_ratio[0] * expected <= radius <= size_ratio[1] * expected
+        else:
+            ok = size_ratio[0] * f * marker_radius / default_depth[1] <= radius <= size_ratio[1] * f * marker_radius / default_depth[0]
+        if ok:
+            blobs.append(MarkerBlob((float(centre[0]), float(centre[1])), radius, z))
+    return blobs
+
+
+def world_rays(camera: CameraCalibration, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) pixels → camera centre (3,) and (N, 3) unit world ray directions."""
+    d = rays(camera, uv) @ camera.R_camera_world  # R^T d, row form
+    return camera.position, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def identify_by_height(camera: CameraCalibration, blobs: list[MarkerBlob], count: int, min_gap_deg: float) -> np.ndarray:
+    """Order ``count`` blobs from the lowest marker to the highest by the elevation of their world rays → (count, 2) px.
+
+    Raises CalibrationError naming the camera when markers are missing, extra or too close in elevation.
+    """
+    where = f"robot: camera {camera.name!r}"
+    if len(blobs) < count:
+        raise CalibrationError(f"{where} sees {len(blobs)} marker(s), expected {count} (hidden or outside the view?)")
+    if len(blobs) > count:
+        raise CalibrationError(f"{where} sees {len(blobs)} marker-like blobs, expected {count}: ambiguous (redo the background mask?)")
+    uv = np.array([b.centre for b in blobs])
+    _, d = world_rays(camera, uv)
+    elevation = np.degrees(np.arcsin(np.clip(d[:, 2], -1, 1)))
+    order = np.argsort(elevation)
+    gaps = np.diff(elevation[order])
+    if len(gaps) and gaps.min() < min_gap_deg:
+        raise CalibrationError(f"{where}: two markers are only {gaps.min():.2f}° apart in elevation, so their heights cannot tell them apart")
+    return uv[order]
+
+
+def closest_points(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Mid-point of the shortest segment between two rays and its length, or None for (near-)parallel rays.
+
+    (a0 − b0)·d1 = 0 and (a0 − b0)·d2 = 0 with a0 = o1 + s d1, b0 = o2 + t d2   (thesis eq. 2.5–2.6)
+    """
+    d1, d2 = d1 / np.linalg.norm(d1), d2 / np.linalg.norm(d2)
+    b = d1 @ d2
+    denom = 1.0 - b * b
+    if denom < PARALLEL_SINE**2:
+        return None
+    w = o1 - o2
+    s = (b * (d2 @ w) - (d1 @ w)) / denom
+    t = ((d2 @ w) - b * (d1 @ w)) / denom
+    if s <= 0 or t <= 0:
+        return None  # the closest approach is behind a camera
+    a0, b0 = o1 + s * d1, o2 + t * d2
+    return (a0 + b0) / 2.0, float(np.linalg.norm(a0 - b0))
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation:
+    """A triangulated point: ``point`` (3,) world m, pair ``gaps`` kept (m), pairs kept / tried."""
+
+    point: np.ndarray
+    gaps: np.ndarray
+    pairs_used: int
+    pairs_tried: int
+
+
+def triangulate(origins: list[np.ndarray], directions: list[np.ndarray], max_gap: float, what: str = "marker") -> Triangulation:
+    """Average of the pairwise closest-point mid-points of rays whose gap is under ``max_gap`` metres."""
+    mids, gaps, tried = [], [], 0
+    for i, j in combinations(range(len(origins)), 2):
+        tried += 1
+        res = closest_points(origins[i], directions[i], origins[j], directions[j])
+        if res is not None and res[1] <= max_gap:
+            mids.append(res[0])
+            gaps.append(res[1])
+    if not mids:
+        raise CalibrationError(f"{what}: no pair of cameras agrees within {max_gap * 1000:.0f} mm ({tried} pairs tried)")
+    return Triangulation(np.mean(mids, axis=0), np.asarray(gaps), len(mids), tried)

@@ -1,0 +1,283 @@
+"""The operator's calibration steps: capture in, quality report and updated Calibration out.
+
+Each ``run_*`` takes a ``CaptureSource`` (a capture folder or live sensors),
+the current ``Calibration`` and the ``[calibration]`` settings, and returns a
+``StepReport``: the checks with their values (mm, px, degrees), thresholds
+and pass/fail, and the updated Calibration.  Nothing is written here; the CLI
+saves the Calibration only when every check passes.  Errors name the step and
+the camera.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from calibration.camera import CameraCalibration
+from calibration.captures import CaptureSource
+from calibration.extrinsics import coarse_extrinsics, locate_sphere, sphere_residuals
+from calibration.files import Calibration, HeadsetCalibration, RobotCalibration
+from calibration.headset import calibrate_yaw, check_head_to_eye, quaternions_to_matrices
+from calibration.intrinsics import PlateGeometry, calibrate_intrinsics
+from calibration.refine import object_cloud, refine_extrinsics, shared_volume
+from calibration.reference import align_reference, sphere_from_markers
+from calibration.robot import RobotView, calibrate_robot, markers_in_robot_frame
+from calibration.settings import CalibrationSettings
+from tracking.errors import CalibrationError
+
+MM = 1000.0
+
+
+@dataclass(frozen=True)
+class Check:
+    """One reported figure: ``value`` in ``unit``; ``limit`` None = information only; passed = value ≤ limit."""
+
+    label: str
+    value: float
+    unit: str
+    limit: float | None = None
+
+    @property
+    def passed(self) -> bool | None:
+        return None if self.limit is None else bool(np.isfinite(self.value) and self.value <= self.limit)
+
+
+@dataclass(frozen=True, eq=False)
+class StepReport:
+    """Checks, free-text notes and the updated calibration of one step."""
+
+    step: str
+    checks: tuple[Check, ...]
+    calibration: Calibration
+    notes: tuple[str, ...] = ()
+    writes: bool = True
+    details: dict = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed is not False for c in self.checks)
+
+
+def _stamp() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def _with_metadata(calib: Calibration, key: str, value: dict) -> Calibration:
+    meta = dict(calib.metadata)
+    meta[key] = {"date": _stamp(), **value}
+    return replace(calib, metadata=meta)
+
+
+def _cameras_of(calib: Calibration, names: list[str], step: str) -> list[CameraCalibration]:
+    if not names:
+        raise CalibrationError(f"{step}: the capture lists no camera")
+    out = []
+    for n in names:
+        try:
+            out.append(calib.camera(n))
+        except CalibrationError:
+            raise CalibrationError(f"{step}: camera {n!r} has no intrinsics in the calibration yet (run `rehabvr calibrate intrinsics` first)") from None
+    return out
+
+
+def _one(source: CaptureSource, camera: str, kind: str, step: str, required: bool = True) -> np.ndarray | None:
+    frames = source.frames(camera, kind)
+    if not frames:
+        if required:
+            raise CalibrationError(f"{step}: camera {camera!r} has no {kind!r} frame in the capture")
+        return None
+    return frames[0]
+
+
+def run_intrinsics(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
+    """Zhang calibration + depth offset of every camera in the capture."""
+    plate = PlateGeometry(settings.plate_cols, settings.plate_rows, settings.plate_spacing, settings.plate_hole_radius, settings.plate_thickness)
+    checks, notes, meta = [], [], {}
+    for name in source.cameras():
+        views = source.frames(name, "views")
+        if not views:
+            raise CalibrationError(f"intrinsics: camera {name!r} has no plate views in the capture")
+        h, w = views[0].shape
+        try:
+            current = calib.camera(name)
+            if tuple(current.size) != (w, h):
+                current = replace(current, size=(w, h))
+        except CalibrationError:
+            f0 = 0.71 * w  # any start: Zhang's method initialises from the plate homographies
+            current = CameraCalibration(name, (w, h), np.array([[f0, 0, w / 2], [0, f0, h / 2], [0, 0, 1.0]]), np.zeros(5), np.zeros(3), np.zeros(3))
+        res = calibrate_intrinsics(current, views, plate, settings.intrinsics_min_views, settings.intrinsics_view_max_px)
+        calib = calib.with_camera(res.camera)
+        k = res.camera.matrix
+        checks += [Check(f"{name} reprojection RMS", res.rms_px, "px", settings.intrinsics_max_rms_px),
+                   Check(f"{name} worst view", float(res.per_view_px.max()), "px", settings.intrinsics_view_max_px),
+                   Check(f"{name} fx", float(k[0, 0]), "px"), Check(f"{name} fy", float(k[1, 1]), "px"),
+                   Check(f"{name} σ(fx)", float(res.std_intrinsics[0]), "px"), Check(f"{name} σ(cx)", float(res.std_intrinsics[2]), "px"),
+                   Check(f"{name} depth offset", res.camera.depth_offset * MM, "mm"),
+                   Check(f"{name} depth offset spread", res.depth_offset_std_mm, "mm", settings.depth_offset_max_std_mm)]
+        notes += [f"{name}: {len(res.used)} views used, {len(res.rejected)} rejected"] + [f"{name} view {i + 1}: {why}" for i, why in res.rejected.items()]
+        meta[name] = {"rms_px": res.rms_px, "per_view_px": res.per_view_px, "std_intrinsics": res.std_intrinsics,
+                      "views_used": len(res.used), "views_rejected": len(res.rejected), "depth_offset_std_mm": res.depth_offset_std_mm}
+    return StepReport("intrinsics", tuple(checks), _with_metadata(calib, "intrinsics", meta), tuple(notes))
+
+
+def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], settings: CalibrationSettings, step: str,
+                    kind: str = "positions", radius: float | None = None) -> dict[str, np.ndarray]:
+    """Sphere centre of every position in every camera, OpenCV camera metres; errors name the camera and position."""
+    rng = np.random.default_rng(settings.seed)
+    out, counts = {}, set()
+    for cam in cameras:
+        frames = source.frames(cam.name, kind)
+        if not frames:
+            raise CalibrationError(f"{step}: camera {cam.name!r} has no sphere images ({kind!r}) in the capture")
+        counts.add(len(frames))
+        bg = _one(source, cam.name, "background", step, required=False)
+        centres = []
+        for i, img in enumerate(frames):
+            fit = locate_sphere(cam, img, rng, radius or settings.sphere_radius, settings.sphere_inlier_band, settings.sphere_known_radius,
+                                bg, settings.background_margin, None, settings.sphere_min_points, settings.ransac_confidence,
+                                settings.ransac_max_iterations, what=f"{step}: camera {cam.name!r} position {i + 1}")
+            centres.append(fit.centre)
+        out[cam.name] = np.array(centres)
+    if len(counts) > 1:
+        raise CalibrationError(f"{step}: cameras have different numbers of sphere positions ({sorted(counts)})")
+    return out
+
+
+def run_extrinsics(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
+    """Coarse extrinsics from the sphere positions."""
+    cams = _cameras_of(calib, source.cameras(), "extrinsics")
+    centres = _sphere_centres(source, cams, settings, "extrinsics")
+    n = len(next(iter(centres.values())))
+    if n < 3:
+        raise CalibrationError(f"extrinsics: {n} sphere position(s) captured, need at least 3 (origin, +X, +Y)")
+    res = coarse_extrinsics(centres, settings.sphere_centre_height)
+    checks, meta = [], {}
+    for cam in cams:
+        calib = calib.with_camera(res.camera(cam))
+        r, loo = res.residuals[cam.name] * MM, res.loo[cam.name] * MM
+        checks.append(Check(f"{cam.name} sphere residual (max)", float(r.max()), "mm", settings.extrinsics_max_residual_mm))
+        if np.isfinite(loo).any():
+            checks.append(Check(f"{cam.name} leave-one-out (max)", float(np.nanmax(loo)), "mm", settings.extrinsics_max_loo_mm))
+        meta[cam.name] = {"residuals_mm": r, "loo_mm": np.nan_to_num(loo, nan=-1.0), "sphere_centres": centres[cam.name]}
+    notes = [f"{n} sphere positions; world origin on the floor {settings.sphere_centre_height:.3f} m below position 1"]
+    if n == 3:
+        notes.append("only 3 positions: no leave-one-out check; a 4th position is recommended")
+    return StepReport("extrinsics", tuple(checks), _with_metadata(calib, "extrinsics", {"world_positions": res.world_positions, "cameras": meta}),
+                      tuple(notes))
+
+
+def _coarse_sphere_data(calib: Calibration) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
+    ext = calib.metadata.get("extrinsics", {})
+    if "world_positions" not in ext:
+        return None, None
+    cams = ext.get("cameras", {})
+    return {k: np.asarray(v["sphere_centres"]) for k, v in cams.items() if "sphere_centres" in v}, np.asarray(ext["world_positions"])
+
+
+def run_refine(source: CaptureSource, calib: Calibration, settings: CalibrationSettings, reference: str | None = None) -> StepReport:
+    """ICP refinement of every camera against the reference camera."""
+    cams = _cameras_of(calib, source.cameras(), "refine")
+    reference = reference or cams[0].name
+    volume = shared_volume(cams, settings.icp_crop_half_xy, settings.icp_crop_z_max)
+    clouds = {}
+    for cam in cams:
+        poses = source.frames(cam.name, "poses")
+        if not poses:
+            raise CalibrationError(f"refine: camera {cam.name!r} has no object images ('poses') in the capture")
+        clouds[cam.name] = object_cloud(cam, poses, volume, settings.icp_voxel, _one(source, cam.name, "background", "refine", False),
+                                        settings.background_margin)
+    centres, world = _coarse_sphere_data(calib)
+    res = refine_extrinsics(cams, clouds, reference, settings.icp_max_distance, settings.icp_iterations, settings.icp_method, centres, world,
+                            settings.icp_max_sphere_worsening_mm / MM, np.random.default_rng(settings.seed))
+    checks, notes, meta = [], [f"reference camera {reference}; {settings.icp_method}"], {}
+    if centres is None:
+        notes.append("no sphere data from `calibrate extrinsics` in the calibration: the sphere-residual guard is off")
+    for name, rep in res.reports.items():
+        checks += [Check(f"{name} ICP inlier RMSE", rep.icp.inlier_rmse * MM, "mm", settings.icp_max_rmse_mm),
+                   Check(f"{name} ICP fitness", rep.icp.fitness * 100, "%"),
+                   Check(f"{name} change from coarse", rep.change_m * MM, "mm"), Check(f"{name} rotation change", rep.change_deg, "deg")]
+        if np.isfinite(rep.sphere_rms_before):
+            checks += [Check(f"{name} sphere RMS coarse", rep.sphere_rms_before * MM, "mm"),
+                       Check(f"{name} sphere RMS refined", rep.sphere_rms_after * MM, "mm")]
+        if not rep.accepted:
+            notes.append(f"{name}: refinement refused — {rep.reason}; coarse pose kept")
+        meta[name] = {"fitness": rep.icp.fitness, "inlier_rmse_mm": rep.icp.inlier_rmse * MM, "change_mm": rep.change_m * MM,
+                      "change_deg": rep.change_deg, "accepted": rep.accepted}
+    for cam in res.cameras:
+        calib = calib.with_camera(cam)
+    # A refused camera keeps its coarse pose (reported in the notes); the others keep their refinement.
+    return StepReport("refine", tuple(checks), _with_metadata(calib, "refine", {"reference": reference, "cameras": meta}), tuple(notes))
+
+
+def run_robot(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
+    """T_world_robot from the effector's three markers."""
+    cams = _cameras_of(calib, source.cameras(), "robot")
+    t_re = np.asarray(source.value("T_robot_effector", np.eye(4)), dtype=np.float64)
+    if t_re.shape != (4, 4):
+        raise CalibrationError("robot: T_robot_effector in the capture must be a 4x4 matrix")
+    markers = markers_in_robot_frame(np.asarray(settings.marker_positions), t_re)
+    views = [RobotView(c.name, tuple(source.frames(c.name, "background_ir")), _one(source, c.name, "ir", "robot"),
+                       _one(source, c.name, "depth", "robot", required=False)) for c in cams]
+    res = calibrate_robot(cams, views, markers, settings.ir_threshold, settings.ir_open_kernel, settings.ir_mask_dilate, settings.marker_radius,
+                          (settings.marker_size_ratio_min, settings.marker_size_ratio_max), settings.marker_min_elevation_gap_deg,
+                          settings.triangulation_max_gap_mm / MM)
+    checks = [Check("marker fit RMS", res.fit.rms * MM, "mm", settings.robot_max_residual_mm),
+              Check("marker fit worst", res.fit.max_residual * MM, "mm"),
+              Check("worst ray gap", float(max(g.max() for g in res.gaps)) * MM, "mm", settings.triangulation_max_gap_mm),
+              Check("cameras used", float(len(res.cameras_used)), "")]
+    notes = [f"{name} skipped: {why}" for name, why in res.skipped.items()]
+    residuals = {"rms_mm": res.fit.rms * MM, "max_mm": res.fit.max_residual * MM, "markers_world": res.markers_world,
+                 "cameras": list(res.cameras_used), "date": _stamp()}
+    calib = replace(calib, robot=RobotCalibration(res.T_world_robot, residuals))
+    return StepReport("robot", tuple(checks), calib, tuple(notes))
+
+
+def run_headset(source: CaptureSource, calib: Calibration, settings: CalibrationSettings, head_to_eye: tuple | None = None) -> StepReport:
+    """θ0 from orientation samples taken with the headset along world +X; optional measured head-to-eye offset."""
+    quats = source.value("quaternions")
+    if quats is None or len(quats) == 0:
+        raise CalibrationError("headset: the capture has no orientation samples (quaternions)")
+    res = calibrate_yaw(quaternions_to_matrices(np.asarray(quats)), float(source.value("true_heading", 0.0)))
+    eye = check_head_to_eye(head_to_eye if head_to_eye is not None else source.value("head_to_eye", calib.headset.head_to_eye))
+    checks = [Check("yaw offset θ0", float(np.degrees(res.yaw_offset)), "deg"),
+              Check("yaw spread", res.spread_deg, "deg", settings.headset_max_spread_deg),
+              Check("tilt while aligning (not offset)", res.tilt_deg, "deg"), Check("samples", float(res.samples), "")]
+    residuals = {"spread_deg": res.spread_deg, "tilt_deg": res.tilt_deg, "samples": res.samples, "date": _stamp()}
+    calib = replace(calib, headset=HeadsetCalibration(res.yaw_offset, eye, residuals))
+    return StepReport("headset", tuple(checks), calib, (f"head_to_eye = {list(eye)} m (head frame)",))
+
+
+def _world_centres(source: CaptureSource, cams: list[CameraCalibration], settings: CalibrationSettings, step: str,
+                   radius: float | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    centres = _sphere_centres(source, cams, settings, step, radius=radius)
+    return sphere_residuals(cams, centres)
+
+
+def run_reference(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
+    """T_world_reference from the ball seen by the depth cameras and by the reference system's markers."""
+    cams = _cameras_of(calib, source.cameras(), "reference")
+    radius = float(source.value("ball_radius", settings.sphere_radius))
+    world, spread = _world_centres(source, cams, settings, "reference", radius)
+    markers = source.value("markers")
+    if markers is None or len(markers) != len(world):
+        raise CalibrationError(f"reference: the capture has {0 if markers is None else len(markers)} marker sets for {len(world)} ball positions")
+    marker_radius = source.value("marker_sphere_radius")
+    ref = np.array([sphere_from_markers(np.asarray(m), marker_radius, what=f"reference: position {i + 1}") for i, m in enumerate(markers)])
+    fit, loo = align_reference(world, ref)
+    checks = [Check("alignment RMS", fit.rms * MM, "mm", settings.reference_max_residual_mm), Check("alignment worst", fit.max_residual * MM, "mm"),
+              Check("camera spread of ball centres (max)", float(max(v.max() for v in spread.values())) * MM, "mm")]
+    if np.isfinite(loo).any():
+        checks.append(Check("leave-one-out (max)", float(np.nanmax(loo)) * MM, "mm"))
+    calib = _with_metadata(calib, "reference", {"T_world_reference": fit.pose, "rms_mm": fit.rms * MM, "positions": len(world)})
+    return StepReport("reference", tuple(checks), calib, ("T_world_reference stored in [metadata.reference]",))
+
+
+def run_check(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
+    """Re-measure sphere-centre agreement between cameras with the current calibration (writes nothing)."""
+    cams = _cameras_of(calib, source.cameras(), "check")
+    _, spread = _world_centres(source, cams, settings, "check")
+    checks = [Check(f"{name} distance to the cameras' mean (max)", float(d.max()) * MM, "mm", settings.extrinsics_max_residual_mm)
+              for name, d in spread.items()]
+    return StepReport("check", tuple(checks), calib, writes=False)
