@@ -452,3 +452,13 @@ class LiveIngest:
     def __exit__(self, *exc) -> None:
         self.close()
 
+
+
+def survey_streams(calibration: Calibration, settings: NetworkSettings = NetworkSettings(), wait: float = 1.0,
+                   predicate: str | None = None) -> dict[str, SensorStats]:
+    """Every MoCap stream on the network after ``wait`` seconds: matched, unknown or refused, and why (``rehabvr doctor``)."""
+    with LiveIngest(calibration, settings, predicate=predicate) as ingest:
+        ingest.wait_for_streams(len(calibration.cameras), timeout=wait)
+        time.sleep(min(0.3, wait))
+        ingest.poll()
+        return ingest.stats()

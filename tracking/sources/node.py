@@ -163,6 +163,19 @@ def to_depth_space(frames: list[SkeletonFrame], matrix: np.ndarray, distortions:
     return out
 
 
+def kinect_client_channels() -> list[dict[str, str]]:
+    """The 101 channel descriptions the LSL-KinectV2 client writes (label, type, unit — no marker field)."""
+    channels = [{"label": "Timestamp", "type": "Time", "unit": "Unix time"}]
+    for joint in JOINT_NAMES:
+        for axis in "XYZ":
+            channels.append({"label": f"{joint}_{axis}", "type": f"Position{axis}", "unit": "meters"})
+        channels.append({"label": f"{joint}_Conf", "type": "Confidence", "unit": "normalized"})
+    return channels
+
+
+KINECT_CLIENT_ACQUISITION = {"manufacturer": "Microsoft", "model": "Kinect 2.0"}
+
+
 class KinectV2ClientOutlet:
     """Publishes exactly what the public LSL-KinectV2 client publishes (see module docstring).
 
@@ -179,16 +192,12 @@ class KinectV2ClientOutlet:
 
         self._pylsl = pylsl
         self.name, self.source_id = KINECT_CLIENT_STREAM_NAME, source_id
-        channels = [{"label": "Timestamp", "type": "Time", "unit": "Unix time"}]
-        for joint in JOINT_NAMES:
-            for axis in "XYZ":
-                channels.append({"label": f"{joint}_{axis}", "type": f"Position{axis}", "unit": "meters"})
-            channels.append({"label": f"{joint}_Conf", "type": "Confidence", "unit": "normalized"})
+        channels = kinect_client_channels()
         self.channels = channels
         self.channel_map = ChannelMap.from_channels(channels, self.name)
         self.broadcast_start = pylsl.local_clock()
         info = pylsl.StreamInfo(self.name, "MoCap", len(channels), self.nominal_rate, pylsl.cf_float32, source_id)
-        fill_desc(info.desc(), {"channels": channels, "acquisition": {"manufacturer": "Microsoft", "model": "Kinect 2.0"}})
+        fill_desc(info.desc(), {"channels": channels, "acquisition": KINECT_CLIENT_ACQUISITION})
         self.info = info
         self._outlet = pylsl.StreamOutlet(info)
         self._markers = pylsl.StreamOutlet(pylsl.StreamInfo(KINECT_CLIENT_MARKER_STREAM, "Markers", 1, 0, pylsl.cf_string, source_id))

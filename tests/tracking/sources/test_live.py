@@ -20,7 +20,7 @@ from tests.tolerances import TOL
 from tracking.io.layout import KINECT_CLIENT_STREAM_NAME
 from tracking.io.xdf import read_mocap_xdf
 from tracking.skeleton import SkeletonFrame
-from tracking.sources.ingest import LiveIngest
+from tracking.sources.ingest import LiveIngest, survey_streams
 from tracking.sources.node import KinectV2ClientOutlet
 from tracking.sources.outlet import MocapOutlet, fill_desc
 from tracking.sources.recorder import SessionRecorder
@@ -63,6 +63,7 @@ class Scenario:
     pushed: dict = field(default_factory=dict)
     polled: list = field(default_factory=list)
     attached: object = None
+    survey: dict = field(default_factory=dict)
 
 
 @pytest.fixture(scope="module")
@@ -90,11 +91,12 @@ def scenario(tmp_path_factory):
     n_streams = len(outlets) + len(kv2) + 2
     assert ingest.wait_for_streams(n_streams, timeout=8.0, matched_only=False) == n_streams
     # a second ingest pulling inside poll() only (no receiver threads), recording through attach_recorder
+    sc = Scenario()
     polled = LiveIngest(calib, replace(SETTINGS, receiver_thread=False), predicate=f"source_id='{U}-good'")
     assert polled.wait_for_streams(1, timeout=5.0) == 1
+    sc.survey = survey_streams(calib, SETTINGS, wait=1.0, predicate=f"contains(source_id,'{U}')")
     recorder2 = SessionRecorder(path.with_name("attached.xdf"))
     polled.attach_recorder(recorder2)
-    sc = Scenario()
     pushed = {k: 0 for k in list(outlets) + ["kv2"]}
 
     def push(key, frames, t):
@@ -283,3 +285,9 @@ def test_ingest_without_receiver_threads_and_attached_recorder(scenario):
     track = scenario.attached.track(f"good-{U}")
     assert len(track) == TICKS and track.sensor == f"good-{U}"
     np.testing.assert_allclose(track.times, [f.time for f in got], atol=1e-3)
+
+
+def test_survey_lists_matched_unknown_and_refused(scenario):
+    states = {k: v.state for k, v in scenario.survey.items()}
+    assert states[f"good-{U}"] in ("ok", "lost", "degraded")  # matched (whether or not it had sent yet)
+    assert any(s == "refused" for s in states.values()) and any(s == "unknown" for s in states.values())
