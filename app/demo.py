@@ -25,7 +25,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app import parts
 from app.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -128,13 +127,14 @@ class SimulatedLab:
         from calibration.files import HeadsetCalibration, RobotCalibration
         from robot.sim import RobotSimulator
         from tracking.headset.sim import SimulatedHeadset, trajectory_from_motion
+        from tracking.sim.motion import make_motion
 
         self.exercise, self.seed = exercise, seed
         self._mp = multiprocessing.get_context("spawn")
         self._stop = self._mp.Event()
         self._robot_stop: Any = None
         self.t0 = pylsl.local_clock() + 1.0
-        self.motion = parts.load("make_motion")(exercise, seed=seed)
+        self.motion = make_motion(exercise, seed=seed)
         self.nodes: dict[int, Any] = {}
         self.robot_proc: Any = None
         self.robot_settings = dataclasses.replace(robot_settings, host="127.0.0.1", port=_free_udp_port(), shelves=demo_shelves())
@@ -220,12 +220,14 @@ def build_rig(lab: SimulatedLab, config: Any) -> Rig:
 
     from app.devices import HeadTracker, RobotPort
     from robot.link import RobotLink
+    from tracking.fusion.realtime import RealtimeFusion
     from tracking.headset.device import HeadsetDevice
     from tracking.headset.headpose import HeadPoseEstimator
+    from tracking.sources.ingest import LiveIngest
 
     calibration = lab.calibration
-    ingest = parts.load("ingest")(calibration, config.network)
-    fusion = parts.load("fusion")(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
+    ingest = LiveIngest(calibration, config.network)
+    fusion = RealtimeFusion(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
     hs = config.headset
     device = HeadsetDevice(lab.headset.open, pylsl.local_clock, keepalive_ms=hs.keepalive_ms,
                            reconnect_interval=hs.reconnect_interval, simulated=True)
@@ -256,7 +258,6 @@ class DemoResult:
     folder: Path
     files: list[Path]
     summary: dict
-    standins: dict[str, str]
     notes: list[str] = field(default_factory=list)
 
 
@@ -272,7 +273,9 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
     from app.session_run import SessionRunner
 
     say = progress or (lambda text: None)
-    calibration = parts.load("layout")()
+    from tracking.sim.layout import default_layout
+
+    calibration = default_layout()
     folder = SessionFolder.create(output, "demo")
     folder.start_log()
     try:
@@ -297,4 +300,4 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
         notes = runner.finish(progress=say)
     finally:
         folder.stop_log()
-    return DemoResult(folder.path, folder.contents(), summary, dict(parts.STANDINS), notes)
+    return DemoResult(folder.path, folder.contents(), summary, notes)

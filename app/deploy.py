@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from app import parts
 from app.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -75,14 +74,17 @@ def build_real_rig(config: Any, calibration: Any, resolve_timeout: float | None 
 
     clock = pylsl.local_clock
     missing: list[str] = []
-    ingest = parts.load("ingest")(calibration, config.network)
+    from tracking.fusion.realtime import RealtimeFusion
+    from tracking.sources.ingest import LiveIngest
+
+    ingest = LiveIngest(calibration, config.network)
     n = ingest.wait_for_streams(len(calibration.cameras), resolve_timeout)
     if n < len(calibration.cameras):
         seen = set(ingest.stats())
         absent = [c.name for c in calibration.cameras if c.name not in seen]
         missing.append(f"sensors not streaming: {', '.join(absent) or 'some'} ({n} of {len(calibration.cameras)} found; "
                        "they join when their sensor node starts)")
-    fusion = parts.load("fusion")(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
+    fusion = RealtimeFusion(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
     tracker = make_head_tracker(config, calibration, clock, missing)
     link = RobotLink(config.robot, calibration.robot.T_world_robot, clock=clock)
     robot = RobotPort(link)

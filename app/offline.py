@@ -1,42 +1,50 @@
 """After a session: re-fuse the recording offline and write the HTML report into the session folder.
 
-The real work lives in tracking (``tracking.fusion.offline``, ``tracking.io``,
-``tracking.analysis``); this module only wires a recording to them and names
-the output files (``fused_offline.trc``, ``report.html``).
+The work lives elsewhere: the offline fusion in ``tracking.fusion.offline``
+(cubic-spline resampling, sequential bone-constrained filter, more
+particles), the report in ``rehabvr report`` (``app.commands.report`` over
+``tracking.analysis``).  The report's own offline fusion is the one written
+to ``fused_offline.trc``, so a session is fused offline once.
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
 from pathlib import Path
 from typing import Any
 from collections.abc import Callable
-
-from app import parts
 
 log = logging.getLogger(__name__)
 
 
 def refuse_and_report(xdf_path: Path, calibration: Any, config: Any, folder: Any,
                       progress: Callable[[str], None] | None = None) -> list[str]:
-    """Write the offline re-fusion (TRC) and the report of one recording; returns notes."""
-    say = progress or (lambda text: None)
-    notes: list[str] = []
-    trc_path = folder.new_file("fused_offline")
-    from app.standins.processing import fuse_recording_file, write_report
+    """Write ``fused_offline.trc`` and ``report.html`` of one recording; returns notes for the user."""
+    from rich.console import Console
+
+    from app.commands.report import build_report
+    from tracking.analysis.report import build_html
+    from tracking.errors import RehabvrError
     from tracking.io.trc import write_trc
     from tracking.skeleton import JOINT_NAMES
 
-    parts.STANDINS["offline_fusion"] = "app.standins.processing:fuse_recording_file"
-    parts.STANDINS["report"] = "app.standins.processing:write_report"
-    say(f"re-fusing {xdf_path.name} offline")
-    times, positions = fuse_recording_file(xdf_path, calibration)
-    if len(times) == 0:
-        notes.append(f"{xdf_path.name}: no sensor data to re-fuse")
-        return notes
-    write_trc(trc_path, times, positions, list(JOINT_NAMES))
-    say(f"wrote {trc_path.name}")
+    say = progress or (lambda text: None)
+    calib_path = folder.file("calibration")
+    config_path = folder.file("config")
+    args = argparse.Namespace(session=str(xdf_path), calibration=str(calib_path) if calib_path.exists() else None, reference=None,
+                              mapping=None, no_reference=True, refuse=True, output=None,
+                              config=str(config_path) if config_path.exists() else None)
+    say(f"re-fusing {xdf_path.name} offline and building the report")
+    try:
+        data, curves = build_report(args, Console(stderr=True, quiet=True))
+    except RehabvrError as exc:  # an empty or unusable recording: say so, keep the session folder
+        log.warning("no offline re-fusion of %s: %s", xdf_path, exc)
+        return [f"{xdf_path.name}: no offline re-fusion or report ({exc})"]
+    fused = data.fused
+    trc_path = write_trc(folder.new_file("fused_offline"), fused.times - fused.times[0], fused.positions, list(JOINT_NAMES))
+    say(f"wrote {trc_path.name} ({len(fused.times)} frames at {fused.rate:.0f} Hz)")
     report_path = folder.new_file("report")
-    write_report(report_path, times, positions)
+    report_path.write_text(build_html(data, curves), encoding="utf-8")
     say(f"wrote {report_path.name}")
-    return notes
+    return []

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 from collections.abc import Callable
 
-from app import parts
 from app.late import VideoSink
 from app.loop import MainLoop
 from app.ui.model import OperatorModel
@@ -35,8 +34,11 @@ class SessionRunner:
     def __init__(self, config: Any, rig: Any, folder: Any, exercise: str | None = None, record: bool = True, subject: str = "demo") -> None:
         self.config, self.rig, self.folder = config, rig, folder
         app = config.app
-        exercises = tuple(parts.load("exercises"))
-        recorder_cls = parts.load("recorder")
+        from tracking.sim.motion import EXERCISES
+        from tracking.sources.recorder import SessionRecorder
+
+        exercises = tuple(EXERCISES)
+        recorder_cls = SessionRecorder
         def recorder(path: Path) -> Any:
             header = {"session": folder.path.name, "software": "rehabvr"}
             return recorder_cls(path, config.recording, header=header)
@@ -89,7 +91,9 @@ class SessionRunner:
         from app.views import make_scene_views
 
         app = self.config.app
-        offscreen = parts.load("offscreen")(backend="egl")
+        from headless_render.context import OffscreenContext
+
+        offscreen = OffscreenContext(backend="egl")
         gl = offscreen.ctx
         hw, hh = app.headless_headset_size
         scene_views = make_scene_views(gl, self.config, self.rig.clock, headset=True, eye_size=(hw // 2, hh))

@@ -35,5 +35,3 @@ class AppSettings:
     show_raw_skeletons: bool = False
     #: Head pose older than this (no fused head joint), seconds, is reported degraded.
     head_stale_after: float = 0.5
-    #: Particles per joint of the demo's offline re-fusion (0 uses [fusion] offline_particles).
-    demo_offline_particles: int = 1024

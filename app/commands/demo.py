@@ -26,13 +26,14 @@ def run(args: argparse.Namespace) -> int:
     lslconfig.use_loopback()
     from rich.console import Console
 
-    from app import parts
     from app.config import load_config
     from app.demo import run_demo
     from tracking.errors import ConfigError
 
     config = load_config(args.config)
-    exercises = tuple(parts.load("exercises"))
+    from tracking.sim.motion import EXERCISES
+
+    exercises = tuple(EXERCISES)
     exercise = args.exercise or config.app.demo_exercise
     if exercise not in exercises:
         raise ConfigError(f"unknown exercise {exercise!r} (known: {', '.join(exercises)})")
@@ -56,6 +57,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"median capture-to-display latency: {s['latency']['median']:.1f} ms")
     for note in result.notes:
         print(f"note: {note}")
-    if result.standins:
-        print("stand-ins still used for: " + ", ".join(sorted(result.standins)))
     return 0

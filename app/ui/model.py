@@ -124,7 +124,6 @@ class OperatorModel:
         self._fused_history: collections.deque = collections.deque(maxlen=int(10 * 80))
         self._lock = threading.Lock()
         self._last_head_time = -math.inf
-        self._angle_fns = None
         self._now = 0.0
 
     # -- recording ------------------------------------------------------------------------------
@@ -253,15 +252,13 @@ class OperatorModel:
         self.banner = self._degraded(state, rig, loop)
 
     def _update_plots(self, t: float, positions: np.ndarray) -> None:
-        if self._angle_fns is None:
-            from app import parts
+        from tracking.analysis.angles import back_angle, knee_flexion
 
-            self._angle_fns = (parts.load("knee_angle"), parts.load("back_angle"))
-        knee, back = self._angle_fns
         self.plot_time.append(t)
-        self.plots["knee_left"].append(float(knee(positions, "Left")))
-        self.plots["knee_right"].append(float(knee(positions, "Right")))
-        self.plots["back"].append(float(back(positions)))
+        # knee flexion (0° = straight) and back angle above the floor (90° = upright), thesis §3.5
+        self.plots["knee_left"].append(float(knee_flexion(positions, "Left")))
+        self.plots["knee_right"].append(float(knee_flexion(positions, "Right")))
+        self.plots["back"].append(float(back_angle(positions)))
 
     def _update_sensors(self, rig: Any, state: Any) -> None:
         stats = rig.ingest.stats()
