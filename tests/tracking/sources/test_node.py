@@ -180,3 +180,25 @@ def test_node_sample_defaults():
     assert s.frames == [] and not s.absolute and s.stamp_delta == 0.0
     assert isinstance(Calibration(), Calibration)
     assert SkeletonFrame(0.0, "k", 0, np.zeros((25, 3)), np.zeros(25)).frame == "kinect"
+
+
+@pytest.mark.parametrize("kind", ["csv", "xdf"])
+def test_cli_replays_recordings(kind, tmp_path, capsys):
+    from tracking.io.kinect_csv import write_kinect_csv
+
+    rng = np.random.default_rng(5)
+    n = 9
+    track = MocapTrack("k", "", "", None, "A", "kinect", np.arange(n) / 30.0, rng.normal(size=(n, 1, 25, 3)) + [0, 0, 2],
+                       np.ones((n, 1, 25)), np.zeros((n, 1), dtype=int), 30.0)
+    path = tmp_path / f"take.{kind}"
+    if kind == "csv":
+        write_kinect_csv(path, track)
+        extra = []
+    else:
+        write_mocap_xdf(path, [track])
+        extra = ["--emulate-lsl-kinectv2"]
+    name = f"replay-{uuid.uuid4().hex[:8]}"
+    assert main(["sensor-node", "--source", kind, "--file", str(path), "--name", name, "--source-id", name, "--quiet", *extra]) == 0
+    out = capsys.readouterr().out
+    sent = n if kind == "csv" else (n + 1) // 2  # the emulated client publishes at its nominal 15 Hz
+    assert f"sent {sent} samples ({sent} bodies)" in out
