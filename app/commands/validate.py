@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                           "(default: FUSED itself when it is an .xdf)")
     p.add_argument("--calibration", help="calibration.toml of the recording (needed for --sensors and .xdf input)")
     p.add_argument("--transform", default="fit",
-                   help="global alignment C: 'fit' (Kabsch on joints), 'identity', or a TOML file with T_reference_world = 4×4")
+                   help="global alignment C: 'fit' (Kabsch on joints), 'identity', or a TOML file with T_reference_world = 4×4 "
+                        "or [points] tracked/reference = sphere centres seen by both systems (thesis §3.2.1)")
     p.add_argument("--bias", choices=("none", "self", "still"), default=None,
                    help="skeleton-model bias: none, estimated on this take (self), or from --still-* takes (default: still when "
                         "given, else none)")
@@ -46,14 +47,19 @@ def load_transform(spec: str):
         return None
     if spec == "identity":
         return np.eye(4)
+    from tracking.analysis.align import transform_from_points
+
     path = Path(spec)
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        if "points" in doc:
+            return transform_from_points(doc["points"]["tracked"], doc["points"]["reference"])
         return check_pose(np.asarray(doc["T_reference_world"], dtype=float), f"{path} T_reference_world")
     except FileNotFoundError:
         raise ConfigError(f"transform file {path} does not exist") from None
-    except (KeyError, tomllib.TOMLDecodeError, ValueError) as exc:
-        raise ConfigError(f"{path} must be TOML with T_reference_world = 4×4 ({exc})") from None
+    except (KeyError, tomllib.TOMLDecodeError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{path} must be TOML with T_reference_world = 4×4, or [points] tracked = [[x, y, z], …] and "
+                          f"reference = [[x, y, z], …] (sphere centres seen by both systems) ({exc})") from None
 
 
 def run_validation(args: argparse.Namespace, console):

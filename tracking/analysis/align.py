@@ -53,6 +53,17 @@ def fit_alignment(tracked: np.ndarray, reference: np.ndarray, joints: tuple[int,
     return make_pose(r, cb - r @ ca)
 
 
+def transform_from_points(tracked_points: np.ndarray, reference_points: np.ndarray) -> np.ndarray:
+    """C (4, 4) from N ≥ 3 corresponding points seen by both systems, e.g. sphere centres (thesis §3.2.1, eq. 1.6).
+
+    tracked_points, reference_points : (N, 3) metres — the same sphere centres in the tracked and reference frames
+    """
+    from calibration.rigid import fit_rigid
+
+    return fit_rigid(np.asarray(tracked_points, float), np.asarray(reference_points, float),
+                     what="sphere-centre alignment of the two systems").pose
+
+
 def mean_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Mean Euclidean distance over the samples and joints both have (NaN when none)."""
     d = np.linalg.norm(a - b, axis=-1)

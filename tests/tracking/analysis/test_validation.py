@@ -103,6 +103,8 @@ def test_global_alignment_recovers_a_known_rigid_transform():
     c = make_pose(rodrigues_to_matrix(np.array([0.01, -0.02, 0.6])), np.array([0.4, -0.3, 0.05]))
     fitted = align.fit_alignment(MOTION.positions, align.apply_transform(c, MOTION.positions))
     assert np.abs(fitted - c).max() < 1e-9
+    spheres = np.array([[0.0, 0.0, 0.5], [1.0, 0.2, 0.8], [0.3, 1.1, 1.2], [-0.8, 0.4, 0.3]])
+    assert np.abs(align.transform_from_points(spheres, align.apply_transform(c, spheres)) - c).max() < 1e-9
 
 
 def test_segment_bias_is_recovered_and_removed_in_every_pose():
