@@ -26,7 +26,7 @@ from tracking.fusion.filter import ParticleBank, combine_observations, log_likel
 from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
-from tracking.skeleton import BONES, JOINT_INDEX, N_JOINTS, PARENT, SkeletonFrame, bone_lengths
+from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 MIN_REFERENCE_JOINTS = 8
 #: Smoothing factor of the joint-velocity estimate (exponential moving average per step).
 VELOCITY_SMOOTHING = 0.5
+#: At start-up, bodies whose centre is within this horizontal distance of the room centre may be the subject, m.
+STARTUP_RADIUS_M = 1.5
 #: A sensor frame this close in time to the sensor's latest capture belongs to that capture (another body), s.
 SAME_CAPTURE_S = 1e-6
 
@@ -87,6 +89,8 @@ class _SensorState:
     quality: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     latest_time: float = -np.inf
     pending: dict = field(default_factory=dict)  # body_id → world SkeletonFrame of the latest capture
+    frontal_sum: float = 0.0                      # start-up: summed frontal scores of the subject-like bodies
+    frontal_count: int = 0
     diag: SensorDiagnostics = field(default_factory=SensorDiagnostics)
 
 
@@ -183,6 +187,11 @@ class RealtimeFusion:
             state.pending = {}
             state.latest_time = t
         state.pending[frame.body_id] = SkeletonFrame(t, frame.sensor, frame.body_id, pos, st, "world")
+        if self._last_step is None or self.bank.initialised.sum() < MIN_REFERENCE_JOINTS:
+            centre = body_centre(pos)
+            if np.linalg.norm(centre[:2] - self.room_centre[:2]) < STARTUP_RADIUS_M:
+                state.frontal_sum += frontal_score(pos, st, camera.position)
+                state.frontal_count += 1
         self._newest_frame = max(self._newest_frame, t)
         return True
 
@@ -203,15 +212,29 @@ class RealtimeFusion:
         return reporting < len(self.cameras) and (t - self._first_frame) < self.settings.startup_wait
 
     def _startup_reference(self, candidates: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, np.ndarray] | None:
-        """Pick the start-up reference among each sensor's nearest-to-centre body: (sensor, (25, 3)) or None."""
+        """Pick the start-up reference among each sensor's subject body: (sensor, (25, 3)) or None.
+
+        "frontal": the sensor with the best frontal score averaged over the start-up frames; then the
+        sensors split into two groups — those labelling left/right like it and those mirrored against it
+        — and the group with the larger summed score decides the labelling (a consensus, not one frame).
+        """
         if self.settings.reference == "sensor" and self.settings.reference_sensor in self.cameras:
             name = self.settings.reference_sensor
             return (name, candidates[name][0]) if name in candidates else None
         if not candidates:
             return None
-        scores = {name: frontal_score(pos, st, self.cameras[name].position) for name, (pos, st) in candidates.items()}
+        scores = {}
+        for name, (pos, st) in candidates.items():
+            state = self._sensors[name]
+            scores[name] = state.frontal_sum / state.frontal_count if state.frontal_count else \
+                frontal_score(pos, st, self.cameras[name].position)
         best = max(scores, key=scores.get)
-        return best, candidates[best][0]
+        reference = candidates[best][0]
+        same = sum(sc for name, sc in scores.items() if name == best or not is_mirrored(candidates[name][0], reference))
+        flipped = sum(sc for name, sc in scores.items() if name != best and is_mirrored(candidates[name][0], reference))
+        if flipped > same:
+            reference = reference[MIRROR]
+        return best, reference
 
     def _observations(self, t: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """Correspond, mirror-correct and weigh each sensor's pending skeleton: (K, 25, 3), (K, 25), names.

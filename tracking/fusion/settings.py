@@ -89,7 +89,7 @@ class FusionSettings:
     #: Start-up reference: "frontal" (the sensor the subject faces most) or "sensor" (the skeleton of reference_sensor).
     reference: Literal["frontal", "sensor"] = "frontal"
     #: At start-up, wait up to this long after the first frame for every calibrated sensor before choosing the reference, s.
-    startup_wait: float = 0.3
+    startup_wait: float = 0.5
     #: Camera name used when reference = "sensor".
     reference_sensor: str = ""
     #: A body whose median joint distance to the reference exceeds this is another person, metres.
