@@ -131,7 +131,8 @@ def order_grid(centres: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
     n = cols * rows
     if len(centres) != n:
         return None
-    hull = cv2.convexHull(centres.astype(np.float32), clockwise=True).reshape(-1, 2).astype(np.float64)
+    # OpenCV's "clockwise" assumes y up; with the image's y down, clockwise=False runs clockwise on screen.
+    hull = cv2.convexHull(centres.astype(np.float32), clockwise=False).reshape(-1, 2).astype(np.float64)
     if len(hull) < 4:
         return None
     best_area, quad = -1.0, None
@@ -142,7 +143,6 @@ def order_grid(centres: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
         if area > best_area:
             best_area, quad = area, q
     grid_corners = np.array([[0, 0], [cols - 1, 0], [cols - 1, rows - 1], [0, rows - 1]], dtype=np.float64)
-    # In image coordinates (v down) "clockwise" as OpenCV reports it runs x→, y↓ like the plate.
     best: tuple[float, np.ndarray] | None = None
     for k in range(4):
         corners = np.roll(quad, -k, axis=0)

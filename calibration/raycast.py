@@ -17,6 +17,11 @@ MAT_NONE, MAT_DIFFUSE, MAT_MARKER, MAT_BRIGHT = 0, 1, 2, 3
 _EPS = 1e-9
 
 
+def rowmul(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``v @ m`` for (N, 3) rows and a (3, 3) matrix — written out, as numpy's matmul is slow for skinny arrays."""
+    return v[:, 0:1] * m[0] + v[:, 1:2] * m[1] + v[:, 2:3] * m[2]
+
+
 def _rays_near(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
     """(N,) bool: unit rays passing within ``radius`` of ``centre`` (bounding-sphere culling)."""
     oc = np.asarray(centre, dtype=np.float64) - origin
@@ -83,7 +88,7 @@ class Box:
     def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         r, p = self.pose[:3, :3], self.pose[:3, 3]
         o = r.T @ (origin - p)
-        d = dirs @ r
+        d = rowmul(dirs, r)
         half = np.asarray(self.half, dtype=np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / np.where(np.abs(d) > _EPS, d, _EPS)
@@ -122,9 +127,17 @@ class HoledPlate:
         return np.linalg.norm(xy - idx * self.spacing, axis=1) < self.hole_radius
 
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        half = np.array([(self.cols - 1) * self.spacing / 2 + self.margin, (self.rows - 1) * self.spacing / 2 + self.margin, self.thickness])
+        centre = self.pose[:3, :3] @ [(self.cols - 1) * self.spacing / 2, (self.rows - 1) * self.spacing / 2, 0.0] + self.pose[:3, 3]
+        out = np.full(len(dirs), np.inf)
+        near_rays = _rays_near(origin, dirs, centre, float(np.linalg.norm(half)))
+        out[near_rays] = self._intersect(origin, dirs[near_rays])
+        return out
+
+    def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         r, p = self.pose[:3, :3], self.pose[:3, 3]
         o = r.T @ (origin - p)
-        d = dirs @ r
+        d = rowmul(dirs, r)
         out = np.full(len(dirs), np.inf)
         half_t = self.thickness / 2.0
         with np.errstate(divide="ignore", invalid="ignore"):

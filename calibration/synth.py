@@ -21,7 +21,7 @@ import numpy as np
 from calibration.backproject import MM_PER_M, UNDISTORT_CRITERIA
 from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, make_pose, matrix_to_rodrigues, rodrigues_to_matrix
-from calibration.raycast import MAT_BRIGHT, MAT_DIFFUSE, MAT_MARKER, Box, HoledPlate, Plane, Sphere, cast
+from calibration.raycast import MAT_BRIGHT, MAT_DIFFUSE, MAT_MARKER, Box, HoledPlate, Plane, Sphere, cast, rowmul
 
 #: Kinect v2 depth image size (width, height), pixels.
 KINECT_SIZE = (512, 424)
@@ -86,7 +86,10 @@ def lab_cameras(rng: np.random.Generator, n: int = 4, depth_offset: float = 0.02
     return cams
 
 
+#: Cameras whose ray grids stay cached (a lab of four plus spares; ~20 MB each).
+RAY_CACHE_SIZE = 6
 _RAYS: dict[tuple, np.ndarray] = {}
+_WORLD_RAYS: dict[tuple, np.ndarray] = {}
 
 
 def _subpixel_rays(camera: CameraCalibration, s: int) -> np.ndarray:
@@ -101,7 +104,8 @@ def _subpixel_rays(camera: CameraCalibration, s: int) -> np.ndarray:
         xy = cv2.undistortPoints(np.column_stack([uu.ravel(), vv.ravel()]).reshape(-1, 1, 2), camera.matrix, camera.distortions,
                                  criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
         d = np.column_stack([xy, np.ones(len(xy))])
-        _RAYS.clear()
+        if len(_RAYS) >= RAY_CACHE_SIZE:
+            _RAYS.pop(next(iter(_RAYS)))
         _RAYS[key] = d / np.linalg.norm(d, axis=1, keepdims=True)
     return _RAYS[key]
 
@@ -110,7 +114,12 @@ def _cast_camera(camera: CameraCalibration, scene: list, s: int) -> tuple[np.nda
     """Cast every sub-pixel ray: (distance t, camera-frame unit rays, material, primitive index), flat arrays."""
     d_cam = _subpixel_rays(camera, s)
     t_wc = camera.T_world_camera
-    t, mat, which = cast(scene, t_wc[:3, 3], d_cam @ t_wc[:3, :3].T)
+    key = (camera.matrix.tobytes(), camera.distortions.tobytes(), camera.size, s, camera.rotation.tobytes())
+    if key not in _WORLD_RAYS:
+        if len(_WORLD_RAYS) >= RAY_CACHE_SIZE:
+            _WORLD_RAYS.pop(next(iter(_WORLD_RAYS)))
+        _WORLD_RAYS[key] = rowmul(d_cam, t_wc[:3, :3].T)
+    t, mat, which = cast(scene, t_wc[:3, 3], _WORLD_RAYS[key])
     return t, d_cam, mat, which
 
 
