@@ -7,6 +7,7 @@ NaN/Inf samples, one that freezes, one that restarts, one whose clock jumps back
 one whose clock runs ahead, and one matching no calibrated sensor.  A SessionRecorder records it all.
 """
 
+import time
 import uuid
 from dataclasses import dataclass, field, replace
 
@@ -28,6 +29,8 @@ from tracking.sources.settings import NetworkSettings
 
 U = uuid.uuid4().hex[:10]
 TICKS = 45
+#: Ticks during which the "pause" node sends nothing (a frozen node or a network drop that heals).
+PAUSE = (15, 33)
 RATE = 30.0
 SETTINGS = NetworkSettings(stale_after=0.3, rescan_interval=0.05, clock_interval=0.3, resolve_timeout=1.0)
 K = np.array([[365.0, 0.0, 256.0], [0.0, 365.0, 212.0], [0.0, 0.0, 1.0]])
@@ -64,13 +67,15 @@ class Scenario:
     polled: list = field(default_factory=list)
     attached: object = None
     survey: dict = field(default_factory=dict)
+    mid_stats: dict = field(default_factory=dict)
+    end_stats: dict = field(default_factory=dict)
 
 
 @pytest.fixture(scope="module")
 def scenario(tmp_path_factory):
     calib = Calibration((cam(f"good-{U}"), cam(f"depcam-{U}", f"{U}-dep"), cam(f"kv2-{U}-1", f"{U}-kv2-1"), cam(f"kv2-{U}-2", f"{U}-kv2-2"),
                          cam(f"kv2-{U}-3", f"{U}-kv2-3"), cam(f"nan-{U}"), cam(f"frz-{U}"), cam(f"rst-{U}"), cam(f"back-{U}"),
-                         cam(f"flood-{U}"), cam(f"ahead-{U}"), cam(f"bad-{U}")))
+                         cam(f"flood-{U}"), cam(f"ahead-{U}"), cam(f"bad-{U}"), cam(f"pause-{U}")))
     path = tmp_path_factory.mktemp("live") / "session.xdf"
     recorder = SessionRecorder(path)
     outlets = {
@@ -83,6 +88,7 @@ def scenario(tmp_path_factory):
         "flood": MocapOutlet(f"flood-{U}", f"{U}-flood"),
         "ahead": MocapOutlet(f"ahead-{U}", f"{U}-ahead"),
         "nomatch": MocapOutlet(f"nomatch-{U}", f"{U}-nomatch"),
+        "pause": MocapOutlet(f"pause-{U}", f"{U}-pause"),
     }
     kv2 = [KinectV2ClientOutlet(f"{U}-kv2-{k}") for k in range(1, 5)]
     bad = raw_outlet(f"bad-{U}", [f"ch{i}" for i in range(100)], f"{U}-bad")
@@ -111,8 +117,6 @@ def scenario(tmp_path_factory):
             sc.polled.extend(polled.poll())
             pylsl_sleep = max(0.0, min(0.005, target - pylsl.local_clock()))
             if pylsl_sleep:
-                import time
-
                 time.sleep(pylsl_sleep)
         now = pylsl.local_clock()
         sc.truth.setdefault("now", []).append(now)
@@ -139,9 +143,14 @@ def scenario(tmp_path_factory):
         for node in kv2:
             node.push([frame(i)], now)
         pushed["kv2"] += 1
+        if not PAUSE[0] <= i < PAUSE[1]:
+            push("pause", frame(i), now)
+        if i == PAUSE[1] - 1:
+            sc.mid_stats = ingest.stats()
+    time.sleep(0.1)
+    sc.frames.extend(ingest.poll())
+    sc.end_stats = ingest.stats()
     for _ in range(40):
-        import time
-
         time.sleep(0.01)
         sc.frames.extend(ingest.poll())
         sc.polled.extend(polled.poll())
@@ -172,8 +181,10 @@ def test_good_stream_arrives_whole_and_on_time(scenario):
     assert len(got) == TICKS
     np.testing.assert_allclose([f.time for f in got], scenario.truth["now"], atol=TOL.time_s)
     assert [round(f.positions[0, 0] * 1e3) for f in got] == list(range(TICKS))
-    s = scenario.stats[f"good-{U}"]
-    assert s.state == "ok" or "no data" in " ".join(s.reasons), s.reasons
+    s = scenario.end_stats[f"good-{U}"]
+    assert s.state == "ok" and s.reasons == (), s.reasons
+    assert abs(s.rate_hz - RATE) < 10 and s.latency_ms < 100 and abs(s.clock_offset_ms) < 1.0
+    assert scenario.stats[f"good-{U}"].state == "lost"  # once the test stopped sending
     gaps = np.diff(scenario.truth["now"]) * RATE  # the test's own pushing may slip under load: count those gaps
     assert s.dropped == sum(int(round(g)) - 1 for g in gaps if g > 1.5) and s.retimed_ms is None
 
@@ -291,3 +302,12 @@ def test_survey_lists_matched_unknown_and_refused(scenario):
     states = {k: v.state for k, v in scenario.survey.items()}
     assert states[f"good-{U}"] in ("ok", "lost", "degraded")  # matched (whether or not it had sent yet)
     assert any(s == "refused" for s in states.values()) and any(s == "unknown" for s in states.values())
+
+
+def test_paused_node_is_lost_then_recovers(scenario):
+    mid, end = scenario.mid_stats[f"pause-{U}"], scenario.end_stats[f"pause-{U}"]
+    assert mid.state == "lost" and any("no data for" in r for r in mid.reasons)
+    assert end.state in ("ok", "degraded") and not any("no data" in r for r in end.reasons)
+    assert len(frames_of(scenario, f"pause-{U}")) == scenario.pushed["pause"]
+    # the healthy streams were not disturbed meanwhile
+    assert scenario.mid_stats[f"good-{U}"].state == "ok"

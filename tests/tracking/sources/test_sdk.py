@@ -122,3 +122,13 @@ def test_outlet_encodes_sdk_frames(rng):
     with pytest.raises(FormatError, match="depth-space"):
         MocapOutlet(f"enc-{uuid.uuid4().hex[:8]}", space="depth").encode([frame])
     out.close()
+
+
+def test_depth_variant_lands_where_the_kinect_space_frame_does():
+    from tracking.fusion.align import frame_to_world
+    from tracking.sources.node import pattern_source, to_depth_space
+
+    cam = default_layout().cameras[2]
+    frame = next(pattern_source(cam.name)).frames[0]
+    depth = to_depth_space([frame], cam.matrix, cam.distortions)[0]
+    np.testing.assert_allclose(frame_to_world(depth, cam).positions, cam.kinect_to_world(frame.positions), atol=TOL.position_m)
