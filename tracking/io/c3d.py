@@ -11,14 +11,20 @@ centres with a mapping file (TOML)::
     KneeLeft = ["LKNE", "LKNM"]
     Head = ["LFHD", "RFHD", "LBHD", "RBHD"]
 
-ezc3d can hang or read past the end on a cut-off file, so the 512-byte header
-is checked against the file size before ezc3d sees it.
+ezc3d can hang on a cut-off file and segfaults on some corrupted parameter
+sections (found by fuzzing), which would take the whole application down.
+So the 512-byte header is first checked against the file size, and then the
+file is parsed once by ezc3d in a short-lived child process (with a timeout);
+only a file that survives that probe is opened in this process.  Reading C3D
+is rare (reference captures, offline validation), so the ~0.5 s is acceptable.
 """
 
 from __future__ import annotations
 
 import os
 import struct
+import subprocess
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +40,9 @@ UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 C3D_BLOCK = 512
 C3D_KEY = 0x50
 PROCESSOR_INTEL = 84
+#: Seconds the isolated ezc3d probe may take before the file is declared unreadable.
+PROBE_TIMEOUT_S = 60.0
+_PROBE = "import sys, ezc3d; ezc3d.c3d(sys.argv[1])"
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +125,17 @@ def _check_header(path: Path) -> None:
         raise FormatError(f"{path} is truncated: its header promises {frames} frames ({expected} bytes) but the file has {size} bytes")
 
 
+def _probe(path: Path) -> None:
+    """Parse the file with ezc3d in a child process, so a crash or hang there cannot take this process down."""
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE, str(path)], capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        raise FormatError(f"{path} is not a readable C3D file (ezc3d did not finish parsing it)") from None
+    if proc.returncode != 0:
+        how = f"crashed with signal {-proc.returncode}" if proc.returncode < 0 else (proc.stderr.strip().splitlines() or ["failed"])[-1]
+        raise FormatError(f"{path} is not a readable C3D file (ezc3d {how})")
+
+
 def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
     if isinstance(mapping, dict):
         doc, where = mapping, "the marker mapping"
@@ -141,17 +161,21 @@ def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
     return out
 
 
-def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None = None) -> C3dData:
+def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None = None, isolate: bool = True) -> C3dData:
     """Read a C3D file's points into world metres.
 
     mapping : optional TOML file (or dict) ``[joints] Joint = ["MARKER", ...]``; when given the result has the
         25 Kinect joints in ``JointType`` order (each the mean of its markers, NaN when unmapped or unseen)
+    isolate : probe the file with ezc3d in a child process first (see the module docstring); False only for
+        files this program just wrote
     Raises FormatError naming the file for a missing/truncated/non-C3D file or a mapping naming absent markers.
     """
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"C3D file {path} does not exist")
     _check_header(path)
+    if isolate:
+        _probe(path)
     try:
         c3d = ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError) as exc:
