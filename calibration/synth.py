@@ -199,11 +199,12 @@ def sphere_on_stand(centre: np.ndarray, radius: float) -> list:
 
 
 def sphere_positions(height: float, n: int = 4) -> np.ndarray:
-    """(n, 3) world sphere centres: 1 at the origin, 2 along +X, 3 toward +Y, more inside the square."""
-    base = np.array([[0.0, 0.0], [1.0, 0.0], [0.15, 0.9], [0.95, 0.85], [0.5, 0.45], [0.3, 0.6]])
+    """(n, 3) world sphere centres: 1 at the origin, 2 along +X, 3 toward +Y (same stand height), more inside
+    the square at other heights (off the plane of the first three, so a mirrored camera cannot fit)."""
+    base = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.15, 0.9, 0.0], [0.95, 0.85, -0.35], [0.5, 0.45, 0.3], [0.3, 0.6, -0.2]])
     if n > len(base):
         raise ValueError(f"at most {len(base)} sphere positions")
-    return np.column_stack([base[:n], np.full(n, height)])
+    return base[:n] + [0.0, 0.0, height]
 
 
 def asymmetric_object(pose: np.ndarray) -> list:

@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from calibration.camera import CameraCalibration
+from calibration.frames import make_pose, matrix_to_rodrigues, rodrigues_to_matrix, transform_points
+from calibration.icp import estimate_normals, icp, voxel_down
+from calibration.refine import SharedVolume, edge_pixels, refine_extrinsics
+from calibration.rigid import pose_difference
+from tracking.errors import CalibrationError
+
+
+def box_surface(rng, n=3000):
+    """Points on the faces of two stacked, offset boxes — an asymmetric shape."""
+    pts = []
+    for centre, half in (((0, 0, 0.2), (0.3, 0.2, 0.2)), ((0.15, 0.1, 0.5), (0.1, 0.08, 0.1))):
+        p = rng.uniform(-1, 1, size=(n, 3))
+        axis = rng.integers(0, 3, size=n)
+        p[np.arange(n), axis] = np.sign(p[np.arange(n), axis])
+        pts.append(np.asarray(centre) + p * half)
+    return np.vstack(pts)
+
+
+@pytest.mark.parametrize("method", ["point_to_plane", "point_to_point"])
+def test_icp_recovers_a_small_misalignment(rng, method):
+    target = box_surface(rng)
+    delta = make_pose(rodrigues_to_matrix([0.01, -0.015, 0.02]), [0.012, -0.008, 0.01])
+    source = transform_points(np.linalg.inv(delta), box_surface(rng)) + rng.normal(scale=0.001, size=(6000, 3))
+    res = icp(source, target, max_distance=0.05, iterations=60, method=method)
+    dm, ddeg = pose_difference(res.pose, delta)
+    assert dm < 0.004 and ddeg < 0.3 and res.fitness > 0.8 and res.inlier_rmse < 0.01
+
+
+def test_icp_errors_and_helpers(rng):
+    pts = box_surface(rng, 500)
+    with pytest.raises(CalibrationError, match="pair"):
+        icp(pts, pts + 1.0, max_distance=0.01, what="refine of camera 'k2'")
+    with pytest.raises(CalibrationError, match="too small"):
+        icp(pts[:10], pts)
+    with pytest.raises(CalibrationError, match="unknown ICP method"):
+        icp(pts, pts, method="magic")
+    down = voxel_down(pts, 0.05)
+    assert 10 < len(down) < len(pts)
+    plane = np.column_stack([rng.uniform(size=(200, 2)), np.zeros(200)])
+    assert np.allclose(np.abs(estimate_normals(plane)[:, 2]), 1.0, atol=1e-6)
+    depth = np.ones((5, 6))
+    depth[:, 3:] = 2.0
+    assert edge_pixels(depth)[:, 2:4].all() and not edge_pixels(depth)[:, 0].any()
+    vol = SharedVolume((0.0, 0.0), 1.0, 2.0)
+    assert len(vol.crop(np.array([[0, 0, 1.0], [0, 0, 0.01], [3, 0, 1]]))) == 1
+
+
+def _camera(name, pose):
+    t_cw = np.linalg.inv(pose)
+    k = np.array([[365.0, 0, 256], [0, 365.0, 212], [0, 0, 1]])
+    return CameraCalibration(name, (512, 424), k, np.zeros(5), matrix_to_rodrigues(t_cw[:3, :3]), t_cw[:3, 3])
+
+
+def test_refinement_that_worsens_sphere_residuals_is_refused(rng):
+    """ICP on a sphere slides one view onto another (thesis fig. 2.7): the sphere check must refuse it."""
+    cams = [_camera("k1", make_pose(np.eye(3), [0, -2.0, 1.0])), _camera("k2", make_pose(np.eye(3), [2.0, 0, 1.0]))]
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ball = np.array([0.0, 0.0, 1.0]) + 0.1 * d
+    positions = np.array([[0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0]])
+    centres = {c.name: c.world_to_camera(positions) for c in cams}
+    clouds = {"k1": ball, "k2": ball + [0.02, 0.0, 0.0]}  # k2's view of the ball is 2 cm off, its spheres are not
+    res = refine_extrinsics(cams, clouds, "k1", 0.05, 30, "point_to_plane", centres, positions)
+    rep = res.reports["k2"]
+    assert not rep.accepted and "sphere residual" in rep.reason
+    assert np.allclose(res.cameras[1].T_world_camera, cams[1].T_world_camera)
+    ok = refine_extrinsics(cams, clouds, "k1", 0.05, 30, "point_to_plane")  # without sphere data: accepted
+    assert ok.reports["k2"].accepted and ok.reports["k2"].change_m > 0.01
+    with pytest.raises(CalibrationError, match="reference camera 'k9'"):
+        refine_extrinsics(cams, clouds, "k9", 0.05, 30, "point_to_plane")
