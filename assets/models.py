@@ -101,8 +101,9 @@ def build_lab() -> dict[str, Geometry]:
         for sx in (-0.55, 0.55):
             for sy in (-0.3, 0.3):
                 P.add("metal", box((0.04, 0.04, TABLE_HEIGHT - 0.03), (sx, sy, (TABLE_HEIGHT - 0.03) / 2)).transformed(pose))
-    # exercise shelf inside the robot frame, in front of the subject (+Y), boards at 0.75 m and 1.30 m
-    shelf = _pose((0.0, 0.95, 0))
+    # exercise shelf inside the robot frame, in front of the subject's start spot (tracking.sim faces +X and
+    # reaches 0.45 m ahead), boards at 0.75 m and 1.30 m, running along y
+    shelf = _pose((0.80, 0.0, 0), np.pi / 2)
     for h in SHELF_HEIGHTS:
         P.add("wood", box((1.0, 0.32, 0.025), (0, 0, h - 0.0125), uv_scale=1.0).transformed(shelf))
     for sx in (-0.48, 0.48):
