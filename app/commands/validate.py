@@ -14,8 +14,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Resample both captures (cubic splines), align them globally (eq. 3.1) and in time (brute-force lag), "
                     "correct the skeleton-model bias per segment (eq. 3.2–3.7) and print the thesis's tables: mean joint "
                     "error, share under 10 cm, leg/back angle errors, Pearson r — for the fusion and each single sensor.")
-    p.add_argument("fused", help="fused skeleton: .trc/.c3d export, or an .xdf session to fuse offline (needs --calibration)")
-    p.add_argument("--reference", required=True, help="reference capture: .c3d (Vicon joint centres or markers) or .trc")
+    p.add_argument("fused", nargs="?", help="fused skeleton: .trc/.c3d export, or an .xdf session to fuse offline (needs --calibration)")
+    p.add_argument("--reference", help="reference capture: .c3d (Vicon joint centres or markers) or .trc")
+    p.add_argument("--benchmark", action="store_true",
+                   help="instead: the thesis's campaign on the simulator — all ten exercises simulated, fused and validated "
+                        "(tables 3.4–3.13); takes minutes")
+    p.add_argument("--quick", action="store_true", help="with --benchmark: 12 s takes instead of each exercise's natural length")
     p.add_argument("--mapping", help="TOML mapping reference points → Kinect joints (default: names and common aliases)")
     p.add_argument("--sensors", metavar="RECORDING", help="XDF recording whose single-sensor streams are validated too "
                                                           "(default: FUSED itself when it is an .xdf)")
@@ -100,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
     from tracking.analysis.tables import to_rich, write_csv
 
     console = Console()
+    if args.benchmark:
+        return run_benchmark(args, console)
+    if not (args.fused and args.reference):
+        raise ConfigError("give the fused skeleton and --reference (or --benchmark)")
     results, tables = run_validation(args, console)
     r0 = results[0]
     console.print(f"lag {r0.lag:+.3f} s, {r0.times.size} samples compared after trimming; bias correction: "
@@ -109,4 +117,21 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(args.fused).with_suffix("").parent / (Path(args.fused).stem + "_validation")
     paths = write_csv(tables, out)
     console.print(f"[green]wrote[/] {len(paths)} CSV tables to {out}")
+    return 0
+
+
+def run_benchmark(args: argparse.Namespace, console) -> int:
+    """Simulate → fuse → validate the ten exercises and print the thesis's tables."""
+    from app.config import load_config
+    from tracking.analysis.benchmark import campaign_tables, run_campaign
+    from tracking.analysis.tables import to_rich, write_csv
+
+    settings = load_config(args.config).analysis
+    with console.status("simulating, fusing and validating ten exercises…"):
+        out = run_campaign(12.0 if args.quick else None, settings, progress=console.print)
+    tables = campaign_tables(out)
+    for t in tables:
+        console.print(to_rich(t))
+    if args.output:
+        console.print(f"[green]wrote[/] {len(write_csv(tables, args.output, 'benchmark'))} CSV tables to {args.output}")
     return 0

@@ -123,3 +123,35 @@ def test_validate_and_coverage_commands(tmp_path, monkeypatch, capsys):
     assert main(["coverage", "--exercise", "fixed_pose", "--duration", "2", "--positions", "2,0,1.85;0,2,1.85"]) == 0
     assert "≥ 2 sensors" in capsys.readouterr().out
     assert main(["coverage", "--positions", "1,2"]) == 1
+
+
+def test_campaign_tables_with_a_stand_in_fusion(monkeypatch):
+    """The ten-exercise campaign's plumbing (fusion replaced by the truth plus noise to stay fast)."""
+    from dataclasses import dataclass
+
+    import tracking.analysis.benchmark as bench
+
+    @dataclass
+    class Fused:
+        times: np.ndarray
+        positions: np.ndarray
+
+    def fake_take(exercise, seed, duration):
+        from tracking.analysis.reference import Trajectory
+
+        m = make_motion(exercise, duration=duration, seed=seed, rate=30.0)
+        rng = np.random.default_rng(seed)
+        noisy = Trajectory(m.times, m.positions + rng.normal(0, 0.01, m.positions.shape), "Fusion")
+        sensor = Trajectory(m.times, m.positions + rng.normal(0, 0.05, m.positions.shape), "kinect_1")
+        return noisy, [sensor], Trajectory(m.times, m.positions, exercise)
+
+    monkeypatch.setattr(bench, "_take", fake_take)
+    out = bench.run_campaign(duration=9.0, exercises=("marching", "squat"))
+    tables = bench.campaign_tables(out)
+    titles = [t.title for t in tables]
+    assert any("3.11" in t for t in titles) and any("3.4" in t for t in titles) and any("3.5" in t for t in titles)
+    t311 = tables[0]
+    assert [r[0] for r in t311.rows] == ["Marche statique", "Squat", "Écart-type", "Moyenne"]
+    t34 = next(t for t in tables if "3.4" in t.title)
+    kinects, fusion = (dict(t34.rows)[k] for k in ("Kinects", "Fusion"))
+    assert fusion[0] < kinects[0]
