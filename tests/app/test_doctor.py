@@ -1,0 +1,67 @@
+"""``rehabvr doctor`` in-process: one line per check, exit code from the essentials (GL, LSL)."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from app.cli import main
+from app.commands.doctor import check_display
+from calibration.files import save_calibration
+from tests.conftest import gl_unavailable_reason
+from tracking.sim.layout import default_layout
+
+NAMES = ["GL (EGL)", "display", "USB", "HID", "LSL", "config", "calibration"]
+LINE = re.compile(r"^\[( ok |FAIL| -- )\] (\S.*?)\s{2,}(\S.*)$")
+
+
+def _report(capsys, argv):
+    rc = main(["doctor", *argv])
+    out = capsys.readouterr().out.splitlines()
+    rows = [LINE.match(line) for line in out[:-1]]
+    assert all(rows), out
+    return rc, {m.group(2).strip(): (m.group(1).strip(), m.group(3)) for m in rows}, out
+
+
+def test_one_line_per_check_and_exit_code(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no calibration.toml here
+    rc, rows, out = _report(capsys, [])
+    assert list(rows) == NAMES
+    assert rows["LSL"][0] == "ok" and "loopback config" in rows["LSL"][1]
+    gl_ok = gl_unavailable_reason() is None
+    assert rows["GL (EGL)"][0] == ("ok" if gl_ok else "FAIL")
+    if gl_ok:
+        assert "OpenGL" in rows["GL (EGL)"][1]
+    assert rows["config"] == ("ok", "built-in defaults (no --config): valid")
+    assert rows["calibration"][0] == "--" and "not found" in rows["calibration"][1]
+    assert rows["USB"][0] in ("ok", "--") and "Kinect v2" in rows["USB"][1]
+    assert "Oculus" in rows["HID"][1] or rows["HID"][0] == "--"
+    assert rc == (0 if gl_ok else 1)
+    assert out[-1].startswith("essentials for the demo (GL, LSL): " + ("ok" if gl_ok else "MISSING"))
+
+
+def test_reports_the_files_it_would_use(capsys, tmp_path):
+    calib = save_calibration(default_layout(), tmp_path / "lab.toml")
+    config = tmp_path / "rehabvr.toml"
+    config.write_text('[calibration]\nfile = "lab.toml"\n')
+    rc, rows, _ = _report(capsys, ["--config", str(config)])
+    assert rows["config"][0] == "ok" and str(config) in rows["config"][1]
+    assert rows["calibration"][0] == "ok" and "4 sensor(s)" in rows["calibration"][1] and str(calib) in rows["calibration"][1]
+
+
+def test_broken_files_given_explicitly_fail(capsys, tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text("[no_such_section]\nx = 1\n")
+    calib = tmp_path / "cal.toml"
+    calib.write_text("[cam_1]\nname = 'k'\n")
+    rc, rows, _ = _report(capsys, ["--config", str(config), "--calibration", str(calib)])
+    assert rows["config"][0] == "FAIL" and "no_such_section" in rows["config"][1]
+    assert rows["calibration"][0] == "FAIL" and "missing" in rows["calibration"][1]
+    assert rc == 1
+
+
+@pytest.mark.requires_display
+def test_display_line_with_a_display():
+    check = check_display()
+    assert check.ok and "glfw" in check.detail
