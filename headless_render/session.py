@@ -204,6 +204,7 @@ def render_session(session: SessionData, view: str, output: str | Path, *, size:
             stereo = StereoRenderer(renderer, eye_size=eye)
         target = oc.target(w, h)
         op_cam = lab.cameras["operator"]
+        op_cam.camera.yfov = float(np.radians(settings.operator_fov_deg))
         op_pose0 = op_cam.pose.copy()
         focus = None
         with FrameSink(output, fps) as sink:

@@ -23,6 +23,8 @@ class RenderSettings:
     distortion: bool = True
     #: Interpupillary distance used when the headset reports none, metres.
     ipd: float = 0.064
+    #: Operator-view camera vertical field of view, degrees (the app's and ``rehabvr render``'s operator views).
+    operator_fov_deg: float = 55.0
     #: Draw the fused skeleton (bones and joints) in the operator view.
     operator_skeleton: bool = True
     #: Draw each sensor's raw skeleton in its own colour in the operator view.
