@@ -130,7 +130,8 @@ def _blocks(a: np.ndarray, camera: CameraCalibration, s: int) -> np.ndarray:
 
 
 def render_depth(camera: CameraCalibration, scene: list, rng: np.random.Generator, noise: DepthNoise = DepthNoise()) -> np.ndarray:
-    """(H, W) uint16 depth image, millimetres of Z along the optical axis (0 = no return), as a Kinect v2 gives.
+    """(H, W) uint16 depth image, millimetres of Z along the optical axis (0 = no return), as a Kinect v2 gives
+    (float64 metres when ``noise.quantise`` is off).
 
     The measured range is the true range plus ``camera.depth_offset``; markers (saturated) return no depth.
     """
@@ -153,8 +154,8 @@ def render_depth(camera: CameraCalibration, scene: list, rng: np.random.Generato
     depth = np.where(fly, blend, np.where(edge, np.where(np.isfinite(pick), pick, zmin), depth))
     depth = depth + rng.normal(size=depth.shape) * (noise.sigma_a + noise.sigma_b * np.nan_to_num(depth) ** 2)
     depth = np.where((depth >= noise.min_range) & (depth <= noise.max_range), depth, 0.0)
-    mm = depth * MM_PER_M
-    return np.round(mm).astype(np.uint16) if noise.quantise else mm.astype(np.float64)
+    # Kinect format: uint16 millimetres; unquantised renders stay float64 metres (0 = no return).
+    return np.round(depth * MM_PER_M).astype(np.uint16) if noise.quantise else depth.astype(np.float64)
 
 
 def render_ir(camera: CameraCalibration, scene: list, rng: np.random.Generator, ambient: float = 6000.0, noise: float = 300.0,
