@@ -98,3 +98,15 @@ def test_exports_by_extension(tmp_path, rng, ext):
 def test_unknown_export_extension(tmp_path):
     with pytest.raises(FormatError, match="unknown trajectory format"):
         write_trajectories(tmp_path / "x.bvh", np.zeros(1), np.zeros((1, 1, 3)), ["a"])
+
+
+def test_wall_clock_timespan_column(tmp_path):
+    """Client versions that write ``DateTime.Now`` ("yyyy-MM-dd HH:mm:ss.fff") in the TimeSpan column."""
+    path = _client_file(tmp_path / "wall.csv", rows=3, stamp="2020-07-06 14:20:30.433")
+    text = path.read_text().splitlines()
+    for k, stamp in enumerate(("2020-07-06 14:20:30.433", "2020-07-06 14:20:30.500", "2020-07-06 14:20:30.567")):
+        text[3 + k] = stamp + text[3 + k][len("2020-07-06 14:20:30.433"):]
+    path.write_text("\n".join(text) + "\n")
+    track = read_kinect_csv(path)
+    assert track.info["times_from"] == "timestamps"
+    np.testing.assert_allclose(track.times, [0.0, 0.067, 0.134], atol=TOL.time_s)

@@ -281,3 +281,23 @@ def test_auto_flush_reaches_disk_without_explicit_flush(tmp_path):
         assert done.is_set()
     finally:
         w.close()
+
+
+def test_public_client_stream_as_labrecorder_records_it(tmp_path, rng):
+    """EuroMov-Mocap-Kinect: 101 channels (Timestamp type "Time", unit "Unix time"), 15 Hz, stamps from broadcast start."""
+    chans = [{"label": "Timestamp", "type": "Time", "unit": "Unix time"}] + mocap_channels("A")
+    path = tmp_path / "client.xdf"
+    samples = np.zeros((5, 101), dtype=np.float32)
+    samples[:, 0] = 1.594038e12
+    samples[:, 1:] = rng.normal(1.0, 0.1, size=(5, 100))
+    samples[:, 4::4] = 1.0
+    with XdfWriter(path, flush_interval=0) as w:
+        sid = w.add_stream("EuroMov-Mocap-Kinect", "MoCap", 101, 15.0, source_id="KV2-0123", channels=chans,
+                           desc={"acquisition": {"manufacturer": "Microsoft", "model": "Kinect 2.0"}}, hostname="NUC-2")
+        w.append(sid, np.arange(5) / 15.0, samples)
+    calib = Calibration((_camera("kinect_1", hostname="NUC-1"), _camera("kinect_2", source_id="KV2-0123")))
+    track = read_mocap_xdf(path, calib).tracks[0]
+    assert (track.name, track.sensor, track.hostname, track.nominal_rate) == ("EuroMov-Mocap-Kinect", "kinect_2", "NUC-2", 15.0)
+    np.testing.assert_allclose(track.sender_ms, samples[:, 0])
+    np.testing.assert_allclose(track.positions[:, 0, 0], samples[:, 1:4], atol=TOL.float32)
+    np.testing.assert_allclose(track.times, np.arange(5) / 15.0, atol=TOL.time_s)  # relative stamps kept for resync
