@@ -104,17 +104,26 @@ def sensor_trajectories(recording, calibration) -> list[Trajectory]:
             cam = calibration.match_stream(track.source_id, track.hostname, track.name) if track.sensor is None else calibration.camera(track.sensor)
         except Exception:  # a track with no calibrated camera cannot be put in the world frame
             cam = None
-        if cam is None or len(track) < 2 or track.space != "kinect":
+        if cam is None or len(track) < 2:
             continue
         score = (track.states > NOT_TRACKED).sum(axis=-1)
         slot = score.argmax(axis=1)
         idx = np.arange(len(track))
         pos = track.positions[idx, slot].copy()
         pos[track.states[idx, slot] <= NOT_TRACKED] = np.nan
-        world = cam.kinect_to_world(pos)
+        world = _to_world(pos, track.frame_name, cam)
         order = np.argsort(track.times)
         out.append(Trajectory(track.times[order], world[order], name))
     return out
+
+
+def _to_world(points: np.ndarray, frame: str, camera) -> np.ndarray:
+    """Sensor points (Kinect space, or depth-image u/v/depth) → world, through the fusion's conversion when present."""
+    if frame == "kinect":
+        return camera.kinect_to_world(points)
+    from tracking.fusion.align import points_to_world
+
+    return points_to_world(points, frame, camera)
 
 
 JOINTS = JOINT_NAMES
