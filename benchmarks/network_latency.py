@@ -37,8 +37,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app import lslconfig  # noqa: E402
+from tracking.sources.lslcfg import private_loopback_config  # noqa: E402
 
-lslconfig.use_loopback()
+if not os.environ.get("LSLAPICFG") or lslconfig.is_loopback():
+    # loopback with a port range of our own, inherited by the node processes (see tracking.sources.lslcfg)
+    os.environ["LSLAPICFG"] = str(private_loopback_config(tempfile.mkdtemp()))
 
 import pylsl  # noqa: E402
 

@@ -219,10 +219,10 @@ class LiveIngest:
         except FormatError as exc:
             conn.refused = str(exc)
             log.warning("refused %s", exc)
+        conn.ready.set()  # the inlet is open: samples buffer in liblsl from here on, even while the file header is written
         with self._lock:
             if self.recorder is not None:
                 self._register(conn)
-            conn.ready.set()
         return True
 
     def _retire(self, conn: StreamConnection) -> None:

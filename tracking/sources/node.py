@@ -180,6 +180,7 @@ class KinectV2ClientOutlet:
     """Publishes exactly what the public LSL-KinectV2 client publishes (see module docstring).
 
     source_id : the Kinect's unique id (``KinectSensor.UniqueKinectId``); several nodes share the stream name.
+    markers : also publish the client's ``EuroMov-Markers-Kinect`` stream (tests leave it out to save LSL ports)
     Sample times are ``local_clock() − broadcast start`` (not on the LSL clock); channel 0 is Unix time in ms as
     float32; a frame with nobody selected is all zeros, as the client sends it.
     """
@@ -187,7 +188,7 @@ class KinectV2ClientOutlet:
     nominal_rate = KINECT_CLIENT_NOMINAL_RATE_HZ
     space = "kinect"
 
-    def __init__(self, source_id: str) -> None:
+    def __init__(self, source_id: str, markers: bool = True) -> None:
         import pylsl
 
         self._pylsl = pylsl
@@ -200,12 +201,15 @@ class KinectV2ClientOutlet:
         fill_desc(info.desc(), {"channels": channels, "acquisition": KINECT_CLIENT_ACQUISITION})
         self.info = info
         self._outlet = pylsl.StreamOutlet(info)
-        self._markers = pylsl.StreamOutlet(pylsl.StreamInfo(KINECT_CLIENT_MARKER_STREAM, "Markers", 1, 0, pylsl.cf_string, source_id))
+        self._markers = None
+        if markers:
+            self._markers = pylsl.StreamOutlet(pylsl.StreamInfo(KINECT_CLIENT_MARKER_STREAM, "Markers", 1, 0, pylsl.cf_string, source_id))
         self.marker("Start", "Start broadcasting")
 
     def marker(self, kind: str, text: str) -> None:
         """A marker as the client sends it ("<Type> : <content>") at broadcast-relative time."""
-        self._markers.push_sample([f"{kind} : {text}"], self._pylsl.local_clock() - self.broadcast_start)
+        if self._markers is not None:
+            self._markers.push_sample([f"{kind} : {text}"], self._pylsl.local_clock() - self.broadcast_start)
 
     def encode(self, frames: list[SkeletonFrame]) -> np.ndarray:
         """(101,) float32: Unix ms then the first body's joints; all zeros when nobody is selected (as the client does)."""

@@ -3,172 +3,39 @@
 Streams (all names and source_ids carry a uuid, so parallel LSL tests never collide): a good layout-A
 stream, a depth-space layout-B stream, four exact LSL-KinectV2 client emulations sharing one name (three
 calibrated by source_id, one not), a stream with wrong labels, one with an incomplete layout, one with
-NaN/Inf samples, one that freezes, one that restarts, one whose clock jumps backwards, one that floods,
+NaN/Inf samples, one that freezes for a while, one that restarts, one whose clock jumps backwards, one that floods,
 one whose clock runs ahead, and one matching no calibrated sensor.  A SessionRecorder records it all.
 """
 
-import time
+import os
+import pickle
+import subprocess
+import sys
 import uuid
-from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
-import pylsl
 import pytest
 
-from calibration.camera import CameraCalibration
-from calibration.files import Calibration
 from tests.tolerances import TOL
+from tests.tracking.sources._live_scenario import RATE, TICKS
 from tracking.io.layout import KINECT_CLIENT_STREAM_NAME
 from tracking.io.xdf import read_mocap_xdf
-from tracking.skeleton import SkeletonFrame
-from tracking.sources.ingest import LiveIngest, survey_streams
-from tracking.sources.node import KinectV2ClientOutlet
-from tracking.sources.outlet import MocapOutlet, fill_desc
-from tracking.sources.recorder import SessionRecorder
-from tracking.sources.settings import NetworkSettings
+from tracking.sources.lslcfg import private_loopback_config
 
 U = uuid.uuid4().hex[:10]
-TICKS = 45
-#: Ticks during which the "pause" node sends nothing (a frozen node or a network drop that heals).
-PAUSE = (15, 33)
-RATE = 30.0
-SETTINGS = NetworkSettings(stale_after=0.3, rescan_interval=0.05, clock_interval=0.3, resolve_timeout=1.0)
-K = np.array([[365.0, 0.0, 256.0], [0.0, 365.0, 212.0], [0.0, 0.0, 1.0]])
-
-
-def cam(name, source_id=None):
-    return CameraCalibration(name, (512, 424), K, np.zeros(5), np.zeros(3), np.zeros(3), source_id=source_id)
-
-
-def frame(i, sensor="x", space="kinect", body=1):
-    pos = np.zeros((25, 3))
-    pos[:, 1] = np.linspace(-0.9, 0.7, 25)
-    pos[:, 2] = 2.0
-    pos[:, 0] = i * 1e-3
-    if space == "depth":
-        pos = np.column_stack([200 + pos[:, 0] * 100, 100 + pos[:, 1] * 100, pos[:, 2]])
-    return SkeletonFrame(0.0, sensor, body, pos, np.ones(25), space)
-
-
-def raw_outlet(name, labels, source_id):
-    info = pylsl.StreamInfo(name, "MoCap", len(labels), RATE, pylsl.cf_float32, source_id)
-    fill_desc(info.desc(), {"channels": [{"label": lb, "type": "", "unit": ""} for lb in labels]})
-    return pylsl.StreamOutlet(info)
-
-
-@dataclass
-class Scenario:
-    frames: list = field(default_factory=list)
-    truth: dict = field(default_factory=dict)  # stream key → list of true capture times pushed
-    stats: dict = field(default_factory=dict)
-    unknown: list = field(default_factory=list)
-    recording: object = None
-    pushed: dict = field(default_factory=dict)
-    polled: list = field(default_factory=list)
-    attached: object = None
-    survey: dict = field(default_factory=dict)
-    mid_stats: dict = field(default_factory=dict)
-    end_stats: dict = field(default_factory=dict)
-
-
+ROOT = Path(__file__).resolve().parents[3]
 @pytest.fixture(scope="module")
 def scenario(tmp_path_factory):
-    calib = Calibration((cam(f"good-{U}"), cam(f"depcam-{U}", f"{U}-dep"), cam(f"kv2-{U}-1", f"{U}-kv2-1"), cam(f"kv2-{U}-2", f"{U}-kv2-2"),
-                         cam(f"kv2-{U}-3", f"{U}-kv2-3"), cam(f"nan-{U}"), cam(f"frz-{U}"), cam(f"rst-{U}"), cam(f"back-{U}"),
-                         cam(f"flood-{U}"), cam(f"ahead-{U}"), cam(f"bad-{U}"), cam(f"pause-{U}")))
-    path = tmp_path_factory.mktemp("live") / "session.xdf"
-    recorder = SessionRecorder(path)
-    outlets = {
-        "good": MocapOutlet(f"good-{U}", f"{U}-good"),
-        "dep": MocapOutlet(f"dep-{U}", f"{U}-dep", layout="B", space="depth"),
-        "nan": MocapOutlet(f"nan-{U}", f"{U}-nan"),
-        "frz": MocapOutlet(f"frz-{U}", f"{U}-frz"),
-        "rst": MocapOutlet(f"rst-{U}", f"{U}-rst"),
-        "back": MocapOutlet(f"back-{U}", f"{U}-back"),
-        "flood": MocapOutlet(f"flood-{U}", f"{U}-flood"),
-        "ahead": MocapOutlet(f"ahead-{U}", f"{U}-ahead"),
-        "nomatch": MocapOutlet(f"nomatch-{U}", f"{U}-nomatch"),
-        "pause": MocapOutlet(f"pause-{U}", f"{U}-pause"),
-    }
-    kv2 = [KinectV2ClientOutlet(f"{U}-kv2-{k}") for k in range(1, 5)]
-    bad = raw_outlet(f"bad-{U}", [f"ch{i}" for i in range(100)], f"{U}-bad")
-    partial = raw_outlet(f"lay-{U}", [f"{j}_{c}" for j in ("SpineBase", "SpineMid") for c in ("X", "Y", "Z", "Conf")], f"{U}-lay")
-    ingest = LiveIngest(calib, SETTINGS, recorder=recorder, predicate=f"contains(source_id,'{U}')")
-    n_streams = len(outlets) + len(kv2) + 2
-    assert ingest.wait_for_streams(n_streams, timeout=8.0, matched_only=False) == n_streams
-    # a second ingest pulling inside poll() only (no receiver threads), recording through attach_recorder
-    sc = Scenario()
-    polled = LiveIngest(calib, replace(SETTINGS, receiver_thread=False), predicate=f"source_id='{U}-good'")
-    assert polled.wait_for_streams(1, timeout=5.0) == 1
-    sc.survey = survey_streams(calib, SETTINGS, wait=1.0, predicate=f"contains(source_id,'{U}')")
-    recorder2 = SessionRecorder(path.with_name("attached.xdf"))
-    polled.attach_recorder(recorder2)
-    pushed = {k: 0 for k in list(outlets) + ["kv2"]}
-
-    def push(key, frames, t):
-        outlets[key].push(frames, t)
-        pushed[key] += 1
-
-    start = pylsl.local_clock()
-    for i in range(TICKS):
-        target = start + i / RATE
-        while pylsl.local_clock() < target:
-            sc.frames.extend(ingest.poll())
-            sc.polled.extend(polled.poll())
-            pylsl_sleep = max(0.0, min(0.005, target - pylsl.local_clock()))
-            if pylsl_sleep:
-                time.sleep(pylsl_sleep)
-        now = pylsl.local_clock()
-        sc.truth.setdefault("now", []).append(now)
-        push("good", frame(i), now)
-        push("dep", [frame(i, space="depth", body=4), frame(i + 500, space="depth", body=8)], now)
-        push("nomatch", frame(i), now)
-        bad.push_sample(np.zeros(100, np.float32), now)
-        partial.push_sample(np.zeros(8, np.float32), now)
-        sample = outlets["nan"].encode([frame(i)])
-        if i % 5 == 2:
-            sample[12:15] = [np.nan, np.inf, -np.inf]  # Head X, Y, Z on the wire
-        outlets["nan"].push_sample(sample, now)
-        pushed["nan"] += 1
-        if i < TICKS * 0.4:
-            push("frz", frame(i), now)
-        if i == int(TICKS * 0.4):
-            outlets["rst"].close()
-            outlets["rst"] = MocapOutlet(f"rst-{U}", f"{U}-rst")
-        push("rst", frame(i), now)
-        push("back", frame(i), now - (2.0 if i >= TICKS // 2 else 0.0))
-        push("ahead", frame(i), now + 0.5)
-        for _ in range(10 if TICKS * 0.3 <= i < TICKS * 0.6 else 1):
-            push("flood", frame(i), now)
-        for node in kv2:
-            node.push([frame(i)], now)
-        pushed["kv2"] += 1
-        if not PAUSE[0] <= i < PAUSE[1]:
-            push("pause", frame(i), now)
-        if i == PAUSE[1] - 1:
-            sc.mid_stats = ingest.stats()
-    time.sleep(0.1)
-    sc.frames.extend(ingest.poll())
-    sc.end_stats = ingest.stats()
-    for _ in range(40):
-        time.sleep(0.01)
-        sc.frames.extend(ingest.poll())
-        sc.polled.extend(polled.poll())
-    polled.close()
-    recorder2.close()
-    sc.attached = read_mocap_xdf(path.with_name("attached.xdf"), calib)
-    time.sleep(SETTINGS.stale_after + 0.05)
-    sc.frames.extend(ingest.poll())
-    sc.stats = ingest.stats()
-    sc.unknown = ingest.unknown_streams
-    sc.pushed = pushed
-    ingest.close()
-    for node in kv2:
-        node.close()
-    for o in outlets.values():
-        o.close()
-    recorder.close()
-    sc.recording = read_mocap_xdf(path, calib, strict=False)
+    out = tmp_path_factory.mktemp("live")
+    # its own LSL port range (still 127.0.0.1 only): a busy machine can fill the shared one, and then streams go unfound
+    env = dict(os.environ, PYTHONPATH=str(ROOT), LSLAPICFG=str(private_loopback_config(out)))
+    proc = subprocess.run([sys.executable, "-m", "tests.tracking.sources._live_scenario", U, str(out)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    sc = pickle.loads((out / "scenario.pkl").read_bytes())
+    sc.recording = read_mocap_xdf(out / "session.xdf", sc.calibration, strict=False)
+    sc.attached = read_mocap_xdf(out / "attached.xdf", sc.calibration)
     return sc
 
 
@@ -230,12 +97,6 @@ def test_nan_and_inf_samples_drop_only_those_joints(scenario):
     assert all(f.states[3] == 0.0 and np.isnan(f.positions[3]).all() and f.valid.sum() == 24 for f in broken)
     s = scenario.stats[f"nan-{U}"]
     assert s.bad_samples == len(broken) and any("NaN/Inf" in r for r in s.reasons)
-
-
-def test_frozen_node_is_reported_lost_and_others_continue(scenario):
-    s = scenario.stats[f"frz-{U}"]
-    assert s.state == "lost" and any("no data for" in r for r in s.reasons)
-    assert len(frames_of(scenario, f"frz-{U}")) == int(np.ceil(TICKS * 0.4))
 
 
 def test_restarted_node_is_recovered(scenario):
@@ -304,7 +165,7 @@ def test_survey_lists_matched_unknown_and_refused(scenario):
     assert any(s == "refused" for s in states.values()) and any(s == "unknown" for s in states.values())
 
 
-def test_paused_node_is_lost_then_recovers(scenario):
+def test_frozen_node_is_lost_then_recovers_while_others_continue(scenario):
     mid, end = scenario.mid_stats[f"pause-{U}"], scenario.end_stats[f"pause-{U}"]
     assert mid.state == "lost" and any("no data for" in r for r in mid.reasons)
     assert end.state in ("ok", "degraded") and not any("no data" in r for r in end.reasons)

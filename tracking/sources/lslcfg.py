@@ -1,0 +1,35 @@
+"""A private slice of LSL ports for loopback tests and benchmarks.
+
+liblsl finds loopback outlets by asking every port of its config's range
+(``BasePort``, ``PortRange``: 32 ports by default) on 127.0.0.1.  Every LSL
+process on the machine takes ports from that one range, so on a busy machine it
+fills up and an outlet bound outside it is silently never found.  A process
+tree that keeps its streams to itself (a test scenario, a benchmark and the
+nodes it spawns) can use the shipped loopback config with a port range of its
+own — still nothing but 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from app.lslconfig import LOOPBACK_CONFIG
+
+#: Ports in a private range, and where the private ranges start (well below the ephemeral ports).
+PRIVATE_PORT_RANGE = 64
+PRIVATE_PORT_BASE = 20000
+PRIVATE_SLOTS = 150
+
+
+def private_loopback_config(folder: str | os.PathLike, slot: int | None = None) -> Path:
+    """Write the loopback config with its own port range into ``folder``; returns its path (set LSLAPICFG to it)."""
+    slot = os.getpid() % PRIVATE_SLOTS if slot is None else int(slot) % PRIVATE_SLOTS
+    base = PRIVATE_PORT_BASE + slot * PRIVATE_PORT_RANGE
+    text = LOOPBACK_CONFIG.read_text(encoding="utf-8")
+    if "[ports]\n" not in text or "127.0.0.1" not in text:
+        raise RuntimeError(f"{LOOPBACK_CONFIG} is not the expected loopback config")
+    text = text.replace("[ports]\n", f"[ports]\nBasePort = {base}\nPortRange = {PRIVATE_PORT_RANGE}\n", 1)
+    path = Path(folder) / "lsl_loopback_private.cfg"
+    path.write_text(text, encoding="utf-8")
+    return path
