@@ -45,6 +45,8 @@ class SessionData:
     head_times: np.ndarray
     head: np.ndarray
     path: Path | None = None
+    #: sensor name → (times (N,) s, positions (N, 25, 3) world m) of the first body each sensor reported
+    raw: dict | None = None
 
     @property
     def duration(self) -> float:
@@ -62,6 +64,15 @@ class SessionData:
             h = int(np.searchsorted(self.head_times, t, side="right")) - 1
             head = self.head[h]
         return self.fused[i], self.coasting[i], eff, head
+
+    def raw_at(self, t: float) -> dict[str, np.ndarray]:
+        """Each sensor's latest raw skeleton (world m) at time t, if reported within the last 0.2 s."""
+        out = {}
+        for name, (times, pos) in (self.raw or {}).items():
+            k = int(np.searchsorted(times, t, side="right")) - 1
+            if k >= 0 and t - times[k] < 0.2:
+                out[name] = pos[k]
+        return out
 
 
 def _quat_matrix(q: np.ndarray) -> np.ndarray:
@@ -81,8 +92,11 @@ def _labels(stream: dict) -> tuple[list[str], list[str]]:
 
 
 def load_session(path: str | Path, calibration_path: str | Path | None = None, rate: float = 30.0,
-                 progress: Callable[[float], None] | None = None) -> SessionData:
-    """Read a session XDF (see module docstring); raises FormatError when it holds nothing to render."""
+                 progress: Callable[[float], None] | None = None, raw: bool = False) -> SessionData:
+    """Read a session XDF (see module docstring); raises FormatError when it holds nothing to render.
+
+    raw : also read each sensor's skeletons, moved to world with the calibration (operator overlays)
+    """
     import pyxdf
 
     from tracking.io.layout import ChannelMap
@@ -139,7 +153,29 @@ def load_session(path: str | Path, calibration_path: str | Path | None = None, r
         if poses:
             head_t = np.array([p[0] for p in poses])
             head = np.stack([p[1] for p in poses])
-    return SessionData(times - t0, fused, coasting, eff_t, eff, stale, head_t, head, path)
+    raw_tracks = _raw_world(path, calibration_path, t0) if raw else None
+    return SessionData(times - t0, fused, coasting, eff_t, eff, stale, head_t, head, path, raw_tracks)
+
+
+def _raw_world(path: Path, calibration_path: str | Path | None, t0: float) -> dict:
+    """Sensor name → (times − t0, first reported body in world m) for every calibrated Kinect-space track."""
+    from calibration.files import load_calibration
+    from tracking.io.xdf import read_mocap_xdf
+
+    cal_path = Path(calibration_path) if calibration_path else path.with_name("calibration.toml")
+    if not cal_path.exists():
+        raise FormatError(f"drawing raw skeletons needs the calibration: no {cal_path} (use --calibration)")
+    calib = load_calibration(cal_path)
+    out = {}
+    for tr in read_mocap_xdf(path, calib).tracks:
+        if tr.sensor is None or tr.space != "kinect" or not len(tr.times):
+            continue
+        cam = calib.camera(tr.sensor)
+        present = np.isfinite(tr.positions).all(axis=-1).any(axis=-1)        # (N, B)
+        first = np.argmax(present, axis=1)
+        body = tr.positions[np.arange(len(first)), first]                       # (N, 25, 3) Kinect space
+        out[tr.sensor] = (tr.times - t0, cam.kinect_to_world(body))
+    return out
 
 
 def _fuse(path: Path, calibration_path: str | Path | None, rate: float, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -214,7 +250,9 @@ def render_session(session: SessionData, view: str, output: str | Path, *, size:
                 if eff is not None:
                     lab.set_effector_pose(eff)
                 if view == "operator":
-                    lab.operator_mode(settings.operator_skeleton, settings.operator_raw_skeletons)
+                    if session.raw:
+                        lab.set_raw_skeletons(session.raw_at(float(t)))
+                    lab.operator_mode(settings.operator_skeleton, bool(session.raw))
                     root = positions[0] if np.isfinite(positions[0]).all() else None
                     if root is not None:
                         focus = root if focus is None else 0.85 * focus + 0.15 * root

@@ -35,6 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="rehabvr.toml (default: built-in defaults)")
     p.add_argument("--simulate", metavar="EXERCISE", default=None,
                    help="instead of a file, simulate, fuse and record this exercise first (e.g. lifting); the XDF is kept beside the output")
+    p.add_argument("--raw", action="store_true",
+                   help="operator view: also draw each sensor's raw skeleton in its own colour (default: [render] operator_raw_skeletons)")
     p.add_argument("--backend", choices=("egl", "x11", "default"), default="egl", help="OpenGL context platform (default egl)")
     p.set_defaults(func=run)
 
@@ -66,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             session_path = Path(args.session)
         task = progress.add_task("loading session", total=1.0)
-        session = load_session(session_path, args.calibration, progress=lambda f: progress.update(task, completed=f))
+        raw = args.view == "operator" and (args.raw or settings.operator_raw_skeletons)
+        session = load_session(session_path, args.calibration, progress=lambda f: progress.update(task, completed=f), raw=raw)
         progress.update(task, completed=1.0, description="rendering")
         files = render_session(session, args.view, out, size=args.size, fps=args.fps, start=args.start, duration=args.duration,
                                time=args.time, scene_file=args.scene, settings=settings, backend=args.backend,

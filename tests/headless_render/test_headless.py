@@ -109,3 +109,28 @@ def test_rig_rest_lengths_match_bones():
     from assets.models import avatar_rest
 
     assert Rig(avatar_rest()).rest_lengths.shape == (24,)
+
+
+def test_raw_sensor_skeletons_are_moved_to_world_with_the_calibration(tmp_path):
+    from assets.models import avatar_rest
+    from calibration.files import save_calibration
+    from tracking.sim.layout import default_layout
+    from tracking.skeleton import SkeletonFrame
+    from tracking.sources.recorder import SessionRecorder
+
+    calib = default_layout()
+    save_calibration(calib, tmp_path / "calibration.toml")
+    cam = calib.cameras[0]
+    world = avatar_rest()
+    kinect = cam.world_to_kinect(world)
+    with SessionRecorder(tmp_path / "s.xdf") as rec:
+        for k in range(4):
+            t = 50.0 + k / 10
+            rec.record_sensor(SkeletonFrame(t, cam.name, 7, kinect, np.ones(25)))
+    s = load_session(tmp_path / "s.xdf", raw=True)  # sensors only: fused on load with the calibration beside it
+    assert len(s.fused_times) >= 2
+    np.testing.assert_allclose(s.raw[cam.name][1][-1], world, atol=1e-4)
+    assert set(s.raw_at(0.25)) == {cam.name} and s.raw_at(5.0) == {}
+    (tmp_path / "calibration.toml").unlink()
+    with pytest.raises(FormatError, match="calibration"):
+        load_session(tmp_path / "s.xdf")
