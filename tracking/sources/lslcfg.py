@@ -29,6 +29,8 @@ def private_loopback_config(folder: str | os.PathLike, slot: int | None = None) 
     text = LOOPBACK_CONFIG.read_text(encoding="utf-8")
     if "[ports]\n" not in text or "127.0.0.1" not in text:
         raise RuntimeError(f"{LOOPBACK_CONFIG} is not the expected loopback config")
+    lines = [ln for ln in text.splitlines() if ln.split("=")[0].strip() not in ("BasePort", "PortRange")]
+    text = "\n".join(lines) + "\n"
     text = text.replace("[ports]\n", f"[ports]\nBasePort = {base}\nPortRange = {PRIVATE_PORT_RANGE}\n", 1)
     path = Path(folder) / "lsl_loopback_private.cfg"
     path.write_text(text, encoding="utf-8")

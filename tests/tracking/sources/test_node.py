@@ -202,3 +202,13 @@ def test_cli_replays_recordings(kind, tmp_path, capsys):
     out = capsys.readouterr().out
     sent = n if kind == "csv" else (n + 1) // 2  # the emulated client publishes at its nominal 15 Hz
     assert f"sent {sent} samples ({sent} bodies)" in out
+
+
+def test_private_loopback_config_only_moves_the_port_range(tmp_path):
+    from app.lslconfig import LOOPBACK_CONFIG
+    from tracking.sources.lslcfg import PRIVATE_PORT_RANGE, private_loopback_config
+
+    text = private_loopback_config(tmp_path, slot=2).read_text()
+    assert f"PortRange = {PRIVATE_PORT_RANGE}" in text and text.count("PortRange") == 1 and text.count("BasePort") == 1
+    keep = [ln for ln in LOOPBACK_CONFIG.read_text().splitlines() if not ln.startswith(("BasePort", "PortRange"))]
+    assert all(ln in text.splitlines() for ln in keep)  # every loopback-only setting is still there
