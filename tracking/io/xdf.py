@@ -110,12 +110,12 @@ def _track(stream: dict, path: Path, calibration) -> MocapTrack:
     space_flag = _text(_first_dict(info, "desc"), "space") or None
     try:
         cmap = ChannelMap.from_channels(_channels(info), name, space=space_flag)
+        samples = np.asarray(stream["time_series"], dtype=object if _text(info, "channel_format") == "string" else None)
+        if samples.size == 0:
+            samples = np.zeros((0, cmap.channel_count))
+        positions, states, body_ids = cmap.decode(samples)
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from None
-    samples = np.asarray(stream["time_series"])
-    if samples.size == 0:
-        samples = np.zeros((0, cmap.channel_count))
-    positions, states, body_ids = cmap.decode(samples)
     times = np.asarray(stream["time_stamps"], dtype=np.float64)
     order = np.argsort(times, kind="stable")
     sensor = None

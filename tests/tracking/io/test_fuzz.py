@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -15,8 +17,9 @@ from tracking.io.kinect_csv import read_kinect_csv, write_kinect_csv
 from tracking.io.trc import read_trc, write_trc
 from tracking.io.xdf import XdfWriter, add_mocap_stream, read_mocap_xdf
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True, database=None)
 _DIR = Path(tempfile.mkdtemp(prefix="rehabvr-fuzz-"))
+atexit.register(shutil.rmtree, _DIR, ignore_errors=True)
 
 
 def _valid_xdf() -> bytes:
