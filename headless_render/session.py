@@ -225,6 +225,8 @@ def render_session(session: SessionData, view: str, output: str | Path, *, size:
     settings = settings or RenderSettings()
     w, h = size or DEFAULT_SIZES[view]
     if time is not None:
+        if not 0.0 <= time <= session.duration:
+            raise FormatError(f"--time {time} s is outside the session (0 to {session.duration:.1f} s)")
         times = np.array([float(time)])
     else:
         end = session.duration if duration is None else min(session.duration, start + duration)
