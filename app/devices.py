@@ -81,10 +81,19 @@ class RobotPort:
         self.link.poll()
 
     def effector_pose_world(self) -> tuple[np.ndarray | None, bool]:
-        """((4, 4) T_world_effector or None before any pose, stale)."""
+        """((4, 4) T_world_effector or None before any pose, stale).  A lost link's fresh poses are shown (forces stay off)."""
         if self.link.state is None:
             return None, True
-        return self.link.effector_pose_world(), bool(self.link.stale or self.link.lost)
+        return self.link.effector_pose_world(), bool(self.link.stale)
+
+    def problems(self) -> list[str]:
+        """Degraded states beyond a stale pose, one sentence each (for the banner)."""
+        out = []
+        if self.link.lost:
+            out.append("robot link was lost: haptics disabled until the operator re-arms the robot")
+        if getattr(self.link, "needs_calibration", False):
+            out.append("robot restarted: its frame changed, redo the robot calibration")
+        return out
 
     def send_haptics(self, mass: float, friction: float) -> None:
         """Weight (kg) and viscous friction (N·s/m) of the virtual crate, with the configured walls and shelves."""

@@ -204,6 +204,17 @@ class OperatorModel:
             return
         self.add_marker(f"haptics mass={self.mass:.2f}kg friction={self.friction:.2f}Ns/m")
 
+    def rearm_robot(self) -> bool:
+        """Operator action after a lost robot link: re-enable haptics (only while fresh poses arrive)."""
+        rearm = getattr(self.rig.robot, "rearm", None)
+        ok = bool(rearm()) if rearm is not None else False
+        if ok:
+            self.add_marker("robot re-armed")
+            self.set_haptics()
+        else:
+            self.notices.append("robot not re-armed: no fresh pose from the robot")
+        return ok
+
     def request_quit(self) -> None:
         self.quit_requested = True
 
@@ -303,6 +314,9 @@ class OperatorModel:
             out.append("head position not tracked (fused Head joint missing)")
         if state.effector_pose is None or state.effector_stale:
             out.append("robot stale: effector pose not updating")
+        problems = getattr(rig.robot, "problems", None)
+        if problems is not None:
+            out.extend(problems())
         for stage, message in loop.stage_errors.items():
             out.append(f"{stage} failing: {message}")
         unknown = list(getattr(rig.ingest, "unknown_streams", []) or [])

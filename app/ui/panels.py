@@ -105,6 +105,11 @@ def draw_session(model: Any, top: float, height: float, rects: dict | None = Non
     _track(rects, "friction")
     if changed_m or changed_f:
         model.set_haptics(mass, friction)
+    if any(line.startswith("robot link was lost") for line in model.banner):
+        clicked = imgui.button("Re-arm robot")
+        _track(rects, "rearm_robot")
+        if clicked:
+            model.rearm_robot()
     _, model.show_raw = imgui.checkbox("show each sensor's raw skeleton", model.show_raw)
     for note in model.notices[-3:]:
         imgui.text_colored(AMBER, note)

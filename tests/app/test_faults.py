@@ -1,0 +1,96 @@
+"""Faults in a running session on the simulated lab: a sensor node killed, the robot simulator stopped, the headset unplugged.
+
+The loop keeps running, the banner names the fault, the recording keeps the data, and each device is back when it returns.
+One sensor node (a separate process on LSL loopback), the robot simulator (a process, UDP on 127.0.0.1) and the
+simulated DK2 (HID bytes through the real decoder); no rendering.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import pytest
+
+from app.config import parse_config
+from app.demo import SimulatedLab, build_rig, wait_for_sensors
+from app.loop import MainLoop
+from app.session import SessionFolder
+from app.ui.model import OperatorModel
+from tracking.io.xdf import read_mocap_xdf
+from tracking.sim.layout import default_layout
+from tracking.sim.motion import EXERCISES
+from tracking.sources.recorder import SessionRecorder
+
+pytestmark = pytest.mark.slow
+
+
+def _run_until(loop, predicate, timeout):
+    """Step the loop (paced) until ``predicate()`` holds; returns True when it did within ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        loop.run(duration=0.2)
+        if predicate():
+            return True
+    return False
+
+
+def _faults(model) -> list[str]:
+    """Banner lines about this session's devices (other tests' LSL streams on the machine show as unknown streams)."""
+    return [b for b in model.banner if not b.startswith("unknown streams")]
+
+
+def test_faults_are_named_recorded_through_and_recovered(tmp_path):
+    import uuid
+
+    tag = uuid.uuid4().hex[:8]
+    layout = default_layout()
+    cams = tuple(dataclasses.replace(c, name=f"{c.name}-{tag}", source_id=f"faults-{tag}-{c.name}") for c in layout.cameras[:1])
+    calib = dataclasses.replace(layout, cameras=cams)
+    config = parse_config({"fusion": {"particles": 128}})
+    lab = SimulatedLab("lifting", calib, config.robot, config.headset, seed=1)
+    lab.start()
+    rig = build_rig(lab, config)
+    folder = SessionFolder.create(tmp_path, "f1")
+    model = OperatorModel(folder, rig, lambda p: SessionRecorder(p), EXERCISES)
+    loop = MainLoop(rig, None, model, hz=75.0)
+    first = cams[0].name
+    try:
+        assert wait_for_sensors(rig, 1, timeout=60.0) == 1
+        rig.robot.rearm()
+        path = model.start_recording("f1")
+        assert _run_until(loop, lambda: not _faults(model), 20.0), model.banner
+
+        lab.kill_node(0)  # a sensor PC crashes
+        assert _run_until(loop, lambda: any(f"sensor lost: {first}" in b for b in model.banner), 10.0), model.banner
+        t_killed = rig.clock()
+        lab.start_node(0)  # ... and comes back
+        assert _run_until(loop, lambda: model.sensors[first].connected, 60.0), model.sensors[first]
+
+        lab.stop_robot()  # the robot controller goes away
+        assert _run_until(loop, lambda: any("robot stale" in b for b in model.banner), 5.0), model.banner
+        assert _run_until(loop, lambda: any("robot link was lost" in b for b in model.banner), 5.0), model.banner
+        lab.start_robot()
+        assert _run_until(loop, lambda: not any("robot stale" in b for b in model.banner), 60.0), model.banner
+        assert model.rearm_robot()
+        assert _run_until(loop, lambda: not any("robot link was lost" in b for b in model.banner), 5.0), model.banner
+
+        lab.unplug_headset()
+        assert _run_until(loop, lambda: any("headset unplugged" in b for b in model.banner), 5.0), model.banner
+        lab.plug_headset()
+        assert _run_until(loop, lambda: not any("headset" in b for b in model.banner), 10.0), model.banner
+        assert loop.stats.frames > 100 and not loop.stage_errors  # the loop never stopped, no stage crashed
+        model.stop_recording()
+    finally:
+        model.close()
+        rig.close()
+        lab.close()
+
+    recording = read_mocap_xdf(path, calib)
+    track = recording.track(first)
+    assert (track.times < t_killed).any() and (track.times > t_killed + 1.0).any()  # data from before and after the crash
+    fused = next(s for s in recording.streams if s.name == "rehabvr-fused") if any(s.name == "rehabvr-fused" for s in recording.streams) \
+        else recording.track("rehabvr-fused")
+    assert len(fused.times) >= loop.stats.frames * 0.9  # the fused skeleton was recorded every frame, faults or not
+    markers = [str(v[0]) for s in recording.streams if s.name == "rehabvr-markers" for v in s.values]
+    assert "robot re-armed" in markers and markers[-1] == "recording stop"
