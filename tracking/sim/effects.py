@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields, replace
 
 #: Names of the boolean switches, in the order the sensor model applies them.
 SWITCHES: tuple[str, ...] = (
-    "timing", "drops", "field_of_view", "joint_bias", "noise", "wobble", "occlusion", "mirror",
+    "timing", "drops", "field_of_view", "joint_bias", "pose_bias", "noise", "wobble", "occlusion", "mirror", "leg_swap",
     "outliers", "bottom_edge", "dropouts", "crossing",
 )
 
@@ -45,6 +45,11 @@ class SensorEffects:
     #: ankles toward the skin), a fixed offset in each segment's frame, scaled by this factor.
     joint_bias: bool = True
     joint_bias_scale: float = 1.0
+    #: Pose-dependent part of the joint definition, which a still-take correction cannot remove: the knee point
+    #: moves toward the front of the knee as it bends and the hip point forward as the hip flexes (metres at 90°).
+    pose_bias: bool = True
+    knee_flex_bias: float = 0.04
+    hip_flex_bias: float = 0.04
     #: White depth-dependent noise σ = noise_base + noise_per_m2 · depth², m per axis.
     noise: bool = True
     noise_base: float = 0.004
@@ -65,6 +70,12 @@ class SensorEffects:
     mirror: bool = True
     mirror_angle_deg: float = 110.0
     back_noise_factor: float = 1.8
+    #: Side views: while the two knees overlap in the image (closer than ``leg_swap_px``), the sensor may confuse
+    #: the legs and swap their labels (entering at ``leg_swap_rate_hz``, leaving at 1/``leg_swap_mean_s``).
+    leg_swap: bool = True
+    leg_swap_px: float = 12.0
+    leg_swap_rate_hz: float = 0.5
+    leg_swap_mean_s: float = 0.6
     #: Occasional gross outliers on one joint, still reported tracked.
     outliers: bool = True
     outlier_prob: float = 0.002

@@ -209,6 +209,8 @@ class KinectModel:
         states = np.full((n, N_JOINTS), TRACKED)
         if fx.joint_bias and bias:
             world += _joint_bias(frames, fx.joint_bias_scale)
+        if fx.pose_bias and bias:
+            world += _pose_bias(truth, frames, fx)
         if fx.occlusion:
             hide = occluded(truth, cam.position, fx)
             err = gauss_markov(rng, t, (N_JOINTS, 3), fx.inferred_sigma, fx.inferred_tau_s)
@@ -219,6 +221,13 @@ class KinectModel:
             back = facing_angle(truth, cam.position) > fx.mirror_angle_deg
             world[back] = world[back][:, MIRROR]
             states[back] = states[back][:, MIRROR]
+        if fx.leg_swap and mirror:
+            swapped = self._leg_swaps(truth, rng, t)
+            legs = np.array(LEFT_LEG + RIGHT_LEG)
+            crossed = np.array(RIGHT_LEG + LEFT_LEG)
+            rows = np.flatnonzero(swapped)
+            world[np.ix_(rows, legs)] = world[np.ix_(rows, crossed)]
+            states[np.ix_(rows, legs)] = states[np.ix_(rows, crossed)]
         k = cam.world_to_kinect(world)
         depth = np.abs(k[..., 2])
         if fx.noise:
@@ -274,6 +283,22 @@ class KinectModel:
                 states[low, j] = np.where(v[low, j] <= h, INFERRED, NOT_TRACKED)
         return k, states
 
+    def _leg_swaps(self, truth: np.ndarray, rng: np.random.Generator, t: np.ndarray) -> np.ndarray:
+        """(N,) bool — frames in which the legs' labels are swapped: a two-state Markov chain that can only enter the
+        swapped state while the knees overlap in the image, and falls back when they separate."""
+        fx, cam = self.effects, self.camera
+        uv = cam.project(np.nan_to_num(truth[:, [J.KneeLeft, J.KneeRight]]))
+        overlap = np.abs(uv[:, 0, 0] - uv[:, 1, 0]) < fx.leg_swap_px
+        dt = np.diff(t, prepend=t[0] if t.size else 0.0)
+        enter = rng.random(t.size) < fx.leg_swap_rate_hz * dt
+        leave = rng.random(t.size) < dt / max(fx.leg_swap_mean_s, 1e-6)
+        out = np.zeros(t.size, dtype=bool)
+        state = False
+        for i in range(t.size):
+            state = (state and not leave[i] and overlap[i]) or (not state and overlap[i] and enter[i])
+            out[i] = state
+        return out
+
     def _dropouts(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """(N,) bool — frames inside whole-body dropouts (Poisson starts, exponential lengths)."""
         fx = self.effects
@@ -299,6 +324,21 @@ def _joint_bias(frames: np.ndarray, scale: float) -> np.ndarray:
     for j, off in JOINT_BIAS.items():
         local[j] = off
     return scale * np.einsum("njab,jb->nja", frames, local)
+
+
+def _pose_bias(truth: np.ndarray, frames: np.ndarray, fx: SensorEffects) -> np.ndarray:
+    """(N, 25, 3) world offsets that grow with knee and hip flexion (the part of the Kinect joint definition that
+    depends on the pose): knee point forward in the thigh frame, hip point forward in the pelvis frame."""
+    from tracking.analysis.angles import hip_flexion, knee_flexion
+
+    out = np.zeros_like(truth)
+    for side in ("Left", "Right"):
+        knee, hip = J["Knee" + side], J["Hip" + side]
+        k = np.nan_to_num(np.clip(knee_flexion(truth, side), 0.0, 150.0) / 90.0)
+        h = np.nan_to_num(np.clip(hip_flexion(truth, side), 0.0, 150.0) / 90.0)
+        out[:, knee] = fx.knee_flex_bias * k[:, None] * frames[:, knee, :, 0]
+        out[:, hip] = fx.hip_flex_bias * h[:, None] * frames[:, hip, :, 0]
+    return out
 
 
 def _tracking_ids(present: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -171,3 +171,30 @@ def test_realistic_defaults_and_layout_from_any_calibration():
     for t in s.tracks:
         assert 0.3 < (t.states == TRACKED).mean() < 1.0
         assert t.layout == "A" and t.space == "kinect"
+
+
+def test_pose_dependent_bias_grows_with_knee_flexion():
+    squat = make_motion("squat", duration=14.0, rate=60.0)
+    cam = LAYOUT.cameras[0]
+    on = observe(SensorEffects.only("pose_bias"), motion=squat)
+    res = np.linalg.norm(residual(on, motion=squat), axis=-1)[:, J.KneeLeft]
+    from tracking.analysis.angles import knee_flexion
+
+    flex = knee_flexion(squat.at(on.capture_times), "Left")
+    assert res[flex < 3].max() < 0.003 and res[flex > 60].min() > 0.02
+    assert np.abs(residual(observe(SensorEffects.ideal(), motion=squat), motion=squat)).max() < TOL.exact
+    assert cam.name == "kinect_1"
+
+
+def test_legs_swap_only_where_the_knees_overlap_in_the_image():
+    march = make_motion("marching", duration=20.0, rate=60.0)
+    side = make_camera("side", np.array([0.0, 2.5, 1.85]))  # knees one behind the other in this view
+    front = make_camera("front", np.array([2.5, 0.0, 1.85]))
+    fx = SensorEffects.only("leg_swap", leg_swap_rate_hz=2.0)
+    truth = march.at(observe(fx, motion=march, camera=side).capture_times)
+    world = side.kinect_to_world(observe(fx, motion=march, camera=side).positions[:, 0])
+    swapped = np.abs(world[:, J.KneeLeft] - truth[:, J.KneeRight]).max(axis=1) < 1e-9
+    assert 0.05 < swapped.mean() < 0.9
+    assert (np.abs(world[swapped][:, J.HandLeft] - truth[swapped][:, J.HandLeft]).max() < 1e-9)  # arms keep their labels
+    world_f = front.kinect_to_world(observe(fx, motion=march, camera=front).positions[:, 0])
+    assert np.abs(world_f - march.at(observe(fx, motion=march, camera=front).capture_times)).max() < 1e-9
