@@ -301,3 +301,24 @@ def test_public_client_stream_as_labrecorder_records_it(tmp_path, rng):
     np.testing.assert_allclose(track.sender_ms, samples[:, 0])
     np.testing.assert_allclose(track.positions[:, 0, 0], samples[:, 1:4], atol=TOL.float32)
     np.testing.assert_allclose(track.times, np.arange(5) / 15.0, atol=TOL.time_s)  # relative stamps kept for resync
+
+
+def test_deduced_timestamps_as_other_writers_use_them(tmp_path):
+    """A Samples chunk whose later samples omit their stamp (TimeStampBytes = 0) is valid XDF: t = previous + 1/srate."""
+    import struct
+
+    from tracking.io.xdf_chunks import chunk, varlen
+
+    path = tmp_path / "deduced.xdf"
+    with XdfWriter(path, flush_interval=0) as w:
+        sid = w.add_stream("sig", "Signal", 2, 10.0, "int16")
+    body = varlen(4) + b"\x08" + struct.pack("<d", 5.0) + struct.pack("<2h", 1, 2)
+    body += b"".join(b"\x00" + struct.pack("<2h", k, k) for k in (3, 4, 5))
+    data = path.read_bytes() + chunk(TAG_SAMPLES, body, sid)
+    path.write_bytes(data)
+    s = read_mocap_xdf(path).stream("sig")
+    np.testing.assert_allclose(s.times, [5.0, 5.1, 5.2, 5.3], atol=TOL.time_s)
+    np.testing.assert_array_equal(s.values[:, 0], [1, 3, 4, 5])
+    path.write_bytes(data[:-3])  # cut inside the last deduced sample: the whole chunk is dropped
+    rec = read_mocap_xdf(path)
+    assert len(rec.stream("sig")) == 0 and rec.problems
