@@ -134,3 +134,15 @@ def test_raw_sensor_skeletons_are_moved_to_world_with_the_calibration(tmp_path):
     (tmp_path / "calibration.toml").unlink()
     with pytest.raises(FormatError, match="calibration"):
         load_session(tmp_path / "s.xdf")
+
+
+@pytest.mark.requires_gl
+def test_snapshot_of_the_default_lab(tmp_path):
+    from headless_render.compare import load_png
+    from headless_render.snapshot import save_snapshot
+    from scene.lab import build_default_scene
+
+    lab = build_default_scene()
+    path = save_snapshot(tmp_path / "lab.png", lab, lab.cameras["operator"], (80, 60), RenderSettings(msaa=0, shadow_map_size=256))
+    img = load_png(path)
+    assert img.shape == (60, 80, 3) and img.std() > 10
