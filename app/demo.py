@@ -267,7 +267,7 @@ def has_display() -> bool:
 
 
 def run_demo(config: Any, duration: float, exercise: str, output: str | Path, headless: bool,
-             progress: Callable[[str], None] | None = None, seed: int = 0) -> DemoResult:
+             progress: Callable[[str], None] | None = None, seed: int = 0, screenshot: str | Path | None = None) -> DemoResult:
     """Run the whole demo and return the session folder and what is in it."""
     from app.session import SessionFolder
     from app.session_run import SessionRunner
@@ -292,6 +292,7 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
             say(f"{n} of {len(calibration.cameras)} sensors streaming")
             runner = SessionRunner(config, rig, folder, exercise=exercise)
             runner.lab = lab
+            runner.screenshot = Path(screenshot) if screenshot else None
             summary = runner.run(duration, headless=headless, progress=say)
         finally:
             rig.close()

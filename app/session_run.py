@@ -51,6 +51,8 @@ class SessionRunner:
         self.loop: MainLoop | None = None
         self.videos: list[Path] = []
         self.lab: Any = None
+        #: When set, the operator view (3-D view + UI) is saved there as PNG at the end of an offscreen session.
+        self.screenshot: Path | None = None
 
     @property
     def hz(self) -> float:
@@ -109,6 +111,8 @@ class SessionRunner:
         say(f"running the loop offscreen for {duration:.0f} s at {self.hz:.0f} Hz (EGL: {offscreen.renderer_name})")
         try:
             self.loop.run(duration)
+            if self.screenshot is not None:
+                self._save_screenshot(views)
         finally:
             self.stop()
             for sink in sinks.values():
@@ -120,6 +124,13 @@ class SessionRunner:
             views.release()
             offscreen.release()
         return self.loop.stats.summary()
+
+    def _save_screenshot(self, views: OffscreenViews) -> None:
+        from PIL import Image
+
+        self.screenshot.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(views.capture()["operator"]).save(self.screenshot)
+        log.info("operator view saved to %s", self.screenshot)
 
     def finish(self, progress: Callable[[str], None] | None = None) -> list[str]:
         """Offline re-fusion of every recording and the HTML report; returns notes for the user."""

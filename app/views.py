@@ -119,11 +119,12 @@ class OffscreenViews:
     ctx : moderngl.Context (EGL standalone)
     views : SceneViews with a stereo renderer
     sinks : dict with optional "headset" / "operator" VideoSink
+    fps : video frame rate; None reads nothing back (benchmarks)
     ui : optional app.ui.overlay.UiOverlay drawn over the operator view
     """
 
     def __init__(self, ctx: Any, views: SceneViews, headset_size: tuple[int, int], operator_size: tuple[int, int],
-                 sinks: dict[str, Any] | None = None, fps: float = 25.0, ui: Any = None) -> None:
+                 sinks: dict[str, Any] | None = None, fps: float | None = 25.0, ui: Any = None) -> None:
         self.ctx = ctx
         self.views = views
         self.headset_size, self.operator_size = tuple(headset_size), tuple(operator_size)
@@ -149,6 +150,9 @@ class OffscreenViews:
             self.operator_fbo.use()
             self.ui.draw(model, self.operator_size)
         now = self.views.clock()
+        if self.fps is None:  # no video: wait for the GPU so the present time is real
+            self.ctx.finish()
+            return self.views.clock()
         if self._next_video is None:
             self._next_video = now
         if now >= self._next_video:

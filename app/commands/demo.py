@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--exercise", default=None, help="exercise of the simulated patient (default: [app] demo_exercise)")
     p.add_argument("--output", default=None, metavar="DIR", help="folder under which the session folder is created (default: [app] demo_output)")
     p.add_argument("--seed", type=int, default=0, help="seed of every simulated effect")
+    p.add_argument("--screenshot", metavar="PNG", help="headless: save the operator view (3-D view + UI) at the end of the live part")
     p.set_defaults(func=run)
 
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     with console.status("starting the simulated lab") as status:
         result = run_demo(config, duration, exercise, args.output or config.app.demo_output, args.headless,
-                          progress=lambda text: (status.update(text), console.log(text)), seed=args.seed)
+                          progress=lambda text: (status.update(text), console.log(text)), seed=args.seed, screenshot=args.screenshot)
     s = result.summary
     st = s.get("stages", {})
     print(f"session folder: {result.folder}")
