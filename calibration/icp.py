@@ -125,3 +125,70 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         ok[ok] &= ((source_normals[ok] @ pose[:3, :3].T) * normals[idx[ok]]).sum(axis=1) > cos_max
     rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else float("nan")
     return ICPResult(pose, float(ok.mean()), rmse, it, converged)
+
+
+def joint_point_to_plane(clouds: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray], fixed: str, distance: float,
+                         iterations: int = 30, samples: int = 3000, max_normal_angle_deg: float = 35.0,
+                         rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+    """Multi-view point-to-plane registration: every pose at once, ``fixed`` held still.
+
+    clouds : name → (points (N, 3), oriented normals (N, 3)) in that camera's own frame, metres
+    poses : name → (4, 4) T_world_camera start poses
+    Each iteration pairs every camera's points with every other camera's surface and solves one
+    linear system for all small world-frame increments δ_i = (ω_i, t_i), T_i ← exp(δ_i) T_i:
+    n·(p − q) + ω_i·(p × n) + t_i·n − ω_j·(q × n) − t_j·n = 0   (Low 2004, extended to many views).
+    Solving jointly avoids the slow creep of one-camera-at-a-time ICP against cameras that are still off.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    names = list(clouds)
+    free = [n for n in names if n != fixed]
+    col = {n: 6 * i for i, n in enumerate(free)}
+    trees = {n: cKDTree(clouds[n][0]) for n in names}
+    picks = {n: rng.choice(len(clouds[n][0]), min(samples, len(clouds[n][0])), replace=False) for n in names}
+    cos_max = np.cos(np.radians(max_normal_angle_deg))
+    poses = {n: np.asarray(p, dtype=np.float64).copy() for n, p in poses.items()}
+    for _ in range(iterations):
+        h = np.zeros((6 * len(free), 6 * len(free)))
+        g = np.zeros(6 * len(free))
+        for i in names:
+            pts, nrm = clouds[i][0][picks[i]], clouds[i][1][picks[i]]
+            p_w = transform_points(poses[i], pts)
+            n_w = nrm @ poses[i][:3, :3].T
+            for j in names:
+                if j == i:
+                    continue
+                inv = np.linalg.inv(poses[j])
+                dist, idx = trees[j].query(transform_points(inv, p_w), distance_upper_bound=distance)
+                ok = np.isfinite(dist)
+                if not ok.any():
+                    continue
+                q_w = transform_points(poses[j], clouds[j][0][idx[ok]])
+                nq = clouds[j][1][idx[ok]] @ poses[j][:3, :3].T
+                ok2 = (n_w[ok] * nq).sum(axis=1) > cos_max
+                p, q, n = p_w[ok][ok2], q_w[ok2], nq[ok2]
+                if len(p) == 0:
+                    continue
+                rows = np.zeros((len(p), 6 * len(free)))
+                if i in col:
+                    rows[:, col[i]:col[i] + 6] = np.hstack([np.cross(p, n), n])
+                if j in col:
+                    rows[:, col[j]:col[j] + 6] -= np.hstack([np.cross(q, n), n])
+                b = -((p - q) * n).sum(axis=1)
+                h += rows.T @ rows
+                g += rows.T @ b
+        if not g.any():
+            break
+        delta = np.linalg.lstsq(h, g, rcond=None)[0]
+        for n in free:
+            d = delta[col[n]:col[n] + 6]
+            poses[n] = make_pose(rodrigues_to_matrix(d[:3]), d[3:]) @ poses[n]
+        if np.abs(delta).max() < CONVERGED_STEP:
+            break
+    return poses
+
+
+def pair_metrics(source: np.ndarray, target: np.ndarray, distance: float) -> tuple[float, float]:
+    """(fitness, inlier RMSE m): share of ``source`` points with a ``target`` point within ``distance``, and their RMS gap."""
+    dist, _ = cKDTree(target).query(source, distance_upper_bound=distance)
+    ok = np.isfinite(dist)
+    return float(ok.mean()), float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else float("nan")

@@ -21,7 +21,7 @@ import numpy as np
 from calibration.backproject import depth_to_metres, depth_to_points_image
 from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, matrix_to_rodrigues, transform_points
-from calibration.icp import ICPResult, estimate_normals, icp, orient_normals, voxel_down
+from calibration.icp import ICPResult, estimate_normals, icp, joint_point_to_plane, orient_normals, pair_metrics, voxel_down
 from calibration.rigid import pose_difference
 from tracking.errors import CalibrationError
 
@@ -170,8 +170,18 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
             moved = max(moved, dm, np.radians(ddeg) * 2.0)
             current[c.name] = fit.pose
             fits[c.name] = fit
-        if moved < ROUND_SETTLED:
+        if moved < ROUND_SETTLED or (method == "point_to_plane" and round_ == 0):
             break
+    if method == "point_to_plane" and len(cameras) > 2:
+        # Polish every camera at once (the reference fixed) instead of one at a time.
+        current = joint_point_to_plane(local, current, reference, max_distance / 3.0, iterations, rng=rng)
+        for c in cameras:
+            if c.name == reference:
+                continue
+            src = transform_points(current[c.name], local[c.name][0])
+            tgt = np.vstack([transform_points(current[k], local[k][0]) for k in names if k != c.name])
+            fitness, rmse = pair_metrics(src, tgt, max_distance / 3.0)
+            fits[c.name] = replace(fits[c.name], pose=current[c.name], fitness=fitness, inlier_rmse=rmse)
     out, reports = [], {}
     for cam in cameras:
         if cam.name == reference:
