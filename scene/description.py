@@ -24,6 +24,17 @@ class ModelEntry:
     file: Path
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_deg: float = 0.0
+    #: effector only: cable attachment points in the effector frame, metres (one per winch, same order)
+    anchors: tuple[tuple[float, float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class CablesEntry:
+    """The cable robot's cables, drawn from each winch to its anchor on the effector."""
+
+    winches: tuple[tuple[float, float, float], ...]
+    radius: float = 0.003
+    color: tuple[float, float, float] = (0.1, 0.1, 0.1)
 
 
 @dataclass(frozen=True)
@@ -56,6 +67,11 @@ class SceneDescription:
     effector: ModelEntry | None = None
     avatar: Path | None = None
     cameras: tuple[CameraEntry, ...] = field(default_factory=tuple)
+    cables: CablesEntry | None = None
+
+
+class _Points:
+    """Marker type for ``_check``: an array of [x, y, z] points."""
 
 
 def _check(table: dict, allowed: dict[str, type], where: str, required: tuple[str, ...] = ()) -> dict:
@@ -74,6 +90,11 @@ def _check(table: dict, allowed: dict[str, type], where: str, required: tuple[st
             if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 raise FormatError(f"{where}.{key} must be an array of 3 numbers, got {value!r}")
             value = tuple(float(v) for v in value)
+        elif kind is _Points:
+            if not (isinstance(value, list) and all(isinstance(p, list) and len(p) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                                                        for v in p) for p in value)):
+                raise FormatError(f"{where}.{key} must be an array of [x, y, z] points, got {value!r}")
+            value = tuple(tuple(float(v) for v in p) for p in value)
         elif kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise FormatError(f"{where}.{key} must be a number, got {value!r}")
@@ -84,8 +105,11 @@ def _check(table: dict, allowed: dict[str, type], where: str, required: tuple[st
     return out
 
 
-def _model(table: dict, base: Path, where: str) -> ModelEntry:
-    t = _check(table, {"name": str, "file": str, "position": tuple, "yaw_deg": float}, where, ("name", "file"))
+def _model(table: dict, base: Path, where: str, effector: bool = False) -> ModelEntry:
+    keys = {"name": str, "file": str, "position": tuple, "yaw_deg": float}
+    if effector:
+        keys["anchors"] = _Points
+    t = _check(table, keys, where, ("name", "file"))
     path = (base / t.pop("file")).resolve()
     if not path.exists():
         raise FormatError(f"{where}: model file {path} does not exist")
@@ -102,7 +126,7 @@ def load_description(path: str | Path = DEFAULT_SCENE_FILE) -> SceneDescription:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise FormatError(f"scene description {path} is not valid TOML: {exc}") from None
     where = str(path)
-    _check(doc, {"scene": dict, "light": list, "model": list, "effector": dict, "avatar": dict, "camera": list}, where)
+    _check(doc, {"scene": dict, "light": list, "model": list, "effector": dict, "avatar": dict, "camera": list, "cables": dict}, where)
     base = path.parent
     head = _check(doc.get("scene", {}), {"name": str, "ambient": tuple, "background": tuple}, f"{where}: [scene]")
     models = tuple(_model(m, base, f"{where}: [[model]] {i}") for i, m in enumerate(doc.get("model", [])))
@@ -111,7 +135,13 @@ def load_description(path: str | Path = DEFAULT_SCENE_FILE) -> SceneDescription:
     cameras = tuple(CameraEntry(**_check(t, {"name": str, "position": tuple, "target": tuple, "fov_deg": float},
                                          f"{where}: [[camera]] {i}", ("name", "position", "target")))
                     for i, t in enumerate(doc.get("camera", [])))
-    effector = _model(doc["effector"], base, f"{where}: [effector]") if "effector" in doc else None
+    effector = _model(doc["effector"], base, f"{where}: [effector]", effector=True) if "effector" in doc else None
+    cables = None
+    if "cables" in doc:
+        c = _check(doc["cables"], {"winches": _Points, "radius": float, "color": tuple}, f"{where}: [cables]", ("winches",))
+        cables = CablesEntry(**c)
+        if effector is None or len(effector.anchors) != len(cables.winches):
+            raise FormatError(f"{where}: [cables] needs an [effector] with one anchor per winch ({len(cables.winches)})")
     avatar = None
     if "avatar" in doc:
         a = _check(doc["avatar"], {"file": str}, f"{where}: [avatar]", ("file",))
@@ -120,4 +150,4 @@ def load_description(path: str | Path = DEFAULT_SCENE_FILE) -> SceneDescription:
             raise FormatError(f"{where}: [avatar] file {avatar} does not exist")
     return SceneDescription(name=head.get("name", path.stem), source=path, ambient=head.get("ambient", (0.4, 0.4, 0.43)),
                             background=head.get("background", (0.6, 0.66, 0.72)), models=models, lights=lights,
-                            effector=effector, avatar=avatar, cameras=cameras)
+                            effector=effector, avatar=avatar, cameras=cameras, cables=cables)

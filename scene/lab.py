@@ -21,7 +21,9 @@ from scene.components import Camera, Light
 from scene.description import DEFAULT_SCENE_FILE, SceneDescription, load_description
 from scene.gltf import load_gltf
 from scene.graph import Node, Scene
-from scene.overlay import FUSED_COLOR, SENSOR_COLORS, SkeletonOverlay
+from scene.components import Material
+from scene.overlay import FUSED_COLOR, SENSOR_COLORS, SkeletonOverlay, segment_matrices
+from scene.primitives import cylinder, to_mesh
 from tracking.errors import FormatError
 
 
@@ -66,6 +68,15 @@ class LabScene:
             self.effector = Node("effector", _yaw_pose(e.position, e.yaw_deg))
             self.effector.add(load_gltf(e.file, prefix="effector/").root)
             self.scene.add(self.effector)
+        self.cables: Node | None = None
+        if description.cables is not None and self.effector is not None:
+            c = description.cables
+            self._winches = np.asarray(c.winches, dtype=np.float64)
+            self._anchors = np.asarray(description.effector.anchors, dtype=np.float64)
+            self._cable_radius = c.radius
+            self.cables = self.scene.add(Node("cables", mesh=to_mesh(cylinder(1.0, 1.0, 8, caps=False),
+                                                                     Material("cable", (*c.color, 1.0), roughness=0.5))))
+            self._update_cables()
         self.avatar: Avatar | None = None
         if description.avatar is not None:
             asset = load_gltf(description.avatar, prefix="avatar/")
@@ -97,9 +108,23 @@ class LabScene:
             return
         if T_world_effector is None:
             self.effector.visible = False
+            if self.cables is not None:
+                self.cables.visible = False
             return
+        if self.cables is not None:
+            self.cables.visible = True
         self.effector.visible = True
         self.effector.set_pose(T_world_effector)
+        self._update_cables()
+
+    def _update_cables(self) -> None:
+        """Cables from each winch to its anchor on the effector (instanced thin cylinders)."""
+        if self.cables is None:
+            return
+        T = self.effector.world_pose
+        ends = self._anchors @ T[:3, :3].T + T[:3, 3]
+        seg = ends - self._winches
+        self.cables.mesh.set_instances(segment_matrices(self._winches, seg, np.linalg.norm(seg, axis=1), self._cable_radius))
 
     def set_skeleton(self, positions: np.ndarray | None, valid: np.ndarray | None = None, coasting: np.ndarray | None = None) -> None:
         """Pose the avatar and the fused overlay from (25, 3) fused joints, world m (None hides both)."""

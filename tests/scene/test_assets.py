@@ -59,8 +59,13 @@ def test_default_scene_has_lab_crate_avatar_light_and_operator_camera():
     T[:3, 3] = (0.1, 0.2, 1.0)
     lab.set_effector_pose(T)
     np.testing.assert_allclose(lab.effector.world_pose, T)
+    cables = lab.cables.mesh.instances
+    assert len(cables) == 8
+    ends = cables[:, :3, 3] + cables[:, :3, 2]  # each cable runs from its winch to its anchor on the crate
+    anchors = np.asarray(lab.description.effector.anchors) + T[:3, 3]
+    np.testing.assert_allclose(ends, anchors, atol=1e-5)
     lab.set_effector_pose(None)
-    assert not lab.effector.visible
+    assert not lab.effector.visible and not lab.cables.visible
     lab.set_skeleton(lab.avatar.rig.rest)
     np.testing.assert_allclose(lab.avatar.mesh.skin.matrices, np.tile(np.eye(4), (25, 1, 1)), atol=1e-6)
     lab.operator_mode()
@@ -79,6 +84,9 @@ def test_scene_description_errors_name_the_file_and_key(tmp_path):
         load_description(bad)
     bad.write_text("[[model]]\nname = 'x'\nfile = 'missing.glb'\n")
     with pytest.raises(FormatError, match="does not exist"):
+        load_description(bad)
+    bad.write_text(good.replace('radius = 0.003', 'radius = 0.003\nwinches = [[0, 0]]').replace('winches = [[-1.066', 'old_winches = [[-1.066', 1))
+    with pytest.raises(FormatError):
         load_description(bad)
     bad.write_text("not toml [")
     with pytest.raises(FormatError, match="not valid TOML"):
