@@ -22,10 +22,10 @@ def box_surface(rng, n=3000):
 
 @pytest.mark.parametrize("method", ["point_to_plane", "point_to_point"])
 def test_icp_recovers_a_small_misalignment(rng, method):
-    target = box_surface(rng)
+    target = box_surface(rng, 1500)
     delta = make_pose(rodrigues_to_matrix([0.01, -0.015, 0.02]), [0.012, -0.008, 0.01])
-    source = transform_points(np.linalg.inv(delta), box_surface(rng)) + rng.normal(scale=0.001, size=(6000, 3))
-    res = icp(source, target, max_distance=0.05, iterations=60, method=method)
+    source = transform_points(np.linalg.inv(delta), box_surface(rng, 1500)) + rng.normal(scale=0.001, size=(3000, 3))
+    res = icp(source, target, max_distance=0.05, iterations=40, method=method)
     dm, ddeg = pose_difference(res.pose, delta)
     assert dm < 0.004 and ddeg < 0.3 and res.fitness > 0.8 and res.inlier_rmse < 0.01
 
@@ -72,3 +72,20 @@ def test_refinement_that_worsens_sphere_residuals_is_refused(rng):
     assert ok.reports["k2"].accepted and ok.reports["k2"].change_m > 0.01
     with pytest.raises(CalibrationError, match="reference camera 'k9'"):
         refine_extrinsics(cams, clouds, "k9", 0.05, 30, "point_to_plane")
+
+
+def test_joint_refinement_pulls_three_cameras_together(rng):
+    """Three cameras seeing one asymmetric object, two of them 1–2 cm / ~0.5° off: refined to a few mm."""
+    truth = [make_pose(rodrigues_to_matrix([0, 0, a]) @ rodrigues_to_matrix([-1.9, 0, 0]), [2.0 * np.cos(a + 1.57), 2.0 * np.sin(a + 1.57), 1.5])
+             for a in (0.0, 2.1, -2.1)]
+    cams_true = [_camera(f"k{i + 1}", t) for i, t in enumerate(truth)]
+    world = box_surface(rng, 2500)
+    local = [transform_points(np.linalg.inv(t), world) + rng.normal(scale=0.001, size=world.shape) for t in truth]
+    coarse = [truth[0]] + [make_pose(rodrigues_to_matrix(rng.normal(scale=0.006, size=3)), rng.normal(scale=0.01, size=3)) @ t for t in truth[1:]]
+    cams = [_camera(c.name, p) for c, p in zip(cams_true, coarse)]
+    clouds = {c.name: voxel_down(transform_points(p, pts), 0.01) for c, p, pts in zip(cams, coarse, local)}
+    res = refine_extrinsics(cams, clouds, "k1", 0.04, 30, "point_to_plane")
+    for cam, t in zip(res.cameras[1:], truth[1:]):
+        dm, ddeg = pose_difference(cam.T_world_camera, t)
+        assert dm < 0.005 and ddeg < 0.25
+    assert all(r.accepted and r.icp.fitness > 0.3 for r in res.reports.values())
