@@ -159,7 +159,7 @@ def summary_html(s: TakeSummary) -> str:
     return (f"<section class='take'><h3>{escape(s.name)} — {s.duration:.1f} s</h3>"
             f"<table><caption>Ranges of motion (°, 1st–99th percentile)</caption><thead><tr><th></th><th>min</th><th>max</th>"
             f"<th>range</th></tr></thead><tbody>{rows}</tbody></table>"
-            f"<p>Repetitions detected:</p><ul>{reps}</ul>"
+            f"<p>Repetitions detected (the three foot raises that open a take count on the right knee):</p><ul>{reps}</ul>"
             f"<table><caption>Time in each phase of a lift</caption><tbody>{phases}</tbody></table></section>")
 
 

@@ -1,9 +1,12 @@
 """Report HTML (parsed, every figure embedded), phases and repetitions, the coverage planner, and the CLIs."""
 
 import base64
+import shutil
+import subprocess
 from html.parser import HTMLParser
 
 import numpy as np
+import pytest
 
 from tracking.analysis.coverage import layout_coverage, suggest_move
 from tracking.analysis.phases import LIFT_PHASES, detect_repetitions, lift_phases, summarize
@@ -155,3 +158,23 @@ def test_campaign_tables_with_a_stand_in_fusion(monkeypatch):
     t34 = next(t for t in tables if "3.4" in t.title)
     kinects, fusion = (dict(t34.rows)[k] for k in ("Kinects", "Fusion"))
     assert fusion[0] < kinects[0]
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="headless Chromium is not installed (apt-get install chromium)")
+def test_report_renders_in_headless_chromium(tmp_path):
+    from PIL import Image
+
+    from tracking.analysis.reference import Trajectory
+    from tracking.analysis.report import ReportData, build_html
+
+    m = make_motion("squat", duration=8.0, rate=30.0)
+    fused = Trajectory(m.times, m.positions, "Fusion")
+    html = build_html(ReportData("squat report", fused, [("squat", 0.0, 8.0)], [summarize("squat", m.times, m.positions)]))
+    page = tmp_path / "report.html"
+    page.write_text(html, encoding="utf-8")
+    shot = tmp_path / "shot.png"
+    subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--window-size=1000,1400",
+                    f"--screenshot={shot}", page.as_uri()], check=False, timeout=120, capture_output=True)
+    assert shot.exists()
+    pixels = np.asarray(Image.open(shot).convert("L"), dtype=float)
+    assert pixels.shape[1] == 1000 and pixels.std() > 10  # text and curves, not a blank page
