@@ -122,9 +122,24 @@ def run_intrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
     return StepReport("intrinsics", tuple(checks), _with_metadata(calib, "intrinsics", meta), tuple(notes))
 
 
+def _box(source: CaptureSource, camera: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Optional per-camera crop box (``box_min``/``box_max``, camera-frame metres) from the capture manifest."""
+    get = getattr(source, "camera_value", None)
+    lo, hi = (get(camera, "box_min"), get(camera, "box_max")) if get is not None else (None, None)
+    if lo is None or hi is None:
+        return None
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    if lo.shape != (3,) or hi.shape != (3,) or (hi <= lo).any():
+        raise CalibrationError(f"camera {camera!r}: box_min/box_max must be two [x, y, z] corners in metres with box_min < box_max")
+    return lo, hi
+
+
 def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], settings: CalibrationSettings, step: str,
-                    kind: str = "positions", radius: float | None = None) -> dict[str, np.ndarray]:
-    """Sphere centre of every position in every camera, OpenCV camera metres; errors name the camera and position."""
+                    kind: str = "positions", radius: float | None = None, free_radii: dict | None = None) -> dict[str, np.ndarray]:
+    """Sphere centre of every position in every camera, OpenCV camera metres; errors name the camera and position.
+
+    ``free_radii``, when given, receives each camera's free-fit radii (diagnostic), metres.
+    """
     rng = np.random.default_rng(settings.seed)
     out, counts = {}, set()
     for cam in cameras:
@@ -133,13 +148,17 @@ def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], set
             raise CalibrationError(f"{step}: camera {cam.name!r} has no sphere images ({kind!r}) in the capture")
         counts.add(len(frames))
         bg = _one(source, cam.name, "background", step, required=False)
-        centres = []
+        centres, radii = [], []
+        box = _box(source, cam.name)
         for i, img in enumerate(frames):
             fit = locate_sphere(cam, img, rng, radius or settings.sphere_radius, settings.sphere_inlier_band, settings.sphere_known_radius,
-                                bg, settings.background_margin, None, settings.sphere_min_points, settings.ransac_confidence,
+                                bg, settings.background_margin, box, settings.sphere_min_points, settings.ransac_confidence,
                                 settings.ransac_max_iterations, what=f"{step}: camera {cam.name!r} position {i + 1}")
             centres.append(fit.centre)
+            radii.append(fit.free_radius)
         out[cam.name] = np.array(centres)
+        if free_radii is not None:
+            free_radii[cam.name] = np.array(radii)
     if len(counts) > 1:
         raise CalibrationError(f"{step}: cameras have different numbers of sphere positions ({sorted(counts)})")
     return out
@@ -148,7 +167,8 @@ def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], set
 def run_extrinsics(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
     """Coarse extrinsics from the sphere positions."""
     cams = _cameras_of(calib, source.cameras(), "extrinsics")
-    centres = _sphere_centres(source, cams, settings, "extrinsics")
+    free: dict[str, np.ndarray] = {}
+    centres = _sphere_centres(source, cams, settings, "extrinsics", free_radii=free)
     n = len(next(iter(centres.values())))
     if n < 3:
         raise CalibrationError(f"extrinsics: {n} sphere position(s) captured, need at least 3 (origin, +X, +Y)")
@@ -160,7 +180,9 @@ def run_extrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
         checks.append(Check(f"{cam.name} sphere residual (max)", float(r.max()), "mm", settings.extrinsics_max_residual_mm))
         if np.isfinite(loo).any():
             checks.append(Check(f"{cam.name} leave-one-out (max)", float(np.nanmax(loo)), "mm", settings.extrinsics_max_loo_mm))
-        meta[cam.name] = {"residuals_mm": r, "loo_mm": np.nan_to_num(loo, nan=-1.0), "sphere_centres": centres[cam.name]}
+        checks.append(Check(f"{cam.name} free-fit radius error (worst, diagnostic)", float(np.abs(free[cam.name] - settings.sphere_radius).max()) * MM, "mm"))
+        meta[cam.name] = {"residuals_mm": r, "loo_mm": np.nan_to_num(loo, nan=-1.0), "sphere_centres": centres[cam.name],
+                          "free_radius_mm": free[cam.name] * MM}
     notes = [f"{n} sphere positions; world origin on the floor {settings.sphere_centre_height:.3f} m below position 1"]
     if n == 3:
         notes.append("only 3 positions: no leave-one-out check; a 4th position is recommended")
