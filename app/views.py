@@ -34,7 +34,7 @@ class SceneViews:
 
     def __init__(self, lab: Any, renderer: Any, stereo: Any, clock: Any, operator_fov_deg: float = 55.0) -> None:
         self.lab, self.renderer, self.stereo, self.clock = lab, renderer, stereo, clock
-        self.orbit = OrbitCamera(fov_y=np.radians(operator_fov_deg))
+        self.orbit = orbit_from_pose(lab.cameras["operator"].world_pose if "operator" in lab.cameras else None, operator_fov_deg)
         self.T_world_head = DEFAULT_HEAD.copy()
         self._fused: Any = None
 
@@ -78,6 +78,19 @@ class SceneViews:
         self.lab.operator_mode(skeleton=True, raw=show_raw)
         view = View(self.orbit.view(), self.orbit.projection(w / max(h, 1)), self.orbit.eye())
         self.renderer.render(self.lab.scene, view, fbo, reuse_shadows=reuse_shadows)
+
+
+def orbit_from_pose(T_world_camera: np.ndarray | None, fov_deg: float, target_distance: float = 4.2) -> OrbitCamera:
+    """An orbit camera starting where the scene's operator camera is (4, 4 T_world_camera, OpenGL axes), looking at the same point."""
+    if T_world_camera is None:
+        return OrbitCamera(fov_y=np.radians(fov_deg))
+    eye = T_world_camera[:3, 3]
+    forward = -T_world_camera[:3, 2]
+    target = eye + target_distance * forward
+    offset = eye - target
+    return OrbitCamera(target=target, yaw=float(np.arctan2(offset[1], offset[0])),
+                       pitch=float(np.arcsin(np.clip(offset[2] / target_distance, -1.0, 1.0))), distance=target_distance,
+                       fov_y=np.radians(fov_deg))
 
 
 def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:

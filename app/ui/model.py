@@ -50,6 +50,8 @@ SENSOR_COLOURS = ((0.95, 0.35, 0.35), (0.35, 0.85, 0.35), (0.35, 0.55, 1.0), (0.
                   (0.85, 0.4, 0.95), (0.3, 0.9, 0.9), (1.0, 0.6, 0.2), (0.7, 0.7, 0.7))
 
 STILL_SECONDS = 2.5
+#: Period of the frame-timing panel's refresh, s.
+SUMMARY_EVERY_S = 0.5
 #: A joint moving more than this (std over the still window) rejects the still pose, metres.
 STILL_MOTION_M = 0.03
 
@@ -125,6 +127,7 @@ class OperatorModel:
         self._lock = threading.Lock()
         self._last_head_time = -math.inf
         self._now = 0.0
+        self._summary_time = -math.inf
 
     # -- recording ------------------------------------------------------------------------------
     @property
@@ -258,8 +261,9 @@ class OperatorModel:
                 continue
             self.raw_world[frame.sensor] = cam.kinect_to_world(frame.positions) if frame.frame == "kinect" else frame.positions
         self._update_sensors(rig, state)
-        if loop.stats.frames % 15 == 1:
+        if state.time - self._summary_time >= SUMMARY_EVERY_S:  # the statistics are cheap but not free: twice a second
             self.frame_summary = loop.stats.summary()
+            self._summary_time = state.time
         self.banner = self._degraded(state, rig, loop)
 
     def _update_plots(self, t: float, positions: np.ndarray) -> None:

@@ -37,9 +37,14 @@ def _track(rects: dict | None, key: str) -> None:
         rects[key] = (lo.x, lo.y, hi.x, hi.y)
 
 
+_LAYOUT = {"key": None}
+
+
 def _place(x: float, y: float, w: float, h: float) -> None:
-    imgui.set_next_window_pos(imgui.ImVec2(x, y), imgui.Cond_.first_use_ever)
-    imgui.set_next_window_size(imgui.ImVec2(w, h), imgui.Cond_.first_use_ever)
+    """Initial panel geometry; re-applied when the window size or the banner height changes (else the operator's)."""
+    cond = imgui.Cond_.always if _LAYOUT.get("relayout") else imgui.Cond_.first_use_ever
+    imgui.set_next_window_pos(imgui.ImVec2(x, y), cond)
+    imgui.set_next_window_size(imgui.ImVec2(w, h), cond)
 
 
 def draw_banner(model: Any, width: float) -> float:
@@ -195,6 +200,9 @@ def draw_operator_ui(model: Any, size: tuple[int, int], rects: dict | None = Non
     """
     w, h = float(size[0]), float(size[1])
     top = draw_banner(model, w) + 8.0
+    key = (w, h, top)
+    _LAYOUT["relayout"] = _LAYOUT["key"] != key
+    _LAYOUT["key"] = key
     avail = h - top - 8.0
     draw_session(model, top, avail, rects)
     x = w - RIGHT_W - 8
