@@ -175,7 +175,12 @@ def run_extrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
     res = coarse_extrinsics(centres, settings.sphere_centre_height)
     checks, meta = [], {}
     for cam in cams:
-        calib = calib.with_camera(res.camera(cam))
+        placed = res.camera(cam)
+        calib = calib.with_camera(placed)
+        # Sanity figures for the operator: the camera's height and how far its optical axis dips below horizontal.
+        axis = placed.T_world_camera[:3, 2]
+        checks += [Check(f"{cam.name} height above the floor", float(placed.position[2]), "m"),
+                   Check(f"{cam.name} downward tilt", float(np.degrees(np.arcsin(np.clip(-axis[2], -1, 1)))), "deg")]
         r, loo = res.residuals[cam.name] * MM, res.loo[cam.name] * MM
         checks.append(Check(f"{cam.name} sphere residual (max)", float(r.max()), "mm", settings.extrinsics_max_residual_mm))
         if np.isfinite(loo).any():
