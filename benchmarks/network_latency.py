@@ -163,7 +163,7 @@ def run_clock(duration: float) -> dict:
     cams = [CameraCalibration(name, (512, 424), np.array([[365.0, 0, 256], [0, 365.0, 212], [0, 0, 1]]), np.zeros(5), np.zeros(3),
                               np.zeros(3), source_id=f"{tag}-{i}") for i, name in enumerate([*offsets, "lsl-kinectv2"])]
     ingest = LiveIngest(Calibration(tuple(cams)), SETTINGS, predicate=f"starts-with(source_id,'{tag}')")
-    starts: dict[str, float] = {}
+    nodes: dict[str, SensorNode] = {}
     stop = threading.Event()
     threads = []
     for i, (name, off) in enumerate([*offsets.items(), ("lsl-kinectv2", 0.0)]):
@@ -173,10 +173,9 @@ def run_clock(duration: float) -> dict:
         else:
             pub = MocapOutlet(f"{tag}-{name}", f"{tag}-{i}")
             rate = 30.0
-        node = SensorNode(pub, pattern_source(name, rate), name, clock_offset=off)
+        node = nodes[name] = SensorNode(pub, pattern_source(name, rate), name, clock_offset=off)
 
-        def go(node=node, name=name, pub=pub):
-            starts[name] = pylsl.local_clock()
+        def go(node=node, pub=pub):
             node.run(duration, should_stop=stop.is_set)
             pub.close()
 
@@ -189,8 +188,8 @@ def run_clock(duration: float) -> dict:
     end = time.monotonic() + duration + 1.0
     while time.monotonic() < end:
         for f in ingest.poll():
-            # SensorNode.run schedules capture i at start + i / rate (its own first local_clock() reading)
-            errors[f.sensor].append(f.time - (starts[f.sensor] + probe_index(f) / rates[f.sensor]))
+            # SensorNode.run captures sample i at node.start + i / rate on this machine's LSL clock
+            errors[f.sensor].append(f.time - (nodes[f.sensor].start + probe_index(f) / rates[f.sensor]))
         time.sleep(0.002)
     stop.set()
     stats = ingest.stats()
@@ -207,21 +206,9 @@ def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="short runs (20 s latency, 10 s scale, 5 s clock)")
-    ap.add_argument("--nodes", type=int, default=4, help="nodes in the latency run (default 4)")
-    ap.add_argument("--duration", type=float, help="seconds of the latency run (default 300, quick 20)")
-    ap.add_argument("--rate", type=float, default=30.0, help="node rate, Hz (default 30)")
-    ap.add_argument("--scale-nodes", type=int, default=8, help="nodes in the scale run (default 8)")
-    ap.add_argument("--skip-scale", action="store_true")
-    ap.add_argument("--skip-clock", action="store_true")
-    args = ap.parse_args()
-    duration = args.duration or (20.0 if args.quick else 300.0)
-
-    r = run_network(args.nodes, duration, args.rate, fuse=True, poll_hz=1000.0)
+def report_latency(r: dict, rate: float, duration: float) -> None:
     fused_to = "RealtimeFusion step" if r["fusion"] else "ingest output (tracking.fusion.realtime not available)"
-    print(f"latency run: {r['nodes']} nodes × {args.rate:g} Hz for {duration:g} s (separate processes), measured to {fused_to}")
+    print(f"latency run: {r['nodes']} nodes × {rate:g} Hz for {duration:g} s (separate processes), measured to {fused_to}")
     print(f"  connected {r['connected']}/{r['nodes']}, samples sent {r['sent']}, ingested {r['received']}, dropped {r['dropped']} "
           f"({r['frames']} bodies fused; gaps in the replayed take's own timestamps: {r['stat_dropped']})")
     for key, label in (("transport", "transport (capture → pulled by receiver)"), ("ingest", "ingest (pulled → poll() returns it)"),
@@ -234,6 +221,25 @@ def main() -> int:
           f"no drops → {'PASS' if r['dropped'] == 0 else 'FAIL'}")
     print(f"  process CPU (ingest + fusion): {r['cpu_pct']:.1f} % of one core")
 
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="short runs (20 s latency, 10 s scale, 5 s clock)")
+    ap.add_argument("--nodes", type=int, default=4, help="nodes in the latency run (default 4)")
+    ap.add_argument("--duration", type=float, help="seconds of the latency run (default 300, quick 20)")
+    ap.add_argument("--rate", type=float, default=30.0, help="node rate, Hz (default 30)")
+    ap.add_argument("--scale-nodes", type=int, default=8, help="nodes in the scale run (default 8)")
+    ap.add_argument("--skip-latency", action="store_true")
+    ap.add_argument("--skip-scale", action="store_true")
+    ap.add_argument("--skip-clock", action="store_true")
+    args = ap.parse_args()
+    duration = args.duration or (20.0 if args.quick else 300.0)
+
+    if args.skip_latency:
+        r = None
+    else:
+        r = run_network(args.nodes, duration, args.rate, fuse=True, poll_hz=1000.0)
+        report_latency(r, args.rate, duration)
     if not args.skip_scale:
         s = run_network(args.scale_nodes, 10.0 if args.quick else 60.0, args.rate, fuse=False, poll_hz=APP_LOOP_HZ)
         print(f"scale run: {s['nodes']} nodes × {args.rate:g} Hz for {s['wall']:.0f} s (separate processes), ingest only, "

@@ -209,6 +209,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="8 frames instead of 40")
     ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--ours-only", action="store_true", help="skip the pyrender comparison")
     ap.add_argument("--pyrender-worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     frames = args.frames or (8 if args.quick else 40)
@@ -218,6 +219,9 @@ def main() -> int:
     ours = bench_ours(frames)
     print(f"GL: {ours['gl']}; {frames} frames of lab + crate + skinned avatar, 2 × {EYE[0]} × {EYE[1]} + lens pass")
     print(f"ours     : {ours['frame_ms']:8.1f} ms/frame (shadows, MSAA 4×, both eyes, distortion into 1920×1080)")
+    if args.ours_only:
+        _print_python(ours)
+        return 0
     env = dict(os.environ, PYOPENGL_PLATFORM="egl")
     proc = subprocess.run([sys.executable, __file__, "--pyrender-worker", "--frames", str(frames)], env=env,
                           capture_output=True, text=True, timeout=1800)
@@ -228,11 +232,15 @@ def main() -> int:
     else:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
         print("pyrender : could not run — " + " | ".join(tail))
+    _print_python(ours)
+    return 0
+
+
+def _print_python(ours: dict) -> None:
     total = ours["update_ms"] + ours["submit_ms"]
     print(f"python   : {total:8.2f} ms/frame CPU = scene update + skinning {ours['update_ms']:.2f} + draw submission {ours['submit_ms']:.2f} "
           f"({ours['draws_per_eye']} draws per eye + shadow pass + lens pass; target ≤ 2 ms)")
     print(f"driver   : {ours['driver_ms']:8.2f} ms/frame CPU inside Mesa's draw/clear/blit calls on the calling thread (llvmpipe; a GPU driver queues these)")
-    return 0
 
 
 if __name__ == "__main__":

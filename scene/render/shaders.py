@@ -86,12 +86,13 @@ float shadow_factor(float ndotl) {
     vec3 s = v_light.xyz / v_light.w * 0.5 + 0.5;
     if (s.x < 0.0 || s.x > 1.0 || s.y < 0.0 || s.y > 1.0 || s.z > 1.0) return 1.0;
     float bias = max(0.0025 * (1.0 - ndotl), 0.0006);
+    // 2x2 taps half a texel apart on the hardware-filtered depth comparison: each tap is already a
+    // bilinear 2x2 percentage-closer filter, so four taps give a smooth 3x3-texel penumbra
     float lit = 0.0;
-    // 3x3 percentage-closer filtering on the hardware depth comparison
-    for (int i = -1; i <= 1; ++i)
-        for (int j = -1; j <= 1; ++j)
-            lit += texture(u_shadow_map, vec3(s.xy + vec2(i, j) * u_shadow_texel, s.z - bias));
-    return lit / 9.0;
+    for (int i = 0; i < 2; ++i)
+        for (int j = 0; j < 2; ++j)
+            lit += texture(u_shadow_map, vec3(s.xy + (vec2(i, j) - 0.5) * u_shadow_texel, s.z - bias));
+    return lit / 4.0;
 }
 
 void main() {
