@@ -265,6 +265,8 @@ class SensorNode:
         self._clock = pylsl.local_clock
         self.publisher, self.source, self.sensor, self.space = publisher, source, sensor, space
         self.camera, self.clock_offset, self.rate = camera, float(clock_offset), rate
+        #: LSL time at which the source's t = 0 was captured (set by ``run``; re-anchored after stalls)
+        self.start: float | None = None
 
     def run(self, duration: float | None = None, should_stop: Callable[[], bool] | None = None,
             on_sample: Callable[[NodeReport], None] | None = None) -> NodeReport:
@@ -285,6 +287,7 @@ class SensorNode:
                 # the next frame when it gets it, so re-anchor rather than send a backlog stamped in the past
                 start += now - capture
                 capture = now
+            self.start = start
             if duration is not None and max(capture, now) - began > duration:
                 break
             if self.rate:
