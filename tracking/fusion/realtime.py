@@ -21,12 +21,12 @@ import numpy as np
 from calibration.files import Calibration
 from tracking.fusion.align import frame_to_world
 from tracking.fusion.bones import BoneLengths
-from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored
+from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, nanmedian
 from tracking.fusion.filter import ParticleBank, combine_observations, log_likelihood, max_speeds, transition_sigma
 from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
-from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, SkeletonFrame, bone_lengths
+from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 MIN_REFERENCE_JOINTS = 8
 #: Smoothing factor of the joint-velocity estimate (exponential moving average per step).
 VELOCITY_SMOOTHING = 0.5
+#: Sensors that must track a joint before their median may stand in for the reference (quality of that joint).
+CONSENSUS_MIN = 3
 #: At start-up, bodies whose centre is within this horizontal distance of the room centre may be the subject, m.
 STARTUP_RADIUS_M = 1.5
 #: A sensor frame this close in time to the sensor's latest capture belongs to that capture (another body), s.
@@ -92,6 +94,24 @@ class _SensorState:
     frontal_sum: float = 0.0                      # start-up: summed frontal scores of the subject-like bodies
     frontal_count: int = 0
     diag: SensorDiagnostics = field(default_factory=SensorDiagnostics)
+
+
+def consensus_reference(positions: np.ndarray, states: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per sensor, the reference its joints are judged against: where at least ``CONSENSUS_MIN`` sensors
+    track the joint, their median; elsewhere the predicted fused pose.  A joint that suddenly moves fast
+    is seen moving by every sensor and must not be rejected for leaving the (lagging) prediction, while
+    an outlier or a wrong limb is one sensor against the others.
+
+    positions : (K, 25, 3) world m;  states : (K, 25);  reference : (25, 3)
+    returns : (references (K, 25, 3), consensus (25,) bool — joints judged against the sensors' median)
+    """
+    ref = np.broadcast_to(reference, positions.shape)
+    tracked = np.isfinite(positions).all(axis=-1) & (states >= TRACKED)
+    if positions.shape[0] < CONSENSUS_MIN:
+        return ref, np.zeros(positions.shape[1], dtype=bool)
+    median = nanmedian(np.where(tracked[..., None], positions, np.nan), axis=0)
+    usable = (tracked.sum(axis=0) >= CONSENSUS_MIN) & np.isfinite(median).all(axis=-1)
+    return np.where(usable[..., None], median[None], ref), usable
 
 
 class OnlineBones:
@@ -287,7 +307,8 @@ class RealtimeFusion:
         mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
         pos, st = apply_mirror(pos, st, mirrored)
         sensor_positions = np.array([self.cameras[n].position for n in names])
-        raw = observation_quality(pos, st, sensor_positions, reference[None], self.settings, slack)
+        judge, consensus = consensus_reference(pos, st, reference)
+        raw = observation_quality(pos, st, sensor_positions, judge, self.settings, np.where(consensus, 0.0, slack))
         raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
         previous = np.stack([self._sensors[n].quality for n in names])
         quality = anti_jitter(previous, raw, self.settings.quality_rise)

@@ -33,11 +33,11 @@ class FusionSettings:
     #: Degrees of freedom of the "student" likelihood.
     student_dof: float = 4.0
     #: Maximum joint speed of trunk and head joints, m/s (three-sigma rule: 3σ = v_max·dt).
-    max_speed_trunk: float = 2.0
+    max_speed_trunk: float = 3.0
     #: Maximum joint speed of shoulders, elbows, hips and knees, m/s.
-    max_speed_limb: float = 4.0
+    max_speed_limb: float = 6.0
     #: Maximum joint speed of wrists, hands, ankles and feet, m/s.
-    max_speed_extremity: float = 6.0
+    max_speed_extremity: float = 8.0
     #: Adapt the transition noise to each joint's recent speed (never above the maximum speed).
     adaptive_noise: bool = False
     #: Adaptive noise: the speed used is this many times the joint's recent speed, m/s per m/s.
@@ -45,7 +45,7 @@ class FusionSettings:
     #: Adaptive noise: speed floor, m/s, so a still joint keeps exploring.
     min_speed: float = 0.4
     #: Fraction of the joint's recent velocity added as a deterministic drift in the transition (0 = pure random walk).
-    velocity_drift: float = 0.5
+    velocity_drift: float = 0.7
     #: Spread of the particles drawn around the first good observation of a joint, metres.
     init_spread: float = 0.05
     #: Summed observation quality a joint needs before its filter is initialised.
