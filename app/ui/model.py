@@ -144,6 +144,9 @@ class OperatorModel:
             check_subject(self.subject)
         path = self.session.new_file("recording")
         self.recorder = self._recorder_factory(path)
+        attach = getattr(self.rig.ingest, "attach_recorder", None)
+        if attach is not None:
+            attach(self.recorder)  # every sensor stream recorded raw, LabRecorder-style, with its clock offsets
         self.recording_path = path
         self.recordings.append(path)
         self.add_marker(f"recording start subject={self.subject} exercise={self.exercise}")
@@ -156,6 +159,9 @@ class OperatorModel:
             return None
         self.add_marker("recording stop")
         recorder, self.recorder = self.recorder, None
+        attach = getattr(self.rig.ingest, "attach_recorder", None)
+        if attach is not None:
+            attach(None)
         recorder.close()
         log.info("recording closed: %s", self.recording_path)
         return self.recording_path

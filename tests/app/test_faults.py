@@ -87,8 +87,11 @@ def test_faults_are_named_recorded_through_and_recovered(tmp_path):
         lab.close()
 
     recording = read_mocap_xdf(path, calib)
-    track = recording.track(first)
-    assert (track.times < t_killed).any() and (track.times > t_killed + 1.0).any()  # data from before and after the crash
+    import numpy as np
+
+    # the restarted node is a new LSL stream (same source_id): recorded as it arrived, before and after the crash
+    times = np.concatenate([t.times for t in recording.tracks if t.sensor == first])
+    assert (times < t_killed).any() and (times > t_killed + 1.0).any()
     fused = next(s for s in recording.streams if s.name == "rehabvr-fused") if any(s.name == "rehabvr-fused" for s in recording.streams) \
         else recording.track("rehabvr-fused")
     assert len(fused.times) >= loop.stats.frames * 0.9  # the fused skeleton was recorded every frame, faults or not
