@@ -91,6 +91,16 @@ def depth_to_metres(depth_image: np.ndarray) -> np.ndarray:
     return np.where(metres > 0, metres, np.nan)
 
 
+def _checked_depth(camera: CameraCalibration, depth_image: np.ndarray) -> np.ndarray:
+    """Depth image in metres after checking it has the camera's size."""
+    z = depth_to_metres(depth_image)
+    w, h = camera.size
+    if z.shape != (h, w):
+        shape = "x".join(str(n) for n in z.shape[::-1])
+        raise CalibrationError(f"camera {camera.name!r}: depth image is {shape} but its calibration says {w}x{h}")
+    return z
+
+
 def depth_to_cloud(camera: CameraCalibration, depth_image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """A whole depth image → point cloud.
 
@@ -98,10 +108,7 @@ def depth_to_cloud(camera: CameraCalibration, depth_image: np.ndarray, mask: np.
     mask : (H, W) bool or None — pixels to keep
     returns : (M, 3) float64 — valid points in OpenCV camera axes, metres, row-major pixel order
     """
-    z = depth_to_metres(depth_image)
-    w, h = camera.size
-    if z.shape != (h, w):
-        raise CalibrationError(f"camera {camera.name!r}: depth image is {z.shape[1]}x{z.shape[0]} but its calibration says {w}x{h}")
+    z = _checked_depth(camera, depth_image)
     keep = np.isfinite(z) if mask is None else np.isfinite(z) & np.asarray(mask, dtype=bool)
     pts = pixel_rays(camera)[keep] * z[keep][:, None]
     return apply_depth_offset(pts, camera.depth_offset)
@@ -109,6 +116,6 @@ def depth_to_cloud(camera: CameraCalibration, depth_image: np.ndarray, mask: np.
 
 def depth_to_points_image(camera: CameraCalibration, depth_image: np.ndarray) -> np.ndarray:
     """(H, W) depth image → (H, W, 3) organised point image, OpenCV camera metres, NaN where no depth."""
-    z = depth_to_metres(depth_image)
+    z = _checked_depth(camera, depth_image)
     pts = pixel_rays(camera) * z[..., None]
     return apply_depth_offset(pts, camera.depth_offset)

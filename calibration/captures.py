@@ -101,8 +101,9 @@ class FolderCapture:
         self.step = str(doc.get("step", ""))
         if expected_step is not None and self.step != expected_step:
             raise CalibrationError(f"{manifest} holds a {self.step or 'unnamed'!r} capture, not a {expected_step!r} one")
-        if int(doc.get("format", FORMAT_VERSION)) > FORMAT_VERSION:
-            raise CalibrationError(f"{manifest} has format {doc['format']}, newer than this rehabvr reads ({FORMAT_VERSION})")
+        version = doc.get("format", FORMAT_VERSION)
+        if not isinstance(version, int) or version > FORMAT_VERSION:
+            raise CalibrationError(f"{manifest}: format must be an integer ≤ {FORMAT_VERSION}, got {version!r}")
         tables = doc.get("cameras", [])
         if not isinstance(tables, list) or not all(isinstance(t, dict) and "name" in t for t in tables):
             raise CalibrationError(f"{manifest}: [[cameras]] tables must each have a name")
@@ -118,6 +119,8 @@ class FolderCapture:
             raise CalibrationError(f"{self.root / MANIFEST}: no camera {camera!r}")
         files = table.get(kind, [])
         files = [files] if isinstance(files, str) else files
+        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            raise CalibrationError(f"{self.root / MANIFEST}: camera {camera!r} {kind} must be a list of image paths")
         return [read_image(self.root / f) for f in files]
 
     def camera_value(self, camera: str, key: str, default: Any = None) -> Any:

@@ -19,6 +19,7 @@ from calibration.camera import CameraCalibration
 from calibration.captures import CaptureSource
 from calibration.extrinsics import coarse_extrinsics, locate_sphere, sphere_residuals
 from calibration.files import Calibration, HeadsetCalibration, RobotCalibration
+from calibration.frames import check_pose
 from calibration.headset import calibrate_yaw, check_head_to_eye, quaternions_to_matrices
 from calibration.intrinsics import PlateGeometry, calibrate_intrinsics
 from calibration.refine import object_cloud, refine_extrinsics, shared_volume
@@ -58,6 +59,21 @@ class StepReport:
     @property
     def passed(self) -> bool:
         return all(c.passed is not False for c in self.checks)
+
+
+def _array(value, what: str) -> np.ndarray:
+    """A manifest value as a float array, or a CalibrationError naming it."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{what} must be numbers, got {value!r:.60}") from None
+
+
+def _scalar(value, what: str) -> float:
+    a = _array(value, what)
+    if a.size != 1 or not np.isfinite(a).all():
+        raise CalibrationError(f"{what} must be one finite number, got {value!r:.60}")
+    return float(a.reshape(-1)[0])
 
 
 def _stamp() -> str:
@@ -241,9 +257,10 @@ def run_refine(source: CaptureSource, calib: Calibration, settings: CalibrationS
 def run_robot(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
     """T_world_robot from the effector's three markers."""
     cams = _cameras_of(calib, source.cameras(), "robot")
-    t_re = np.asarray(source.value("T_robot_effector", np.eye(4)), dtype=np.float64)
+    t_re = _array(source.value("T_robot_effector", np.eye(4)), "robot: T_robot_effector")
     if t_re.shape != (4, 4):
         raise CalibrationError("robot: T_robot_effector in the capture must be a 4x4 matrix")
+    check_pose(t_re, "robot: T_robot_effector")
     markers = markers_in_robot_frame(np.asarray(settings.marker_positions), t_re)
     views = [RobotView(c.name, tuple(source.frames(c.name, "background_ir")), _one(source, c.name, "ir", "robot"),
                        _one(source, c.name, "depth", "robot", required=False)) for c in cams]
@@ -266,7 +283,10 @@ def run_headset(source: CaptureSource, calib: Calibration, settings: Calibration
     quats = source.value("quaternions")
     if quats is None or len(quats) == 0:
         raise CalibrationError("headset: the capture has no orientation samples (quaternions)")
-    res = calibrate_yaw(quaternions_to_matrices(np.asarray(quats)), float(source.value("true_heading", 0.0)))
+    q = _array(quats, "headset: quaternions")
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise CalibrationError("headset: quaternions must be a list of [w, x, y, z] samples")
+    res = calibrate_yaw(quaternions_to_matrices(q), _scalar(source.value("true_heading", 0.0), "headset: true_heading"))
     eye = check_head_to_eye(head_to_eye if head_to_eye is not None else source.value("head_to_eye", calib.headset.head_to_eye))
     checks = [Check("yaw offset θ0", float(np.degrees(res.yaw_offset)), "deg"),
               Check("yaw spread", res.spread_deg, "deg", settings.headset_max_spread_deg),
@@ -285,13 +305,15 @@ def _world_centres(source: CaptureSource, cams: list[CameraCalibration], setting
 def run_reference(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
     """T_world_reference from the ball seen by the depth cameras and by the reference system's markers."""
     cams = _cameras_of(calib, source.cameras(), "reference")
-    radius = float(source.value("ball_radius", settings.sphere_radius))
+    radius = _scalar(source.value("ball_radius", settings.sphere_radius), "reference: ball_radius")
     world, spread = _world_centres(source, cams, settings, "reference", radius)
     markers = source.value("markers")
     if markers is None or len(markers) != len(world):
         raise CalibrationError(f"reference: the capture has {0 if markers is None else len(markers)} marker sets for {len(world)} ball positions")
     marker_radius = source.value("marker_sphere_radius")
-    ref = np.array([sphere_from_markers(np.asarray(m), marker_radius, what=f"reference: position {i + 1}") for i, m in enumerate(markers)])
+    marker_radius = None if marker_radius is None else _scalar(marker_radius, "reference: marker_sphere_radius")
+    ref = np.array([sphere_from_markers(_array(m, f"reference: markers of position {i + 1}"), marker_radius, what=f"reference: position {i + 1}")
+                    for i, m in enumerate(markers)])
     fit, loo = align_reference(world, ref)
     checks = [Check("alignment RMS", fit.rms * MM, "mm", settings.reference_max_residual_mm), Check("alignment worst", fit.max_residual * MM, "mm"),
               Check("camera spread of ball centres (max)", float(max(v.max() for v in spread.values())) * MM, "mm")]

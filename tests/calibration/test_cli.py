@@ -134,3 +134,36 @@ def test_capture_images_round_trip(tmp_path, rng):
     (tmp_path / "bad.png").write_bytes(b"not a png")
     with pytest.raises(CalibrationError, match="cannot be read"):
         read_image(tmp_path / "bad.png")
+
+
+@pytest.mark.parametrize("step, values, message", [
+    ("robot", {"T_robot_effector": [[1, 2], [3, 4]]}, "4x4"),
+    ("robot", {"T_robot_effector": "eye"}, "must be numbers"),
+    ("headset", {"quaternions": [[1, 0, 0]]}, r"\[w, x, y, z\]"),
+    ("headset", {"quaternions": [[1.0, 0, 0, 0]], "true_heading": [1, 2]}, "one finite number"),
+    ("reference", {"markers": [[[0, 0, 0]]]}, "kinect_1' has no sphere images"),
+])
+def test_malformed_manifest_values_are_clear_errors(lab, tmp_path, capsys, step, values, message):
+    cams, _ = lab
+    path = _start_file(tmp_path, cams)
+    before = path.read_text()
+    w = CaptureWriter(tmp_path / step, step)
+    if step == "reference":
+        w.set_camera_value("kinect_1", "positions", [])
+    w.close(**values)
+    assert main(["calibrate", step, str(tmp_path / step), "--calibration", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert path.read_text() == before
+    import re
+
+    assert re.search(message, err), err
+
+
+def test_bad_manifest_structure(tmp_path):
+    (tmp_path / "capture.toml").write_text('step = "refine"\nformat = "one"\n')
+    with pytest.raises(CalibrationError, match="format must be an integer"):
+        FolderCapture(tmp_path)
+    (tmp_path / "capture.toml").write_text('step = "refine"\n[[cameras]]\nname = "k"\nposes = 3\n')
+    with pytest.raises(CalibrationError, match="list of image paths"):
+        FolderCapture(tmp_path).frames("k", "poses")
