@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", choices=SOURCES, default="simulate", help="where bodies come from (default: simulate)")
     p.add_argument("--sensor", default="kinect_1", help="sensor name: its [cam_N] name in calibration.toml (default kinect_1)")
     p.add_argument("--name", help="LSL stream name (default: the sensor name)")
-    p.add_argument("--source-id", help="stable LSL source_id (default: rehabvr:<hostname>:<sensor>; the SDK's serial for --source sdk)")
+    p.add_argument("--source-id", help="stable LSL source_id (default: the SDK's serial, else the sensor's source_id in the "
+                                       "calibration, else rehabvr:<hostname>:<sensor>)")
     p.add_argument("--hostname", help="hostname written in the stream description (default: this PC's)")
     p.add_argument("--calibration", help="calibration.toml: camera pose for the simulator, intrinsics for --space depth "
                                          "(default: the simulator's thesis layout)")
@@ -115,8 +116,10 @@ def run(args: argparse.Namespace) -> int:
 
     source, rate, serial = _source(args)
     hostname = args.hostname or socket.gethostname()
-    source_id = args.source_id or serial or default_source_id(args.sensor, hostname)
-    camera = _camera(args) if args.space == "depth" else None
+    camera = _camera(args)
+    # the calibration's own source_id for this sensor, when it has one, is what the main PC matches first
+    known_id = camera.source_id if camera.name == args.sensor else None
+    source_id = args.source_id or serial or known_id or default_source_id(args.sensor, hostname)
     if args.emulate_lsl_kinectv2:
         if args.space != "kinect" or args.layout != "A":
             raise ConfigError("--emulate-lsl-kinectv2 sends layout A in Kinect camera space only")

@@ -43,6 +43,8 @@ log = logging.getLogger(__name__)
 MAX_CHUNK = 1024
 #: How long the receiver thread waits for a sample before checking for shutdown, seconds.
 PULL_WAIT = 0.05
+#: liblsl channel formats → XDF channel_format names (pylsl cf_* values).
+XDF_FORMATS = {1: "float32", 2: "double64", 3: "string", 4: "int32", 5: "int16", 6: "int8", 7: "int64"}
 #: How long a problem stays listed among a stream's reasons after it last happened, seconds.
 REASON_HOLD = 5.0
 
@@ -117,6 +119,7 @@ class StreamConnection:
     restarts: int = 0
     problems: dict = field(default_factory=dict)  # reason → last time seen
     recorder_id: object = None
+    channel_format: str = "float32"
     events_seen: int = 0
     held: list = field(default_factory=list)
 
@@ -208,6 +211,7 @@ class LiveIngest:
             conn.problems[f"header not received yet ({type(exc).__name__})"] = time.monotonic()
             return False
         conn.header = desc_to_dict(full)
+        conn.channel_format = XDF_FORMATS.get(full.channel_format(), "float32")
         channels = conn.header.get("channels") if isinstance(conn.header.get("channels"), list) else []
         space = conn.header.get("space") if conn.header.get("space") in ("kinect", "depth") else None
         try:
@@ -430,7 +434,8 @@ class LiveIngest:
 
     def _register(self, conn: StreamConnection) -> None:
         conn.recorder_id = self.recorder.add_raw_stream(conn.name, self.settings.stream_type, conn.channel_count, conn.nominal_rate,
-                                                        conn.source_id, conn.header, conn.sensor, conn.hostname, conn.key)
+                                                        conn.source_id, conn.header, conn.sensor, conn.hostname, conn.key,
+                                                        conn.channel_format)
         if math.isfinite(conn.last_clock_check):
             self.recorder.clock_offset(conn.recorder_id, self._pylsl.local_clock(), conn.clock_offset)
 

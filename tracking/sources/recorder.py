@@ -76,7 +76,8 @@ class SessionRecorder:
 
     # -- raw LSL streams (LabRecorder-style) ----------------------------------------------------
     def add_raw_stream(self, name: str, stream_type: str, channel_count: int, nominal_rate: float, source_id: str = "",
-                       desc: dict | None = None, sensor: str | None = None, hostname: str = "", key: str | None = None) -> int:
+                       desc: dict | None = None, sensor: str | None = None, hostname: str = "", key: str | None = None,
+                       channel_format: str = "float32") -> int:
         """Declare a stream recorded as it arrived; returns its XDF stream id for ``append_raw``/``clock_offset``."""
         desc = dict(desc or {})
         channels = desc.pop("channels", None)
@@ -86,7 +87,7 @@ class SessionRecorder:
             desc["rehabvr"] = {"sensor": sensor}
         desc.setdefault("synchronization", {"can_drop_samples": "true"})
         with self._lock:
-            sid = self._writer.add_stream(name, stream_type, channel_count, nominal_rate, "float32", source_id, channels, desc,
+            sid = self._writer.add_stream(name, stream_type, channel_count, nominal_rate, channel_format, source_id, channels, desc,
                                           hostname=hostname or None)
             if key:
                 self._raw_keys.add(key)

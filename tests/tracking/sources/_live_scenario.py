@@ -11,14 +11,16 @@ import time
 import uuid
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-import pylsl
 import pickle
 import sys
 from pathlib import Path
 
+import numpy as np
+import pylsl
+
 from calibration.camera import CameraCalibration
 from calibration.files import Calibration
+from tracking.io.layout import mocap_channels
 from tracking.skeleton import SkeletonFrame
 from tracking.sources.ingest import LiveIngest, survey_streams
 from tracking.sources.node import KinectV2ClientOutlet
@@ -50,8 +52,8 @@ def frame(i, sensor="x", space="kinect", body=1):
     return SkeletonFrame(0.0, sensor, body, pos, np.ones(25), space)
 
 
-def raw_outlet(name, labels, source_id):
-    info = pylsl.StreamInfo(name, "MoCap", len(labels), RATE, pylsl.cf_float32, source_id)
+def raw_outlet(name, labels, source_id, fmt=pylsl.cf_float32):
+    info = pylsl.StreamInfo(name, "MoCap", len(labels), RATE, fmt, source_id)
     fill_desc(info.desc(), {"channels": [{"label": lb, "type": "", "unit": ""} for lb in labels]})
     return pylsl.StreamOutlet(info)
 
@@ -93,8 +95,9 @@ def run(out_dir: Path) -> Scenario:
     kv2 = [KinectV2ClientOutlet(f"{U}-kv2-{k}", markers=False) for k in range(1, 5)]
     bad = raw_outlet(f"bad-{U}", [f"ch{i}" for i in range(100)], f"{U}-bad")
     partial = raw_outlet(f"lay-{U}", [f"{j}_{c}" for j in ("SpineBase", "SpineMid") for c in ("X", "Y", "Z", "Conf")], f"{U}-lay")
+    text = raw_outlet(f"str-{U}", [c["label"] for c in mocap_channels("A")], f"{U}-str", pylsl.cf_string)
     ingest = LiveIngest(calib, SETTINGS, recorder=recorder, predicate=f"contains(source_id,'{U}')")
-    n_streams = len(outlets) + len(kv2) + 2
+    n_streams = len(outlets) + len(kv2) + 3
     found = ingest.wait_for_streams(n_streams, timeout=8.0, matched_only=False)
     # liblsl finds outlets on loopback only within the config's port range, shared by every LSL process here
     assert found == n_streams, f"only {found} of {n_streams} test streams resolved: LSL port range exhausted by other processes?"
@@ -127,6 +130,7 @@ def run(out_dir: Path) -> Scenario:
         push("nomatch", frame(i), now)
         bad.push_sample(np.zeros(100, np.float32), now)
         partial.push_sample(np.zeros(8, np.float32), now)
+        text.push_sample(["0"] * 100, now)
         sample = outlets["nan"].encode([frame(i)])
         if i % 5 == 2:
             sample[12:15] = [np.nan, np.inf, -np.inf]  # Head X, Y, Z on the wire

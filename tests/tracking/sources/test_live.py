@@ -86,6 +86,7 @@ def test_wrong_labels_and_unknown_layout_are_refused_naming_the_stream(scenario)
     texts = " | ".join(r for s in refused.values() for r in s.reasons)
     assert f"bad-{U}" in texts and "not Kinect v2 joints" in texts
     assert f"lay-{U}" in texts and "lacks channels" in texts
+    assert f"str-{U}" in texts and "not float32" in texts
     assert not frames_of(scenario, f"bad-{U}")
 
 
@@ -137,7 +138,7 @@ def test_unmatched_stream_is_listed_never_fused(scenario):
 def test_recording_keeps_everything_that_arrived(scenario):
     rec = scenario.recording
     names = [t.name for t in rec.tracks] + [s.name for s in rec.streams]
-    for name in (f"good-{U}", f"dep-{U}", f"nomatch-{U}", f"bad-{U}", f"lay-{U}", KINECT_CLIENT_STREAM_NAME):
+    for name in (f"good-{U}", f"dep-{U}", f"nomatch-{U}", f"bad-{U}", f"lay-{U}", f"str-{U}", KINECT_CLIENT_STREAM_NAME):
         assert name in names
     good = rec.track(f"good-{U}")
     assert len(good) == TICKS and good.sensor == f"good-{U}"
