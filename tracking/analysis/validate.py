@@ -165,8 +165,10 @@ def validate_all(fused: Trajectory, sensors: list[Trajectory], reference: Trajec
                  self_bias: bool = False) -> list[ValidationResult]:
     """The fusion and every single sensor on the same take (thesis tables: Fusion beside KA…KD).
 
-    Sensors reuse the fusion's transform and lag (they share its clock and calibration); each gets its own
-    skeleton-model bias from the still take when ``still`` = (fused still, sensors still, reference still) is given.
+    Sensors reuse the fusion's transform and lag (they share its clock and calibration) and its skeleton-model
+    bias d_j, measured on the fused still take of ``still`` = (fused still, sensors still, reference still): the
+    Kinect joint definition is the same for every sensor, and a per-sensor bias would also absorb a sensor's
+    left/right mirror in the still pose.  (The sensors' still takes are accepted for API symmetry and unused.)
     """
     s = settings or AnalysisSettings()
     if transform is None and still:
@@ -175,18 +177,9 @@ def validate_all(fused: Trajectory, sensors: list[Trajectory], reference: Trajec
     bias_f = still_bias(still[0], still[2], s, transform) if still else ("self" if self_bias else None)
     first = validate(fused, reference, s, transform, bias_f, name="Fusion")
     out = [first]
-    still_sensors = {t.name: t for t in still[1]} if still else {}
     for sensor in sensors:
-        b = None
-        if sensor.name in still_sensors:
-            try:
-                b = still_bias(still_sensors[sensor.name], still[2], s, first.transform)
-            except FormatError:
-                b = None
-        elif self_bias:
-            b = "self"
         try:
-            out.append(validate(sensor, reference, s, first.transform, b, lag=first.lag, name=sensor.name))
+            out.append(validate(sensor, reference, s, first.transform, first.bias, lag=first.lag, name=sensor.name))
         except FormatError:
             continue
     return out
