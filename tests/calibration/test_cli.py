@@ -148,7 +148,7 @@ def test_malformed_manifest_values_are_clear_errors(lab, tmp_path, capsys, step,
     path = _start_file(tmp_path, cams)
     before = path.read_text()
     w = CaptureWriter(tmp_path / step, step)
-    if step == "reference":
+    if step in ("reference", "robot"):
         w.set_camera_value("kinect_1", "positions", [])
     w.close(**values)
     assert main(["calibrate", step, str(tmp_path / step), "--calibration", str(path)]) == 1
