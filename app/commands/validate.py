@@ -32,7 +32,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "given, else none)")
     p.add_argument("--still-fused", help="fused still take (fixed pose) for the bias, same formats as FUSED")
     p.add_argument("--still-reference", help="reference of the still take")
-    p.add_argument("--still-sensors", help="XDF of the still take, for each sensor's own bias")
     p.add_argument("--exercise", default="", help="exercise name printed in the table titles")
     p.add_argument("--output", "-o", help="folder for the CSV tables (default: next to FUSED)")
     p.add_argument("--config", help="rehabvr.toml to read [analysis] from")
@@ -91,8 +90,7 @@ def run_validation(args: argparse.Namespace, console):
         if mode == "still":
             if not (args.still_fused and args.still_reference):
                 raise ConfigError("--bias still needs --still-fused and --still-reference")
-            still_sensors = sensor_trajectories(read_mocap_xdf(args.still_sensors, calib), calib) if args.still_sensors and calib else []
-            still = (load_tracked(args.still_fused, calib), still_sensors, load_reference(args.still_reference, args.mapping))
+            still = (load_tracked(args.still_fused, calib), [], load_reference(args.still_reference, args.mapping))
     with console.status("aligning and validating…"):
         results = validate_all(fused, sensors, reference, settings, load_transform(args.transform), still, self_bias=mode == "self")
     return results, take_tables([r.metrics for r in results], args.exercise)
