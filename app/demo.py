@@ -282,7 +282,8 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
         folder.save_config(config)
         say(f"session folder {folder.path}")
         headless = headless or not has_display()
-        lab = SimulatedLab(exercise, calibration, config.robot, config.headset, seed=seed, slow_frames=headless)
+        # The demo may draw with a software rasteriser (llvmpipe, Xvfb): relaxed robot heartbeat timing either way.
+        lab = SimulatedLab(exercise, calibration, config.robot, config.headset, seed=seed, slow_frames=True)
         folder.save_calibration(lab.calibration)
         lab.start()
         rig = build_rig(lab, config)

@@ -50,6 +50,11 @@ class HeadTracker:
         rotation, _imu_time, _predicted, ok = self.estimator.rotation(t)
         return rotation if ok and connected else None
 
+    @property
+    def optics(self) -> Any:
+        """The DK2's display and lens reports as read at connection (``tracking.headset.packet.HeadsetOptics``)."""
+        return self.device.optics
+
     def update(self, t: float, head_joint: np.ndarray, rotation: np.ndarray) -> Any:
         """The eye pose for display time ``t`` from the fused Head joint (3,) world m (NaN when lost)."""
         self.estimator.update_head(t, head_joint)

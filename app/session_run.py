@@ -99,6 +99,7 @@ class SessionRunner:
         gl = offscreen.ctx
         hw, hh = app.headless_headset_size
         scene_views = make_scene_views(gl, self.config, self.rig.clock, headset=True, eye_size=(hw // 2, hh))
+        scene_views.follow_optics(self.rig.headset)
         sinks = {
             "headset": VideoSink(self.folder.new_file("headset_video"), app.video_fps),
             "operator": VideoSink(self.folder.new_file("operator_video"), app.video_fps),

@@ -37,9 +37,25 @@ class SceneViews:
         self.orbit = orbit_from_pose(lab.cameras["operator"].world_pose if "operator" in lab.cameras else None, operator_fov_deg)
         self.T_world_head = DEFAULT_HEAD.copy()
         self._fused: Any = None
+        self._optics_source: Any = None
+
+    def follow_optics(self, headset: Any) -> None:
+        """Take the lens pass's optics from the headset's feature reports whenever it (re)connects."""
+        self._optics_source = headset
+
+    def _update_optics(self) -> None:
+        reports = getattr(self._optics_source, "optics", None)
+        if self.stereo is None or reports is None or reports is getattr(self, "_optics_reports", None):
+            return
+        from scene.stereo import HeadsetOptics
+
+        self._optics_reports = reports
+        self.stereo.set_optics(HeadsetOptics.from_reports(reports.display, reports.lenses[0] if reports.lenses else None,
+                                                          self.stereo.optics.ipd))
 
     def update_scene(self, state: Any, model: Any) -> None:
         """Fused-skeleton overlay, raw skeletons, crate pose and the head pose (eye cameras) from one frame."""
+        self._update_optics()
         fused = state.fused
         self._fused = fused
         lab = self.lab

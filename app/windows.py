@@ -278,6 +278,7 @@ def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]
         clock = runner.rig.clock
         system.glfw.make_context_current(windows.headset)
         headset_views = make_scene_views(windows.headset_ctx, runner.config, clock, headset=True)
+        headset_views.follow_optics(runner.rig.headset)
         system.glfw.make_context_current(windows.operator)
         # Same lab scene; the operator context shares the headset context's buffers and textures (VAOs are its own).
         operator_views = make_scene_views(windows.operator_ctx, runner.config, clock, headset=False, lab=headset_views.lab,
