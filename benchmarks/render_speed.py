@@ -207,33 +207,47 @@ def bench_pyrender(frames: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="8 frames instead of 40")
+    ap.add_argument("--quick", action="store_true", help="one round of 8 frames instead of two rounds of 30")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--ours-only", action="store_true", help="skip the pyrender comparison")
     ap.add_argument("--pyrender-worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    frames = args.frames or (8 if args.quick else 40)
+    frames = args.frames or (8 if args.quick else 30)
     if args.pyrender_worker:
         print(json.dumps(bench_pyrender(frames)))
         return 0
-    ours = bench_ours(frames)
-    print(f"GL: {ours['gl']}; {frames} frames of lab + crate + skinned avatar, 2 × {EYE[0]} × {EYE[1]} + lens pass")
-    print(f"ours     : {ours['frame_ms']:8.1f} ms/frame (shadows, MSAA 4×, both eyes, distortion into 1920×1080)")
-    if args.ours_only:
-        _print_python(ours)
-        return 0
+    rounds = 1 if args.quick else 2
     env = dict(os.environ, PYOPENGL_PLATFORM="egl")
-    proc = subprocess.run([sys.executable, __file__, "--pyrender-worker", "--frames", str(frames)], env=env,
-                          capture_output=True, text=True, timeout=1800)
-    if proc.returncode == 0 and proc.stdout.strip():
-        theirs = json.loads(proc.stdout.strip().splitlines()[-1])
-        print(f"pyrender : {theirs['frame_ms']:8.1f} ms/frame (directional shadows, MSAA, both eyes, CPU skinning, no lens pass)")
-        print(f"ratio    : {ours['frame_ms'] / theirs['frame_ms']:8.2f} (ours / pyrender; target ≤ 0.5)")
-    else:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
-        print("pyrender : could not run — " + " | ".join(tail))
+    ours_runs, theirs_runs, failure = [], [], None
+    # alternate the two renderers so a change of machine load (2 shared cores) hits both alike
+    for _ in range(rounds):
+        ours_runs.append(bench_ours(frames))
+        if args.ours_only or failure:
+            continue
+        proc = subprocess.run([sys.executable, __file__, "--pyrender-worker", "--frames", str(frames)], env=env,
+                              capture_output=True, text=True, timeout=1800)
+        if proc.returncode == 0 and proc.stdout.strip():
+            theirs_runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        else:
+            failure = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
+    ours = {k: float(np.median([r[k] for r in ours_runs])) if isinstance(ours_runs[0][k], float) else ours_runs[0][k] for k in ours_runs[0]}
+    print(f"GL: {ours['gl']}; {rounds} × {frames} frames of lab + crate + skinned avatar, 2 × {EYE[0]} × {EYE[1]} + lens pass")
+    print(f"ours     : {ours['frame_ms']:8.1f} ms/frame (shadows, MSAA 4×, both eyes, distortion into 1920×1080)"
+          f"  rounds: {_join([r['frame_ms'] for r in ours_runs], '.0f')}")
+    if theirs_runs:
+        theirs = float(np.median([r["frame_ms"] for r in theirs_runs]))
+        print(f"pyrender : {theirs:8.1f} ms/frame (directional shadows, MSAA, both eyes, CPU skinning, no lens pass)"
+              f"  rounds: {_join([r['frame_ms'] for r in theirs_runs], '.0f')}")
+        ratios = [o["frame_ms"] / t["frame_ms"] for o, t in zip(ours_runs, theirs_runs)]
+        print(f"ratio    : {ours['frame_ms'] / theirs:8.2f} (ours / pyrender; target ≤ 0.5)  per round: {_join(ratios, '.2f')}")
+    elif failure:
+        print("pyrender : could not run — " + failure)
     _print_python(ours)
     return 0
+
+
+def _join(values, fmt: str) -> str:
+    return ", ".join(format(v, fmt) for v in values)
 
 
 def _print_python(ours: dict) -> None:

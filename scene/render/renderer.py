@@ -51,6 +51,7 @@ class Renderer:
         self._msaa: dict[tuple, moderngl.Framebuffer] = {}
         self._bounds_cache: dict[int, tuple[np.ndarray, int, tuple]] = {}
         self._material_cache: dict[tuple, list] = {}
+        self._records: dict[int, tuple] = {}
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
         self._bones_owner: tuple[int, int] | None = None
         size = max(self.settings.shadow_map_size, 1)
@@ -253,8 +254,7 @@ class Renderer:
         ctx.disable(moderngl.CULL_FACE)
         for node, entry in visible:
             mesh = node.mesh
-            key = ("surface", mesh.skinned, mesh.instances is not None)
-            prog, members = self._program(*key)
+            prog, members, vao, n, texture, uniforms, cull, mode, key = self._record(mesh)
             if key not in prepared:
                 for name, value in frame_uniforms.items():
                     if name in members:
@@ -263,24 +263,37 @@ class Renderer:
                         else:
                             prog[name].value = value
                 prepared.add(key)
-            self._bind_skin(mesh)
+            if key[1]:
+                self._bind_skin(mesh)
             prog["u_model"].write(entry[1])
             if "u_normal_matrix" in members:
                 prog["u_normal_matrix"].write(entry[2])
-            mat = mesh.material
-            for name, value in self._material_uniforms(mat, key, members):
+            for name, value in uniforms:
                 prog[name].value = value
-            self.resources.texture(mat).use(location=0)
-            cull = not (mat.double_sided or mesh.mode == "lines")
+            texture.use(location=0)
             if cull != culling:
                 (ctx.enable if cull else ctx.disable)(moderngl.CULL_FACE)
                 culling = cull
-            vao, n = self._vao(mesh, prog, members, key)
             if n:
-                vao.render(moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, instances=n)
+                vao.render(mode, instances=n)
                 drawn += 1
         ctx.disable(moderngl.CULL_FACE)
         self.last_draw_count, self.last_culled = drawn, culled
+
+    def _record(self, mesh) -> tuple:
+        """Everything needed to draw one mesh with the surface program, rebuilt only when the mesh changed."""
+        version = (mesh.version, mesh.instance_version, mesh.skin is not None)
+        rec = self._records.get(mesh.uid)
+        if rec is not None and rec[0] == version:
+            return rec[1]
+        key = ("surface", mesh.skinned, mesh.instances is not None)
+        prog, members = self._program(*key)
+        vao, n = self._vao(mesh, prog, members, key)
+        mat = mesh.material
+        body = (prog, members, vao, n, self.resources.texture(mat), self._material_uniforms(mat, key, members),
+                not (mat.double_sided or mesh.mode == "lines"), moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, key)
+        self._records[mesh.uid] = (version, body)
+        return body
 
     def _material_uniforms(self, mat, key: tuple, members: set[str]) -> list[tuple[str, object]]:
         """The uniform values of a material for one program variant (computed once per material)."""
