@@ -201,7 +201,7 @@ def run_extrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
         checks.append(Check(f"{cam.name} sphere residual (max)", float(r.max()), "mm", settings.extrinsics_max_residual_mm))
         if np.isfinite(loo).any():
             checks.append(Check(f"{cam.name} leave-one-out (max)", float(np.nanmax(loo)), "mm", settings.extrinsics_max_loo_mm))
-        checks.append(Check(f"{cam.name} free-fit radius error (worst, diagnostic)", float(np.abs(free[cam.name] - settings.sphere_radius).max()) * MM, "mm"))
+        checks.append(Check(f"{cam.name} free-fit radius error", float(np.abs(free[cam.name] - settings.sphere_radius).max()) * MM, "mm"))
         meta[cam.name] = {"residuals_mm": r, "loo_mm": np.nan_to_num(loo, nan=-1.0), "sphere_centres": centres[cam.name],
                           "free_radius_mm": free[cam.name] * MM}
     notes = [f"{n} sphere positions; world origin on the floor {settings.sphere_centre_height:.3f} m below position 1"]
