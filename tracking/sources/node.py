@@ -25,6 +25,7 @@ nominal 15 Hz, sample times relative to the start of its broadcast, and its
 from __future__ import annotations
 
 import inspect
+import logging
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -33,12 +34,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.camera import CameraCalibration
-from tracking.errors import ConfigError
+from tracking.errors import ConfigError, DeviceError, FormatError
 from tracking.io.layout import KINECT_CLIENT_NOMINAL_RATE_HZ, KINECT_CLIENT_STREAM_NAME, ChannelMap
 from tracking.io.track import MocapTrack
 from tracking.skeleton import JOINT_NAMES, N_JOINTS, SkeletonFrame
 from tracking.sources.outlet import fill_desc
 from tracking.sources.sdk import BodyTrackerSDK, TrackingIdMap, bodies_to_frames, kinect_to_depth_space
+
+log = logging.getLogger(__name__)
 
 #: Joint whose X coordinate carries the probe index in ``pattern_source`` (metres per frame).
 PROBE_JOINT = JOINT_NAMES.index("HandTipLeft")
@@ -136,19 +139,41 @@ def simulated_source(camera: CameraCalibration, exercise: str = "lifting", durat
         lap += 1
 
 
-def sdk_source(sdk: BodyTrackerSDK, sensor: str, timeout: float = 0.5) -> Iterator[NodeSample]:
-    """Frames from an SDK plug-in, with the capture times the SDK reports (LSL clock)."""
+def sdk_source(sdk: BodyTrackerSDK, sensor: str, timeout: float = 0.5, retry_s: float = 1.0) -> Iterator[NodeSample]:
+    """Frames from an SDK plug-in, with the capture times the SDK reports (LSL clock).
+
+    A sensor that drops out (DeviceError from ``open`` or ``read``: unplugged, USB reset) is closed and
+    re-opened every ``retry_s`` seconds; the stream stays up meanwhile, so the main PC shows it as silent.
+    A malformed body (FormatError) is skipped with a warning.
+    """
     ids = TrackingIdMap()
-    sdk.open()
+    opened = False
     try:
         while True:
-            got = sdk.read(timeout)
+            try:
+                if not opened:
+                    sdk.open()
+                    opened = True
+                got = sdk.read(timeout)
+            except DeviceError as exc:
+                log.warning("sensor %s: %s; retrying in %.0f s", sensor, exc, retry_s)
+                if opened:
+                    sdk.close()
+                    opened = False
+                time.sleep(retry_s)
+                continue
             if got is None:
                 continue
             capture_time, bodies = got
-            yield NodeSample(float(capture_time), bodies_to_frames(list(bodies), sensor, capture_time, ids), absolute=True)
+            try:
+                frames = bodies_to_frames(list(bodies), sensor, capture_time, ids)
+            except FormatError as exc:
+                log.warning("sensor %s: skipped a body frame (%s)", sensor, exc)
+                continue
+            yield NodeSample(float(capture_time), frames, absolute=True)
     finally:
-        sdk.close()
+        if opened:
+            sdk.close()
 
 
 def to_depth_space(frames: list[SkeletonFrame], matrix: np.ndarray, distortions: np.ndarray) -> list[SkeletonFrame]:

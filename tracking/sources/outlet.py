@@ -77,14 +77,16 @@ class MocapOutlet:
         self._local_clock = pylsl.local_clock
 
     def encode(self, frames: Sequence[SkeletonFrame], timestamp_ms: float | None = None) -> np.ndarray:
-        """The (C,) float32 sample of one instant: layout A takes one frame, layout B up to six bodies."""
+        """The (C,) float32 sample of one instant: layout A carries one body, layout B up to six (extra bodies: the best seen)."""
         space_frame = "depth" if self.space == "depth" else "kinect"
         for f in frames:
             if f.frame != space_frame:
                 raise FormatError(f"stream {self.name!r} sends {space_frame}-space joints, got a {f.frame!r} frame from {f.sensor!r}")
         slots = self.channel_map.bodies
         if len(frames) > slots:
-            raise FormatError(f"stream {self.name!r} has {slots} body slot(s), got {len(frames)} bodies")
+            # more bodies than slots (layout A carries one): keep those seen best, as the Kinect client keeps its selected body
+            best = sorted(range(len(frames)), key=lambda k: -int(frames[k].valid.sum()))[:slots]
+            frames = [frames[k] for k in sorted(best)]
         pos = np.full((1, slots, 25, 3), np.nan)
         st = np.zeros((1, slots, 25))
         ids = np.full((1, slots), -1, dtype=np.int64)

@@ -9,6 +9,7 @@ import pytest
 from app.cli import main
 from calibration.files import Calibration
 from tests.tolerances import TOL
+from tracking.errors import DeviceError
 from tracking.io.layout import KINECT_CLIENT_STREAM_NAME, ChannelMap
 from tracking.io.track import MocapTrack
 from tracking.io.xdf import read_mocap_xdf, write_mocap_xdf
@@ -138,6 +139,10 @@ def test_sdk_and_simulated_sources():
 
         def read(self, timeout):
             self.k += 1
+            if self.k == 3:
+                raise DeviceError("Kinect unplugged")
+            if self.k == 5:
+                return 0.0, [{"TrackingId": 1, "Joints": {"Tail": {}}}]  # malformed: skipped
             if self.k % 2:
                 return None
             frame = next(pattern_source("x")).frames[0]
@@ -147,12 +152,12 @@ def test_sdk_and_simulated_sources():
             self.closed = True
 
     sdk = FakeSdk()
-    src = sdk_source(sdk, "kinect_1")
+    src = sdk_source(sdk, "kinect_1", retry_s=0.01)
     got = [next(src) for _ in range(3)]
     src.close()
-    assert sdk.opened and sdk.closed
+    assert sdk.opened and sdk.closed and sdk.k == 6  # survived the unplug and skipped the malformed frame
     assert all(s.absolute and len(s.frames) == 1 and s.frames[0].sensor == "kinect_1" for s in got)
-    assert got[0].t == pytest.approx(50.0 + 2 / 30)
+    assert got[0].t == pytest.approx(50.0 + 2 / 30) and got[1].t == pytest.approx(50.0 + 4 / 30)
     pub = Recorder()
     SensorNode(pub, iter(got), "kinect_1").run()
     assert [t for _, t, _ in pub.pushed] == [s.t for s in got]  # SDK capture times are published as they are

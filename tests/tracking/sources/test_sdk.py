@@ -121,6 +121,10 @@ def test_outlet_encodes_sdk_frames(rng):
     np.testing.assert_allclose(p[0, 0], pos, atol=TOL.float32)
     with pytest.raises(FormatError, match="depth-space"):
         MocapOutlet(f"enc-{uuid.uuid4().hex[:8]}", space="depth").encode([frame])
+    # layout A carries one body: with two, the one seen best goes out
+    half = SkeletonFrame(0.0, "k", 2, np.where(np.arange(25)[:, None] < 10, pos, np.nan), np.ones(25))
+    p2, _, _ = out.channel_map.decode(out.encode([half, frame])[None])
+    np.testing.assert_allclose(p2[0, 0], pos, atol=TOL.float32)
     out.close()
 
 
