@@ -26,8 +26,8 @@ from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
 from tracking.fusion.filter import ParticleBank, bone_loglik, combine_observations, gaussian_loglik, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
-from tracking.fusion.quality import anti_jitter_series, combined_quality, observation_quality
-from tracking.fusion.realtime import VELOCITY_SMOOTHING, RealtimeFusion
+from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
+from tracking.fusion.realtime import CONSENSUS_MIN, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
 from tracking.skeleton import BONES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
 
@@ -151,11 +151,30 @@ def correspond_track(track: PreparedTrack, ref_times: np.ndarray, ref_positions:
     mirrored = is_mirrored(pos, ref, settings.mirror_margin)
     pos, st = apply_mirror(pos, st, mirrored)
     slack = 3.0 * np.where(np.isfinite(sig), sig, 1.0)
-    raw = observation_quality(pos, st, track.position, ref, settings, slack)
-    raw *= np.where(mirrored, settings.mirrored_weight, 1.0)[:, None]
+    view = np.where(mirrored, settings.mirrored_weight, 1.0)[:, None]
+    raw = observation_quality(pos, st, track.position, ref, settings, slack) * view
     quality = anti_jitter_series(raw, settings.quality_rise)
-    stats = {"frames": n, "mirrored": int(mirrored.sum()), "no_subject": int((body < 0).sum())}
+    unjudged = anti_jitter_series(observation_quality(pos, st, track.position, None, settings) * view, settings.quality_rise)
+    stats = {"frames": n, "mirrored": int(mirrored.sum()), "no_subject": int((body < 0).sum()), "unjudged": unjudged}
     return pos, st, quality, stats
+
+
+def consensus_quality(observations: np.ndarray, judged: np.ndarray, unjudged: np.ndarray, settings: FusionSettings) -> np.ndarray:
+    """Grid qualities with each joint judged against the sensors' median where at least three see it well.
+
+    observations : (K, T, 25, 3) world m;  judged : (K, T, 25) qualities including the distance to the
+    reference pass;  unjudged : (K, T, 25) the same without that distance term
+    returns : (K, T, 25) — unjudged × distance-to-median curve where ≥ CONSENSUS_MIN sensors have
+    unjudged quality ≥ 0.5, else ``judged`` (the lagging reference must not reject a fast, agreed move)
+    """
+    good = np.isfinite(observations).all(axis=-1) & (unjudged >= 0.5)
+    usable = good.sum(axis=0) >= CONSENSUS_MIN
+    if not usable.any():
+        return judged
+    median = nanmedian(np.where(good[..., None], observations, np.nan), axis=0)
+    d = np.linalg.norm(observations - median[None], axis=-1)
+    agreed = unjudged * band_parabola(d, 0.0, settings.reference_band, settings.reference_falloff)
+    return np.where(usable[None] & np.isfinite(d), agreed, judged)
 
 
 def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarray, grid: np.ndarray, max_gap: float,
@@ -356,14 +375,17 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
     t1 = max(t.times[-1] for t in tracks)
     grid = t0 + np.arange(int(np.floor((t1 - t0) * rate + 1e-9)) + 1) / rate
     ref_t, ref_p, ref_s = reference_pass(tracks, calibration, s, rng, bones, t0, t1)
-    obs, qual = [], []
+    obs, qual, unjudged = [], [], []
     for tr in tracks:
         pos, _, q, stats = correspond_track(tr, ref_t, ref_p, ref_s, s)
         log.info("fusion: %s: %d frames, %d mirrored, %d without the subject", tr.sensor, stats["frames"], stats["mirrored"], stats["no_subject"])
         p_grid, q_grid = spline_resample(tr.times, pos, q, grid, s.max_gap, s.min_quality)
         obs.append(p_grid)
         qual.append(q_grid)
-    obs_a, qual_a = np.stack(obs), np.stack(qual)
+        u = _interp_rows(grid, tr.times, np.where(np.isfinite(pos).all(axis=-1), stats["unjudged"], np.nan))
+        unjudged.append(np.where(np.isfinite(p_grid).all(axis=-1), np.nan_to_num(u), 0.0))
+    obs_a = np.stack(obs)
+    qual_a = consensus_quality(obs_a, np.stack(qual), np.stack(unjudged), s)
     if bones is None:
         with np.errstate(invalid="ignore"):
             ref_lengths = bone_lengths(ref_p)
