@@ -56,8 +56,14 @@ class Avatar:
         self.pose = solve_pose(self.rig, positions, valid, coasting=coasting, bone_lengths=self.bones,
                                previous=self.pose if self._has_pose else None)
         self._has_pose = True
-        self.mesh.skin.set_matrices(self.pose.matrices)
+        self.mesh.skin.set_matrices(self.pose.matrices, self._bounds(self.pose.joints))
         return self.pose
+
+    #: The mesh reaches this far beyond its joints (head, hands, feet, flesh), metres.
+    BOUNDS_MARGIN_M = 0.25
+
+    def _bounds(self, joints: np.ndarray) -> np.ndarray:
+        return np.stack([joints.min(axis=0) - self.BOUNDS_MARGIN_M, joints.max(axis=0) + self.BOUNDS_MARGIN_M])
 
     def update_from_fused(self, fused: Any) -> SkeletonPose:
         """Pose from a ``FusedSkeleton`` (``positions`` (25, 3), optional ``coasting`` (25,))."""
@@ -67,4 +73,4 @@ class Avatar:
         """Back to the rest pose (and forget the held rotations)."""
         self.pose = rest_pose(self.rig)
         self._has_pose = False
-        self.mesh.skin.set_matrices(self.pose.matrices)
+        self.mesh.skin.set_matrices(self.pose.matrices, self._bounds(self.rig.rest))

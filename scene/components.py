@@ -122,10 +122,16 @@ class Mesh:
         poses = [world_pose] if self.instances is None else [world_pose @ m for m in self.instances.astype(np.float64)]
         if not poses:
             return np.stack([world_pose[:3, 3], world_pose[:3, 3]])
-        pts = np.concatenate([corners @ p[:3, :3].T + p[:3, 3] for p in poses])
         if self.skinned:
+            if self.skin.bounds is not None:  # the posed skeleton's box (node frame), set with the matrices
+                lo, hi = self.skin.bounds
+                corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+                pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
+                return np.stack([pts.min(axis=0), pts.max(axis=0)])
             pad = self.skin.bound_padding
+            pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
             return np.stack([pts.min(axis=0) - pad, pts.max(axis=0) + pad])
+        pts = np.concatenate([corners @ p[:3, :3].T + p[:3, 3] for p in poses])
         return np.stack([pts.min(axis=0), pts.max(axis=0)])
 
 
@@ -133,19 +139,23 @@ class Skin:
     """Skinning matrices of a skinned mesh, set each frame by ``scene.avatar``.
 
     matrices : (J, 4, 4) float — joint j maps rest-pose mesh coordinates to the posed mesh, node frame
-    bound_padding : float — metres added to the rest AABB for culling (the pose can leave it)
+    bounds : (2, 3) float or None — box of the posed mesh (node frame, metres) for culling
+    bound_padding : float — metres added to the rest AABB for culling while ``bounds`` is unknown
     """
 
     def __init__(self, n_joints: int, bound_padding: float = 1.0) -> None:
         self.matrices = np.tile(np.eye(4, dtype=np.float32), (n_joints, 1, 1))
         self.version = 0
         self.bound_padding = bound_padding
+        self.bounds: np.ndarray | None = None
 
-    def set_matrices(self, matrices: np.ndarray) -> None:
+    def set_matrices(self, matrices: np.ndarray, bounds: np.ndarray | None = None) -> None:
+        """New skinning matrices (J, 4, 4) and, when known, the posed mesh's box (2, 3) node frame."""
         m = np.ascontiguousarray(matrices, dtype=np.float32)
         if m.shape != self.matrices.shape:
             raise FormatError(f"skin expects {self.matrices.shape} matrices, got {m.shape}")
         self.matrices = m
+        self.bounds = None if bounds is None else np.asarray(bounds, dtype=np.float64).reshape(2, 3)
         self.version += 1
 
 

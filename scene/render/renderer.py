@@ -113,11 +113,12 @@ class Renderer:
         world = node.world_pose
         mesh = node.mesh
         cached = self._bounds_cache.get(id(node))
-        if cached is not None and cached[0] is world and cached[1] == mesh.instance_version:
+        change = (mesh.instance_version, mesh.skin.version if mesh.skin is not None else -1)
+        if cached is not None and cached[0] is world and cached[1] == change:
             return cached[2]
         normal_matrix = np.linalg.inv(world[:3, :3]).T
         entry = (mesh.world_bounds(world), _mat4(world), np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
-        self._bounds_cache[id(node)] = (world, mesh.instance_version, entry)
+        self._bounds_cache[id(node)] = (world, change, entry)
         return entry
 
     def _world_bounds(self, node: Node) -> np.ndarray:

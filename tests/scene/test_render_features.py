@@ -117,3 +117,14 @@ def test_instanced_overlay_and_skinned_avatar_draw(gl_context):
     # the shirt/trousers colours (dark blue-green) fill the centre, not the grey wall behind
     assert (centre[..., 2] > centre[..., 0]).mean() > 0.5
     r.release()
+
+
+def test_a_walking_avatar_is_not_culled_by_its_rest_box():
+    from scene.lab import build_default_scene
+
+    lab = build_default_scene()
+    rest = lab.avatar.rig.rest
+    lab.set_skeleton(rest + [2.8, 2.5, 0])  # walked 3.7 m from where the mesh rests
+    lo, hi = lab.avatar.mesh.world_bounds(lab.avatar.node.world_pose)
+    head = lab.avatar.pose.joints[3]
+    assert (lo <= head).all() and (head <= hi).all() and lo[0] > 1.5  # follows the pose, not the rest spot at the origin
