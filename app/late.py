@@ -1,37 +1,20 @@
-"""Work that may be late and must never stall a frame: video encoding, reports, calibration steps.
+"""Work that may be late and must never stall a frame: video encoding.
 
-``LateWork`` is one background thread taking jobs in order; ``VideoSink``
-takes RGB frames from the loop into a bounded queue and encodes them to MP4
+``VideoSink`` takes RGB frames from the loop into a bounded queue and encodes them to MP4
 (imageio-ffmpeg, H.264) on its own thread — when the encoder falls behind,
 frames are dropped and counted rather than the loop waiting.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
 import queue
 import threading
 from pathlib import Path
-from typing import Any
-from collections.abc import Callable
 
 import numpy as np
 
 log = logging.getLogger(__name__)
-
-
-class LateWork:
-    """A single worker thread for slow jobs; ``submit`` returns a Future at once."""
-
-    def __init__(self) -> None:
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="rehabvr-late")
-
-    def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> concurrent.futures.Future:
-        return self._pool.submit(fn, *args, **kwargs)
-
-    def close(self, wait: bool = True) -> None:
-        self._pool.shutdown(wait=wait)
 
 
 class VideoSink:

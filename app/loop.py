@@ -8,7 +8,7 @@ the operator UI's model.  The loop knows nothing about windows: ``views`` is
 any object with ``update_scene(state)``, ``skin()``, ``draw(state)`` (a glfw
 window pair or an offscreen EGL context), so the same loop runs headless and
 in tests.  Slow work (videos, report, calibration steps) goes to
-``app.late.LateWork`` and never runs inside a frame.
+other threads or after the session (``app.late.VideoSink``, ``app.offline``) and never runs inside a frame.
 
 Times are seconds on the LSL clock; per-stage figures are CPU time of this
 thread (``time.thread_time``) in milliseconds, frame figures wall time.

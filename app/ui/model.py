@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from app.session import check_subject
+from scene.overlay import SENSOR_COLORS as _SCENE_SENSOR_COLORS
 from tracking.skeleton import JOINT_INDEX, N_JOINTS, bone_lengths
 
 log = logging.getLogger(__name__)
@@ -45,9 +46,8 @@ CALIBRATION_LABELS = {
     "check": "Calibration check",
 }
 
-#: One colour per sensor for raw skeletons (RGB 0-1).
-SENSOR_COLOURS = ((0.95, 0.35, 0.35), (0.35, 0.85, 0.35), (0.35, 0.55, 1.0), (0.95, 0.85, 0.3),
-                  (0.85, 0.4, 0.95), (0.3, 0.9, 0.9), (1.0, 0.6, 0.2), (0.7, 0.7, 0.7))
+#: One colour per sensor, in calibration order: the raw skeletons of the 3-D view use the same (RGB 0-1).
+SENSOR_COLOURS = tuple(tuple(c[:3]) for c in _SCENE_SENSOR_COLORS)
 
 STILL_SECONDS = 2.5
 #: Period of the frame-timing panel's refresh, s.
@@ -260,6 +260,9 @@ class OperatorModel:
             with self._lock:
                 self._fused_history.append((state.time, fused.positions.copy()))
             self._update_plots(state.time, fused.positions)
+        if not self.raw_world:  # calibration order, so the 3-D view gives each sensor the colour of its panel row
+            for cam in rig.calibration.cameras:
+                self.raw_world[cam.name] = np.full((N_JOINTS, 3), np.nan)
         for frame in state.frames:
             try:
                 cam = rig.calibration.camera(frame.sensor)
