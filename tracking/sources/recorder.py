@@ -17,24 +17,32 @@ Streams written (all times seconds on this process's LSL clock unless noted):
 - operator markers ``rehabvr-markers`` (exercise start/stop, calibration steps,
   network events such as a re-timed sensor).
 
-``XdfWriter`` flushes whole chunks every ``flush_interval`` (≤ 1 s) on its own
-thread and fsyncs, so a killed process loses at most the last interval.
+Every call only queues its data: a writer thread owns the ``XdfWriter``, so
+the main loop and the LSL receiver threads never wait for the disk (an fsync
+can take hundreds of milliseconds on a busy disk).  ``XdfWriter`` flushes whole
+chunks every ``flush_interval`` (≤ 1 s) and fsyncs, so a killed process loses
+at most the last interval.  A write that fails is logged and kept in ``error``.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
+import queue
 import threading
 from pathlib import Path
 
 import numpy as np
 
 from tracking.io.layout import MAX_BODIES, MOCAP_STREAM_TYPE, ChannelMap, mocap_channels
+from tracking.errors import RehabvrError
 from tracking.io.xdf import XdfWriter, add_mocap_stream
 from tracking.skeleton import JOINT_NAMES, SkeletonFrame
 from tracking.sources.settings import RecordingSettings
+
+log = logging.getLogger(__name__)
 
 FUSED_STREAM = "rehabvr-fused"
 FUSED_SIGMA_STREAM = "rehabvr-fused-sigma"
@@ -52,6 +60,77 @@ def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
+class _QueuedWriter:
+    """The ``XdfWriter`` calls SessionRecorder makes, queued to one writer thread (same method names).
+
+    ``add_stream`` returns a handle at once; the thread maps it to the file's stream id when it gets there,
+    and operations run in the order they were queued.
+    """
+
+    def __init__(self, writer: XdfWriter) -> None:
+        self._writer = writer
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._ids: dict[int, int] = {}
+        self._next = 1
+        self._lock = threading.Lock()
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name=f"recorder-{writer.path.name}", daemon=True)
+        self._thread.start()
+
+    @property
+    def closed(self) -> bool:
+        return self._writer.closed
+
+    def add_stream(self, *args, **kwargs) -> int:
+        with self._lock:
+            handle, self._next = self._next, self._next + 1
+        self._queue.put(("add", handle, args, kwargs))
+        return handle
+
+    def append(self, handle: int, timestamps, samples) -> None:
+        data = np.array(samples, copy=True) if isinstance(samples, np.ndarray) else [list(row) for row in samples]
+        self._queue.put(("append", handle, (np.array(timestamps, dtype=np.float64, copy=True), data), {}))
+
+    def clock_offset(self, handle: int, collection_time: float, offset: float) -> None:
+        self._queue.put(("offset", handle, (float(collection_time), float(offset)), {}))
+
+    def flush(self, timeout: float = 30.0) -> None:
+        """Wait until everything queued so far is written and fsynced."""
+        done = threading.Event()
+        self._queue.put(("flush", done, (), {}))
+        done.wait(timeout)
+
+    def close(self, timeout: float = 30.0) -> None:
+        done = threading.Event()
+        self._queue.put(("close", done, (), {}))
+        done.wait(timeout)
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        while True:
+            op, target, args, kwargs = self._queue.get()
+            try:
+                if op == "add":
+                    self._ids[target] = self._writer.add_stream(*args, **kwargs)
+                elif op == "append":
+                    self._writer.append(self._ids[target], *args)
+                elif op == "offset":
+                    self._writer.clock_offset(self._ids[target], *args)
+                elif op == "flush":
+                    self._writer.flush()
+                elif op == "close":
+                    self._writer.close()
+            except (RehabvrError, OSError, ValueError, KeyError) as exc:  # keep recording the other streams
+                if self.error is None:
+                    log.error("recording %s: %s", self._writer.path, exc)
+                self.error = str(exc)
+            finally:
+                if op in ("flush", "close"):
+                    target.set()
+            if op == "close":
+                return
+
+
 class SessionRecorder:
     """One XDF file per session (see module docstring).  Thread-safe; ``close()`` is idempotent.
 
@@ -65,7 +144,7 @@ class SessionRecorder:
         interval = settings.flush_interval if flush_interval is None else flush_interval
         self.path = Path(path)
         self.settings = settings
-        self._writer = XdfWriter(self.path, flush_interval=min(max(interval, 0.05), 1.0), header=header)
+        self._writer = _QueuedWriter(XdfWriter(self.path, flush_interval=min(max(interval, 0.05), 1.0), header=header))
         self._lock = threading.RLock()
         self._ids: dict[str, int] = {}
         self._sensor_maps: dict[str, ChannelMap] = {}
@@ -219,6 +298,11 @@ class SessionRecorder:
         if not math.isfinite(t):
             raise ValueError("marker time must be finite")
         self._writer.append(self._stream(MARKER_STREAM, create), [float(t)], [[str(text)]])
+
+    @property
+    def error(self) -> str | None:
+        """The last write that failed (the disk filled up, …), or None while everything is recorded."""
+        return self._writer.error
 
     # -- lifetime --------------------------------------------------------------------------------
     def flush(self) -> None:

@@ -94,3 +94,20 @@ def test_sigkill_keeps_all_but_the_last_second(tmp_path):
     np.testing.assert_allclose(a.times, expected, atol=TOL.time_s)
     np.testing.assert_allclose(a.positions[-1, 0], sample_frames(len(a) - 1)[0].positions, atol=TOL.float32)
     assert recording.stream(MARKER_STREAM).values[0][0] == "exercise start"
+
+
+def test_a_failed_write_is_reported_and_the_rest_still_recorded(tmp_path):
+    path = tmp_path / "partial.xdf"
+    with SessionRecorder(path) as rec:
+        good = rec.add_raw_stream("good", "MoCap", 4, 30.0, "g", {"channels": [{"label": f"c{i}"} for i in range(4)]})
+        bad = rec.add_raw_stream("bad", "MoCap", 4, 30.0, "b")
+        rec.append_raw(bad, np.array([1.0, 2.0]), np.zeros((2, 3), np.float32))  # wrong channel count
+        rec.append_raw(good, np.array([1.0, 2.0]), np.ones((2, 4), np.float32))
+        rec.clock_offset(good, 2.0, 0.5)
+        rec.marker(2.0, "after the failure")
+        rec.flush()
+        assert rec.error is not None and "bad" in rec.error
+    recording = read_mocap_xdf(path, strict=False)
+    good_stream = recording.stream("good")
+    np.testing.assert_allclose(good_stream.times, [1.5, 2.5], atol=TOL.time_s)  # clock offset applied by the reader
+    assert recording.stream(MARKER_STREAM).values[0][0] == "after the failure"
