@@ -4,7 +4,7 @@ Three runs (every stream name and source_id carries a fresh uuid; LSL stays on 1
 
 1. latency — N sensor nodes (separate ``rehabvr sensor-node`` processes at 30 Hz, each replaying its
    sensor's track of a simulated session) → LiveIngest polled every millisecond → RealtimeFusion stepped
-   as frames arrive.  Per frame: transport latency (capture on the
+   as frames arrive, the session recorded to XDF meanwhile.  Per frame: transport latency (capture on the
    node → sample pulled by the ingest's receiver thread) and what ingest + fusion add on top (→ fused
    skeleton available).  Dropped = samples the nodes sent − samples ingested.
 2. scale — 8 node processes (pattern source) → ingest only, polled at the app loop rate; CPU of the
@@ -50,6 +50,7 @@ from calibration.camera import CameraCalibration  # noqa: E402
 from tracking.sources.ingest import LiveIngest  # noqa: E402
 from tracking.sources.node import KinectV2ClientOutlet, SensorNode, pattern_source, probe_index  # noqa: E402
 from tracking.sources.outlet import MocapOutlet  # noqa: E402
+from tracking.sources.recorder import SessionRecorder  # noqa: E402
 from tracking.sources.settings import NetworkSettings  # noqa: E402
 
 MS = 1e3
@@ -91,7 +92,7 @@ def sent_counts(procs: list[subprocess.Popen]) -> int:
     return total
 
 
-def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float) -> dict:
+def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float, record: bool = True) -> dict:
     """Nodes in separate processes → ingest (→ fusion) polled at ``poll_hz``; latencies, drops and CPU."""
     tag = f"bench-{uuid.uuid4().hex[:8]}"
     calib = lab_calibration(n, tag)
@@ -104,7 +105,8 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
 
         session = simulate_session("lifting", duration=min(duration, 30.0), seed=0, layout=calib)
         take = write_mocap_xdf(tmp / "take.xdf", session.tracks)
-    ingest = LiveIngest(calib, SETTINGS, predicate=f"starts-with(source_id,'{tag}')")
+    recorder = SessionRecorder(tmp / "session.xdf") if fuse and record else None  # the app records while it fuses
+    ingest = LiveIngest(calib, SETTINGS, recorder=recorder, predicate=f"starts-with(source_id,'{tag}')")
     fusion = None
     if fuse:
         try:
@@ -130,8 +132,10 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
                 for f in frames:
                     fusion.update(f)
                 t0 = time.perf_counter()
-                fusion.step(max(f.time for f in frames))
+                fused = fusion.step(max(f.time for f in frames))
                 step_ms.append((time.perf_counter() - t0) * MS)
+                if recorder is not None:
+                    recorder.record_fused(fused)
             ready = pylsl.local_clock()
             for f in frames:
                 transport.append(f.extras["arrival"] - f.time)
@@ -148,9 +152,15 @@ def run_network(n: int, duration: float, rate: float, fuse: bool, poll_hz: float
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     stats = ingest.stats()
     ingest.close()
+    recorded = 0
+    if recorder is not None:
+        recorder.close()
+        from tracking.io.xdf import read_mocap_xdf
+
+        recorded = sum(len(t) for t in read_mocap_xdf(tmp / "session.xdf", calib).tracks if t.sensor)
     sent = sent_counts(procs)
     samples = sum(s.samples for s in stats.values())
-    return {"nodes": n, "connected": connected, "sent": sent, "received": samples, "dropped": sent - samples, "frames": received,
+    return {"nodes": n, "connected": connected, "sent": sent, "recorded": recorded, "received": samples, "dropped": sent - samples, "frames": received,
             "transport": np.array(transport) * MS, "ingest": np.array(ingest_only) * MS, "added": np.array(added) * MS, "total": np.array(total_lat) * MS,
             "step_ms": np.array(step_ms), "cpu_pct": 100 * cpu / wall, "wall": wall, "fusion": fusion is not None,
             "stat_dropped": sum(s.dropped for s in stats.values())}
@@ -219,7 +229,8 @@ def report_latency(r: dict, rate: float, duration: float) -> None:
         print(f"  fusion step: median {pct(r['step_ms'], 50):.2f} ms, p95 {pct(r['step_ms'], 95):.2f} ms")
     print(f"  target: median beyond transport ≤ 5 ms → {'PASS' if pct(r['added'], 50) <= 5.0 else 'FAIL'}; "
           f"no drops → {'PASS' if r['dropped'] == 0 else 'FAIL'}")
-    print(f"  process CPU (ingest + fusion): {r['cpu_pct']:.1f} % of one core")
+    recorded = f"sensor samples in the session XDF: {r['recorded']} of {r['sent']}" if r["recorded"] else "not recorded"
+    print(f"  process CPU (ingest + fusion + recording): {r['cpu_pct']:.1f} % of one core; {recorded}")
 
 
 def main() -> int:
@@ -229,6 +240,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, help="seconds of the latency run (default 300, quick 20)")
     ap.add_argument("--rate", type=float, default=30.0, help="node rate, Hz (default 30)")
     ap.add_argument("--scale-nodes", type=int, default=8, help="nodes in the scale run (default 8)")
+    ap.add_argument("--no-record", action="store_true", help="latency run without recording the session")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-scale", action="store_true")
     ap.add_argument("--skip-clock", action="store_true")
@@ -238,7 +250,7 @@ def main() -> int:
     if args.skip_latency:
         r = None
     else:
-        r = run_network(args.nodes, duration, args.rate, fuse=True, poll_hz=1000.0)
+        r = run_network(args.nodes, duration, args.rate, fuse=True, poll_hz=1000.0, record=not args.no_record)
         report_latency(r, args.rate, duration)
     if not args.skip_scale:
         s = run_network(args.scale_nodes, 10.0 if args.quick else 60.0, args.rate, fuse=False, poll_hz=APP_LOOP_HZ)
