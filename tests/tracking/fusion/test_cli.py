@@ -42,6 +42,19 @@ def test_fuse_writes_trc_with_every_joint(session, capsys):
     assert "frames" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("ext", [".c3d", ".csv"])
+def test_fuse_writes_other_formats_by_extension(session, ext):
+    folder, xdf, calib, _ = session
+    out = folder / f"fused{ext}"
+    assert main(["fuse", str(xdf), "--calibration", str(calib), "--output", str(out), "--particles", "32", "--rate", "10",
+                 "--no-smoothing"]) == 0
+    assert out.stat().st_size > 1000
+    if ext == ".c3d":
+        from tracking.io.c3d import read_c3d
+
+        assert read_c3d(out).positions.shape[1:] == (25, 3)
+
+
 def test_bones_from_a_still_pose(session):
     folder, xdf, calib, _ = session
     out = folder / "bones.toml"
