@@ -272,16 +272,21 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
     from app.session import SessionFolder
     from app.session_run import SessionRunner
 
-    say = progress or (lambda text: None)
     from tracking.sim.layout import default_layout
 
+    say = progress or (lambda text: None)
+    headless = headless or not has_display()
+    if headless:
+        # Offscreen frames from a software rasteriser hold the interpreter for hundreds of ms; pulling the LSL buffers
+        # (filled by liblsl's own threads) in the loop itself keeps sensors from looking silent between frames.
+        config = dataclasses.replace(config, sections={**config.sections,
+                                                       "network": dataclasses.replace(config.network, receiver_thread=False)})
     calibration = default_layout()
     folder = SessionFolder.create(output, "demo")
     folder.start_log()
     try:
         folder.save_config(config)
         say(f"session folder {folder.path}")
-        headless = headless or not has_display()
         # The demo may draw with a software rasteriser (llvmpipe, Xvfb): relaxed robot heartbeat timing either way.
         lab = SimulatedLab(exercise, calibration, config.robot, config.headset, seed=seed, slow_frames=True)
         folder.save_calibration(lab.calibration)

@@ -48,6 +48,7 @@ class FrameState:
     effector_pose: np.ndarray | None = None
     effector_stale: bool = True
     newest_capture: float = float("nan")
+    sensor_stats: dict | None = None
 
 
 class FrameStats:
@@ -146,6 +147,7 @@ class MainLoop:
         now = rig.clock()
         state = FrameState(now)
         state.frames = self._guard("ingest", rig.ingest.poll, [])
+        state.sensor_stats = self._guard("ingest", rig.ingest.stats, None)  # as of this frame's pull
         lap("ingest")
 
         for frame in state.frames:

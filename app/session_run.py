@@ -77,7 +77,11 @@ class SessionRunner:
                 robot.rearm()
         except Exception as exc:  # a missing robot shows in the banner; the session still starts
             log.warning("robot not ready at start: %s", exc)
-        self.model.set_haptics(self.model.mass, self.model.friction)
+        stale = self.rig.ingest.poll()  # frames buffered while the windows and scene were being built: not live any more
+        if stale:
+            log.info("dropped %d sensor frames buffered before the loop started", len(stale))
+        if not self.model.set_haptics(self.model.mass, self.model.friction):
+            self.model.robot_start_pending = True  # armed and sent as soon as the robot's poses are fresh
         if self.record:
             self.model.start_recording()
             self.model.add_marker(f"exercise start {self.model.exercise}")

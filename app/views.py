@@ -66,8 +66,6 @@ class SceneViews:
         head = state.head
         if head is not None and np.isfinite(head.position).all():
             self.T_world_head = head.T_world_head if hasattr(head, "T_world_head") else _pose(head.rotation, head.position)
-        if fused is not None and np.isfinite(fused.positions[0]).all():
-            self.orbit.target = 0.9 * np.asarray(self.orbit.target) + 0.1 * (fused.positions[0] + [0.0, 0.0, 0.1])
 
     def skin(self) -> None:
         """Avatar bone rotations and skinning matrices from the fused skeleton (uploaded by the renderer)."""

@@ -116,6 +116,8 @@ class OperatorModel:
         self.notices: list[str] = []
         self.calibration_results: dict[str, StepResult] = {}
         self.quit_requested = False
+        #: Start-up: arm the robot and send the haptic settings as soon as its poses are fresh (it may start later).
+        self.robot_start_pending = False
         self.last_head_rotation = np.eye(3)
         self.frame_summary: dict = {}
         self.raw_world: dict[str, np.ndarray] = {}
@@ -200,7 +202,7 @@ class OperatorModel:
     def instructions(self) -> str:
         return INSTRUCTIONS.get(self.exercise, "")
 
-    def set_haptics(self, mass: float | None = None, friction: float | None = None) -> None:
+    def set_haptics(self, mass: float | None = None, friction: float | None = None) -> bool:
         """Send the crate's simulated weight (kg) and friction (N·s/m) to the robot."""
         if mass is not None:
             self.mass = max(0.0, float(mass))
@@ -210,8 +212,11 @@ class OperatorModel:
             self.rig.robot.send_haptics(self.mass, self.friction)
         except Exception as exc:  # the robot may be gone; the banner shows it
             self.notices.append(f"haptic settings not sent: {exc}")
-            return
+            return False
+        self.robot_start_pending = False
+        self.notices = [n for n in self.notices if not n.startswith("haptic settings not sent")]
         self.add_marker(f"haptics mass={self.mass:.2f}kg friction={self.friction:.2f}Ns/m")
+        return True
 
     def rearm_robot(self) -> bool:
         """Operator action after a lost robot link: re-enable haptics (only while fresh poses arrive)."""
@@ -263,13 +268,19 @@ class OperatorModel:
         if not self.raw_world:  # calibration order, so the 3-D view gives each sensor the colour of its panel row
             for cam in rig.calibration.cameras:
                 self.raw_world[cam.name] = np.full((N_JOINTS, 3), np.nan)
-        for frame in state.frames:
+        latest = {f.sensor: f for f in state.frames}  # only each sensor's newest frame is shown
+        for frame in latest.values():
             try:
                 cam = rig.calibration.camera(frame.sensor)
             except Exception:
                 continue
             self.raw_world[frame.sensor] = cam.kinect_to_world(frame.positions) if frame.frame == "kinect" else frame.positions
         self._update_sensors(rig, state)
+        if self.robot_start_pending and state.effector_pose is not None and not state.effector_stale:
+            rearm = getattr(rig.robot, "rearm", None)
+            if rearm is not None:
+                rearm()
+            self.set_haptics()
         if state.time - self._summary_time >= SUMMARY_EVERY_S:  # the statistics are cheap but not free: twice a second
             self.frame_summary = loop.stats.summary()
             self._summary_time = state.time
@@ -285,7 +296,7 @@ class OperatorModel:
         self.plots["back"].append(float(back_angle(positions)))
 
     def _update_sensors(self, rig: Any, state: Any) -> None:
-        stats = rig.ingest.stats()
+        stats = state.sensor_stats if state.sensor_stats is not None else rig.ingest.stats()
         diag = {}
         try:
             diag = rig.fusion.diagnostics() or {}
