@@ -44,39 +44,3 @@ class Rig:
             except Exception as exc:  # closing must go on for the other devices
                 log.warning("closing a device failed: %s", exc)
         self.closers.clear()
-
-
-class NoHeadset:
-    """The headset port when no headset is connected: no orientation, status says why."""
-
-    def __init__(self, reason: str) -> None:
-        self.status = reason
-
-    def orientation(self, t: float) -> None:
-        return None
-
-    def close(self) -> None:
-        pass
-
-
-class NoRobot:
-    """The robot port when no robot answers: the effector pose is always stale."""
-
-    def __init__(self, reason: str) -> None:
-        self.status = reason
-        self.haptics: dict[str, float] = {}
-
-    def poll(self, t: float) -> None:
-        pass
-
-    def effector_pose_world(self) -> tuple[None, bool]:
-        return None, True
-
-    def send_haptics(self, mass: float, friction: float) -> None:
-        self.haptics = {"mass": mass, "friction": friction}
-
-    def go_safe(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass

@@ -49,6 +49,7 @@ class SessionRunner:
         self.model.subject = subject
         self.record = record
         self.loop: MainLoop | None = None
+        self.views: Any = None
         self.videos: list[Path] = []
         self.lab: Any = None
         #: When set, the operator view (3-D view + UI) is saved there as PNG at the end of an offscreen session.

@@ -17,7 +17,6 @@ import math
 from typing import Any
 from collections.abc import Callable
 
-import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -297,10 +296,3 @@ def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]
         return runner.loop.stats.summary()
     finally:
         system.terminate()
-
-
-def frame_of(ctx: Any, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 image of the bound default framebuffer (for screenshots and tests)."""
-    w, h = size
-    data = np.frombuffer(ctx.screen.read(viewport=(0, 0, w, h), components=3, alignment=1), dtype=np.uint8)
-    return data.reshape(h, w, 3)[::-1].copy()
