@@ -29,6 +29,8 @@ from app.rig import Rig
 
 log = logging.getLogger(__name__)
 
+#: A simulated node sends frames up to this late (a busy sensor PC); older ones are skipped, seconds.
+NODE_MAX_LATE_S = 1.0
 #: Seconds given to the node processes to start streaming before the loop starts.
 NODE_START_TIMEOUT = 20.0
 #: Where the motion's crate rests (handle midpoint, world m) and the supports under it: the 75 cm table and the 1.30 m shelf.
@@ -70,8 +72,8 @@ def node_main(camera: Any, exercise: str, t0: float, seed: int, stop: Any) -> No
             if stop.is_set():
                 break
             wait = capture - pylsl.local_clock()
-            if wait < -0.2:
-                continue  # started late: skip to the present
+            if wait < -NODE_MAX_LATE_S:
+                continue  # started late: skip to the present (a frame late by less is sent, as a slow node would)
             if wait > 0:
                 time.sleep(wait)
             outlet.push(frame, frame.time)
