@@ -30,7 +30,7 @@ SEED = 2017
 
 #: material name → (texture file or None, base colour RGBA linear, roughness, metallic, casts shadow)
 LAB_MATERIALS = {
-    "floor": ("floor_tiles.png", (1, 1, 1, 1), 0.55, 0.0, True),
+    "floor": ("floor_tiles.png", (1, 1, 1, 1), 0.55, 0.0, False),  # receives shadows, casts none
     "wall": ("wall_paint.png", (1, 1, 1, 1), 0.9, 0.0, False),
     "ceiling": ("wall_paint.png", (0.95, 0.95, 0.95, 1), 0.95, 0.0, False),
     "wood": ("wood.png", (1, 1, 1, 1), 0.5, 0.0, True),
