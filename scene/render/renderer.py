@@ -255,7 +255,7 @@ class Renderer:
         ctx.disable(moderngl.CULL_FACE)
         for node, entry in visible:
             mesh = node.mesh
-            prog, members, vao, n, texture, uniforms, cull, mode, key = self._record(mesh)
+            prog, members, vao, n, texture, uniforms, cull, mode, key, u_model, u_normal = self._record(mesh)
             if key not in prepared:
                 for name, value in frame_uniforms.items():
                     if name in members:
@@ -266,11 +266,11 @@ class Renderer:
                 prepared.add(key)
             if key[1]:
                 self._bind_skin(mesh)
-            prog["u_model"].write(entry[1])
-            if "u_normal_matrix" in members:
-                prog["u_normal_matrix"].write(entry[2])
-            for name, value in uniforms:
-                prog[name].value = value
+            u_model.write(entry[1])
+            if u_normal is not None:
+                u_normal.write(entry[2])
+            for uniform, value in uniforms:
+                uniform.value = value
             texture.use(location=0)
             if cull != culling:
                 (ctx.enable if cull else ctx.disable)(moderngl.CULL_FACE)
@@ -291,8 +291,10 @@ class Renderer:
         prog, members = self._program(*key)
         vao, n = self._vao(mesh, prog, members, key)
         mat = mesh.material
-        body = (prog, members, vao, n, self.resources.texture(mat), self._material_uniforms(mat, key, members),
-                not (mat.double_sided or mesh.mode == "lines"), moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, key)
+        uniforms = [(prog[name], value) for name, value in self._material_uniforms(mat, key, members)]
+        body = (prog, members, vao, n, self.resources.texture(mat), uniforms,
+                not (mat.double_sided or mesh.mode == "lines"), moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, key,
+                prog["u_model"], prog["u_normal_matrix"] if "u_normal_matrix" in members else None)
         self._records[mesh.uid] = (version, body)
         return body
 
