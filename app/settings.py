@@ -29,6 +29,8 @@ class AppSettings:
     video_fps: float = 25.0
     #: Open the headset window fullscreen on the headset's monitor when one is found.
     fullscreen_headset: bool = True
+    #: A headset monitor reported in portrait (DK2 not rotated by the OS) gets the frame turned counter-clockwise (else clockwise).
+    portrait_counter_clockwise: bool = False
     #: Seconds of history shown by the live angle plots.
     plot_seconds: float = 20.0
     #: Show every sensor's raw skeleton (each in its own colour) in the operator's 3-D view at start-up.

@@ -227,10 +227,19 @@ class WindowedViews:
     headset_views / operator_views : app.views.SceneViews of the headset and operator contexts (one lab scene)
     """
 
-    def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any) -> None:
+    def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any, counter_clockwise: bool = False) -> None:
         self.windows = windows
+        self._portrait: Any = None
+        self.counter_clockwise = counter_clockwise
         self.headset_views, self.operator_views = headset_views, operator_views
         windows.orbit = operator_views.orbit
+
+    def _portrait_pass(self, landscape_size: tuple[int, int]) -> Any:
+        from app.rotate_pass import PortraitPass
+
+        if self._portrait is None or self._portrait.size != tuple(landscape_size):
+            self._portrait = PortraitPass(self.windows.headset_ctx, landscape_size, self.counter_clockwise)
+        return self._portrait
 
     def update_scene(self, state: Any, model: Any) -> None:
         self.headset_views.update_scene(state, model)
@@ -245,8 +254,16 @@ class WindowedViews:
         glfw.make_context_current(w.headset)
         fb = glfw.get_framebuffer_size(w.headset)
         if fb[0] > 0 and fb[1] > 0:
-            self.headset_views.draw_headset(w.screen(w.headset_ctx, fb))
+            screen = w.screen(w.headset_ctx, fb)
+            if fb[1] > fb[0]:  # a portrait panel (DK2 not rotated by the OS): landscape frame, turned a quarter
+                portrait = self._portrait_pass((fb[1], fb[0]))
+                self.headset_views.draw_headset(portrait.framebuffer)
+                portrait.present(screen)
+            else:
+                self.headset_views.draw_headset(screen)
         glfw.swap_buffers(w.headset)
+        if glfw.window_should_close(w.headset):  # the patient's window stays open; the operator ends the session
+            glfw.set_window_should_close(w.headset, False)
         glfw.make_context_current(w.operator)
         fb = glfw.get_framebuffer_size(w.operator)
         size = glfw.get_window_size(w.operator)
@@ -283,7 +300,7 @@ def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]
         operator_views = make_scene_views(windows.operator_ctx, runner.config, clock, headset=False, lab=headset_views.lab,
                                           resources=headset_views.renderer.resources)
         windows.ui = UiOverlay(windows.operator_ctx)
-        views = WindowedViews(windows, headset_views, operator_views)
+        views = WindowedViews(windows, headset_views, operator_views, runner.config.app.portrait_counter_clockwise)
         runner.views = views
         runner.loop = MainLoop(runner.rig, views, runner.model, hz=runner.hz)
         runner.start()
