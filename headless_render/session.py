@@ -209,14 +209,15 @@ def _fuse(path: Path, calibration_path: str | Path | None, rate: float, progress
 
 def render_session(session: SessionData, view: str, output: str | Path, *, size: tuple[int, int] | None = None, fps: float = 30.0,
                    start: float = 0.0, duration: float | None = None, time: float | None = None, scene_file: str | None = None,
-                   settings=None, backend: str = "egl", progress: Callable[[float], None] | None = None) -> list[Path]:
+                   settings=None, backend: str = "egl", progress: Callable[[float], None] | None = None,
+                   bones: str | Path | None = None) -> list[Path]:
     """Render ``view`` of a session to ``output``: an .mp4, a .png (one frame, at ``time``) or a folder of PNG frames.
 
+    bones : the subject's bones.toml (default: one beside the session file, if any) — the avatar takes its lengths.
     Returns the files written.
     """
     from headless_render.context import OffscreenContext, read_rgb, read_texture_rgb
     from headless_render.video import FrameSink
-    from scene.lab import build_default_scene
     from scene.render import Renderer, StereoRenderer
     from scene.settings import RenderSettings
 
@@ -233,7 +234,7 @@ def render_session(session: SessionData, view: str, output: str | Path, *, size:
         times = np.arange(start, end, 1.0 / fps)
     if not len(times):
         raise FormatError(f"nothing to render between {start} s and the end of the session ({session.duration:.1f} s)")
-    lab = build_default_scene(scene_file or settings.scene)
+    lab = scene_for_session(session, scene_file or settings.scene, bones)
     with OffscreenContext(backend) as oc:
         renderer = Renderer(oc.ctx, settings)
         stereo = None
@@ -274,6 +275,19 @@ def render_session(session: SessionData, view: str, output: str | Path, *, size:
                     progress((n + 1) / len(times))
         renderer.release()
         return sink.paths
+
+
+def scene_for_session(session: SessionData, scene_file: str | Path | None = None, bones: str | Path | None = None):
+    """The LabScene a session is drawn in, its avatar scaled to ``bones`` (or the bones.toml beside the session)."""
+    from scene.lab import build_default_scene
+
+    lab = build_default_scene(scene_file)
+    bones_path = Path(bones) if bones else (session.path.with_name("bones.toml") if session.path is not None else None)
+    if lab.avatar is not None and bones_path is not None and (bones or bones_path.exists()):
+        from tracking.fusion.bones import load_bones
+
+        lab.avatar.set_bone_lengths(load_bones(bones_path))
+    return lab
 
 
 def _aim(camera_node, pose0: np.ndarray, focus: np.ndarray) -> None:

@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="output frame rate, Hz (default 30)")
     p.add_argument("--size", type=_size, default=None, help="output size WxH, px (default: 1280x720 operator, 960x1080 eye, 1920x1080 headset)")
     p.add_argument("--calibration", default=None, help="calibration.toml for fusing a sensors-only XDF (default: beside the XDF)")
+    p.add_argument("--bones", default=None, help="the subject's bones.toml for the avatar's proportions (default: beside the XDF, if any)")
     p.add_argument("--scene", default=None, help="scene description .toml (default: [render] scene)")
     p.add_argument("--config", default=None, help="rehabvr.toml (default: built-in defaults)")
     p.add_argument("--simulate", metavar="EXERCISE", default=None,
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         session = load_session(session_path, args.calibration, progress=lambda f: progress.update(task, completed=f), raw=raw)
         progress.update(task, completed=1.0, description="rendering")
         files = render_session(session, args.view, out, size=args.size, fps=args.fps, start=args.start, duration=args.duration,
-                               time=args.time, scene_file=args.scene, settings=settings, backend=args.backend,
+                               time=args.time, scene_file=args.scene, settings=settings, backend=args.backend, bones=args.bones,
                                progress=lambda f: progress.update(task, completed=f))
     first = files[0] if files else out
     print(f"wrote {first}" + (f" and {len(files) - 1} more frames" if len(files) > 1 else ""))

@@ -146,3 +146,28 @@ def test_snapshot_of_the_default_lab(tmp_path):
     path = save_snapshot(tmp_path / "lab.png", lab, lab.cameras["operator"], (80, 60), RenderSettings(msaa=0, shadow_map_size=256))
     img = load_png(path)
     assert img.shape == (60, 80, 3) and img.std() > 10
+
+
+@pytest.mark.requires_gl
+def test_render_session_takes_the_subjects_bone_lengths(tmp_path):
+    from assets.models import avatar_rest
+    from tracking.fusion.bones import BoneLengths, save_bones
+    from tracking.skeleton import bone_lengths
+
+    rest = avatar_rest()
+    _write_session(tmp_path / "s.xdf", rest)
+    lengths = Rig(rest).rest_lengths * 1.1
+    save_bones(BoneLengths(lengths), tmp_path / "bones.toml")
+    s = load_session(tmp_path / "s.xdf")
+    from headless_render.session import scene_for_session
+
+    lab = scene_for_session(s)
+    np.testing.assert_allclose(lab.avatar.bones, lengths)
+    lab.set_skeleton(rest)
+    np.testing.assert_allclose(bone_lengths(lab.avatar.pose.joints), lengths, atol=1e-9)
+    files = render_session(s, "operator", tmp_path / "one.png", size=(32, 24), time=0.2, settings=RenderSettings(msaa=0, shadow_map_size=0))
+    assert files == [tmp_path / "one.png"]
+    from tracking.errors import RehabvrError
+
+    with pytest.raises(RehabvrError):
+        render_session(s, "operator", tmp_path / "two.png", size=(32, 24), time=0.2, bones=tmp_path / "missing.toml")

@@ -119,3 +119,17 @@ file = "{models / 'crate.glb'}"
     assert lab.scene.name == "workplace" and lab.avatar is None
     room = lab.scene["room"]
     np.testing.assert_allclose(room.world_pose[:3, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_avatar_joint_nodes_follow_the_kinect_parent_tree():
+    import pygltflib
+
+    from tracking.skeleton import JOINT_NAMES, PARENT
+
+    doc = pygltflib.GLTF2().load(str(ASSETS / "models" / "avatar.glb"))
+    parent_of = {c: doc.nodes[i].name for i, n in enumerate(doc.nodes) for c in (doc.nodes[k].name for k in n.children or [])}
+    for j, name in enumerate(JOINT_NAMES):
+        expected = JOINT_NAMES[PARENT[j]] if PARENT[j] >= 0 else "lab_to_gltf_axes"
+        assert parent_of[name] == expected
+    skin = doc.skins[0]
+    assert sorted(doc.nodes[k].name for k in skin.joints) == sorted(JOINT_NAMES)
