@@ -45,6 +45,8 @@ MAX_CHUNK = 1024
 PULL_WAIT = 0.05
 #: liblsl channel formats → XDF channel_format names (pylsl cf_* values).
 XDF_FORMATS = {1: "float32", 2: "double64", 3: "string", 4: "int32", 5: "int16", 6: "int8", 7: "int64"}
+#: Frames held while a stream's clock is suspect are handed out after this long even without a verdict, seconds.
+HOLD_MAX_S = 1.0
 #: How long a problem stays listed among a stream's reasons after it last happened, seconds.
 REASON_HOLD = 5.0
 
@@ -294,6 +296,8 @@ class LiveIngest:
                     conn.problems[f"inlet error: {exc}"] = time.monotonic()
             while conn.queue:
                 frames.extend(self._frames(conn, conn.queue.popleft()))
+            if conn.held and now - conn.held[0][4] > HOLD_MAX_S:
+                frames.extend(self._release_held(conn))  # no verdict came (the stream went quiet): hand them out as they are
             self._report_events(conn, now)
         return frames
 
@@ -333,11 +337,14 @@ class LiveIngest:
             # the sender may be off its LSL clock: hold these until the clock decides, then stamp them alike
             conn.held.append((chunk.times + chunk.offset, positions, states, body_ids, chunk.arrival))
             return []
+        return self._release_held(conn) + self._make_frames(conn, times, positions, states, body_ids, chunk.arrival)
+
+    def _release_held(self, conn: StreamConnection) -> list[SkeletonFrame]:
+        """Frames held while the stream's clock was suspect, stamped with the verdict reached since."""
         out = []
         while conn.held:
             sent, h_pos, h_st, h_ids, h_arrival = conn.held.pop(0)
             out += self._make_frames(conn, conn.clock.restamp(sent), h_pos, h_st, h_ids, h_arrival)
-        out += self._make_frames(conn, times, positions, states, body_ids, chunk.arrival)
         return out
 
     def _make_frames(self, conn: StreamConnection, times, positions, states, body_ids, arrival: float) -> list[SkeletonFrame]:
