@@ -29,8 +29,8 @@ from app.rig import Rig
 
 log = logging.getLogger(__name__)
 
-#: A simulated node sends frames up to this late (a busy sensor PC); older ones are skipped, seconds.
-NODE_MAX_LATE_S = 1.0
+#: A simulated node sends frames up to this late (a busy sensor PC), under the ingest's re-timing threshold; older ones are skipped, s.
+NODE_MAX_LATE_S = 0.4
 #: Seconds given to the node processes to start streaming before the loop starts.
 NODE_START_TIMEOUT = 20.0
 #: Where the motion's crate rests (handle midpoint, world m) and the supports under it: the 75 cm table and the 1.30 m shelf.

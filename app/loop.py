@@ -157,10 +157,12 @@ class MainLoop:
         state.fused = self._guard("fusion", lambda: rig.fusion.step(now))
         lap("fusion")
 
-        state.head_rotation = self._guard("headset", lambda: rig.headset.orientation(now))
+        # The frame is shown at the next display refresh: the head pose is predicted to then (thesis §2.4.1).
+        display_time = now + self.period
+        state.head_rotation = self._guard("headset", lambda: rig.headset.orientation(display_time))
         head_joint = state.fused.positions[HEAD] if state.fused is not None else np.full(3, np.nan)
         rotation = state.head_rotation if state.head_rotation is not None else model.last_head_rotation
-        state.head = self._guard("head_pose", lambda: rig.head_pose.update(now, head_joint, rotation))
+        state.head = self._guard("head_pose", lambda: rig.head_pose.update(display_time, head_joint, rotation))
         lap("head_pose")
 
         def robot_pose() -> tuple[np.ndarray, bool]:

@@ -62,7 +62,13 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
     rig.robot.rearm()
     loop.run(duration=1.0)  # warm-up: shaders, first uploads, font atlas
     loop.stats = type(loop.stats)(loop.period)
+    reports0 = rig.headset.device.reports
+    frames0 = {k: v.frames for k, v in rig.ingest.stats().items()}
     loop.run(duration=seconds)
+    n = max(loop.stats.frames, 1)
+    loop.stats.reports_per_frame = (rig.headset.device.reports - reports0) / n
+    loop.stats.sensor_frames_per_frame = sum(v.frames - frames0.get(k, 0) for k, v in rig.ingest.stats().items()
+                                             if v.sensor is not None) / n
     model.close()
     views.ui.release()
     views.release()
@@ -119,6 +125,19 @@ def main() -> int:
           f"{'met' if cpu <= CPU_TARGET_MS else 'NOT met'})")
     print(f"  frames {c['frames']}, within the {BUDGET_MS:.1f} ms budget: {100 * c['within_budget']:.1f} %, "
           f"capture-to-display latency median {c['latency']['median']:.1f} ms")
+    # Ingest, fusion updates and IMU decoding grow with the time between frames: at a slow frame rate each frame has
+    # more sensor frames and IMU reports to handle than at 75 Hz.  Scale those stages to what a 75 Hz frame would carry.
+    period_s = 1.0 / config.headset.refresh_hz
+    imu_75 = period_s * 1000.0 / max(config.headset.sim_samples_per_report, 1)   # DK2 reports per display frame
+    sensors_75 = period_s * 30.0 * len(lab.calibration.cameras)                 # sensor frames per display frame
+    rpf, spf = cpu_only.reports_per_frame, cpu_only.sensor_frames_per_frame
+    stages = c["stages"]
+    head_75 = stages["head_pose"]["median"] * min(1.0, imu_75 / rpf) if rpf > 0 else stages["head_pose"]["median"]
+    ingest_75 = stages["ingest"]["median"] * min(1.0, sensors_75 / spf) if spf > 0 else stages["ingest"]["median"]
+    scaled = cpu - stages["head_pose"]["median"] - stages["ingest"]["median"] + head_75 + ingest_75
+    print(f"  per frame here: {rpf:.0f} IMU reports and {spf:.1f} sensor frames (at 75 Hz: {imu_75:.0f} and {sensors_75:.1f})")
+    print(f"  scaled to a 75 Hz frame: head_pose {head_75:.3f} ms, ingest {ingest_75:.3f} ms, total {scaled:.3f} ms "
+          f"(target <= {CPU_TARGET_MS:.1f} ms: {'met' if scaled <= CPU_TARGET_MS else 'NOT met'}; fusion not scaled: one step per frame)")
     return 0
 
 
