@@ -136,7 +136,7 @@ def run(out_dir: Path) -> Scenario:
             sample[12:15] = [np.nan, np.inf, -np.inf]  # Head X, Y, Z on the wire
         outlets["nan"].push_sample(sample, now)
         pushed["nan"] += 1
-        if i == int(TICKS * 0.4):
+        if i == int(TICKS * 0.25):
             outlets["rst"].close()
             outlets["rst"] = MocapOutlet(f"rst-{U}", f"{U}-rst")
         push("rst", frame(i), now)
@@ -154,7 +154,7 @@ def run(out_dir: Path) -> Scenario:
     time.sleep(0.1)
     sc.frames.extend(ingest.poll())
     sc.end_stats = ingest.stats()
-    for _ in range(40):
+    for _ in range(80):
         time.sleep(0.01)
         sc.frames.extend(ingest.poll())
         sc.polled.extend(polled.poll())
