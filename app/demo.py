@@ -278,11 +278,6 @@ def run_demo(config: Any, duration: float, exercise: str, output: str | Path, he
 
     say = progress or (lambda text: None)
     headless = headless or not has_display()
-    if headless:
-        # Offscreen frames from a software rasteriser hold the interpreter for hundreds of ms; pulling the LSL buffers
-        # (filled by liblsl's own threads) in the loop itself keeps sensors from looking silent between frames.
-        config = dataclasses.replace(config, sections={**config.sections,
-                                                       "network": dataclasses.replace(config.network, receiver_thread=False)})
     calibration = default_layout()
     folder = SessionFolder.create(output, "demo")
     folder.start_log()

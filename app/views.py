@@ -113,6 +113,21 @@ def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
     return pose
 
 
+#: GL_RENDERER names of software rasterisers, on which a multisample resolve costs more than the whole frame.
+SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software rasterizer")
+
+
+def settings_for_context(ctx: Any, settings: Any) -> Any:
+    """``[render]`` settings for this context: MSAA off on a software rasteriser (its resolve blit dominates the frame)."""
+    import dataclasses
+
+    name = str(ctx.info.get("GL_RENDERER", "")).lower()
+    if settings.msaa > 0 and any(soft in name for soft in SOFTWARE_RENDERERS):
+        log.info("software OpenGL (%s): multisampling off for speed", name)
+        return dataclasses.replace(settings, msaa=0)
+    return settings
+
+
 def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size: tuple[int, int] | None = None,
                      lab: Any = None, resources: Any = None) -> SceneViews:
     """Renderer (and stereo renderer when ``headset``) for context ``ctx`` over a shared or new lab scene.
@@ -124,11 +139,12 @@ def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size:
     from scene.render.stereo import StereoRenderer
 
     lab = lab if lab is not None else build_default_scene(config.render.scene)
+    render_settings = settings_for_context(ctx, config.render)
     if resources is not None:
         from app.gpu_share import SharedGpuResources
 
         resources = SharedGpuResources(ctx, resources)  # the other context's buffers and textures, seen from this one
-    renderer = Renderer(ctx, config.render, resources)
+    renderer = Renderer(ctx, render_settings, resources)
     stereo = StereoRenderer(renderer, eye_size=eye_size) if headset else None
     return SceneViews(lab, renderer, stereo, clock, config.render.operator_fov_deg)
 
