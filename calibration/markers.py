@@ -75,6 +75,28 @@ def _blob_depth(depth_m: np.ndarray | None, centre: np.ndarray, radius: float) -
     return float(np.percentile(z, 20)) if len(z) >= 3 else float("nan")
 
 
+def _weighted_centre(ir: np.ndarray, contour: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Intensity-weighted centroid over the blob's filled outer contour grown by one pixel, pixels (u, v).
+
+    The partly lit pixels on the blob's rim carry sub-pixel position; the dark hollow centre weighs
+    little but symmetrically, so the centroid stays on the marker's centre.
+    """
+    x, y, w, h = cv2.boundingRect(contour)
+    x0, y0 = max(0, x - 2), max(0, y - 2)
+    x1, y1 = min(ir.shape[1], x + w + 2), min(ir.shape[0], y + h + 2)
+    region = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(region, [contour - [x0, y0]], -1, 1, thickness=cv2.FILLED)
+    region = cv2.dilate(region, np.ones((3, 3), np.uint8)).astype(bool)
+    patch = ir[y0:y1, x0:x1].astype(np.float64)
+    base = np.median(patch[~region]) if (~region).any() else 0.0
+    weight = np.where(region, np.clip(patch - base, 0.0, None), 0.0)
+    total = weight.sum()
+    if total <= 0:
+        return fallback
+    vv, uu = np.mgrid[y0:y1, x0:x1]
+    return np.array([(weight * uu).sum() / total, (weight * vv).sum() / total])
+
+
 def detect_markers(camera: CameraCalibration, ir: np.ndarray, mask: np.ndarray | None, threshold: int, marker_radius: float,
                    size_ratio: tuple[float, float] = (0.4, 2.5), depth_image: np.ndarray | None = None,
                    default_depth: tuple[float, float] = (0.8, 4.5)) -> list[MarkerBlob]:
@@ -94,9 +116,9 @@ def detect_markers(camera: CameraCalibration, ir: np.ndarray, mask: np.ndarray |
         m = cv2.moments(contour)
         if m["m00"] <= 0:
             continue
-        centre = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
         # contourArea runs through the boundary pixel centres: add half a pixel of perimeter back.
         radius = float(np.sqrt(m["m00"] / np.pi) + 0.5)
+        centre = _weighted_centre(np.asarray(ir), contour, np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]]))
         z = _blob_depth(depth_m, centre, radius)
         if np.isfinite(z):
             expected = f * marker_radius / z
