@@ -6,7 +6,7 @@ thresholded and summed into one binary image of everything that shines
 noisy pixels and dilated by a margin.  With the markers back, bright pixels
 outside the mask are grouped by their *outer* contours — a saturated marker
 reads dark in its centre on a Kinect v2, so only the outer boundary is
-meaningful — and each blob's centroid (contour moments) is kept when its
+meaningful — and each blob's intensity-weighted centroid is kept when its
 radius matches the marker's expected size at the depth around it.
 
 Triangulation: each 2-D centre becomes a world ray from its camera; every pair
