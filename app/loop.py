@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 STAGES = ("ingest", "fusion", "head_pose", "robot", "scene", "skinning", "draw", "record", "ui")
 
 HEAD = JOINT_INDEX["Head"]
+#: Period of the per-sensor statistics shown by the operator window (not needed every frame), s.
+STATS_EVERY_S = 0.1
 MS = 1e3
 
 
@@ -109,6 +111,7 @@ class MainLoop:
         self.period = 1.0 / self.hz
         self.stats = FrameStats(self.period)
         self._stage_errors: dict[str, str] = {}
+        self._stats_time = -np.inf
         self.state: FrameState | None = None
 
     # -- one frame -------------------------------------------------------------------------------
@@ -147,7 +150,9 @@ class MainLoop:
         now = rig.clock()
         state = FrameState(now)
         state.frames = self._guard("ingest", rig.ingest.poll, [])
-        state.sensor_stats = self._guard("ingest", rig.ingest.stats, None)  # as of this frame's pull
+        if now - self._stats_time >= STATS_EVERY_S:  # the sensor panel's figures, as of this frame's pull
+            state.sensor_stats = self._guard("ingest", rig.ingest.stats, None)
+            self._stats_time = now
         lap("ingest")
 
         for frame in state.frames:

@@ -130,6 +130,7 @@ class OperatorModel:
         self._last_head_time = -math.inf
         self._now = 0.0
         self._summary_time = -math.inf
+        self._latest_states: dict[str, np.ndarray] = {}
 
     # -- recording ------------------------------------------------------------------------------
     @property
@@ -270,6 +271,7 @@ class OperatorModel:
                 self.raw_world[cam.name] = np.full((N_JOINTS, 3), np.nan)
         latest = {f.sensor: f for f in state.frames}  # only each sensor's newest frame is shown
         for frame in latest.values():
+            self._latest_states[frame.sensor] = frame.states
             try:
                 cam = rig.calibration.camera(frame.sensor)
             except Exception:
@@ -296,13 +298,14 @@ class OperatorModel:
         self.plots["back"].append(float(back_angle(positions)))
 
     def _update_sensors(self, rig: Any, state: Any) -> None:
-        stats = state.sensor_stats if state.sensor_stats is not None else rig.ingest.stats()
+        if state.sensor_stats is None:  # statistics come ten times a second (app.loop.STATS_EVERY_S)
+            return
+        stats = state.sensor_stats
         diag = {}
         try:
             diag = rig.fusion.diagnostics() or {}
         except Exception:  # diagnostics are informative only
             diag = {}
-        latest = {f.sensor: f for f in state.frames}
         for i, cam in enumerate(rig.calibration.cameras):
             row = self.sensors.setdefault(cam.name, SensorRow(cam.name, colour=SENSOR_COLOURS[i % len(SENSOR_COLOURS)]))
             st = stats.get(cam.name)
@@ -312,10 +315,10 @@ class OperatorModel:
             row.rate = float(_get(st, "rate_hz", 0.0) or 0.0) if st is not None else 0.0
             row.latency_ms = float(_get(st, "latency_ms", float("nan"))) if st is not None else float("nan")
             row.clock_offset_ms = float(_get(st, "clock_offset_ms", float("nan"))) if st is not None else float("nan")
-            if cam.name in latest:
-                row.tracked_joints = int((latest[cam.name].states >= 1.0).sum())
-            elif not row.connected:
+            if not row.connected:
                 row.tracked_joints = 0
+            elif cam.name in self._latest_states:
+                row.tracked_joints = int((self._latest_states[cam.name] >= 1.0).sum())
             q = _get(d, "quality", None)
             row.quality = float(np.nanmean(q)) if q is not None and np.size(q) else row.quality
             row.mirror_events = int(_get(d, "mirror_events", row.mirror_events) or 0)

@@ -88,6 +88,8 @@ class FakeRobot:
 
 
 class ManualClock:
+    """Advances ``step`` seconds per call: one call per loop frame, so fake sessions run at 1/step Hz of simulated time."""
+
     def __init__(self, t=100.0, step=1.0 / 75.0):
         self.t, self.step = t, step
 

@@ -25,6 +25,7 @@ def session(tmp_path):
 
 def test_every_stage_is_timed_and_fusion_tracks_the_subject(session):
     rig, _, model, loop = session
+    rig.clock.step = 0.11  # sensor statistics refresh at 10 Hz: every frame here
     for _ in range(20):
         state = loop.step()
     summary = loop.stats.summary()
@@ -41,6 +42,7 @@ def test_every_stage_is_timed_and_fusion_tracks_the_subject(session):
 
 def test_faults_become_banner_lines_and_the_loop_keeps_running(session):
     rig, _, model, loop = session
+    rig.clock.step = 0.11  # sensor statistics refresh at 10 Hz: every frame here
     for _ in range(5):
         loop.step()
     assert not any("sensor lost" in b or "headset" in b or "robot" in b for b in model.banner)
