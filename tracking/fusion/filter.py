@@ -14,8 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from tracking.fusion import kernels
 from tracking.fusion.settings import FusionSettings
 from tracking.skeleton import JOINT_NAMES
+
+#: Windows (of one joint's 3 × P values) in the fused step's noise pool; one window is redrawn per step.
+KERNEL_POOL_WINDOWS = 64
 
 #: Joints whose speed limit is ``max_speed_trunk``; limb joints use ``max_speed_limb``, the rest ``max_speed_extremity``.
 TRUNK_JOINTS = ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "Head")
@@ -201,11 +205,34 @@ class ParticleBank:
                  pool: NoisePool | None = None):
         self.n_joints, self.n_particles, self.rng, self.settings = int(n_joints), int(n_particles), rng, settings
         self.x = np.zeros((3, self.n_joints, self.n_particles), dtype=np.float32)
-        self.logw = np.zeros((self.n_joints, self.n_particles))
-        self.weights = np.full((self.n_joints, self.n_particles), 1.0 / self.n_particles)
+        self.logw = np.zeros((self.n_joints, self.n_particles), dtype=np.float32)
+        self._weights: np.ndarray | None = np.full((self.n_joints, self.n_particles), 1.0 / self.n_particles)
         self.initialised = np.zeros(self.n_joints, dtype=bool)
-        self.pool = pool or NoisePool(rng, 3 * self.n_joints * self.n_particles, settings.noise_pool)
+        self._pool = pool                # numpy path's pool, drawn on first use
+        self._kpool: np.ndarray | None = None   # fused step's pool (kernel_noise)
+        self._kcursor = 0
         self.resample_count = 0
+        self._est = np.zeros((self.n_joints, 3))
+        self._spread = np.zeros(self.n_joints)
+        self._resampled = np.zeros(self.n_joints, dtype=bool)
+
+    @property
+    def pool(self) -> NoisePool:
+        """Noise of the numpy path (``predict``, ``initialise``), created on first use."""
+        if self._pool is None:
+            self._pool = NoisePool(self.rng, 3 * self.n_joints * self.n_particles, self.settings.noise_pool)
+        return self._pool
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(J, P) float64 normalised weights (computed from ``logw`` when a fused step left them stale)."""
+        if self._weights is None:
+            self._weights = normalise(self.logw)
+        return self._weights
+
+    @weights.setter
+    def weights(self, value: np.ndarray) -> None:
+        self._weights = value
 
     @property
     def particles(self) -> np.ndarray:
@@ -220,7 +247,7 @@ class ParticleBank:
         mask = np.asarray(mask, dtype=bool) & ~self.initialised & np.isfinite(centres).all(axis=1)
         if not mask.any():
             return
-        noise = self._noise()[:, mask, :]
+        noise = self.rng.standard_normal((3, int(mask.sum()), self.n_particles), dtype=np.float32)
         self.x[:, mask, :] = np.asarray(centres, dtype=np.float32)[mask].T[:, :, None] + np.float32(spread) * noise
         self.logw[mask] = 0.0
         self.weights[mask] = 1.0 / self.n_particles
@@ -260,6 +287,82 @@ class ParticleBank:
         est[~self.initialised] = np.nan
         spread[~self.initialised] = np.inf
         return est, spread
+
+    def _kernel_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """(pool (N,) float32 standard normals, offsets (J,) int64) for one fused step.
+
+        With ``noise_pool > 0`` the pool holds KERNEL_POOL_WINDOWS joint windows; each joint reads a window at a
+        random offset and one window's worth is redrawn per step (a trade of exact independence between steps
+        for speed, as NoisePool).  ``noise_pool = 0`` draws every value fresh.
+        """
+        w = 3 * self.n_particles
+        if self.settings.noise_pool <= 0:
+            if self._kpool is None:
+                self._kpool = np.zeros(w * self.n_joints, dtype=np.float32)
+            self.rng.standard_normal(out=self._kpool, dtype=np.float32)
+            return self._kpool, np.arange(self.n_joints, dtype=np.int64) * w
+        if self._kpool is None:
+            self._kpool = self.rng.standard_normal(w * KERNEL_POOL_WINDOWS, dtype=np.float32)
+        else:
+            self.rng.standard_normal(out=self._kpool[self._kcursor:self._kcursor + w], dtype=np.float32)
+            self._kcursor = (self._kcursor + w) % self._kpool.size
+        return self._kpool, self.rng.integers(0, self._kpool.size - w + 1, self.n_joints)
+
+    def fused_step(self, sigma: np.ndarray, drift: np.ndarray | None, mean: np.ndarray, total: np.ndarray,
+                   observation_sigma: float, parent: np.ndarray | None = None, lengths: np.ndarray | None = None,
+                   bone_sigma: float = 1.0, live: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """predict + Gaussian likelihood (with bone term) + weigh + estimate + resample, in one call.
+
+        sigma : (J,) m;  drift : (J, 3) m or None;  mean : (J, 3) quality-weighted observation (NaN = none);
+        total : (J,) summed quality;  parent : (J, 3) world m or None (NaN = no constraint);  lengths : (J,) m
+        live : (J,) bool joints to advance (default all), others keep their particles;
+        returns (estimate (J, 3), spread (J,)) as ``estimate`` — NaN / inf for joints not initialised or not live.
+        With numba (and systematic resampling) one compiled pass per joint (``kernels.fused_step``);
+        otherwise the numpy methods in sequence.  Statistically the same filter either way.
+        """
+        s = self.settings
+        live = self.initialised.copy() if live is None else np.asarray(live, dtype=bool) & self.initialised
+        tot = np.where(live & np.isfinite(mean).all(axis=1), np.nan_to_num(total), 0.0)
+        if parent is not None and lengths is not None:
+            active = live & np.isfinite(parent).all(axis=1) & np.isfinite(lengths)
+        else:
+            active = np.zeros(self.n_joints, dtype=bool)
+        if not (kernels.HAVE_NUMBA and s.resampling == "systematic"):
+            return self._numpy_step(sigma, drift, mean, tot, observation_sigma, parent, lengths, active, bone_sigma, live)
+        pool, offsets = self._kernel_noise()
+        drift = np.zeros((self.n_joints, 3)) if drift is None else np.where(np.isfinite(drift), drift, 0.0)
+        a = tot / (2.0 * observation_sigma * observation_sigma)
+        b = np.where(active, 1.0 / (2.0 * bone_sigma * bone_sigma), 0.0)
+        par = np.zeros((self.n_joints, 3)) if parent is None else np.where(active[:, None], parent, 0.0)
+        lng = np.zeros(self.n_joints) if lengths is None else np.where(active, lengths, 0.0)
+        self._resampled[:] = False
+        kernels.fused_step(self.x, self.logw, pool, offsets, np.asarray(sigma, dtype=np.float64), drift,
+                           np.where(tot[:, None] > 0, mean, 0.0), a, par, lng, b, live, s.ess_threshold * self.n_particles,
+                           self.rng.random(self.n_joints), s.estimate == "max_weight", self._est, self._spread, self._resampled)
+        self._weights = None
+        self.resample_count += int(self._resampled.any())
+        est = np.where(live[:, None], self._est, np.nan)
+        spread = np.where(live, self._spread, np.inf)
+        return est, spread
+
+    def _numpy_step(self, sigma, drift, mean, tot, observation_sigma, parent, lengths, active, bone_sigma, live):
+        """The fused step with the vectorised numpy methods (fallback without numba, stratified resampling)."""
+        sig = np.where(live, sigma, 0.0)
+        if drift is not None:
+            drift = np.where(live[:, None], drift, 0.0)
+        keep_x, keep_w = (self.x[:, ~live].copy(), self.logw[~live].copy()) if not live.all() else (None, None)
+        self.predict(sig, drift)
+        loglik = gaussian_loglik(self.x, mean, tot, observation_sigma)
+        if active.any():
+            loglik += bone_loglik(self.x, np.where(active[:, None], parent, np.nan), np.where(active, lengths, np.nan), bone_sigma)
+        self.weigh(loglik)
+        est, spread = self.estimate(self.settings.estimate)
+        self.resample()
+        if keep_x is not None:
+            self.x[:, ~live] = keep_x
+            self.logw[~live] = keep_w
+            self._weights = None
+        return np.where(live[:, None], est, np.nan), np.where(live, spread, np.inf)
 
     def resample(self) -> np.ndarray:
         """Resample the joints whose ESS is below ``ess_threshold × P``; returns the (J,) bool mask of those."""

@@ -24,7 +24,7 @@ from calibration.files import Calibration
 from tracking.fusion.align import points_to_world
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
-from tracking.fusion.filter import ParticleBank, bone_loglik, combine_observations, gaussian_loglik, max_speeds, student_loglik, transition_sigma
+from tracking.fusion.filter import ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
 from tracking.fusion.realtime import CONSENSUS_MIN, VELOCITY_SMOOTHING, RealtimeFusion
@@ -278,21 +278,24 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
             drift = s.velocity_drift * velocity * dt[:, None]
             drift[coasting | ~live] = 0.0
             sig = np.where(live, transition_sigma(1.0, v_max, None, s) * dt, 0.0)
-            bank.predict(sig, drift)
-            if obs_all is None:
-                loglik = gaussian_loglik(bank.x, m, np.where(live, tot, 0.0), s.observation_sigma)
-            else:
-                o = obs_all[seq, :, ti, joint].transpose(1, 0, 2)
-                qq = np.where(live[None], q_all[seq, :, ti, joint].T, 0.0)
-                loglik = student_loglik(bank.x, o, qq, s.observation_sigma, s.student_dof)
+            par = None
             if use_bones:
                 par = np.full((n_j, 3), np.nan)
                 par[has_parent] = positions[seq[has_parent], ti[has_parent], joint[parent[has_parent]]]
                 par[~live] = np.nan
-                loglik += bone_loglik(bank.x, par, length, s.bone_sigma)
-            bank.weigh(loglik)
-            est, spread = bank.estimate(s.estimate)
-            bank.resample()
+            if obs_all is None:
+                est, spread = bank.fused_step(sig, drift, m, np.where(live, tot, 0.0), s.observation_sigma, par,
+                                              length if use_bones else None, s.bone_sigma, live)
+            else:
+                bank.predict(sig, drift)
+                o = obs_all[seq, :, ti, joint].transpose(1, 0, 2)
+                qq = np.where(live[None], q_all[seq, :, ti, joint].T, 0.0)
+                loglik = student_loglik(bank.x, o, qq, s.observation_sigma, s.student_dof)
+                if use_bones:
+                    loglik += bone_loglik(bank.x, par, length, s.bone_sigma)
+                bank.weigh(loglik)
+                est, spread = bank.estimate(s.estimate)
+                bank.resample()
             lj = np.flatnonzero(live)
             prev = positions[seq[lj], np.maximum(ti[lj] - 1, 0), joint[lj]]
             v = (est[lj] - prev) / dt[lj, None]

@@ -339,22 +339,30 @@ class RealtimeFusion:
         if len(obs):
             mean, total = combine_observations(obs, q)
             self.bank.initialise(total >= s.init_quality, mean, s.init_spread)
+        else:
+            mean, total = np.full((N_JOINTS, 3), np.nan), np.zeros(N_JOINTS)
         prev = self._estimate.copy()
         coasting_before = (t - self._last_observed) > s.coast_after
         speed = np.linalg.norm(self._velocity, axis=1)
         drift = s.velocity_drift * self._velocity * dt
         drift[coasting_before] = 0.0
-        self.bank.predict(transition_sigma(dt, self.v_max, speed, s), drift)
+        sig = transition_sigma(dt, self.v_max, speed, s)
         parent = None
         lengths = self.bone_lengths_per_joint()
         if s.bone_constraint and np.isfinite(lengths).any():
             parent = np.full((N_JOINTS, 3), np.nan)
             has_parent = PARENT >= 0
             parent[has_parent] = (self._estimate + self._velocity * dt)[PARENT[has_parent]]
-        loglik, observed = log_likelihood(self.bank.x, obs.reshape(-1, N_JOINTS, 3), q, parent, lengths, s)
-        self.bank.weigh(loglik)
-        est, sigma = self.bank.estimate(s.estimate)
-        self.bank.resample()
+        if s.likelihood == "gaussian":
+            observed = total > 0
+            est, sigma = self.bank.fused_step(sig, drift, mean, total, s.observation_sigma, parent,
+                                              lengths if parent is not None else None, s.bone_sigma)
+        else:
+            self.bank.predict(sig, drift)
+            loglik, observed = log_likelihood(self.bank.x, obs.reshape(-1, N_JOINTS, 3), q, parent, lengths, s)
+            self.bank.weigh(loglik)
+            est, sigma = self.bank.estimate(s.estimate)
+            self.bank.resample()
         self._last_observed[observed & self.bank.initialised] = t
         coasting = ((t - self._last_observed) > s.coast_after) | ~self.bank.initialised
         if self._last_step is not None:

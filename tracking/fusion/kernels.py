@@ -1,0 +1,206 @@
+"""One fused particle-filter step for many joints: transition, likelihood, normalisation, estimate, resampling.
+
+Thesis Algorithm 2 (§2.3.4) with the Gaussian likelihood of eq. 2.10 and the bone term, for ``J`` joints of
+``P`` particles held component-major as ``x (3, J, P)`` float32 (world m) with float32 log-weights
+``logw (J, P)``.  The numpy version of ``ParticleBank`` walks the particle arrays about fifteen times per step
+(one temporary per operation); here each joint's particles are visited in two passes (move + weigh, then
+normalise + estimate) and a third when its effective sample size is low (systematic resampling), with no
+allocation.  The step is written as a numba kernel because numpy cannot fuse those passes: numba is the
+library made for compiling such loops.  ``fused_step_numpy`` computes exactly the same thing with numpy
+(slower); it is used when numba is not installed and is the reference the kernel is tested against.
+
+Per joint j and particle i (all inputs already prepared by the caller):
+    x_i  += drift_j + σ_j ε_i                        ε from the noise pool at offset ``offsets[j]``
+    logw_i += −a_j |x_i − m_j|² − b_j (|x_i − p_j| − l_j)²   a_j = Q_j / (2σ_obs²), b_j = 1 / (2σ_bone²) or 0
+    w_i  = exp(logw_i − max logw) / Σ                (one max-subtraction)
+    estimate = Σ w_i x_i (or the highest-weight particle),  spread = sqrt(Σ w_i |x_i − estimate|²)
+    resample (systematic, u_j + k over P) when 1 / Σ w_i² < ess_threshold × P, then logw = 0
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is optional: without it the numpy version below runs (same results, slower)
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+
+HAVE_NUMBA = numba is not None
+
+LOG2E = 1.4426950408889634
+#: 2^f on [0, 1): degree-5 Taylor polynomial (relative error < 1e-4, plenty for particle weights), for the vectorisable exp below.
+EXP2_POLY = (1.0, 0.6931471805599453, 0.2402265069591007, 0.05550410866482158, 0.009618129107628477, 0.0013333558146428443)
+
+
+def exp_nonpositive_numpy(z: np.ndarray) -> np.ndarray:
+    """numpy twin of the kernel's exp (same float32 arithmetic): z ≤ 0 float32 → exp(z) float32."""
+    t = np.maximum(z, np.float32(-80.0)) * np.float32(LOG2E)
+    n = np.floor(t)
+    f = t - n
+    c0, c1, c2, c3, c4, c5 = (np.float32(c) for c in EXP2_POLY)
+    poly = c0 + f * (c1 + f * (c2 + f * (c3 + f * (c4 + f * c5))))
+    return poly * ((n.astype(np.int32) + np.int32(127)) << np.int32(23)).view(np.float32)
+
+
+def fused_step_numpy(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
+                     est, spread, resampled):
+    """numpy version of the fused step; arguments as ``fused_step`` (arrays are updated in place)."""
+    n_j, p = logw.shape
+    for j in np.flatnonzero(live):
+        o = int(offsets[j])
+        eps = pool[o:o + 3 * p].reshape(3, p)
+        xj = x[:, j, :]
+        xj += np.float32(sig[j]) * eps + drift[j].astype(np.float32)[:, None]
+        d = xj - mean[j].astype(np.float32)[:, None]
+        lw = logw[j]
+        lw -= np.float32(a[j]) * (d * d).sum(axis=0)
+        if b[j] != 0.0:
+            e = xj - parent[j].astype(np.float32)[:, None]
+            r = np.sqrt((e * e).sum(axis=0)) - np.float32(length[j])
+            lw -= np.float32(b[j]) * r * r
+        w = exp_nonpositive_numpy(lw - lw.max()).astype(np.float64)
+        w /= w.sum()
+        if use_max:
+            centre = xj[:, int(np.argmax(w))].astype(np.float64)
+        else:
+            centre = xj.astype(np.float64) @ w
+        est[j] = centre
+        dd = xj.astype(np.float64) - centre[:, None]
+        spread[j] = np.sqrt(max(float(((dd * dd).sum(axis=0) * w).sum()), 0.0))
+        resampled[j] = 1.0 / (w * w).sum() < ess_min
+        if resampled[j]:
+            cum = np.cumsum(w)
+            cum[-1] = 1.0
+            idx = np.searchsorted(cum, (uniforms[j] + np.arange(p)) / p, side="left")
+            xj[:] = xj[:, np.minimum(idx, p - 1)]
+            lw[:] = 0.0
+
+
+def _exp_nonpositive(z, out, bits):
+    """out[i] = exp(z[i]) for z ≤ 0 (float32), clamped below at −80 (weights of e^−80 are 0 for our purposes).
+
+    Hand-written because numba has no vector exp without Intel's SVML: exp(z) = 2^n · 2^f, n = ⌊z log2 e⌋,
+    2^f by polynomial and 2^n built in the float's exponent bits, so the loop vectorises.
+    """
+    c0, c1, c2, c3, c4, c5 = EXP2_POLY
+    fbits = bits.view(np.float32)
+    for i in range(z.size):
+        t = max(z[i], np.float32(-80.0)) * np.float32(LOG2E)
+        n = np.floor(t)
+        f = t - n
+        out[i] = np.float32(c0) + f * (np.float32(c1) + f * (np.float32(c2) + f * (np.float32(c3) + f * (np.float32(c4) + f * np.float32(c5)))))
+        bits[i] = (np.int32(n) + np.int32(127)) << np.int32(23)
+    for i in range(z.size):
+        out[i] *= fbits[i]
+
+
+def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
+                     est, spread, resampled):
+    n_j, p = logw.shape
+    wbuf = np.zeros(p, dtype=np.float32)
+    zbuf = np.zeros(p, dtype=np.float32)
+    bits = np.zeros(p, dtype=np.int32)
+    tmp = np.zeros((3, p), dtype=np.float32)
+    idx = np.zeros(p + 1, dtype=np.int64)
+    for j in range(n_j):
+        if not live[j]:
+            continue
+        o = offsets[j]
+        s = np.float32(sig[j])
+        dx, dy, dz = np.float32(drift[j, 0]), np.float32(drift[j, 1]), np.float32(drift[j, 2])
+        mx, my, mz = np.float32(mean[j, 0]), np.float32(mean[j, 1]), np.float32(mean[j, 2])
+        aj, bj, lj = np.float32(a[j]), np.float32(b[j]), np.float32(length[j])
+        xs, ys, zs = x[0, j], x[1, j], x[2, j]
+        lw = logw[j]
+        ex_, ey_, ez_ = pool[o:o + p], pool[o + p:o + 2 * p], pool[o + 2 * p:o + 3 * p]
+        # pass 1: transition and observation term of eq. 2.10
+        for i in range(p):
+            xi = xs[i] + s * ex_[i] + dx
+            yi = ys[i] + s * ey_[i] + dy
+            zi = zs[i] + s * ez_[i] + dz
+            xs[i] = xi
+            ys[i] = yi
+            zs[i] = zi
+            ex, ey, ez = xi - mx, yi - my, zi - mz
+            lw[i] -= aj * (ex * ex + ey * ey + ez * ez)
+        if bj != 0.0:  # bone term: distance of the particle to the sphere of radius l around the parent
+            px, py, pz = np.float32(parent[j, 0]), np.float32(parent[j, 1]), np.float32(parent[j, 2])
+            for i in range(p):
+                fx, fy, fz = xs[i] - px, ys[i] - py, zs[i] - pz
+                r = np.sqrt(fx * fx + fy * fy + fz * fz) - lj
+                lw[i] -= bj * r * r
+        top = lw[0]
+        for i in range(p):
+            top = max(top, lw[i])
+        for i in range(p):
+            zbuf[i] = lw[i] - top
+        _exp_nonpositive(zbuf, wbuf, bits)
+        # pass 2: weighted moments about the first particle (less cancellation in float32)
+        cx, cy, cz = xs[0], ys[0], zs[0]
+        sw = 0.0
+        sww = 0.0
+        s1x = 0.0
+        s1y = 0.0
+        s1z = 0.0
+        s2 = 0.0
+        for i in range(p):
+            w = wbuf[i]
+            ux, uy, uz = xs[i] - cx, ys[i] - cy, zs[i] - cz
+            sw += w
+            sww += w * w
+            s1x += w * ux
+            s1y += w * uy
+            s1z += w * uz
+            s2 += w * (ux * ux + uy * uy + uz * uz)
+        if use_max:
+            best = np.argmax(wbuf)
+            ox, oy, oz = np.float64(xs[best] - cx), np.float64(ys[best] - cy), np.float64(zs[best] - cz)
+        else:
+            ox, oy, oz = s1x / sw, s1y / sw, s1z / sw
+        est[j, 0], est[j, 1], est[j, 2] = cx + ox, cy + oy, cz + oz
+        # Σ w |u − o|² = Σ w |u|² − 2 o·Σ w u + |o|² Σ w
+        var = (s2 - 2.0 * (ox * s1x + oy * s1y + oz * s1z)) / sw + ox * ox + oy * oy + oz * oz
+        spread[j] = np.sqrt(max(var, 0.0))
+        resampled[j] = sw * sw / sww < ess_min
+        if not resampled[j]:
+            continue
+        # pass 3: systematic resampling — positions (u + k)/P of the total.  The number of positions at or
+        # below the cumulative weight c_i is n_i = ⌊c_i·P/Σw − u⌋ + 1; source i fills the slots [n_{i−1}, n_i).
+        # Branch-free: every i writes its index at slot n_{i−1} (the last writer there is the one with
+        # n_i > n_{i−1}), and a running maximum fills the rest of each run.
+        scale = p / sw
+        u1 = 1.0 - uniforms[j]
+        idx[:] = 0
+        cum = 0.0
+        start = 0
+        for i in range(p):
+            idx[start] = i
+            cum += wbuf[i]
+            start = min(int(cum * scale + u1), p)
+        run = 0
+        for k in range(p):
+            run = max(run, idx[k])
+            idx[k] = run
+        for k in range(p):
+            tmp[0, k] = xs[idx[k]]
+            tmp[1, k] = ys[idx[k]]
+            tmp[2, k] = zs[idx[k]]
+        xs[:] = tmp[0]
+        ys[:] = tmp[1]
+        zs[:] = tmp[2]
+        lw[:] = 0.0
+
+
+_exp_nonpositive = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive) if HAVE_NUMBA else _exp_nonpositive
+fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_impl) if HAVE_NUMBA else fused_step_numpy
+fused_step.__doc__ = """Advance the ``live`` joints by one fused filter step (numba kernel, or numpy without numba).
+
+x : (3, J, P) float32 world m, updated;  logw : (J, P) float32, updated (0 after resampling)
+pool : (N,) float32 standard normals;  offsets : (J,) int64 window starts (3P values each, ≤ N − 3P)
+sig : (J,) m transition σ;  drift : (J, 3) m;  mean : (J, 3) quality-weighted observation, world m (finite)
+a : (J,) observation precision Q/(2σ_obs²) (0 = unobserved);  parent : (J, 3) world m (finite)
+length : (J,) m;  b : (J,) bone precision 1/(2σ_bone²) (0 = no constraint);  live : (J,) bool
+ess_min : resample below this ESS;  uniforms : (J,) in [0, 1);  use_max : highest-weight estimate instead of mean
+est : (J, 3) float64 out;  spread : (J,) float64 out;  resampled : (J,) bool out (rows not live untouched)
+"""
