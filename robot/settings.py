@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tracking import lab
+
 
 @dataclass(frozen=True)
 class RobotSettings:
@@ -21,8 +23,9 @@ class RobotSettings:
     wall_stiffness: float = 2000.0
     #: Virtual walls in the world frame, each [nx, ny, nz, d]: the effector is kept where n·p <= d (metres).
     walls: tuple[tuple[float, float, float, float], ...] = ((1.0, 0.0, 0.0, 1.2), (-1.0, 0.0, 0.0, 1.2), (0.0, 1.0, 0.0, 1.2), (0.0, -1.0, 0.0, 1.2))
-    #: Virtual shelves in the world frame, each [height, x_min, x_max, y_min, y_max] (metres).
-    shelves: tuple[tuple[float, float, float, float, float], ...] = ((0.40, -0.55, -0.05, 0.35, 0.95), (1.10, 0.05, 0.55, 0.35, 0.95))
+    #: Virtual shelves in the world frame, each [height, x_min, x_max, y_min, y_max] (metres): the surfaces the crate's
+    #: bottom rests on. Default: the lab's two 75 cm tables and the 1.30 m shelf (``tracking.lab.SUPPORTS``).
+    shelves: tuple[tuple[float, float, float, float, float], ...] = tuple(s.as_shelf() for s in lab.SUPPORTS)
     #: Heartbeats sent to the robot per second.
     heartbeat_hz: float = 20.0
     #: The effector pose is shown stale after this long without a state packet, s.

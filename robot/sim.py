@@ -1,7 +1,7 @@
 """RobotSimulator: a cable robot in the lab, speaking protocol v1 over UDP on 127.0.0.1.
 
 Model (world ``W``, z up, metres): eight winches at the corners of the lab
-frame pull cables attached at the effector (the crate, a point mass here).
+frame pull cables attached at the effector (the crate, a point mass at its handle midpoint here).
 The robot renders a virtual object: the effector moves as a body of the
 simulated mass under gravity, viscous friction, the patient's hands (a
 spring-damper toward the hand midpoint while grasped), and penalty forces of
@@ -34,6 +34,7 @@ from scipy.optimize import nnls
 
 from robot import protocol as rp
 from robot.settings import RobotSettings
+from tracking import lab
 
 log = logging.getLogger(__name__)
 
@@ -49,13 +50,17 @@ HandSource = Callable[[float], "tuple[bool, np.ndarray] | None"]
 
 @dataclass(frozen=True)
 class CableFrame:
-    """The lab's cable frame: winch anchors at the corners of a box (world m) and the effector's physical mass."""
+    """The lab's cable frame: winch cable exits (world m, ``tracking.lab.winch_exits``) and the effector's physical mass.
 
-    half_width: float = 1.5
-    bottom: float = 0.05
-    top: float = 2.4
+    The effector point is the midpoint of the crate's handle bars (the crate frame's origin), ``handle_height``
+    above the crate's bottom; a crate resting on a surface of height h has its effector point at h + handle_height.
+    """
+
+    half_width: float = float(lab.winch_exits()[:, 0].max())
+    bottom: float = lab.WINCH_HEIGHTS[0]
+    top: float = lab.WINCH_HEIGHTS[1]
     effector_mass: float = 1.5         # kg, the real crate and its handles
-    crate_half_height: float = 0.15    # m, effector point (crate centre) above a supporting surface
+    handle_height: float = lab.HANDLE_HEIGHT   # m, effector point (handle midpoint) above the crate's bottom
     pretension: float = 15.0           # N, minimum cable tension
 
     def anchors(self) -> np.ndarray:
@@ -79,7 +84,7 @@ def cable_tensions(anchors: np.ndarray, position: np.ndarray, force: np.ndarray,
 class RobotSimulator:
     """The simulated robot; ``start()`` runs it in a thread, ``service()`` runs one step from the caller's loop."""
 
-    def __init__(self, settings: RobotSettings | None = None, *, port: int = 0, start_position: tuple[float, float, float] = (-0.3, 0.65, 0.55),
+    def __init__(self, settings: RobotSettings | None = None, *, port: int = 0, start_position: tuple[float, float, float] = lab.CRATE_SPOTS["table_front"].handle_point,
                  start_yaw: float = 0.0, frame: CableFrame = CableFrame(), hand_source: HandSource | None = None,
                  clock: Callable[[], float] = time.monotonic):
         self.settings = settings or RobotSettings()
@@ -195,10 +200,10 @@ class RobotSimulator:
         return rp.RobotState.MOVING if np.linalg.norm(self.velocity) > 0.01 or self._hand[0] else rp.RobotState.READY
 
     def _surface_height(self, p: np.ndarray) -> float:
-        """Top of the highest support under p: the floor or a shelf."""
+        """Top of the highest support under the effector point p (the handle midpoint): the floor or a shelf."""
         h = 0.0
         for sh in self._shelves_w:
-            if sh.x_min <= p[0] <= sh.x_max and sh.y_min <= p[1] <= sh.y_max and sh.height <= p[2] - self.frame.crate_half_height + 0.05:
+            if sh.x_min <= p[0] <= sh.x_max and sh.y_min <= p[1] <= sh.y_max and sh.height <= p[2] - self.frame.handle_height + 0.05:
                 h = max(h, sh.height)
         return h
 
@@ -218,7 +223,8 @@ class RobotSimulator:
             depth = n @ p - d
             if depth > 0:
                 force -= n * (k * depth + c_wall * max(n @ v, 0.0))
-        bottom = p[2] - self.frame.crate_half_height
+        # the crate's bottom is handle_height below the effector point (the handle midpoint)
+        bottom = p[2] - self.frame.handle_height
         support = self._surface_height(p)
         if bottom < support:
             force[2] += 20.0 * k * (support - bottom) + 2.0 * c_wall * max(-v[2], 0.0)

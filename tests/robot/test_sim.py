@@ -9,6 +9,7 @@ from robot import protocol as rp
 from robot.link import RobotLink
 from robot.settings import RobotSettings
 from robot.sim import GRAVITY_M_S2, CableFrame, RobotSimulator, cable_tensions
+from tracking import lab
 
 
 class ManualClock:
@@ -71,7 +72,7 @@ def test_hands_lift_the_crate_onto_the_high_shelf_and_pose_matches_world(pair):
     start = link.effector_pose_world()[:3, 3]
     assert np.allclose(start, sim.effector_world(), atol=1e-4)
     assert link.send_haptics()
-    target = np.array([0.3, 0.65, 1.35])
+    target = np.array([*lab.SHELF.centre, lab.SHELF_HEIGHT + lab.HANDLE_HEIGHT + 0.1])   # just above the lab's 1.30 m shelf
     sim.set_hand(True, target)
     run(sim, link, clock, 2.0)
     p = link.effector_pose_world()[:3, 3]
@@ -81,7 +82,8 @@ def test_hands_lift_the_crate_onto_the_high_shelf_and_pose_matches_world(pair):
     sim.set_hand(False, target)
     run(sim, link, clock, 1.5)
     p = link.effector_pose_world()[:3, 3]
-    assert p[2] == pytest.approx(1.10 + CableFrame().crate_half_height, abs=0.01)   # resting on the shelf
+    # resting on the shelf: the effector point is the handle midpoint, HANDLE_HEIGHT above the crate's bottom
+    assert p[2] == pytest.approx(lab.SHELF_HEIGHT + CableFrame().handle_height, abs=0.01)
     assert link.state.state is rp.RobotState.READY
 
 
@@ -161,3 +163,19 @@ def test_hand_input_packets_drive_the_effector(pair):
     assert link.state.grasped
     sag = 5.0 * GRAVITY_M_S2 / 1500.0
     assert np.allclose(link.effector_pose_world()[:3, 3], target - [0, 0, sag], atol=0.01)
+
+
+def test_default_robot_starts_resting_on_the_lab_table_and_renders_the_lab_supports():
+    sim = RobotSimulator()
+    try:
+        assert sim.settings.shelves == tuple(s.as_shelf() for s in lab.SUPPORTS)
+        table = lab.support(lab.CRATE_SPOTS["table_front"].surface)
+        p = sim.effector_world()
+        assert table.contains(p[:2]) and p[2] == pytest.approx(table.height + lab.HANDLE_HEIGHT)
+        np.testing.assert_allclose(np.sort(sim.anchors, axis=0), np.sort(lab.winch_exits(), axis=0))
+        sim._last_heartbeat = sim._now = 0.0   # heartbeats fresh: forces rendered (the configured shelves, world frame)
+        for _ in range(500):   # 0.5 s of physics with no hands: the crate stays on the table
+            sim.step()
+        assert sim.effector_world()[2] == pytest.approx(table.height + lab.HANDLE_HEIGHT, abs=0.005)
+    finally:
+        sim.stop()

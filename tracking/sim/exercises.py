@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tracking import lab
+
 #: Exercise names, in the thesis's order (§3.3.1).
 EXERCISES: tuple[str, ...] = (
     "fixed_pose", "walking", "marching", "flexion", "lifting", "lifting_floor",
@@ -40,12 +42,13 @@ CHANNELS = (
 #: Phase labels (``Plan.phase`` holds indices into this tuple).
 PHASES: tuple[str, ...] = ("stand", "foot_raise", "reach", "grasp", "carry", "release", "return", "hold", "move")
 
-#: Milk-crate handle half-spacing, metres (hands on the handles are 2 × this apart).
-HANDLE_HALF_SPACING = 0.17
-#: Heights of the lifting targets, metres (thesis §3.3.1: 75 cm table, floor, 1.30 m shelf).
-TABLE_HEIGHT = 0.75
-FLOOR_HANDLE_HEIGHT = 0.28
-SHELF_HEIGHT = 1.30
+#: Milk-crate handle half-spacing, metres (hands on the handles are 2 × this apart); see ``tracking.lab``.
+HANDLE_HALF_SPACING = lab.HANDLE_HALF_SPACING
+#: Heights of the lifting targets' surfaces, metres (thesis §3.3.1: 75 cm table, floor, 1.30 m shelf).
+TABLE_HEIGHT = lab.TABLE_HEIGHT
+SHELF_HEIGHT = lab.SHELF_HEIGHT
+#: Handle-midpoint height of the crate resting on the floor, metres.
+FLOOR_HANDLE_HEIGHT = lab.FLOOR_HEIGHT + lab.HANDLE_HEIGHT
 
 PREAMBLE_START = 1.0
 FOOT_RAISE_PERIOD = 1.6
@@ -277,10 +280,9 @@ def deep_squat(duration: float | None, rate: float, reps: int, speed: float, rng
 
 @dataclass(frozen=True)
 class LiftSpec:
-    """Where the crate is taken from and how the subject bends for it (subject frame)."""
+    """Where the crate is taken from (a ``tracking.lab.CRATE_SPOTS`` name) and how the subject bends for it."""
 
-    low: tuple[float, float, float]
-    low_yaw: float
+    spot: str
     pelvis: float
     trunk: float
     knee: float
@@ -289,16 +291,43 @@ class LiftSpec:
 
 
 LIFTS: dict[str, LiftSpec] = {
-    "lifting": LiftSpec((0.45, 0.0, TABLE_HEIGHT), 0.0, pelvis=25.0, trunk=30.0, knee=15.0),
-    "lifting_floor": LiftSpec((0.45, 0.0, FLOOR_HANDLE_HEIGHT), 0.0, pelvis=50.0, trunk=40.0, knee=45.0),
-    "rotation_right": LiftSpec((0.30, -0.42, TABLE_HEIGHT), -55.0, pelvis=22.0, trunk=28.0, knee=12.0, twist=-35.0, pelvis_yaw=-20.0),
-    "rotation_left": LiftSpec((0.30, 0.42, TABLE_HEIGHT), 55.0, pelvis=22.0, trunk=28.0, knee=12.0, twist=35.0, pelvis_yaw=20.0),
+    "lifting": LiftSpec("table_front", pelvis=25.0, trunk=30.0, knee=15.0, twist=30.0, pelvis_yaw=16.0),
+    "lifting_floor": LiftSpec("floor_front", pelvis=62.0, trunk=45.0, knee=70.0, twist=-30.0, pelvis_yaw=-16.0),
+    "rotation_right": LiftSpec("table_right", pelvis=22.0, trunk=28.0, knee=12.0, twist=-40.0, pelvis_yaw=-30.0),
+    "rotation_left": LiftSpec("table_left", pelvis=22.0, trunk=28.0, knee=12.0, twist=40.0, pelvis_yaw=30.0),
 }
-SHELF = (0.45, 0.0, SHELF_HEIGHT)
+#: Where every lift puts the crate: on the 1.30 m shelf in front of the subject.
+DEPOSIT = "shelf"
+#: Extra height the crate is lifted by at mid-carry, so it clears the board edges, metres.
+CARRY_CLEARANCE = 0.06
+
+
+def _subject_frame(spot: lab.CrateSpot) -> tuple[np.ndarray, float]:
+    """A crate spot (world, for the subject at ``lab.SUBJECT_START`` facing ``lab.SUBJECT_FACING``) in the subject frame.
+
+    returns : handle midpoint (3,) metres (on the surface: height + ``lab.HANDLE_HEIGHT``), crate yaw radians
+    """
+    c, s = np.cos(lab.SUBJECT_FACING), np.sin(lab.SUBJECT_FACING)
+    d = np.array(spot.handle_point) - [*lab.SUBJECT_START, 0.0]
+    # p_subject = R_z(−facing) · (p_W − start)
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]]), float(np.radians(spot.yaw_deg) - lab.SUBJECT_FACING)
+
+
+def carry_path(u: np.ndarray, low: np.ndarray, low_yaw: float, high: np.ndarray, high_yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """Crate path for carry progress ``u`` (T,) 0..1 from ``low`` to ``high`` (3,) handle midpoints, subject frame m.
+
+    The crate rises first (u ∈ [0, 0.5]) and then slides over onto the shelf (u ∈ [0.5, 1]), so it never passes
+    through a board; it is lifted ``CARRY_CLEARANCE`` more at mid-carry.  returns (T, 3) points and (T,) yaw rad.
+    """
+    rise, slide = smoothstep(u / 0.5), smoothstep((u - 0.5) / 0.5)
+    crate = np.zeros((u.size, 3))
+    crate[:, :2] = low[:2] + slide[:, None] * (high[:2] - low[:2])
+    crate[:, 2] = low[2] + rise * (high[2] - low[2]) + CARRY_CLEARANCE * np.sin(np.pi * slide)
+    return crate, low_yaw + slide * (high_yaw - low_yaw)
 
 
 def lift(spec: LiftSpec, duration: float | None, rate: float, reps: int, speed: float, rng: np.random.Generator) -> Plan:
-    """Take the crate from ``spec.low``, place it on the 1.30 m shelf in front, then bring it back (one rep)."""
+    """Take the crate from ``spec.spot``, place it on the 1.30 m shelf in front, then bring it back (one rep)."""
     k = 1.0 / speed
     steps = [("reach", 1.6), ("grasp", 0.5), ("carry", 1.8), ("release", 0.5), ("return", 1.0), ("stand", 1.0),
              ("reach", 1.0), ("grasp", 0.5), ("carry", 1.8), ("release", 0.5), ("return", 1.6), ("stand", 1.0)]
@@ -328,15 +357,15 @@ def lift(spec: LiftSpec, duration: float | None, rate: float, reps: int, speed: 
             if name in ("grasp", "carry", "release"):
                 held |= (t >= t0) & (t < t0 + d)
             t0 += d
-    low, high = np.array(spec.low), np.array(SHELF)
-    # crate path: lerp low→shelf, lifted a little in the middle so it clears the table edge
-    crate = low + u[:, None] * (high - low)
-    crate[:, 2] += 0.08 * np.sin(np.pi * u)
-    crate_yaw = np.radians(spec.low_yaw) * (1 - u)
-    down = w * (1 - u)
+    low, low_yaw = _subject_frame(lab.CRATE_SPOTS[spec.spot])
+    high, high_yaw = _subject_frame(lab.CRATE_SPOTS[DEPOSIT])
+    crate, crate_yaw = carry_path(u, low, low_yaw, high, high_yaw)
+    # the subject straightens up as the crate rises and turns back to the front as it slides onto the shelf
+    down = w * (1 - smoothstep(u / 0.5))
+    turned = w * (1 - smoothstep((u - 0.5) / 0.5))
     _bend(p, down, spec.pelvis, spec.trunk, spec.knee)
-    p.channels["trunk_twist"] += spec.twist * down
-    p.channels["pelvis_yaw"] += spec.pelvis_yaw * down
+    p.channels["trunk_twist"] += spec.twist * turned
+    p.channels["pelvis_yaw"] += spec.pelvis_yaw * turned
     p.crate, p.crate_yaw, p.hand_weight, p.held = crate, crate_yaw, w, held
     return p
 

@@ -16,15 +16,16 @@ import numpy as np
 from calibration.camera import CameraCalibration
 from calibration.files import Calibration
 from calibration.frames import matrix_to_rodrigues
+from tracking import lab
 from tracking.errors import ConfigError
 
 #: Kinect v2 depth camera: image size, px, and field of view, degrees (70.6° × 60°).
 DEPTH_SIZE = (512, 424)
 FOV_H_DEG = 70.6
 FOV_V_DEG = 60.0
-#: Thesis layout: square side, m, and sensor height, m.
-SQUARE_SIDE = 3.0
-SENSOR_HEIGHT = 1.85
+#: Thesis layout: square side, m, and sensor height, m (``tracking.lab``).
+SQUARE_SIDE = lab.SENSOR_SQUARE_SIDE
+SENSOR_HEIGHT = lab.SENSOR_HEIGHT
 
 
 def kinect_intrinsics() -> np.ndarray:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from tracking import lab
 from tracking.errors import ConfigError
 from tracking.sim import body
 from tracking.sim.exercises import BUILDERS, DEFAULT_REPS, EXERCISES, HANDLE_HALF_SPACING, PHASES, Plan, passerby
@@ -152,8 +153,8 @@ def _reach(plan: Plan, kin: body.Kinematics, local: np.ndarray, height: float) -
 
 
 def make_motion(exercise: str, height: float = 1.75, duration: float | None = None, rate: float = 120.0, seed: int = 0,
-                speed: float = 1.0, repetitions: int | None = None, position: tuple[float, float] = (0.0, 0.0),
-                facing: float = 0.0) -> Motion:
+                speed: float = 1.0, repetitions: int | None = None, position: tuple[float, float] = lab.SUBJECT_START,
+                facing: float = lab.SUBJECT_FACING) -> Motion:
     """Play one of ``EXERCISES`` (thesis §3.3.1).
 
     exercise : str — one of ``EXERCISES``
@@ -163,8 +164,10 @@ def make_motion(exercise: str, height: float = 1.75, duration: float | None = No
     seed : int — seeds the small natural variations (postural sway phases)
     speed : float — tempo factor (2 = twice as fast)
     repetitions : int | None — repetitions (laps for walking); None uses the exercise's default
-    position : (2,) float — world x, y of the subject's start spot, metres
+    position : (2,) float — world x, y of the subject's start spot, metres (default: the lab's, ``tracking.lab``)
     facing : float — world yaw the subject faces at the start, radians (0 = +X)
+
+    At the default spot and facing the crate of the lifting tasks rests on the lab's furniture (``tracking.lab``).
     """
     if exercise not in BUILDERS:
         raise ConfigError(f"unknown exercise {exercise!r} (known: {', '.join(EXERCISES)})")

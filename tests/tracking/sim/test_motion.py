@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from tests.tolerances import TOL
+from tracking import lab
 from tracking.errors import ConfigError
 from tracking.sim import body
+from tracking.sim.exercises import DEPOSIT, LIFTS
 from tracking.sim.motion import EXERCISES, make_motion
 from tracking.skeleton import Joint as J
 from tracking.skeleton import bone_lengths
@@ -40,17 +42,29 @@ def test_segments_scale_with_height():
     assert abs(short.positions[0, J.Head, 2] / 1.5 - body.HEAD_HEIGHT) < 0.02
 
 
-@pytest.mark.parametrize("exercise,low", [("lifting", 0.75), ("lifting_floor", 0.28), ("rotation_right", 0.75), ("rotation_left", 0.75)])
-def test_lifting_hands_hold_the_crate_handles(exercise, low):
+@pytest.mark.parametrize("exercise", ["lifting", "lifting_floor", "rotation_right", "rotation_left"])
+def test_lifting_hands_hold_the_crate_handles_and_it_rests_on_the_lab_furniture(exercise):
     m = make_motion(exercise, rate=30.0)
     crate, held = m.extras["crate"], m.extras["crate_held"]
     assert held.any() and (~held).any()
-    mid = 0.5 * (m.positions[:, J.HandLeft] + m.positions[:, J.HandRight])
+    hands = m.positions[:, [J.HandLeft, J.HandRight]]
+    mid = hands.mean(axis=1)
     assert np.linalg.norm(mid - crate, axis=1)[held].max() < 0.01
-    assert abs(crate[:, 2].min() - low) < 0.01 and abs(crate[:, 2].max() - 1.30) < 0.1
+    np.testing.assert_allclose(np.linalg.norm(hands[:, 0] - hands[:, 1], axis=1)[held], 2 * lab.HANDLE_HALF_SPACING, atol=0.01)
+    # resting places: handle midpoint = surface height + handle height, inside the footprint (tracking.lab)
+    low, shelf = lab.CRATE_SPOTS[LIFTS[exercise].spot], lab.CRATE_SPOTS[DEPOSIT]
+    np.testing.assert_allclose(crate[0], low.handle_point, atol=1e-9)
+    on_shelf = np.linalg.norm(crate - shelf.handle_point, axis=1) < 1e-6
+    assert on_shelf.any()
+    assert abs(crate[:, 2].min() - (low.height + lab.HANDLE_HEIGHT)) < 1e-6
     # the crate does not move unless it is held
     speed = np.linalg.norm(np.diff(crate, axis=0), axis=1)
     assert speed[~held[1:] & ~held[:-1]].max() < 1e-9
+    # it never passes through the shelf board: over the board's footprint its bottom is above the board
+    bottom = crate[:, 2] - lab.HANDLE_HEIGHT
+    over = np.array([lab.SHELF.contains(lab.crate_corners(x, y, np.degrees(a))).any()
+                     for (x, y, _), a in zip(crate, m.extras["crate_yaw"])])
+    assert (bottom[over] >= lab.SHELF_HEIGHT - 1e-6).all()
 
 
 def test_rotation_tasks_twist_toward_their_side():
