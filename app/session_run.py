@@ -110,7 +110,8 @@ class SessionRunner:
             "operator": VideoSink(self.folder.new_file("operator_video"), app.video_fps),
         }
         ui = UiOverlay(gl)
-        views = OffscreenViews(gl, scene_views, app.headless_headset_size, app.headless_operator_size, sinks, app.video_fps, ui=ui)
+        views = OffscreenViews(gl, scene_views, app.headless_headset_size, app.headless_operator_size, sinks, app.video_fps, ui=ui,
+                               operator_every=app.operator_every)
         self.views = views
         self.loop = MainLoop(self.rig, views, self.model, hz=self.hz)
         self.start()

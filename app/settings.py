@@ -31,6 +31,8 @@ class AppSettings:
     fullscreen_headset: bool = True
     #: A headset monitor reported in portrait (DK2 not rotated by the OS) gets the frame turned counter-clockwise (else clockwise).
     portrait_counter_clockwise: bool = False
+    #: Draw the operator view every Nth frame (the patient's headset view is drawn every frame); 2 halves its cost.
+    operator_every: int = 2
     #: Seconds of history shown by the live angle plots.
     plot_seconds: float = 20.0
     #: Show every sensor's raw skeleton (each in its own colour) in the operator's 3-D view at start-up.

@@ -167,7 +167,7 @@ class OffscreenViews:
     """
 
     def __init__(self, ctx: Any, views: SceneViews, headset_size: tuple[int, int], operator_size: tuple[int, int],
-                 sinks: dict[str, Any] | None = None, fps: float | None = 25.0, ui: Any = None) -> None:
+                 sinks: dict[str, Any] | None = None, fps: float | None = 25.0, ui: Any = None, operator_every: int = 1) -> None:
         self.ctx = ctx
         self.views = views
         self.headset_size, self.operator_size = tuple(headset_size), tuple(operator_size)
@@ -178,6 +178,8 @@ class OffscreenViews:
         self.ui = ui
         self._next_video: float | None = None
         self.last_images: dict[str, np.ndarray] = {}
+        self.operator_every = max(1, int(operator_every))
+        self._frame = 0
 
     def update_scene(self, state: Any, model: Any) -> None:
         self.views.update_scene(state, model)
@@ -188,10 +190,12 @@ class OffscreenViews:
     def draw(self, state: Any, model: Any) -> float:
         """Draw both views; at each video tick read them back and queue them. Returns the present time."""
         self.views.draw_headset(self.headset_fbo)
-        self.views.draw_operator(self.operator_fbo, model.show_raw, reuse_shadows=True)
-        if self.ui is not None:
-            self.operator_fbo.use()
-            self.ui.draw(model, self.operator_size)
+        if self._frame % self.operator_every == 0:
+            self.views.draw_operator(self.operator_fbo, model.show_raw, reuse_shadows=True)
+            if self.ui is not None:
+                self.operator_fbo.use()
+                self.ui.draw(model, self.operator_size)
+        self._frame += 1
         now = self.views.clock()
         if self.fps is None:  # no video: wait for the GPU so the present time is real
             self.ctx.finish()

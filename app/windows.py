@@ -227,10 +227,13 @@ class WindowedViews:
     headset_views / operator_views : app.views.SceneViews of the headset and operator contexts (one lab scene)
     """
 
-    def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any, counter_clockwise: bool = False) -> None:
+    def __init__(self, windows: AppWindows, headset_views: Any, operator_views: Any, counter_clockwise: bool = False,
+                 operator_every: int = 1) -> None:
         self.windows = windows
         self._portrait: Any = None
         self.counter_clockwise = counter_clockwise
+        self.operator_every = max(1, int(operator_every))
+        self._frame = 0
         self.headset_views, self.operator_views = headset_views, operator_views
         windows.orbit = operator_views.orbit
 
@@ -264,6 +267,12 @@ class WindowedViews:
         glfw.swap_buffers(w.headset)
         if glfw.window_should_close(w.headset):  # the patient's window stays open; the operator ends the session
             glfw.set_window_should_close(w.headset, False)
+        self._frame += 1
+        if (self._frame - 1) % self.operator_every:  # the operator view at a fraction of the headset rate
+            w.poll()
+            if w.operator_closed():
+                model.request_quit()
+            return self.headset_views.clock()
         glfw.make_context_current(w.operator)
         fb = glfw.get_framebuffer_size(w.operator)
         size = glfw.get_window_size(w.operator)
@@ -300,7 +309,8 @@ def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]
         operator_views = make_scene_views(windows.operator_ctx, runner.config, clock, headset=False, lab=headset_views.lab,
                                           resources=headset_views.renderer.resources)
         windows.ui = UiOverlay(windows.operator_ctx)
-        views = WindowedViews(windows, headset_views, operator_views, runner.config.app.portrait_counter_clockwise)
+        views = WindowedViews(windows, headset_views, operator_views, runner.config.app.portrait_counter_clockwise,
+                              runner.config.app.operator_every)
         runner.views = views
         runner.loop = MainLoop(runner.rig, views, runner.model, hz=runner.hz)
         runner.start()

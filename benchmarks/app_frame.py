@@ -56,7 +56,7 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
     folder = SessionFolder.create(tempfile.mkdtemp(prefix="rehabvr-bench-"), "bench")
     model = OperatorModel(folder, rig, lambda p: SessionRecorder(p, config.recording), EXERCISES)
     views = OffscreenViews(gl, make_scene_views(gl, config, rig.clock, headset=True, eye_size=eye_size), headset_size, operator_size,
-                           fps=None, ui=UiOverlay(gl))
+                           fps=None, ui=UiOverlay(gl), operator_every=config.app.operator_every)
     loop = MainLoop(rig, views, model, hz=config.headset.refresh_hz)
     model.start_recording("bench")
     rig.robot.rearm()

@@ -22,7 +22,7 @@ def test_closing_the_operator_window_ends_the_session_cleanly(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     seen = json.loads(proc.stdout.strip().splitlines()[-1])
     assert seen["windows"] == [1, 1]  # headset and operator windows open
-    assert seen["frames_before_close"] >= 5 and seen["ui_frames"] >= 5  # both drew frames, the UI in the operator window
+    assert seen["frames_before_close"] >= 5 and seen["ui_frames"] >= 2  # both drew frames (the operator view every other one)
     assert seen["quit"] and seen["frames"] >= seen["frames_before_close"]
     assert seen["robot_safe"] and not seen["recording"]  # robot told to go safe, recording closed
     assert seen["last_marker"] == "recording stop"
