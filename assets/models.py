@@ -1,11 +1,14 @@
 """Geometry of the lab, the milk crate and the avatar, built from primitives (lab frame: Z up, metres).
 
-Used only by ``assets/build_assets.py``.  The lab is centred on the capture
-square: the four sensors stand at the corners of a 3 m square, 1.85 m high,
-looking at its centre (thesis §3.1, figure 3.1); the cable robot's frame
-(2.4 m cube, a winch at each of its eight corners) stands inside it; the
-shelf boards are at the exercise heights 0.75 m and 1.30 m.  Parts are
-grouped by material so the whole room draws in a handful of calls.
+Used only by ``assets/build_assets.py``.  Every number of the lab's layout
+comes from ``tracking.lab`` (the one description of the lab): the four
+sensors stand at the corners of a 3 m square, 1.85 m high, looking at its
+centre (thesis §3.1, figure 3.1); the cable robot's frame (2.4 m cube, a
+winch at each of its eight corners) stands inside it; the 1.30 m shelf in
+front of the subject and the two 75 cm tables beside them (§3.3.1) are built
+on the footprints of ``tracking.lab.SUPPORTS``, their top faces at the
+supports' heights.  Parts are grouped by material so the whole room draws in
+a handful of calls.
 """
 
 from __future__ import annotations
@@ -15,18 +18,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scene.primitives import Geometry, box, cylinder, merge, segment_pose, sphere
+from tracking import lab
 from tracking.skeleton import JOINT_INDEX, N_JOINTS
 
 ROOM = (7.0, 6.0, 2.8)            # x, y, height, metres; centred on the capture square
 WALL_T = 0.12
-SENSOR_SQUARE = 3.0               # side of the square the sensors stand on, metres (thesis §3.1)
-SENSOR_HEIGHT = 1.85              # lens height, metres
-ROBOT_FRAME = 2.4                 # cable-robot frame: cube side, metres
-SHELF_HEIGHTS = (0.75, 1.30)      # exercise shelf heights, metres
-TABLE_HEIGHT = 0.75
-CRATE_SIZE = (0.30, 0.36, 0.28)   # milk crate outer size x (handle to handle), y, z, metres
-HANDLE_OFFSET = 0.02              # handle bars stand this far out of the ±x faces, metres
-CRATE_HANDLE_DROP = 0.06          # handle bars are this far below the rim, metres
+SENSOR_SQUARE = lab.SENSOR_SQUARE_SIDE   # side of the square the sensors stand on, metres (thesis §3.1)
+SENSOR_HEIGHT = lab.SENSOR_HEIGHT        # lens height, metres
+ROBOT_FRAME = lab.ROBOT_FRAME_SIDE       # cable-robot frame: cube side, metres
+SHELF_HEIGHTS = tuple(sorted({s.height for s in lab.SUPPORTS}))   # exercise surface heights, metres (0.75, 1.30)
+CRATE_SIZE = lab.CRATE_SIZE              # milk crate outer size x (depth), y (between the handle faces), z, metres
+HANDLE_OFFSET = lab.HANDLE_OFFSET        # handle bars stand this far out of the ±y faces, metres
+CRATE_HANDLE_DROP = lab.CRATE_HANDLE_DROP  # handle bars are this far below the rim, metres
+LEG = 0.04                               # table and shelf legs: square section, metres
+LEG_INSET = 0.05                         # legs stand this far inside the footprint's corners, metres
 
 
 @dataclass
@@ -95,24 +100,26 @@ def build_lab() -> dict[str, Geometry]:
     for x in (-1.8, 0.0, 1.8):
         for y in (-1.5, 1.5):
             P.add("panel", box((1.2, 0.3, 0.02), (x, y, rh - 0.01)))
-    # tables (outside the capture square)
-    for pose in (_pose((-2.6, 2.1, 0), 0.0), _pose((2.5, -2.2, 0), np.pi / 2)):
-        P.add("wood", box((1.2, 0.7, 0.03), (0, 0, TABLE_HEIGHT - 0.015), uv_scale=1.0).transformed(pose))
-        for sx in (-0.55, 0.55):
-            for sy in (-0.3, 0.3):
-                P.add("metal", box((0.04, 0.04, TABLE_HEIGHT - 0.03), (sx, sy, (TABLE_HEIGHT - 0.03) / 2)).transformed(pose))
-    # exercise shelf inside the robot frame, in front of the subject's start spot (tracking.sim faces +X and
-    # reaches 0.45 m ahead), boards at 0.75 m and 1.30 m, running along y
-    shelf = _pose((0.80, 0.0, 0), np.pi / 2)
-    for h in SHELF_HEIGHTS:
-        P.add("wood", box((1.0, 0.32, 0.025), (0, 0, h - 0.0125), uv_scale=1.0).transformed(shelf))
-    for sx in (-0.48, 0.48):
-        for sy in (-0.14, 0.14):
-            P.add("metal", box((0.03, 0.03, max(SHELF_HEIGHTS) + 0.1), (sx, sy, (max(SHELF_HEIGHTS) + 0.1) / 2)).transformed(shelf))
+    # the exercise furniture (tracking.lab): tables and the shelf, their top faces at the supports' heights
+    for support in lab.SUPPORTS:
+        _support(P, support, shelf=support in (lab.SHELF,))
     _robot_frame(P)
     for k, (x, y) in enumerate([(1, 1), (-1, 1), (-1, -1), (1, -1)]):
         _sensor_stand(P, np.array([x, y]) * SENSOR_SQUARE / 2, k)
     return P.merged()
+
+
+def _support(P: Parts, s: lab.Support, shelf: bool) -> None:
+    """A table (top and four legs) or the shelf stand (a board on four posts, a storage board low down) on ``s``'s footprint."""
+    (cx, cy), (sx, sy) = s.centre, s.size
+    t = lab.BOARD_THICKNESS
+    P.add("wood", box((sx, sy, t), (cx, cy, s.height - t / 2), uv_scale=1.0))
+    post = s.height - t
+    for x in (s.x_min + LEG_INSET, s.x_max - LEG_INSET):
+        for y in (s.y_min + LEG_INSET, s.y_max - LEG_INSET):
+            P.add("metal", box((LEG, LEG, post), (x, y, post / 2)))
+    if shelf:  # a low storage board ties the posts together (nothing is lifted from it)
+        P.add("wood", box((sx - 0.02, sy - 0.02, 0.02), (cx, cy, 0.15), uv_scale=1.0))
 
 
 def _robot_frame(P: Parts) -> None:
@@ -154,10 +161,10 @@ def _sensor_stand(P: Parts, xy: np.ndarray, k: int) -> None:
 def build_crate() -> dict[str, Geometry]:
     """Milk crate with two handle bars; origin = the midpoint between the handles = the robot's effector point.
 
-    The handle bars run along y on the ±x faces, x = ±(size_x/2 + HANDLE_OFFSET) = ±0.17 m, at z = 0,
+    The handle bars run along x on the ±y faces, y = ±(size_y/2 + HANDLE_OFFSET) = ±0.17 m, at z = 0,
     CRATE_HANDLE_DROP below the rim (where a milk crate's hand slots are): the body spans
-    z = −(size_z − CRATE_HANDLE_DROP) … +CRATE_HANDLE_DROP.  tracking.sim puts the hands at ±0.17 m about
-    the same point, so the avatar's hands close on the bars.
+    z = −HANDLE_HEIGHT … +CRATE_HANDLE_DROP (``tracking.lab``).  tracking.sim puts the hands at ±0.17 m along
+    the crate's y axis about the same point, so the avatar's hands close on the bars.
     """
     sx, sy, sz = CRATE_SIZE
     t = 0.012
@@ -173,12 +180,12 @@ def build_crate() -> dict[str, Geometry]:
         P.add("crate_rim", box((sx, 0.03, 0.03), (0, y, top - 0.015)))
     for x in (-sx / 2 + 0.015, sx / 2 - 0.015):
         P.add("crate_rim", box((0.03, sy, 0.03), (x, 0, top - 0.015)))
-    for x in (-1, 1):
-        bar = cylinder(0.014, sy * 0.6, segments=14)
-        hx = x * (sx / 2 + HANDLE_OFFSET)
-        P.add("handle", bar.transformed(segment_pose((hx, -sy * 0.3, 0.0), (hx, sy * 0.3, 0.0))))
-        for y in (-sy * 0.3, sy * 0.3):
-            P.add("handle", box((HANDLE_OFFSET + 0.01, 0.02, 0.02), (x * (sx / 2 + HANDLE_OFFSET / 2), y, 0.0)))
+    for y in (-1, 1):
+        bar = cylinder(0.014, sx * 0.6, segments=14)
+        hy = y * (sy / 2 + HANDLE_OFFSET)
+        P.add("handle", bar.transformed(segment_pose((-sx * 0.3, hy, 0.0), (sx * 0.3, hy, 0.0))))
+        for x in (-sx * 0.3, sx * 0.3):
+            P.add("handle", box((0.02, HANDLE_OFFSET + 0.01, 0.02), (x, y * (sy / 2 + HANDLE_OFFSET / 2), 0.0)))
     return P.merged()
 
 

@@ -9,6 +9,7 @@ from assets.models import SENSOR_HEIGHT, SENSOR_SQUARE, SHELF_HEIGHTS, avatar_re
 from scene.description import DEFAULT_SCENE_FILE, load_description
 from scene.gltf import load_gltf
 from scene.lab import build_default_scene
+from tracking import lab as layout
 from tracking.errors import FormatError
 from tracking.skeleton import BONES
 
@@ -45,6 +46,10 @@ def test_lab_layout_sensors_shelf_and_textures():
     wood = world["lab_wood"]
     for h in SHELF_HEIGHTS:
         assert np.isclose(wood[:, 2], h, atol=1e-4).sum() >= 4  # a board's top face at each exercise height
+    for s in layout.SUPPORTS:  # each table top / shelf board spans its tracking.lab footprint at its height
+        top = wood[np.isclose(wood[:, 2], s.height, atol=1e-4) & s.contains(wood[:, :2], -1e-4)]
+        np.testing.assert_allclose([top[:, 0].min(), top[:, 0].max(), top[:, 1].min(), top[:, 1].max()],
+                                   [s.x_min, s.x_max, s.y_min, s.y_max], atol=1e-4)
     textured = [k for k, n in meshes.items() if n.mesh.material.texture is not None]
     assert {"lab_floor", "lab_wall", "lab_wood", "lab_metal"} <= set(textured)
     assert not meshes["lab_wall"].mesh.material.casts_shadow
@@ -133,3 +138,24 @@ def test_avatar_joint_nodes_follow_the_kinect_parent_tree():
         assert parent_of[name] == expected
     skin = doc.skins[0]
     assert sorted(doc.nodes[k].name for k in skin.joints) == sorted(JOINT_NAMES)
+
+
+def test_default_scene_description_agrees_with_tracking_lab():
+    d = load_description(DEFAULT_SCENE_FILE)
+    spot = layout.CRATE_SPOTS["table_front"]
+    np.testing.assert_allclose(d.effector.position, spot.handle_point, atol=1e-6)   # resting on the table
+    assert d.effector.yaw_deg == pytest.approx(spot.yaw_deg)
+    np.testing.assert_allclose(sorted(map(tuple, d.effector.anchors)), sorted(map(tuple, layout.crate_anchors())), atol=1e-6)
+    np.testing.assert_allclose(sorted(map(tuple, d.cables.winches)), sorted(map(tuple, layout.winch_exits())), atol=1e-3)
+
+
+def test_crate_handles_are_on_its_y_axis_at_the_origin_height():
+    crate = load_gltf(ASSETS / "models" / "crate.glb")
+    meshes = _meshes(crate.root)
+    handle = meshes["crate_handle"]
+    p = handle.mesh.positions @ handle.world_pose[:3, :3].T + handle.world_pose[:3, 3]
+    assert abs(np.abs(p[:, 1]).max() - (layout.HANDLE_HALF_SPACING + 0.014)) < 2e-3   # bars (radius 14 mm) at y = ±0.17 m
+    assert abs(p[:, 2].mean()) < 0.005
+    body = meshes["crate_crate"]
+    b = body.mesh.positions @ body.world_pose[:3, :3].T + body.world_pose[:3, 3]
+    assert b[:, 2].min() == pytest.approx(-layout.HANDLE_HEIGHT, abs=1e-4)   # the bottom is HANDLE_HEIGHT below the handles

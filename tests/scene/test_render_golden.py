@@ -21,6 +21,7 @@ from scene.lab import build_default_scene
 from scene.render import Renderer, StereoRenderer
 from scene.settings import RenderSettings
 from scene.stereo import head_pose, level_head_rotation
+from tracking import lab as layout
 from tracking.skeleton import Joint
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
@@ -91,10 +92,9 @@ def test_crate_at_a_known_pose(gl_context, rig):
     lab, renderer = rig
     lab.set_skeleton(None)
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("z", 0.4).as_matrix()
-    T[:3, 3] = (0.45, 0.0, 0.9)
+    T[:3, 3] = layout.CRATE_SPOTS["shelf"].handle_point   # resting on the 1.30 m shelf (tracking.lab)
     lab.set_effector_pose(T)
-    view = View.from_pose(look_at((1.3, -0.6, 1.4), (0.45, 0.0, 0.85)), perspective(np.radians(40), 1.0, 0.05, 30))
+    view = View.from_pose(look_at((1.2, -0.9, 1.9), (0.5, 0.0, 1.4)), perspective(np.radians(40), 1.0, 0.05, 30))
     _check("crate", _shot(gl_context, renderer, lab.scene, view, 128, 128))
 
 
@@ -114,7 +114,8 @@ def test_distorted_headset_frame(gl_context, rig):
     lab, renderer = rig
     lab.set_skeleton(_pose("arms_forward", lab.avatar.rig.rest))
     T = np.eye(4)
-    T[:3, 3] = (0.0, -0.45, 0.9)
+    T[:3, :3] = Rotation.from_euler("z", np.pi / 2).as_matrix()   # handles toward the avatar's hands (it faces −Y)
+    T[:3, 3] = (0.0, -0.58, layout.TABLE_HEIGHT + layout.HANDLE_HEIGHT)   # resting on the right-hand table
     lab.set_effector_pose(T)
     lab.headset_mode()
     R = level_head_rotation(np.radians(-90)) @ Rotation.from_euler("x", -0.5).as_matrix()
