@@ -18,8 +18,10 @@ from tracking.fusion import kernels
 from tracking.fusion.settings import FusionSettings
 from tracking.skeleton import JOINT_NAMES
 
-#: Windows (of one joint's 3 × P values) in the fused step's noise pool; one window is redrawn per step.
+#: Windows (of one joint's 3 × P values) in the fused step's noise pool ...
 KERNEL_POOL_WINDOWS = 64
+#: ... of which 1/KERNEL_POOL_REFRESH of a window is redrawn per step (the pool is renewed every 256 steps).
+KERNEL_POOL_REFRESH = 4
 
 #: Joints whose speed limit is ``max_speed_trunk``; limb joints use ``max_speed_limb``, the rest ``max_speed_extremity``.
 TRUNK_JOINTS = ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "Head")
@@ -292,7 +294,7 @@ class ParticleBank:
         """(pool (N,) float32 standard normals, offsets (J,) int64) for one fused step.
 
         With ``noise_pool > 0`` the pool holds KERNEL_POOL_WINDOWS joint windows; each joint reads a window at a
-        random offset and one window's worth is redrawn per step (a trade of exact independence between steps
+        random offset and a quarter window's worth is redrawn per step (a trade of exact independence between steps
         for speed, as NoisePool).  ``noise_pool = 0`` draws every value fresh.
         """
         w = 3 * self.n_particles
@@ -304,8 +306,9 @@ class ParticleBank:
         if self._kpool is None:
             self._kpool = self.rng.standard_normal(w * KERNEL_POOL_WINDOWS, dtype=np.float32)
         else:
-            self.rng.standard_normal(out=self._kpool[self._kcursor:self._kcursor + w], dtype=np.float32)
-            self._kcursor = (self._kcursor + w) % self._kpool.size
+            chunk = w // KERNEL_POOL_REFRESH
+            self.rng.standard_normal(out=self._kpool[self._kcursor:self._kcursor + chunk], dtype=np.float32)
+            self._kcursor = (self._kcursor + chunk) % (self._kpool.size - chunk + 1)
         return self._kpool, self.rng.integers(0, self._kpool.size - w + 1, self.n_joints)
 
     def fused_step(self, sigma: np.ndarray, drift: np.ndarray | None, mean: np.ndarray, total: np.ndarray,

@@ -29,13 +29,16 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 HAVE_NUMBA = numba is not None
 
 LOG2E = 1.4426950408889634
+#: Exponents below this are clamped: e^−40 ≈ 4e-18 is nil next to the largest weight (1), and keeping the weights,
+#: their squares and their products with coordinates out of the float32 subnormal range keeps the loops fast.
+EXP_FLOOR = -40.0
 #: 2^f on [0, 1): degree-5 Taylor polynomial (relative error < 1e-4, plenty for particle weights), for the vectorisable exp below.
 EXP2_POLY = (1.0, 0.6931471805599453, 0.2402265069591007, 0.05550410866482158, 0.009618129107628477, 0.0013333558146428443)
 
 
 def exp_nonpositive_numpy(z: np.ndarray) -> np.ndarray:
     """numpy twin of the kernel's exp (same float32 arithmetic): z ≤ 0 float32 → exp(z) float32."""
-    t = np.maximum(z, np.float32(-80.0)) * np.float32(LOG2E)
+    t = np.maximum(z, np.float32(EXP_FLOOR)) * np.float32(LOG2E)
     n = np.floor(t)
     f = t - n
     c0, c1, c2, c3, c4, c5 = (np.float32(c) for c in EXP2_POLY)
@@ -78,7 +81,7 @@ def fused_step_numpy(x, logw, pool, offsets, sig, drift, mean, a, parent, length
 
 
 def _exp_nonpositive(z, out, bits):
-    """out[i] = exp(z[i]) for z ≤ 0 (float32), clamped below at −80 (weights of e^−80 are 0 for our purposes).
+    """out[i] = exp(z[i]) for z ≤ 0 (float32), clamped below at EXP_FLOOR.
 
     Hand-written because numba has no vector exp without Intel's SVML: exp(z) = 2^n · 2^f, n = ⌊z log2 e⌋,
     2^f by polynomial and 2^n built in the float's exponent bits, so the loop vectorises.
@@ -86,7 +89,7 @@ def _exp_nonpositive(z, out, bits):
     c0, c1, c2, c3, c4, c5 = EXP2_POLY
     fbits = bits.view(np.float32)
     for i in range(z.size):
-        t = max(z[i], np.float32(-80.0)) * np.float32(LOG2E)
+        t = max(z[i], np.float32(EXP_FLOOR)) * np.float32(LOG2E)
         n = np.floor(t)
         f = t - n
         out[i] = np.float32(c0) + f * (np.float32(c1) + f * (np.float32(c2) + f * (np.float32(c3) + f * (np.float32(c4) + f * np.float32(c5)))))
@@ -138,12 +141,13 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
         _exp_nonpositive(zbuf, wbuf, bits)
         # pass 2: weighted moments about the first particle (less cancellation in float32)
         cx, cy, cz = xs[0], ys[0], zs[0]
-        sw = 0.0
-        sww = 0.0
-        s1x = 0.0
-        s1y = 0.0
-        s1z = 0.0
-        s2 = 0.0
+        # float32 sums: fastmath splits them over the vector lanes, and the moments are about a nearby particle
+        sw = np.float32(0.0)
+        sww = np.float32(0.0)
+        s1x = np.float32(0.0)
+        s1y = np.float32(0.0)
+        s1z = np.float32(0.0)
+        s2 = np.float32(0.0)
         for i in range(p):
             w = wbuf[i]
             ux, uy, uz = xs[i] - cx, ys[i] - cy, zs[i] - cz
@@ -153,12 +157,13 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
             s1y += w * uy
             s1z += w * uz
             s2 += w * (ux * ux + uy * uy + uz * uz)
+        sw, sww, s1x, s1y, s1z, s2 = np.float64(sw), np.float64(sww), np.float64(s1x), np.float64(s1y), np.float64(s1z), np.float64(s2)
         if use_max:
             best = np.argmax(wbuf)
             ox, oy, oz = np.float64(xs[best] - cx), np.float64(ys[best] - cy), np.float64(zs[best] - cz)
         else:
             ox, oy, oz = s1x / sw, s1y / sw, s1z / sw
-        est[j, 0], est[j, 1], est[j, 2] = cx + ox, cy + oy, cz + oz
+        est[j, 0], est[j, 1], est[j, 2] = np.float64(cx) + ox, np.float64(cy) + oy, np.float64(cz) + oz
         # Σ w |u − o|² = Σ w |u|² − 2 o·Σ w u + |o|² Σ w
         var = (s2 - 2.0 * (ox * s1x + oy * s1y + oz * s1z)) / sw + ox * ox + oy * oy + oz * oz
         spread[j] = np.sqrt(max(var, 0.0))
