@@ -8,7 +8,7 @@ particles (with and without the backward pass), and the loop version of the
 sequential filter.  Pinned to one thread.  Targets (issue 3): real-time step
 ≤ 2 ms median at 1024 particles; offline ≥ 20× real time at 4096.
 
-    .venv/bin/python benchmarks/fusion_speed.py [--quick]
+    .venv/bin/python benchmarks/fusion_speed.py [--quick] [--numpy]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from tracking.fusion import kernels  # noqa: E402
 from tracking.fusion.filter import combine_observations, max_speeds, transition_sigma  # noqa: E402
 from tracking.fusion.loopfilter import LoopParticleFilter  # noqa: E402
 from tracking.fusion.offline import fuse_recording  # noqa: E402
@@ -52,18 +53,19 @@ def _frames_by_tick(frames, rate: float = 30.0):
     return ticks
 
 
-def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSettings, warmup: int = 20) -> np.ndarray:
-    """Per-step wall time of RealtimeFusion.step (update() excluded), ms."""
+def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSettings, warmup: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step (wall, CPU) time of RealtimeFusion.step (update() excluded), ms."""
     fusion = RealtimeFusion(calibration, settings, np.random.default_rng(0), particles=particles)
-    out = []
+    wall, cpu = [], []
     for n, (t, batch) in enumerate(ticks):
         for f in batch:
             fusion.update(f)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fusion.step(t)
         if n >= warmup:
-            out.append(time.perf_counter() - t0)
-    return 1e3 * np.array(out)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+    return 1e3 * np.array(wall), 1e3 * np.array(cpu)
 
 
 def loop_step_ms(particles: int, steps: int, settings: FusionSettings, rng: np.random.Generator) -> np.ndarray:
@@ -109,21 +111,22 @@ def loop_offline_fps(particles: int, frames: int, settings: FusionSettings, rng:
 
 
 def offline_rate(session, particles: int, settings: FusionSettings) -> tuple[float, float, float]:
-    """(frames per second, × real time, duration s) of fuse_recording on the simulated session."""
+    """(frames per second, × real time on the wall clock, × real time in CPU time) of fuse_recording on the session."""
     class _Rec:
         tracks = session.tracks
         path = "<simulated>"
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     traj = fuse_recording(_Rec, session.calibration_used, settings, rate=30.0, particles=particles, rng=np.random.default_rng(0))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     duration = traj.times[-1] - traj.times[0]
-    return len(traj) / elapsed, duration / elapsed, duration
+    return len(traj) / elapsed, duration / elapsed, duration / cpu
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a few seconds each)")
+    parser.add_argument("--numpy", action="store_true", help="also time the offline numpy path (the fallback without numba)")
     args = parser.parse_args(argv)
     settings = FusionSettings()
     rng = np.random.default_rng(0)
@@ -132,19 +135,29 @@ def main(argv: list[str] | None = None) -> int:
     ticks = _frames_by_tick(frames)
     loop_steps = 10 if args.quick else 40
     print(f"load average now: {', '.join(f'{v:.2f}' for v in os.getloadavg())} (timings are inflated by other processes)")
-    print("real-time step, 25 joints x 4 sensors (median / 90th percentile, ms):")
-    print(f"  {'particles':>9}  {'vectorised':>18}  {'per-joint loop':>18}  {'speed-up':>8}")
+    print(f"fused step: {'numba kernel' if kernels.HAVE_NUMBA else 'numpy (numba not installed)'}; numba compiled before timing")
+    offline_rate(session, 64, settings)   # compiles (or loads) the numba kernels once, as any long-running process would
+    print("real-time step, 25 joints x 4 sensors (median / 90th percentile wall ms; median CPU ms):")
+    print(f"  {'particles':>9}  {'vectorised':>18}  {'cpu':>6}  {'per-joint loop':>18}  {'speed-up':>8}")
     for particles in (256, 1024, 4096):
-        vec = realtime_step_ms(session.calibration_used, ticks, particles, settings)
+        vec, vec_cpu = realtime_step_ms(session.calibration_used, ticks, particles, settings)
         loop = loop_step_ms(particles, loop_steps, settings, rng)
-        print(f"  {particles:>9}  {np.median(vec):8.2f} / {np.percentile(vec, 90):7.2f}  {np.median(loop):8.2f} / {np.percentile(loop, 90):7.2f}"
-              f"  {np.median(loop) / np.median(vec):7.1f}x")
+        print(f"  {particles:>9}  {np.median(vec):8.2f} / {np.percentile(vec, 90):7.2f}  {np.median(vec_cpu):6.2f}"
+              f"  {np.median(loop):8.2f} / {np.percentile(loop, 90):7.2f}  {np.median(loop) / np.median(vec):7.1f}x")
     print("  target: <= 2 ms median at 1024 particles")
-    print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz:")
+    print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz (x real time on the wall clock; in CPU time):")
     for particles in (1024, 4096):
         for smoothing in (False, True):
-            fps, xrt, _ = offline_rate(session, particles, replace(settings, smoothing=smoothing))
-            print(f"  {particles:>5} particles, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s = {xrt:5.1f}x real time")
+            fps, xrt, xcpu = offline_rate(session, particles, replace(settings, smoothing=smoothing))
+            print(f"  {particles:>5} particles, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s = {xrt:5.1f}x real time"
+                  f" (CPU {xcpu:5.1f}x)")
+    if kernels.HAVE_NUMBA and args.numpy:
+        kernels.HAVE_NUMBA = False
+        for smoothing in (False, True):
+            fps, xrt, xcpu = offline_rate(session, 4096, replace(settings, smoothing=smoothing))
+            print(f"   4096 particles, numpy path, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s"
+                  f" = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x)")
+        kernels.HAVE_NUMBA = True
     fps_loop = loop_offline_fps(4096, 5 if args.quick else 15, settings, rng)
     print(f"  4096 particles, per-joint loop, forward only: {fps_loop:7.1f} frames/s = {fps_loop / 30:5.2f}x real time (filter only)")
     print("  target: >= 20x real time at 4096 particles")

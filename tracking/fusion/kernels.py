@@ -101,14 +101,15 @@ def _exp_nonpositive(z, out, bits):
 def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
                      est, spread, resampled):
     n_j, p = logw.shape
-    wbuf = np.zeros(p, dtype=np.float32)
-    zbuf = np.zeros(p, dtype=np.float32)
-    bits = np.zeros(p, dtype=np.int32)
-    tmp = np.zeros((3, p), dtype=np.float32)
-    idx = np.zeros(p + 1, dtype=np.int64)
     for j in range(n_j):
         if not live[j]:
             continue
+        # scratch per joint (a few µs; keeps the loop body free of shared state)
+        wbuf = np.zeros(p, dtype=np.float32)
+        zbuf = np.zeros(p, dtype=np.float32)
+        bits = np.zeros(p, dtype=np.int32)
+        tmp = np.zeros((3, p), dtype=np.float32)
+        idx = np.zeros(p + 1, dtype=np.int64)
         o = offsets[j]
         s = np.float32(sig[j])
         dx, dy, dz = np.float32(drift[j, 0]), np.float32(drift[j, 1]), np.float32(drift[j, 2])
@@ -176,7 +177,6 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
         # n_i > n_{i−1}), and a running maximum fills the rest of each run.
         scale = p / sw
         u1 = 1.0 - uniforms[j]
-        idx[:] = 0
         cum = 0.0
         start = 0
         for i in range(p):
