@@ -41,6 +41,10 @@ def refuse_and_report(xdf_path: Path, calibration: Any, config: Any, folder: Any
     except RehabvrError as exc:  # an empty or unusable recording: say so, keep the session folder
         log.warning("no offline re-fusion of %s: %s", xdf_path, exc)
         return [f"{xdf_path.name}: no offline re-fusion or report ({exc})"]
+    except Exception as exc:  # a bug in the analysis must not hide that the recording itself is complete
+        log.exception("offline re-fusion of %s failed", xdf_path)
+        return [f"{xdf_path.name}: offline re-fusion failed ({type(exc).__name__}: {exc}); the recording is complete — "
+                f"run `rehabvr report {folder.path}` once fixed (details in session.log)"]
     fused = data.fused
     trc_path = write_trc(folder.new_file("fused_offline"), fused.times - fused.times[0], fused.positions, list(JOINT_NAMES))
     say(f"wrote {trc_path.name} ({len(fused.times)} frames at {fused.rate:.0f} Hz)")
