@@ -252,7 +252,8 @@ class ParticleBank:
         noise = self.rng.standard_normal((3, int(mask.sum()), self.n_particles), dtype=np.float32)
         self.x[:, mask, :] = np.asarray(centres, dtype=np.float32)[mask].T[:, :, None] + np.float32(spread) * noise
         self.logw[mask] = 0.0
-        self.weights[mask] = 1.0 / self.n_particles
+        if self._weights is not None:   # else they are derived from logw when next read
+            self._weights[mask] = 1.0 / self.n_particles
         self.initialised |= mask
 
     def predict(self, sigma: np.ndarray, drift: np.ndarray | None = None) -> None:

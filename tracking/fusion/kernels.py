@@ -80,8 +80,8 @@ def fused_step_numpy(x, logw, pool, offsets, sig, drift, mean, a, parent, length
             lw[:] = 0.0
 
 
-def _exp_nonpositive(z, out, bits):
-    """out[i] = exp(z[i]) for z ≤ 0 (float32), clamped below at EXP_FLOOR.
+def _exp_nonpositive(z, top, out, bits):
+    """out[i] = exp(z[i] − top) for z ≤ top (float32), the exponent clamped below at EXP_FLOOR.
 
     Hand-written because numba has no vector exp without Intel's SVML: exp(z) = 2^n · 2^f, n = ⌊z log2 e⌋,
     2^f by polynomial and 2^n built in the float's exponent bits, so the loop vectorises.
@@ -89,7 +89,7 @@ def _exp_nonpositive(z, out, bits):
     c0, c1, c2, c3, c4, c5 = EXP2_POLY
     fbits = bits.view(np.float32)
     for i in range(z.size):
-        t = max(z[i], np.float32(EXP_FLOOR)) * np.float32(LOG2E)
+        t = max(z[i] - top, np.float32(EXP_FLOOR)) * np.float32(LOG2E)
         n = np.floor(t)
         f = t - n
         out[i] = np.float32(c0) + f * (np.float32(c1) + f * (np.float32(c2) + f * (np.float32(c3) + f * (np.float32(c4) + f * np.float32(c5)))))
@@ -106,10 +106,9 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
             continue
         # scratch per joint (a few µs; keeps the loop body free of shared state)
         wbuf = np.zeros(p, dtype=np.float32)
-        zbuf = np.zeros(p, dtype=np.float32)
         bits = np.zeros(p, dtype=np.int32)
         tmp = np.zeros((3, p), dtype=np.float32)
-        idx = np.zeros(p + 1, dtype=np.int64)
+        idx = np.zeros(p + 1, dtype=np.int32)
         o = offsets[j]
         s = np.float32(sig[j])
         dx, dy, dz = np.float32(drift[j, 0]), np.float32(drift[j, 1]), np.float32(drift[j, 2])
@@ -137,9 +136,7 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
         top = lw[0]
         for i in range(p):
             top = max(top, lw[i])
-        for i in range(p):
-            zbuf[i] = lw[i] - top
-        _exp_nonpositive(zbuf, wbuf, bits)
+        _exp_nonpositive(lw, top, wbuf, bits)
         # pass 2: weighted moments about the first particle (less cancellation in float32)
         cx, cy, cz = xs[0], ys[0], zs[0]
         # float32 sums: fastmath splits them over the vector lanes, and the moments are about a nearby particle
