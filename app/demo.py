@@ -18,6 +18,7 @@ import logging
 import multiprocessing
 import os
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -154,8 +155,11 @@ class SimulatedLab:
         traj.periodic = True
         self.headset = SimulatedHeadset(traj, pylsl.local_clock, seed=headset_settings.sim_seed,
                                         samples_per_report=headset_settings.sim_samples_per_report, start_time=self.t0)
+        # This run's nodes get their own source_ids, so another simulated node on the machine is never fused in.
+        run_id = uuid.uuid4().hex[:8]
+        cameras = tuple(dataclasses.replace(c, source_id=f"demo-{run_id}-{c.name}") for c in calibration.cameras)
         self.calibration = dataclasses.replace(
-            calibration, robot=RobotCalibration(T_world_robot, {"source": "robot simulator start pose"}),
+            calibration, cameras=cameras, robot=RobotCalibration(T_world_robot, {"source": "robot simulator start pose"}),
             headset=HeadsetCalibration(self.headset.true_yaw_offset, calibration.headset.head_to_eye, {"source": "simulated headset"}))
 
     # -- sensor nodes ----------------------------------------------------------------------------
