@@ -36,11 +36,10 @@ class VideoSink:
 
     def push(self, frame: np.ndarray, copies: int = 1) -> None:
         """Queue ``frame`` ``copies`` times (repeats keep the file's clock real when the loop is slower)."""
-        for _ in range(max(1, copies)):
-            try:
-                self._queue.put_nowait(frame)
-            except queue.Full:
-                self.frames_dropped += 1
+        try:
+            self._queue.put_nowait((frame, max(1, int(copies))))
+        except queue.Full:
+            self.frames_dropped += max(1, int(copies))
 
     def _run(self) -> None:
         import imageio.v2 as imageio
@@ -48,14 +47,16 @@ class VideoSink:
         writer = None
         try:
             while True:
-                frame = self._queue.get()
-                if frame is None:
+                item = self._queue.get()
+                if item is None:
                     break
+                frame, copies = item
                 if writer is None:
                     writer = imageio.get_writer(str(self.path), fps=self.fps, codec="libx264", quality=6,
                                                 macro_block_size=2, ffmpeg_log_level="error")
-                writer.append_data(frame)
-                self.frames_written += 1
+                for _ in range(copies):
+                    writer.append_data(frame)
+                self.frames_written += copies
         except Exception as exc:  # a broken encoder loses the video, never the session
             self.error = f"{type(exc).__name__}: {exc}"
             log.error("video %s failed: %s", self.path, self.error)

@@ -72,3 +72,17 @@ def test_orbit_camera_looks_at_its_target():
     cam.zoom(100.0)
     assert cam.distance == 20.0
     assert np.allclose(look_at([0, -3, 1], [0, 0, 1])[:3, :3] @ [0, 1, 0], [0, 0, -1])
+
+
+def test_video_sink_keeps_real_time_when_the_loop_is_slow(tmp_path):
+    import imageio.v3 as iio
+
+    from app.late import VideoSink
+
+    sink = VideoSink(tmp_path / "v.mp4", fps=25.0)
+    for i in range(6):
+        sink.push(np.full((36, 64, 3), 40 * i, np.uint8), copies=5)  # a 5 fps loop feeding a 25 fps file
+    sink.close()
+    frames = iio.imread(tmp_path / "v.mp4", index=None)
+    assert sink.error is None and sink.frames_dropped == 0 and frames.shape[0] == 30
+    assert abs(int(frames[-1].mean()) - 200) < 10 and abs(int(frames[4].mean()) - 0) < 10
