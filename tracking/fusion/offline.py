@@ -263,25 +263,36 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     velocity = np.zeros((n_j, 3))
     last_obs = np.full(n_j, -np.inf)
     n_steps = n_t + int(DEPTH.max())
+    # flat views: row (k·T + t)·25 + j of the (S, T, 25) arrays, so each step indexes with one integer array
+    mean_f, total_f, observed_f = mean.reshape(-1, 3), total.reshape(-1), observed.reshape(-1)
+    pos_f, sigma_f = positions.reshape(-1, 3), sigma.reshape(-1)
+    base = seq * n_t * N_JOINTS + joint                        # (n_j,) row of time 0
+    sig_per_s = transition_sigma(1.0, v_max, None, s)          # σ for dt = 1 s; scaled by dt each step
+    parent_shift = joint[parent[has_parent]] - joint[has_parent]   # parent's row at the child's instant = child row + shift
     for n in range(n_steps):
         t_idx = n - depth
         active = (t_idx >= 0) & (t_idx < n_t)
-        ti = np.clip(t_idx, 0, n_t - 1)
+        all_active = bool(active.all())
+        ti = t_idx if all_active else np.clip(t_idx, 0, n_t - 1)
+        row = base + ti * N_JOINTS
         now = grid[seq, ti]
-        m = np.where(active[:, None], mean[seq, ti, joint], np.nan)
-        tot = np.where(active, total[seq, ti, joint], 0.0)
+        m = mean_f[row]
+        tot = total_f[row]
+        if not all_active:
+            m[~active] = np.nan
+            tot = np.where(active, tot, 0.0)
         bank.initialise(active & (tot >= s.init_quality), m, s.init_spread)
         live = active & bank.initialised
         if live.any():
+            prev_row = np.where(t_idx > 0, row - N_JOINTS, row)
             dt = np.where(t_idx > 0, now - grid[seq, np.maximum(ti - 1, 0)], 1.0 / s.offline_rate)
-            coasting = (now - last_obs) > s.coast_after
-            drift = s.velocity_drift * velocity * dt[:, None]
-            drift[coasting | ~live] = 0.0
-            sig = np.where(live, transition_sigma(1.0, v_max, None, s) * dt, 0.0)
+            drift = (s.velocity_drift * dt)[:, None] * velocity
+            drift[((now - last_obs) > s.coast_after) | ~live] = 0.0
+            sig = np.where(live, sig_per_s * dt, 0.0)
             par = None
             if use_bones:
                 par = np.full((n_j, 3), np.nan)
-                par[has_parent] = positions[seq[has_parent], ti[has_parent], joint[parent[has_parent]]]
+                par[has_parent] = pos_f[row[has_parent] + parent_shift]
                 par[~live] = np.nan
             if obs_all is None:
                 est, spread = bank.fused_step(sig, drift, m, np.where(live, tot, 0.0), s.observation_sigma, par,
@@ -296,14 +307,12 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
                 bank.weigh(loglik)
                 est, spread = bank.estimate(s.estimate)
                 bank.resample()
-            lj = np.flatnonzero(live)
-            prev = positions[seq[lj], np.maximum(ti[lj] - 1, 0), joint[lj]]
-            v = (est[lj] - prev) / dt[lj, None]
-            ok = np.isfinite(v).all(axis=1) & (t_idx[lj] > 0)
-            velocity[lj[ok]] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * velocity[lj[ok]]
-            positions[seq[lj], ti[lj], joint[lj]] = est[lj]
-            sigma[seq[lj], ti[lj], joint[lj]] = spread[lj]
-        seen = active & observed[seq, ti, joint]
+            v = (est - pos_f[prev_row]) / dt[:, None]
+            ok = live & np.isfinite(v).all(axis=1) & (t_idx > 0)
+            velocity[ok] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * velocity[ok]
+            pos_f[row[live]] = est[live]
+            sigma_f[row[live]] = spread[live]
+        seen = active & observed_f[row]
         last_obs[seen] = now[seen]
         velocity[active & ((now - last_obs) > s.coast_after)] *= 0.5
         if progress is not None and (n % 50 == 0 or n == n_steps - 1):
