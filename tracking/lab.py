@@ -94,10 +94,10 @@ class Support:
 
 
 #: The 1.30 m shelf in front of the subject: a narrow stand whose single board takes one crate.
-SHELF = Support("shelf", SHELF_HEIGHT, 0.30, 0.70, -0.16, 0.16)
+SHELF = Support("shelf", SHELF_HEIGHT, 0.42, 0.80, -0.16, 0.16)
 #: The 75 cm tables on the subject's left (front-left to left) and right (beside and behind the right hand).
 TABLE_LEFT = Support("table_left", TABLE_HEIGHT, -0.15, 0.80, 0.26, 0.95)
-TABLE_RIGHT = Support("table_right", TABLE_HEIGHT, -0.65, 0.22, -0.95, -0.38)
+TABLE_RIGHT = Support("table_right", TABLE_HEIGHT, -0.75, 0.08, -0.98, -0.41)
 TABLES = (TABLE_LEFT, TABLE_RIGHT)
 #: Every raised surface, as the robot renders them (virtual shelves).
 SUPPORTS = (TABLE_LEFT, TABLE_RIGHT, SHELF)
@@ -128,11 +128,11 @@ class CrateSpot:
 
 #: Crate places of the lifting exercises (thesis §3.3.1), for a subject at SUBJECT_START facing SUBJECT_FACING.
 CRATE_SPOTS: dict[str, CrateSpot] = {
-    "shelf": CrateSpot("shelf", 0.50, 0.0, 0.0, "shelf"),                    # on the 1.30 m shelf, straight ahead
-    "table_front": CrateSpot("table_front", 0.38, 0.49, 35.0, "table_left"),  # 75 cm, ahead and a little to the left
-    "floor_front": CrateSpot("floor_front", 0.47, -0.43, -35.0, "floor"),     # the floor, ahead and a little to the right
+    "shelf": CrateSpot("shelf", 0.61, 0.0, 0.0, "shelf"),                    # on the 1.30 m shelf, straight ahead
+    "table_front": CrateSpot("table_front", 0.32, 0.54, 40.0, "table_left"),  # 75 cm, ahead and a little to the left
+    "floor_front": CrateSpot("floor_front", 0.38, -0.50, -45.0, "floor"),     # the floor, ahead and a little to the right
     "table_left": CrateSpot("table_left", 0.14, 0.62, 70.0, "table_left"),    # 75 cm, at the subject's left
-    "table_right": CrateSpot("table_right", 0.0, -0.62, -70.0, "table_right"),  # 75 cm, at the subject's right
+    "table_right": CrateSpot("table_right", -0.10, -0.63, -80.0, "table_right"),  # 75 cm, at the subject's right
 }
 
 # --- the cable robot's frame ----------------------------------------------------------------------

@@ -115,7 +115,7 @@ def test_distorted_headset_frame(gl_context, rig):
     lab.set_skeleton(_pose("arms_forward", lab.avatar.rig.rest))
     T = np.eye(4)
     T[:3, :3] = Rotation.from_euler("z", np.pi / 2).as_matrix()   # handles toward the avatar's hands (it faces −Y)
-    T[:3, 3] = (0.0, -0.58, layout.TABLE_HEIGHT + layout.HANDLE_HEIGHT)   # resting on the right-hand table
+    T[:3, 3] = (-0.10, -0.66, layout.TABLE_HEIGHT + layout.HANDLE_HEIGHT)   # resting on the right-hand table
     lab.set_effector_pose(T)
     lab.headset_mode()
     R = level_head_rotation(np.radians(-90)) @ Rotation.from_euler("x", -0.5).as_matrix()

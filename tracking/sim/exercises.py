@@ -291,10 +291,12 @@ class LiftSpec:
 
 
 LIFTS: dict[str, LiftSpec] = {
-    "lifting": LiftSpec("table_front", pelvis=25.0, trunk=30.0, knee=15.0, twist=30.0, pelvis_yaw=16.0),
-    "lifting_floor": LiftSpec("floor_front", pelvis=62.0, trunk=45.0, knee=70.0, twist=-30.0, pelvis_yaw=-16.0),
-    "rotation_right": LiftSpec("table_right", pelvis=22.0, trunk=28.0, knee=12.0, twist=-40.0, pelvis_yaw=-30.0),
-    "rotation_left": LiftSpec("table_left", pelvis=22.0, trunk=28.0, knee=12.0, twist=40.0, pelvis_yaw=30.0),
+    # the subject turns toward the crate (pelvis yaw and trunk twist, degrees) so the far shoulder and the head
+    # pass beside the shelf board, not through it
+    "lifting": LiftSpec("table_front", pelvis=25.0, trunk=30.0, knee=15.0, twist=15.0, pelvis_yaw=40.0),
+    "lifting_floor": LiftSpec("floor_front", pelvis=62.0, trunk=45.0, knee=70.0, twist=-12.0, pelvis_yaw=-45.0),
+    "rotation_right": LiftSpec("table_right", pelvis=22.0, trunk=28.0, knee=12.0, twist=-45.0, pelvis_yaw=-40.0),
+    "rotation_left": LiftSpec("table_left", pelvis=22.0, trunk=28.0, knee=12.0, twist=40.0, pelvis_yaw=35.0),
 }
 #: Where every lift puts the crate: on the 1.30 m shelf in front of the subject.
 DEPOSIT = "shelf"

@@ -67,6 +67,17 @@ def test_lifting_hands_hold_the_crate_handles_and_it_rests_on_the_lab_furniture(
     assert (bottom[over] >= lab.SHELF_HEIGHT - 1e-6).all()
 
 
+@pytest.mark.parametrize("exercise", ["lifting", "lifting_floor", "rotation_right", "rotation_left"])
+def test_lifting_body_passes_beside_the_furniture(exercise):
+    m = make_motion(exercise, rate=15.0)
+    joints = [J.Head, J.Neck, J.SpineShoulder, J.SpineMid, J.ShoulderLeft, J.ShoulderRight, J.ElbowLeft, J.ElbowRight]
+    for s in lab.SUPPORTS:  # joint centres stay ≥ 2 cm from every table top and the shelf board
+        lo, hi = np.array([s.x_min, s.y_min, s.height - lab.BOARD_THICKNESS]), np.array([s.x_max, s.y_max, s.height])
+        p = m.positions[:, joints]
+        d = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+        assert d.min() > 0.02, s.name
+
+
 def test_rotation_tasks_twist_toward_their_side():
     right, left = make_motion("rotation_right", rate=30.0), make_motion("rotation_left", rate=30.0)
     assert right.extras["crate"][:, 1].min() < -0.3 and left.extras["crate"][:, 1].max() > 0.3
