@@ -44,8 +44,9 @@ MAX_SUBSTEPS = 100                 # a stalled thread catches up at most this mu
 BRAKE_TAU_S = 0.05                 # s, velocity decay in the safe state
 LOOPBACK = "127.0.0.1"
 
-#: A hand source: sim time (s) → (grasped, hand midpoint (3,) world m) or None for "no input".
-HandSource = Callable[[float], "tuple[bool, np.ndarray] | None"]
+#: A hand source: sim time (s) → (grasped, hand midpoint (3,) world m) or None for "no input"; it may add a third item,
+#: the yaw of the handles about world z (rad, ``tracking.sim`` ``crate_yaw``), which the crate follows while grasped.
+HandSource = Callable[[float], "tuple[bool, np.ndarray] | tuple[bool, np.ndarray, float] | None"]
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,7 @@ class RobotSimulator:
         c, s = math.cos(start_yaw), math.sin(start_yaw)
         self.T_world_robot = np.array([[c, -s, 0, start_position[0]], [s, c, 0, start_position[1]], [0, 0, 1, start_position[2]], [0, 0, 0, 1.0]])
         self.position = np.array(start_position, dtype=np.float64)     # world
+        self.yaw = float(start_yaw)                                     # world yaw of the crate (its handles' axis), rad
         self.velocity = np.zeros(3)
         self.haptics = rp.HapticsMessage(self.settings.mass, self.settings.friction, self.settings.wall_stiffness)
         # until the app sends its own, the robot renders the configured walls and shelves (world frame)
@@ -268,8 +270,10 @@ class RobotSimulator:
         R = self.T_world_robot[:3, :3]
         p_r = R.T @ (self.position - self.T_world_robot[:3, 3])
         v_r = R.T @ self.velocity
-        # eight cables on one point: the crate is held level, its orientation is the robot frame's
-        return rp.StateMessage(self.state, self.fault, self.rendering, self._hand[0], tuple(p_r), (1.0, 0.0, 0.0, 0.0), tuple(v_r),
+        # the crate is held level; its yaw about z is the hands' (or the start-up yaw), expressed in the robot frame
+        a = self.yaw - math.atan2(R[1, 0], R[0, 0])
+        q = (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
+        return rp.StateMessage(self.state, self.fault, self.rendering, self._hand[0], tuple(p_r), q, tuple(v_r),
                                tuple(float(t) for t in self.tensions), self._last_client_seq or 0)
 
     def service(self) -> None:
@@ -281,6 +285,8 @@ class RobotSimulator:
                 got = self.hand_source(self._sim_time)
                 if got is not None:
                     self._hand = (bool(got[0]), np.asarray(got[1], dtype=np.float64), self._hand[2])
+                    if len(got) > 2 and got[0] and self.rendering:
+                        self.yaw = float(got[2])   # the hands turn the crate they hold
             steps = min(int((now - self._now) / PHYSICS_DT), MAX_SUBSTEPS)
             v0 = self.velocity.copy()
             for _ in range(steps):

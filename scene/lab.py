@@ -6,6 +6,10 @@ main loop updates each frame — ``set_effector_pose`` (the crate, exactly
 where the robot's handles are; thesis §2.4.3), ``set_skeleton`` (the avatar
 and the fused-skeleton overlay; §2.4.4), ``set_raw_skeletons`` (one colour per
 sensor, operator view) and the operator camera.  Lab world W, Z up, metres.
+The room's furniture (the 75 cm tables and the 1.30 m shelf of the lifting
+tasks) is part of ``lab.glb``, built by ``assets/build_assets.py`` from
+``tracking.lab``, the one description of the lab the simulator and the robot
+also use; the crate's frame is its handle midpoint, handles along its y axis.
 """
 
 from __future__ import annotations

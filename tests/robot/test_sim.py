@@ -179,3 +179,20 @@ def test_default_robot_starts_resting_on_the_lab_table_and_renders_the_lab_suppo
         assert sim.effector_world()[2] == pytest.approx(table.height + lab.HANDLE_HEIGHT, abs=0.005)
     finally:
         sim.stop()
+
+
+def test_the_crate_turns_with_the_hands_that_hold_it():
+    clock = ManualClock()
+    target = np.array(lab.CRATE_SPOTS["table_front"].handle_point)
+    yaw = np.radians(lab.CRATE_SPOTS["table_front"].yaw_deg)
+    sim = RobotSimulator(clock=clock, start_yaw=0.3, start_position=tuple(target), hand_source=lambda t: (True, target, yaw))
+    link = RobotLink(RobotSettings(port=sim.port), sim.T_world_robot, clock=clock)
+    try:
+        assert wait_for_state(sim, link, clock, lambda s: True)
+        assert link.send_haptics()
+        run(sim, link, clock, 0.3)
+        R = link.effector_pose_world()[:3, :3]
+        np.testing.assert_allclose(R, [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]], atol=1e-5)
+    finally:
+        link.close()
+        sim.stop()
