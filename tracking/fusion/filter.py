@@ -242,7 +242,14 @@ class ParticleBank:
         return self.x.transpose(1, 2, 0)
 
     def _noise(self) -> np.ndarray:
-        return self.pool.draw(self.x.size).reshape(self.x.shape)
+        """(3, J, P) standard normals for ``predict``: the fused step's pool (one window per joint at a random
+        offset), unless a NoisePool was given.  A single bank-sized window (the old NoisePool scheme) made the
+        neighbouring clones of a resampled particle move alike and cost accuracy (marching knee 9.7° → 6.1°)."""
+        if self._pool is not None:
+            return self._pool.draw(self.x.size).reshape(self.x.shape)
+        pool, offsets = self._kernel_noise()
+        rows = pool[offsets[:, None] + np.arange(3 * self.n_particles)]          # (J, 3P)
+        return rows.reshape(self.n_joints, 3, self.n_particles).transpose(1, 0, 2)
 
     def initialise(self, mask: np.ndarray, centres: np.ndarray, spread: float) -> None:
         """Place the clouds of joints ``mask`` (J,) bool around ``centres`` (J, 3) world m with σ = ``spread``."""

@@ -117,6 +117,6 @@ class FusionSettings:
     offline_speed_scale: float = 0.6
     #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
     reference_particles: int = 256
-    #: Transition noise is read from a pool of this many steps' worth of Gaussian values (random window per
-    #: step, a quarter step's worth redrawn each step); 0 draws all of it fresh every step (slower).
+    #: Transition noise: > 0 reads it from a pool of Gaussian values (64 one-joint windows, each joint at a random
+    #: offset per step, a quarter window redrawn per step); 0 draws all of it fresh every step (slower).
     noise_pool: int = 16
