@@ -22,9 +22,10 @@ from scene.stereo import head_pose_from_skeleton
 def crate_pose(handle_midpoint: np.ndarray, crate_yaw: float) -> np.ndarray:
     """T_world_effector of the crate model from the simulator's handle midpoint (world m) and yaw (rad).
 
-    The simulator's hands sit at ±0.17 m along (−sin yaw, cos yaw); the crate model's handles are along its x axis.
+    The simulator's hands sit at ±0.17 m along (−sin yaw, cos yaw), and the crate model's handles are along its
+    y axis (``tracking.lab``), so the model turns by the yaw itself.
     """
-    a = crate_yaw + np.pi / 2
+    a = crate_yaw
     T = np.eye(4)
     T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
     T[:3, 3] = handle_midpoint

@@ -20,11 +20,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _default_start() -> tuple[float, float, float]:
+    """The crate resting on the 75 cm table, where the lifting exercise takes it from."""
+    from tracking import lab
+
+    return lab.CRATE_SPOTS["table_front"].handle_point
+
+
 def _lift(period: float = 8.0):
-    """A scripted grasp: hold the crate, raise it onto the high shelf, release, come back."""
+    """A scripted grasp: take the crate from the 75 cm table, raise it onto the 1.30 m shelf, release, come back.
+
+    The places and the rise-then-slide path are the lifting exercise's (``tracking.lab``, ``tracking.sim.exercises``).
+    """
     import numpy as np
 
-    low, high = np.array([-0.3, 0.65, 0.55]), np.array([0.3, 0.65, 1.30])
+    from tracking import lab
+    from tracking.sim.exercises import carry_path
+
+    low, high = np.array(lab.CRATE_SPOTS["table_front"].handle_point), np.array(lab.CRATE_SPOTS["shelf"].handle_point)
 
     def hands(t: float):
         phase = (t % period) / period
@@ -32,7 +45,7 @@ def _lift(period: float = 8.0):
             return False, low
         s = min(1.0, max(0.0, (phase - 0.1) / 0.35))
         if phase < 0.5:
-            return True, low + (high - low) * (3 * s * s - 2 * s * s * s)
+            return True, carry_path(np.array([s]), low, 0.0, high, 0.0)[0][0]
         return (phase < 0.55), high
 
     return hands
@@ -56,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     port = settings.port if args.port is None else args.port
     if not 0 <= port < 65536:
         raise ConfigError(f"--port {port} is not a UDP port")
-    start = tuple(args.start) if args.start else (-0.3, 0.65, 0.55)
+    start = tuple(args.start) if args.start else _default_start()
     try:
         sim = RobotSimulator(dataclasses.replace(settings, port=port or settings.port), port=port, start_position=start,
                              hand_source=_lift() if args.demo_lift else None)

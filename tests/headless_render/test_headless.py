@@ -79,7 +79,7 @@ def test_load_session_reads_fused_robot_and_headset_streams(tmp_path):
     pos, coasting, eff, head = s.at(0.35)
     np.testing.assert_allclose(pos, rest + [0.15, 0, 0], atol=1e-5)
     np.testing.assert_allclose(eff[:3, 3], [0.45, 0.0, 0.96], atol=1e-5)
-    np.testing.assert_allclose(eff[:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-5)  # handles across the subject's facing
+    np.testing.assert_allclose(eff[:3, :3] @ [0, 1, 0], [0, 1, 0], atol=1e-5)  # the model's handle axis (y) across the subject's facing
     np.testing.assert_allclose(head[:3, 3], [0, 0, 1.7], atol=1e-6)
     with pytest.raises(FormatError):
         load_session(tmp_path / "nope.xdf")
