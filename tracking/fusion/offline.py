@@ -24,12 +24,12 @@ from calibration.files import Calibration
 from tracking.fusion.align import points_to_world
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
-from tracking.fusion.filter import ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
+from tracking.fusion.filter import TRUNK_JOINTS, ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
 from tracking.fusion.realtime import CONSENSUS_MIN, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
-from tracking.skeleton import BONES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
+from tracking.skeleton import BONES, JOINT_NAMES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
 
@@ -259,7 +259,8 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     sigma = np.full((n_seq, n_t, N_JOINTS), np.inf)
     observed = total > 0
     bank = ParticleBank(n_j, particles, rng, s)
-    v_max = np.tile(max_speeds(s), n_seq) * s.offline_speed_scale
+    scale = np.where(np.isin(JOINT_NAMES, TRUNK_JOINTS), s.offline_trunk_speed_scale, s.offline_speed_scale)
+    v_max = np.tile(max_speeds(s) * scale, n_seq)
     velocity = np.zeros((n_j, 3))
     last_obs = np.full(n_j, -np.inf)
     n_steps = n_t + int(DEPTH.max())

@@ -114,7 +114,10 @@ class FusionSettings:
     smoothing: bool = True
     #: Offline, the maximum joint speeds are scaled by this (the backward pass removes the lag a slower
     #: transition would cause in real time, so it can average more).
-    offline_speed_scale: float = 0.6
+    offline_speed_scale: float = 0.3
+    #: Offline, the trunk and head joints' maximum speed is scaled by this instead (they move smoothly, so a
+    #: stronger smoothing steadies the back angle; limbs keep offline_speed_scale).
+    offline_trunk_speed_scale: float = 0.15
     #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
     reference_particles: int = 256
     #: Transition noise: > 0 reads it from a pool of Gaussian values (64 one-joint windows, each joint at a random
