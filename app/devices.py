@@ -17,7 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from tracking.headset.device import MAX_REPORTS_PER_POLL
+
 log = logging.getLogger(__name__)
+
+#: Extra polls of the headset in one frame after a full one (the device bounds each poll to its MAX_REPORTS_PER_POLL).
+CATCH_UP_POLLS = 3
 
 
 class HeadTracker:
@@ -41,6 +46,10 @@ class HeadTracker:
     def orientation(self, t: float) -> np.ndarray | None:
         """R_world_head (3, 3) at display time ``t`` (LSL s), or None while the IMU is unplugged or stale."""
         reports = self.device.poll()
+        for _ in range(CATCH_UP_POLLS):  # a full poll means the loop fell behind the IMU: catch up, boundedly
+            if len(reports) < MAX_REPORTS_PER_POLL:
+                break
+            reports += self.device.poll()
         connected = self.device.connected
         if connected and not self._was_connected and self.device.connections > 1:
             self.estimator.restart_stream()  # a replugged headset restarts its µs counter

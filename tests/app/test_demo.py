@@ -27,7 +27,7 @@ def test_headless_demo_writes_the_whole_session_folder(tmp_path):
     assert len(folders) == 1 and f"session folder: {folders[0]}" in proc.stdout
     folder = folders[0]
     for name in SESSION_FILES.values():
-        assert (folder / name).is_file() and (folder / name).stat().st_size > 0, name
+        assert (folder / name).is_file() and (folder / name).stat().st_size > 0, (name, proc.stdout[-1500:])
 
     from calibration.files import load_calibration
     from tracking.io.trc import read_trc

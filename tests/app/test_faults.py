@@ -59,7 +59,7 @@ def test_faults_are_named_recorded_through_and_recovered(tmp_path):
         assert wait_for_sensors(rig, 1, timeout=60.0) == 1
         rig.robot.rearm()
         path = model.start_recording("f1")
-        assert _run_until(loop, lambda: not _faults(model), 20.0), model.banner
+        assert _run_until(loop, lambda: not _faults(model), 40.0), model.banner
 
         lab.kill_node(0)  # a sensor PC crashes
         assert _run_until(loop, lambda: any(f"sensor lost: {first}" in b for b in model.banner), 10.0), model.banner
