@@ -27,6 +27,7 @@ from collections.abc import Callable
 import numpy as np
 
 from app.rig import Rig
+from tracking import lab
 
 log = logging.getLogger(__name__)
 
@@ -34,10 +35,6 @@ log = logging.getLogger(__name__)
 NODE_MAX_LATE_S = 0.4
 #: Seconds given to the node processes to start streaming before the loop starts.
 NODE_START_TIMEOUT = 20.0
-#: Where the motion's crate rests (handle midpoint, world m) and the supports under it: the 75 cm table and the 1.30 m shelf.
-CRATE_SUPPORT_XY = ((0.2, 0.7), (-0.3, 0.3))
-CRATE_REST_HEIGHTS = (0.75, 1.30)
-CRATE_HALF_HEIGHT = 0.14
 #: Robot timing of a headless demo, whose software-rendered frames can last longer than the heartbeat timeout, s.
 SLOW_HEARTBEAT_TIMEOUT_S = 3.0
 SLOW_STALE_AFTER_S = 1.5
@@ -95,9 +92,10 @@ def robot_main(settings: Any, port: int, start_position: tuple, t0: float, exerc
     motion = make_motion(exercise, seed=seed)
     period = motion.duration + 1.0 / 30.0  # iter_frames restarts the take after this long
 
-    def hands(_sim_time: float) -> tuple[bool, np.ndarray]:
+    def hands(_sim_time: float) -> tuple[bool, np.ndarray, float]:
         t = np.array([(pylsl.local_clock() - t0) % period])
-        return bool(motion.extra_at("crate_held", t)[0]), motion.extra_at("crate", t)[0]
+        held, crate = bool(motion.extra_at("crate_held", t)[0]), motion.extra_at("crate", t)[0]
+        return held, crate, float(motion.extra_at("crate_yaw", t)[0])
 
     sim = RobotSimulator(dataclasses.replace(settings, port=port), port=port, start_position=start_position,
                          hand_source=hands, clock=pylsl.local_clock)
@@ -106,12 +104,6 @@ def robot_main(settings: Any, port: int, start_position: tuple, t0: float, exerc
         stop.wait()
     finally:
         sim.stop()
-
-
-def demo_shelves() -> tuple[tuple[float, float, float, float, float], ...]:
-    """The supports the crate rests on in the lifting task (world: height, x_min, x_max, y_min, y_max, metres)."""
-    (x0, x1), (y0, y1) = CRATE_SUPPORT_XY
-    return tuple((h - CRATE_HALF_HEIGHT, x0, x1, y0, y1) for h in CRATE_REST_HEIGHTS)
 
 
 class SimulatedLab:
@@ -140,13 +132,14 @@ class SimulatedLab:
         self.motion = make_motion(exercise, seed=seed)
         self.nodes: dict[int, Any] = {}
         self.robot_proc: Any = None
-        self.robot_settings = dataclasses.replace(robot_settings, host="127.0.0.1", port=_free_udp_port(), shelves=demo_shelves())
+        self.robot_settings = dataclasses.replace(robot_settings, host="127.0.0.1", port=_free_udp_port())
         if slow_frames:
             # Offscreen on a software renderer a frame can take longer than the robot's heartbeat timeout; the
             # demo's robot then waits longer before going safe (a real session keeps the configured timing).
             self.robot_settings = dataclasses.replace(self.robot_settings, heartbeat_timeout=SLOW_HEARTBEAT_TIMEOUT_S,
                                                       stale_after=SLOW_STALE_AFTER_S, lost_after=SLOW_LOST_AFTER_S)
-        self.robot_start = tuple(float(v) for v in self.motion.extras["crate"][0]) if "crate" in self.motion.extras else (0.45, 0.0, 0.75)
+        self.robot_start = tuple(float(v) for v in self.motion.extras["crate"][0]) if "crate" in self.motion.extras \
+            else lab.CRATE_SPOTS["table_front"].handle_point
         # The robot frame starts where the effector is (thesis §2.2.3); the demo's calibration knows it exactly.
         probe = RobotSimulator(self.robot_settings, port=0, start_position=self.robot_start)
         T_world_robot = probe.T_world_robot.copy()
