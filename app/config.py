@@ -11,13 +11,13 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import os
-import tomllib
 import types
 import typing
 from pathlib import Path
 from typing import Any
 
 from tracking.errors import ConfigError
+from tracking.tomlfile import read_toml
 
 #: TOML section → "module:Class" of its dataclass.  Order is the order of the example file.
 SECTIONS: dict[str, str] = {
@@ -149,11 +149,5 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     """Read ``path`` (or defaults only when None).  Errors name the file and the key."""
     if path is None:
         return parse_config({})
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path} is not valid TOML ({exc})") from None
+    doc = read_toml(path, ConfigError, "config file")
     return parse_config(doc, str(path))

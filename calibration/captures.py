@@ -28,7 +28,6 @@ stand in for a folder (``LiveCapture``).
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,6 +36,7 @@ import cv2
 import numpy as np
 import tomli_w
 
+from tracking.tomlfile import read_toml
 from tracking.errors import CalibrationError, DeviceError
 
 MANIFEST = "capture.toml"
@@ -92,12 +92,9 @@ class FolderCapture:
     def __init__(self, folder: str | os.PathLike, expected_step: str | None = None) -> None:
         self.root = Path(folder)
         manifest = self.root / MANIFEST
-        try:
-            doc = tomllib.loads(manifest.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise CalibrationError(f"{self.root} is not a capture folder: {MANIFEST} is missing (make one with `rehabvr calibrate synth`)") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise CalibrationError(f"{manifest} is not valid TOML ({exc})") from None
+        if not manifest.is_file():
+            raise CalibrationError(f"{self.root} is not a capture folder: {MANIFEST} is missing (make one with `rehabvr calibrate synth`)")
+        doc = read_toml(manifest, CalibrationError, "capture manifest")
         self.step = str(doc.get("step", ""))
         if expected_step is not None and self.step != expected_step:
             raise CalibrationError(f"{manifest} holds a {self.step or 'unnamed'!r} capture, not a {expected_step!r} one")

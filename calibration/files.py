@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ import tomli_w
 from calibration.camera import CameraCalibration
 from calibration.frames import check_pose
 from tracking.errors import CalibrationError
+from tracking.tomlfile import read_toml
 
 #: Generic head-joint → eye-centre offset in the head frame (x right, y up, z toward the back of the head), metres.
 DEFAULT_HEAD_TO_EYE = (0.0, 0.07, -0.09)
@@ -152,12 +152,7 @@ def load_calibration(path: str | os.PathLike, require_cameras: bool = True) -> C
     a missing table, a wrong shape or a rotation that is not orthonormal.
     """
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationError(f"calibration file {path} does not exist (run `rehabvr calibrate` or `rehabvr simulate` to make one)") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path} is not valid TOML ({exc})") from None
+    doc = read_toml(path, CalibrationError, "calibration file", "(run `rehabvr calibrate` or `rehabvr simulate` to make one)")
     cam_keys = sorted((k for k in doc if k.startswith("cam_")), key=lambda k: (len(k), k))
     if require_cameras and not cam_keys:
         raise CalibrationError(f"{path} has no [cam_N] table")

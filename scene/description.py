@@ -9,10 +9,10 @@ The default lab is ``assets/scenes/lab.toml``.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tracking.tomlfile import read_toml
 from tracking.errors import FormatError
 
 DEFAULT_SCENE_FILE = Path(__file__).resolve().parent.parent / "assets" / "scenes" / "lab.toml"
@@ -119,12 +119,7 @@ def _model(table: dict, base: Path, where: str, effector: bool = False) -> Model
 def load_description(path: str | Path = DEFAULT_SCENE_FILE) -> SceneDescription:
     """Parse a scene description file; raises FormatError naming the file and key on any problem."""
     path = Path(path).resolve()
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FormatError(f"scene description {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"scene description {path} is not valid TOML: {exc}") from None
+    doc = read_toml(path, FormatError, "scene description")
     where = str(path)
     _check(doc, {"scene": dict, "light": list, "model": list, "effector": dict, "avatar": dict, "camera": list, "cables": dict}, where)
     base = path.parent

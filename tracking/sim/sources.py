@@ -25,12 +25,12 @@ graphics stack, and the format is small.
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from tracking.tomlfile import read_toml
 from tracking.errors import FormatError
 from tracking.sim.body import rot_x, rot_y, rot_z
 from tracking.sim.motion import Motion
@@ -76,12 +76,7 @@ class JointMapping:
 def load_mapping(path: str | os.PathLike) -> JointMapping:
     """Read a mapping TOML (format in the module docstring); FormatError names the bad key."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FormatError(f"mapping file {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise FormatError(f"mapping file {path} is not valid TOML ({exc})") from None
+    doc = read_toml(path, FormatError, "mapping file")
     head = doc.get("mapping", {})
     joints: dict[int, tuple[str, ...]] = {}
     for name, value in doc.get("joints", {}).items():
