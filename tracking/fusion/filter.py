@@ -214,6 +214,8 @@ class ParticleBank:
         self._kpool: np.ndarray | None = None   # fused step's pool (kernel_noise)
         self._kcursor = 0
         self.resample_count = 0
+        #: Threads of the fused step (1 = serial kernel; the offline mode sets ``offline_threads``).
+        self.threads = 1
         self._est = np.zeros((self.n_joints, 3))
         self._spread = np.zeros(self.n_joints)
         self._resampled = np.zeros(self.n_joints, dtype=bool)
@@ -347,7 +349,7 @@ class ParticleBank:
         par = np.zeros((self.n_joints, 3)) if parent is None else np.where(active[:, None], parent, 0.0)
         lng = np.zeros(self.n_joints) if lengths is None else np.where(active, lengths, 0.0)
         self._resampled[:] = False
-        kernels.fused_step(self.x, self.logw, pool, offsets, np.asarray(sigma, dtype=np.float64), drift,
+        kernels.step_for_threads(self.threads)(self.x, self.logw, pool, offsets, np.asarray(sigma, dtype=np.float64), drift,
                            np.where(tot[:, None] > 0, mean, 0.0), a, par, lng, b, live, s.ess_threshold * self.n_particles,
                            self.rng.random(self.n_joints), s.estimate == "max_weight", self._est, self._spread, self._resampled)
         self._weights = None

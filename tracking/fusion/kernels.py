@@ -101,7 +101,7 @@ def _exp_nonpositive(z, top, out, bits):
 def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
                      est, spread, resampled):
     n_j, p = logw.shape
-    for j in range(n_j):
+    for j in numba.prange(n_j):   # a plain range in the serial kernel
         if not live[j]:
             continue
         # scratch per joint (a few µs; keeps the loop body free of shared state)
@@ -196,6 +196,20 @@ def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length
 
 _exp_nonpositive = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive) if HAVE_NUMBA else _exp_nonpositive
 fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_impl) if HAVE_NUMBA else fused_step_numpy
+#: The same kernel with the joints spread over numba's threads (offline, ``offline_threads`` ≠ 1); compiled on first use in each
+#: process (not cached: numba would file it under the serial kernel's cache entry).
+fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_impl) if HAVE_NUMBA else fused_step_numpy
+
+
+def step_for_threads(threads: int):
+    """The kernel to run with ``threads`` threads (1 = the serial kernel, 0 = every core numba sees)."""
+    if not HAVE_NUMBA or threads == 1:
+        return fused_step
+    n = numba.config.NUMBA_NUM_THREADS if threads <= 0 else min(int(threads), numba.config.NUMBA_NUM_THREADS)
+    if n <= 1:
+        return fused_step
+    numba.set_num_threads(n)
+    return fused_step_parallel
 fused_step.__doc__ = """Advance the ``live`` joints by one fused filter step (numba kernel, or numpy without numba).
 
 x : (3, J, P) float32 world m, updated;  logw : (J, P) float32, updated (0 after resampling)

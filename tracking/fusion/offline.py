@@ -259,6 +259,7 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     sigma = np.full((n_seq, n_t, N_JOINTS), np.inf)
     observed = total > 0
     bank = ParticleBank(n_j, particles, rng, s)
+    bank.threads = s.offline_threads
     scale = np.where(np.isin(JOINT_NAMES, TRUNK_JOINTS), s.offline_trunk_speed_scale, s.offline_speed_scale)
     v_max = np.tile(max_speeds(s) * scale, n_seq)
     velocity = np.zeros((n_j, 3))

@@ -118,6 +118,9 @@ class FusionSettings:
     #: Offline, the trunk and head joints' maximum speed is scaled by this instead (they move smoothly, so a
     #: stronger smoothing steadies the back angle; limbs keep offline_speed_scale).
     offline_trunk_speed_scale: float = 0.15
+    #: Threads of the offline filter (its joints spread over them; numba only): 1 = one core, 0 = every core.
+    #: The real-time filter always runs on one thread.
+    offline_threads: int = 1
     #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
     reference_particles: int = 256
     #: Transition noise: > 0 reads it from a pool of Gaussian values (64 one-joint windows, each joint at a random

@@ -125,3 +125,18 @@ def test_offline_kernel_and_numpy_paths_give_the_same_statistics(monkeypatch):
         errors.append(np.nanmean(err))
         assert np.nanmean(err) < 0.06
     assert max(errors) - min(errors) < 0.01
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_parallel_kernel_gives_the_serial_result(rng):
+    args = _inputs(rng, n_j=4, p=128)
+    out = []
+    for step in (kernels.step_for_threads(1), kernels.step_for_threads(2)):
+        x, logw = args[0].copy(), args[1].copy()
+        est, spread, res = np.zeros((4, 3)), np.zeros(4), np.zeros(4, dtype=bool)
+        step(x, logw, *args[2:12], 0.9 * 128, args[12], False, est, spread, res)
+        out.append((x, est, spread, res))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_allclose(out[0][1], out[1][1], atol=TOL.exact)
+    assert (out[0][3] == out[1][3]).all()
+    assert kernels.step_for_threads(1) is kernels.fused_step
