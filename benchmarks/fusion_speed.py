@@ -4,8 +4,9 @@ Real time: one ``RealtimeFusion.step`` for 25 joints × 4 sensors (each sensor
 with a new frame every step) at 256, 1024 and 4096 particles per joint, and
 the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
 Offline: ``fuse_recording`` frames per second and × real time at 4096
-particles (with and without the backward pass), and the loop version of the
-sequential filter.  Pinned to one thread.  Targets (issue 3): real-time step
+particles (with and without the backward pass; one thread, then numba's
+threads with ``offline_threads = 0``), and the loop version of the sequential
+filter.  numpy/BLAS pinned to one thread.  Targets (issue 3): real-time step
 ≤ 2 ms median at 1024 particles; offline ≥ 20× real time at 4096.
 
     .venv/bin/python benchmarks/fusion_speed.py [--quick] [--numpy]
@@ -151,6 +152,13 @@ def main(argv: list[str] | None = None) -> int:
             fps, xrt, xcpu = offline_rate(session, particles, replace(settings, smoothing=smoothing))
             print(f"  {particles:>5} particles, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s = {xrt:5.1f}x real time"
                   f" (CPU {xcpu:5.1f}x)")
+    if kernels.HAVE_NUMBA:
+        threaded = replace(settings, offline_threads=0)
+        offline_rate(session, 64, threaded)   # compiles the parallel kernel (not cached)
+        for smoothing in (False, True):
+            fps, xrt, xcpu = offline_rate(session, 4096, replace(threaded, smoothing=smoothing))
+            print(f"   4096 particles, offline_threads=0 ({os.cpu_count()} cores), {'forward-backward' if smoothing else 'forward only    '}:"
+                  f" {fps:7.1f} frames/s = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x)")
     if kernels.HAVE_NUMBA and args.numpy:
         kernels.HAVE_NUMBA = False
         for smoothing in (False, True):

@@ -25,7 +25,7 @@ class FusionSettings:
     #: Resampling scheme: "systematic" or "stratified".
     resampling: Literal["systematic", "stratified"] = "systematic"
     #: Resample a joint when its effective sample size falls below this fraction of the particles.
-    ess_threshold: float = 0.5
+    ess_threshold: float = 0.3
     #: Observation model: "gaussian" (product of quality-weighted Gaussians) or "student" (heavy-tailed, robust to outliers, slower).
     likelihood: Literal["gaussian", "student"] = "gaussian"
     #: Standard deviation of one full-quality sensor observation, metres (a quality q scales its precision by q).
