@@ -4,10 +4,11 @@ Thesis Algorithm 2 (§2.3.4) with the Gaussian likelihood of eq. 2.10 and the bo
 ``P`` particles held component-major as ``x (3, J, P)`` float32 (world m) with float32 log-weights
 ``logw (J, P)``.  The numpy version of ``ParticleBank`` walks the particle arrays about fifteen times per step
 (one temporary per operation); here each joint's particles are visited in two passes (move + weigh, then
-normalise + estimate) and a third when its effective sample size is low (systematic resampling), with no
-allocation.  The step is written as a numba kernel because numpy cannot fuse those passes: numba is the
-library made for compiling such loops.  ``fused_step_numpy`` computes exactly the same thing with numpy
-(slower); it is used when numba is not installed and is the reference the kernel is tested against.
+normalise + estimate) and a third when its effective sample size is low (systematic resampling), with only
+a few scratch arrays per joint.  The step is written as a numba kernel because numpy cannot fuse those passes:
+numba is the library made for compiling such loops.  ``fused_step_numpy`` computes the same thing with numpy,
+joint by joint; it is the reference the kernel is tested against (without numba, ``ParticleBank.fused_step``
+runs its vectorised numpy methods instead).
 
 Per joint j and particle i (all inputs already prepared by the caller):
     x_i  += drift_j + σ_j ε_i                        ε from the noise pool at offset ``offsets[j]``
