@@ -110,6 +110,7 @@ def prepare_tracks(recording, calibration: Calibration, settings: FusionSettings
             world = points_to_world(pos, space, camera)
         world, states = clean_joints(world, states, bounds, skips, camera.name)
         out.append(PreparedTrack(camera.name, camera.position, np.asarray(track.times, dtype=np.float64)[keep], world, states))
+    out = _merge_restarted(out)
     spans = {t.sensor: (t.times[0], t.times[-1]) for t in out}
     windows = clip_to_common_span(spans, max(settings.clock_jump, 1.0))
     clipped = []
@@ -120,6 +121,30 @@ def prepare_tracks(recording, calibration: Calibration, settings: FusionSettings
         if ok.any():
             clipped.append(PreparedTrack(t.sensor, t.position, t.times[ok], t.positions[ok], t.states[ok]))
     return clipped
+
+
+def _merge_restarted(tracks: list[PreparedTrack]) -> list[PreparedTrack]:
+    """One track per sensor: a node that restarted mid-recording left several streams for the same sensor.
+
+    Their samples are joined in time order (a time seen twice keeps its first sample), so nothing
+    recorded before the restart is lost.
+    """
+    by_sensor: dict[str, list[PreparedTrack]] = {}
+    for t in tracks:
+        by_sensor.setdefault(t.sensor, []).append(t)
+    merged = []
+    for sensor, parts in by_sensor.items():
+        if len(parts) == 1:
+            merged.append(parts[0])
+            continue
+        bodies = max(p.positions.shape[1] for p in parts)  # a restart may change the layout (A: 1 body, B: 6)
+        pos = np.concatenate([np.pad(p.positions, ((0, 0), (0, bodies - p.positions.shape[1]), (0, 0), (0, 0)),
+                                     constant_values=np.nan) for p in parts])
+        states = np.concatenate([np.pad(p.states, ((0, 0), (0, bodies - p.states.shape[1]), (0, 0))) for p in parts])
+        times = np.concatenate([p.times for p in parts])
+        _, first = np.unique(times, return_index=True)  # sorted by time, duplicates dropped
+        merged.append(PreparedTrack(sensor, parts[0].position, times[first], pos[first], states[first]))
+    return merged
 
 
 def _interp_rows(t: np.ndarray, times: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -129,3 +129,19 @@ def test_bones_file_errors(tmp_path):
     with pytest.raises(CalibrationError, match="does not exist"):
         load_bones(tmp_path / "missing.toml")
     assert BoneLengths(np.full(len(BONES), 0.2)).per_joint()[0] != BoneLengths(np.full(len(BONES), 0.2)).per_joint()[0]  # NaN root
+
+
+def test_a_node_restart_mid_recording_keeps_both_halves(walking):
+    """A restarted node leaves two streams for one sensor; both halves are fused, none clipped away."""
+    from tracking.fusion.offline import prepare_tracks
+
+    t = walking.tracks[0]
+    half = len(t.times) // 2
+    before = replace(t, times=t.times[:half], positions=t.positions[:half], states=t.states[:half], body_ids=t.body_ids[:half])
+    after = replace(t, times=t.times[half:], positions=t.positions[half:], states=t.states[half:], body_ids=t.body_ids[half:])
+    skips = SkipLog()
+    prepared = prepare_tracks(_Recording([before, after, *walking.tracks[1:]]), walking.calibration_used, S, skips)
+    mine = [p for p in prepared if p.sensor == t.sensor]
+    assert len(mine) == 1
+    assert len(mine[0].times) == len(t.times) and (np.diff(mine[0].times) > 0).all()
+    assert skips.by_sensor().get(t.sensor, {}).get("clock_jump", 0) == 0
