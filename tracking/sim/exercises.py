@@ -209,6 +209,19 @@ def marching(duration: float | None, rate: float, reps: int, speed: float, rng: 
     return p
 
 
+def _held_reps(p: Plan, reps: int, cycle: float, down_t: float, hold: float) -> np.ndarray:
+    """Amount (T,) 0..1 of a go-down, hold, come-back movement repeated ``reps`` times after the preamble;
+    labels the reach / hold / return phases of each repetition."""
+    b = np.zeros_like(p.times)
+    for k in range(reps):
+        t0 = PREAMBLE_END + k * cycle
+        b += pulse(p.times, t0, down_t, hold, down_t)
+        p.set_phase("reach", t0, t0 + down_t)
+        p.set_phase("hold", t0 + down_t, t0 + down_t + hold)
+        p.set_phase("return", t0 + down_t + hold, t0 + 2 * down_t + hold)
+    return b
+
+
 def flexion(duration: float | None, rate: float, reps: int, speed: float, rng: np.random.Generator, hold: float = 20.0) -> Plan:
     """Trunk flexion as if taking an object at 75 cm, held ``hold`` s (``reps`` times)."""
     down_t = 2.0 / speed
@@ -216,14 +229,7 @@ def flexion(duration: float | None, rate: float, reps: int, speed: float, rng: n
     p = _new_plan(_length(reps * cycle, duration), rate)
     _idle(p, rng)
     _preamble(p)
-    t = p.times
-    b = np.zeros_like(t)
-    for k in range(reps):
-        t0 = PREAMBLE_END + k * cycle
-        b += pulse(t, t0, down_t, hold, down_t)
-        p.set_phase("reach", t0, t0 + down_t)
-        p.set_phase("hold", t0 + down_t, t0 + down_t + hold)
-        p.set_phase("return", t0 + down_t + hold, t0 + 2 * down_t + hold)
+    b = _held_reps(p, reps, cycle, down_t, hold)
     _bend(p, b, pelvis=25.0, trunk=35.0, knee=8.0)
     # arms hang toward the object: shoulder flexion follows the trunk
     p.channels["sh_flex_L"] += 55.0 * b
@@ -257,14 +263,7 @@ def squat(duration: float | None, rate: float, reps: int, speed: float, rng: np.
     p = _new_plan(_length(reps * cycle, duration), rate)
     _idle(p, rng)
     _preamble(p)
-    t = p.times
-    b = np.zeros_like(t)
-    for k in range(reps):
-        t0 = PREAMBLE_END + k * cycle
-        b += pulse(t, t0, down_t, hold, down_t)
-        p.set_phase("reach", t0, t0 + down_t)
-        p.set_phase("hold", t0 + down_t, t0 + down_t + hold)
-        p.set_phase("return", t0 + down_t + hold, t0 + 2 * down_t + hold)
+    b = _held_reps(p, reps, cycle, down_t, hold)
     p.channels["pelvis_pitch"] += 0.35 * knee * b
     _knees(p, knee * b, lean=0.45)
     for side, s in (("L", 1.0), ("R", -1.0)):
