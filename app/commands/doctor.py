@@ -149,6 +149,31 @@ def check_lsl() -> Check:
         return Check("LSL", False, f"({where}) failed: {exc}", True)
 
 
+#: Seconds the stream survey listens for MoCap streams.
+SURVEY_WAIT_S = 1.5
+
+
+def check_streams(calibration) -> Check:
+    """Every MoCap stream LSL finds: which calibrated sensor it feeds, or why it is unknown, refused or degraded."""
+    from calibration.files import Calibration
+    from tracking.sources.ingest import survey_streams
+
+    try:
+        stats = survey_streams(calibration or Calibration(), wait=SURVEY_WAIT_S)
+    except Exception as exc:  # a broken LSL stack is already a FAIL line of its own; say why here too
+        return Check("streams", False, f"could not survey MoCap streams ({exc})")
+    if not stats:
+        return Check("streams", False, "no MoCap stream found (start `rehabvr sensor-node` on each sensor PC)")
+    parts = []
+    for s in stats.values():
+        label = f"{s.stream} → {s.sensor}" if s.sensor else s.stream
+        parts.append(f"{label}: {s.state}" + (f" ({s.reasons[0]})" if s.reasons else ""))
+    missing = [c.name for c in (calibration.cameras if calibration else ()) if c.name not in {s.sensor for s in stats.values()}]
+    tail = f"; calibrated but not streaming: {', '.join(missing)}" if missing else ""
+    ok = all(s.state == "ok" for s in stats.values()) and not missing
+    return Check("streams", ok, "; ".join(parts) + tail)
+
+
 def check_files(config_path: str | None, calibration_path: str | None) -> list[Check]:
     """The rehabvr.toml in use (or defaults) and the calibration.toml it names."""
     from app.config import load_config
@@ -170,6 +195,7 @@ def check_files(config_path: str | None, calibration_path: str | None) -> list[C
     if not path.exists():
         checks.append(Check("calibration", False, f"{path.resolve()} not found (run `rehabvr calibrate`; "
                                                   "`rehabvr demo` uses the simulated layout)", essential=bool(calibration_path)))
+        checks.append(check_streams(None))
         return checks
     try:
         calib = load_calibration(path)
@@ -177,6 +203,8 @@ def check_files(config_path: str | None, calibration_path: str | None) -> list[C
         checks.append(Check("calibration", True, f"{path.resolve()}: {len(calib.cameras)} sensor(s) ({names})"))
     except RehabvrError as exc:
         checks.append(Check("calibration", False, str(exc), essential=bool(calibration_path)))
+        calib = None
+    checks.append(check_streams(calib))
     return checks
 
 

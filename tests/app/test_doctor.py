@@ -12,7 +12,7 @@ from calibration.files import save_calibration
 from tests.conftest import gl_unavailable_reason
 from tracking.sim.layout import default_layout
 
-NAMES = ["GL (EGL)", "display", "USB", "HID", "LSL", "config", "calibration"]
+NAMES = ["GL (EGL)", "display", "USB", "HID", "LSL", "config", "calibration", "streams"]
 LINE = re.compile(r"^\[( ok |FAIL| -- )\] (\S.*?)\s{2,}(\S.*)$")
 
 
@@ -59,6 +59,33 @@ def test_broken_files_given_explicitly_fail(capsys, tmp_path):
     assert rows["config"][0] == "FAIL" and "no_such_section" in rows["config"][1]
     assert rows["calibration"][0] == "FAIL" and "missing" in rows["calibration"][1]
     assert rc == 1
+
+
+def test_streams_line_names_the_sensor_each_stream_feeds(capsys, tmp_path):
+    """A live MoCap stream matching a calibrated sensor is listed against it; the others are named as missing."""
+    import dataclasses
+    import uuid
+
+    import numpy as np
+
+    from tracking.skeleton import SkeletonFrame
+    from tracking.sources.outlet import MocapOutlet
+
+    tag = uuid.uuid4().hex[:8]  # unique names: streams of tests running alongside never match these sensors
+    layout = default_layout()
+    cams = tuple(dataclasses.replace(c, name=f"doctor-{tag}-{i}") for i, c in enumerate(layout.cameras, start=1))
+    name = cams[0].name
+    calib = save_calibration(dataclasses.replace(layout, cameras=cams), tmp_path / "lab.toml")
+    outlet = MocapOutlet(name, source_id=name)
+    frame = SkeletonFrame(0.0, name, 1, np.zeros((25, 3)) + [0, 0, 2.5], np.ones(25))
+    try:
+        outlet.push(frame)
+        _, rows, _ = _report(capsys, ["--calibration", str(calib)])
+    finally:
+        del outlet
+    assert f"{name} → {name}:" in rows["streams"][1]
+    assert f"calibrated but not streaming: {cams[1].name}, {cams[2].name}, {cams[3].name}" in rows["streams"][1]
+    assert rows["streams"][0] == "--"  # three calibrated sensors are silent
 
 
 @pytest.mark.requires_display
