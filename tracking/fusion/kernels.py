@@ -99,107 +99,126 @@ def _exp_nonpositive(z, top, out, bits):
         out[i] *= fbits[i]
 
 
-def _fused_step_impl(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
-                     est, spread, resampled):
-    n_j, p = logw.shape
-    for j in numba.prange(n_j):   # a plain range in the serial kernel
-        if not live[j]:
-            continue
-        # scratch per joint (a few µs; keeps the loop body free of shared state)
-        wbuf = np.zeros(p, dtype=np.float32)
-        bits = np.zeros(p, dtype=np.int32)
-        tmp = np.zeros((3, p), dtype=np.float32)
-        idx = np.zeros(p + 1, dtype=np.int32)
-        o = offsets[j]
-        s = np.float32(sig[j])
-        dx, dy, dz = np.float32(drift[j, 0]), np.float32(drift[j, 1]), np.float32(drift[j, 2])
-        mx, my, mz = np.float32(mean[j, 0]), np.float32(mean[j, 1]), np.float32(mean[j, 2])
-        aj, bj, lj = np.float32(a[j]), np.float32(b[j]), np.float32(length[j])
-        xs, ys, zs = x[0, j], x[1, j], x[2, j]
-        lw = logw[j]
-        ex_, ey_, ez_ = pool[o:o + p], pool[o + p:o + 2 * p], pool[o + 2 * p:o + 3 * p]
-        # pass 1: transition and observation term of eq. 2.10
+def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, ess_min, uniforms, use_max,
+                est, spread, resampled, wbuf, bits, tmp):
+    """The fused step of joint ``j``; wbuf (P,) float32, bits (P,) int32 and tmp (3, P) float32 are scratch."""
+    p = logw.shape[1]
+    o = offsets[j]
+    s = np.float32(sig[j])
+    dx, dy, dz = np.float32(drift[j, 0]), np.float32(drift[j, 1]), np.float32(drift[j, 2])
+    mx, my, mz = np.float32(mean[j, 0]), np.float32(mean[j, 1]), np.float32(mean[j, 2])
+    aj, bj, lj = np.float32(a[j]), np.float32(b[j]), np.float32(length[j])
+    xs, ys, zs = x[0, j], x[1, j], x[2, j]
+    lw = logw[j]
+    ex_, ey_, ez_ = pool[o:o + p], pool[o + p:o + 2 * p], pool[o + 2 * p:o + 3 * p]
+    # pass 1: transition and observation term of eq. 2.10
+    for i in range(p):
+        xi = xs[i] + s * ex_[i] + dx
+        yi = ys[i] + s * ey_[i] + dy
+        zi = zs[i] + s * ez_[i] + dz
+        xs[i] = xi
+        ys[i] = yi
+        zs[i] = zi
+        ex, ey, ez = xi - mx, yi - my, zi - mz
+        lw[i] -= aj * (ex * ex + ey * ey + ez * ez)
+    if bj != 0.0:  # bone term: distance of the particle to the sphere of radius l around the parent
+        px, py, pz = np.float32(parent[j, 0]), np.float32(parent[j, 1]), np.float32(parent[j, 2])
         for i in range(p):
-            xi = xs[i] + s * ex_[i] + dx
-            yi = ys[i] + s * ey_[i] + dy
-            zi = zs[i] + s * ez_[i] + dz
-            xs[i] = xi
-            ys[i] = yi
-            zs[i] = zi
-            ex, ey, ez = xi - mx, yi - my, zi - mz
-            lw[i] -= aj * (ex * ex + ey * ey + ez * ez)
-        if bj != 0.0:  # bone term: distance of the particle to the sphere of radius l around the parent
-            px, py, pz = np.float32(parent[j, 0]), np.float32(parent[j, 1]), np.float32(parent[j, 2])
-            for i in range(p):
-                fx, fy, fz = xs[i] - px, ys[i] - py, zs[i] - pz
-                r = np.sqrt(fx * fx + fy * fy + fz * fz) - lj
-                lw[i] -= bj * r * r
-        top = lw[0]
-        for i in range(p):
-            top = max(top, lw[i])
-        _exp_nonpositive(lw, top, wbuf, bits)
-        # pass 2: weighted moments about the first particle (less cancellation in float32)
-        cx, cy, cz = xs[0], ys[0], zs[0]
-        # float32 sums: fastmath splits them over the vector lanes, and the moments are about a nearby particle
-        sw = np.float32(0.0)
-        sww = np.float32(0.0)
-        s1x = np.float32(0.0)
-        s1y = np.float32(0.0)
-        s1z = np.float32(0.0)
-        s2 = np.float32(0.0)
-        for i in range(p):
-            w = wbuf[i]
-            ux, uy, uz = xs[i] - cx, ys[i] - cy, zs[i] - cz
-            sw += w
-            sww += w * w
-            s1x += w * ux
-            s1y += w * uy
-            s1z += w * uz
-            s2 += w * (ux * ux + uy * uy + uz * uz)
-        sw, sww, s1x, s1y, s1z, s2 = np.float64(sw), np.float64(sww), np.float64(s1x), np.float64(s1y), np.float64(s1z), np.float64(s2)
-        if use_max:
-            best = np.argmax(wbuf)
-            ox, oy, oz = np.float64(xs[best] - cx), np.float64(ys[best] - cy), np.float64(zs[best] - cz)
-        else:
-            ox, oy, oz = s1x / sw, s1y / sw, s1z / sw
-        est[j, 0], est[j, 1], est[j, 2] = np.float64(cx) + ox, np.float64(cy) + oy, np.float64(cz) + oz
-        # Σ w |u − o|² = Σ w |u|² − 2 o·Σ w u + |o|² Σ w
-        var = (s2 - 2.0 * (ox * s1x + oy * s1y + oz * s1z)) / sw + ox * ox + oy * oy + oz * oz
-        spread[j] = np.sqrt(max(var, 0.0))
-        resampled[j] = sw * sw / sww < ess_min
-        if not resampled[j]:
-            continue
-        # pass 3: systematic resampling — positions (u + k)/P of the total.  The number of positions at or
-        # below the cumulative weight c_i is n_i = ⌊c_i·P/Σw − u⌋ + 1; source i fills the slots [n_{i−1}, n_i).
-        # Branch-free: every i writes its index at slot n_{i−1} (the last writer there is the one with
-        # n_i > n_{i−1}), and a running maximum fills the rest of each run.
-        scale = p / sw
-        u1 = 1.0 - uniforms[j]
-        cum = 0.0
-        start = 0
-        for i in range(p):
+            fx, fy, fz = xs[i] - px, ys[i] - py, zs[i] - pz
+            r = np.sqrt(fx * fx + fy * fy + fz * fz) - lj
+            lw[i] -= bj * r * r
+    top = lw[0]
+    for i in range(p):
+        top = max(top, lw[i])
+    _exp_nonpositive(lw, top, wbuf, bits)
+    # pass 2: weighted moments about the first particle (less cancellation in float32)
+    cx, cy, cz = xs[0], ys[0], zs[0]
+    # float32 sums: fastmath splits them over the vector lanes, and the moments are about a nearby particle
+    sw = np.float32(0.0)
+    sww = np.float32(0.0)
+    s1x = np.float32(0.0)
+    s1y = np.float32(0.0)
+    s1z = np.float32(0.0)
+    s2 = np.float32(0.0)
+    for i in range(p):
+        w = wbuf[i]
+        ux, uy, uz = xs[i] - cx, ys[i] - cy, zs[i] - cz
+        sw += w
+        sww += w * w
+        s1x += w * ux
+        s1y += w * uy
+        s1z += w * uz
+        s2 += w * (ux * ux + uy * uy + uz * uz)
+    sw, sww, s1x, s1y, s1z, s2 = np.float64(sw), np.float64(sww), np.float64(s1x), np.float64(s1y), np.float64(s1z), np.float64(s2)
+    if use_max:
+        best = np.argmax(wbuf)
+        ox, oy, oz = np.float64(xs[best] - cx), np.float64(ys[best] - cy), np.float64(zs[best] - cz)
+    else:
+        ox, oy, oz = s1x / sw, s1y / sw, s1z / sw
+    est[j, 0], est[j, 1], est[j, 2] = np.float64(cx) + ox, np.float64(cy) + oy, np.float64(cz) + oz
+    # Σ w |u − o|² = Σ w |u|² − 2 o·Σ w u + |o|² Σ w
+    var = (s2 - 2.0 * (ox * s1x + oy * s1y + oz * s1z)) / sw + ox * ox + oy * oy + oz * oz
+    spread[j] = np.sqrt(max(var, 0.0))
+    resampled[j] = sw * sw / sww < ess_min
+    if not resampled[j]:
+        return
+    # pass 3: systematic resampling — positions (u + k)/P of the total.  The number of positions at or
+    # below the cumulative weight c_i is n_i = ⌊c_i·P/Σw − u⌋ + 1; source i fills the slots [n_{i−1}, n_i)
+    # of the scratch copy, written in order (one sequential read, one sequential write).
+    scale = p / sw
+    u1 = 1.0 - uniforms[j]
+    idx = bits   # free after the exp: slot k gets the index of its source particle
+    idx[:] = 0
+    cum = 0.0
+    start = 0
+    for i in range(p):
+        if start < p:
             idx[start] = i
-            cum += wbuf[i]
-            start = min(int(cum * scale + u1), p)
-        run = 0
-        for k in range(p):
-            run = max(run, idx[k])
-            idx[k] = run
-        for k in range(p):
-            tmp[0, k] = xs[idx[k]]
-            tmp[1, k] = ys[idx[k]]
-            tmp[2, k] = zs[idx[k]]
-        xs[:] = tmp[0]
-        ys[:] = tmp[1]
-        zs[:] = tmp[2]
-        lw[:] = 0.0
+        cum += wbuf[i]
+        start = min(int(cum * scale + u1), p)
+    run = 0
+    for k in range(p):
+        run = max(run, idx[k])
+        idx[k] = run
+    t0, t1, t2 = tmp[0], tmp[1], tmp[2]
+    for k in range(p):
+        t0[k] = xs[idx[k]]
+        t1[k] = ys[idx[k]]
+        t2[k] = zs[idx[k]]
+    xs[:] = t0
+    ys[:] = t1
+    zs[:] = t2
+    lw[:] = 0.0
+
+
+def _fused_step_serial(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
+                       est, spread, resampled):
+    p = logw.shape[1]
+    wbuf = np.zeros(p, dtype=np.float32)      # scratch shared by the joints (allocated once per step)
+    bits = np.zeros(p, dtype=np.int32)
+    tmp = np.zeros((3, p), dtype=np.float32)
+    for j in range(logw.shape[0]):
+        if live[j]:
+            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, ess_min, uniforms, use_max,
+                        est, spread, resampled, wbuf, bits, tmp)
+
+
+def _fused_step_threads(x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, live, ess_min, uniforms, use_max,
+                        est, spread, resampled):
+    p = logw.shape[1]
+    for j in numba.prange(logw.shape[0]):
+        if live[j]:   # scratch per joint: the joints run on different threads
+            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, ess_min, uniforms, use_max,
+                        est, spread, resampled, np.zeros(p, dtype=np.float32), np.zeros(p, dtype=np.int32),
+                        np.zeros((3, p), dtype=np.float32))
 
 
 _exp_nonpositive = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive) if HAVE_NUMBA else _exp_nonpositive
-fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_impl) if HAVE_NUMBA else fused_step_numpy
+_joint_step = numba.njit(cache=True, fastmath=True, nogil=True)(_joint_step) if HAVE_NUMBA else _joint_step
+fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_serial) if HAVE_NUMBA else fused_step_numpy
 #: The same kernel with the joints spread over numba's threads (offline, ``offline_threads`` ≠ 1); compiled on first use in each
 #: process (not cached: numba would file it under the serial kernel's cache entry).
-fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_impl) if HAVE_NUMBA else fused_step_numpy
+fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_threads) if HAVE_NUMBA else fused_step_numpy
 
 
 def step_for_threads(threads: int):
