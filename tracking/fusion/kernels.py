@@ -180,14 +180,15 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
     for k in range(p):
         run = max(run, idx[k])
         idx[k] = run
-    t0, t1, t2 = tmp[0], tmp[1], tmp[2]
     for k in range(p):
-        t0[k] = xs[idx[k]]
-        t1[k] = ys[idx[k]]
-        t2[k] = zs[idx[k]]
-    xs[:] = t0
-    ys[:] = t1
-    zs[:] = t2
+        m = idx[k]
+        tmp[0, k] = xs[m]
+        tmp[1, k] = ys[m]
+        tmp[2, k] = zs[m]
+    for k in range(p):   # an explicit loop: numba's slice assignment is about twice as slow here
+        xs[k] = tmp[0, k]
+        ys[k] = tmp[1, k]
+        zs[k] = tmp[2, k]
     lw[:] = 0.0
 
 

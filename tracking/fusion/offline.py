@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -27,7 +27,7 @@ from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian,
 from tracking.fusion.filter import TRUNK_JOINTS, ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
-from tracking.fusion.realtime import CONSENSUS_MIN, VELOCITY_SMOOTHING, RealtimeFusion
+from tracking.fusion.realtime import CONSENSUS_MIN, SAME_CAPTURE_S, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
 from tracking.skeleton import BONES, JOINT_NAMES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
 
@@ -283,7 +283,7 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     positions = np.full((n_seq, n_t, N_JOINTS, 3), np.nan)
     sigma = np.full((n_seq, n_t, N_JOINTS), np.inf)
     observed = total > 0
-    bank = ParticleBank(n_j, particles, rng, s)
+    bank = ParticleBank(n_j, particles, rng, replace(s, ess_threshold=s.offline_ess_threshold))
     bank.threads = s.offline_threads
     scale = np.where(np.isin(JOINT_NAMES, TRUNK_JOINTS), s.offline_trunk_speed_scale, s.offline_speed_scale)
     v_max = np.tile(max_speeds(s) * scale, n_seq)
@@ -377,13 +377,22 @@ def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settin
     steps = np.arange(t0, t1 + 0.5 / REFERENCE_RATE_HZ, 1.0 / REFERENCE_RATE_HZ)
     pos = np.full((len(steps), N_JOINTS, 3), np.nan)
     sig = np.full((len(steps), N_JOINTS), np.inf)
+    frame_times = np.array([f[0] for f in frames])
+    ends = np.searchsorted(frame_times, steps, side="right")   # frames[ends[n−1]:ends[n]] arrive before step n
     k = 0
     for n, t in enumerate(steps):
-        while k < len(frames) and frames[k][0] <= t:
-            time, name, b, i = frames[k]
+        batch = frames[k:ends[n]]
+        k = ends[n]
+        if fusion.has_reference():
+            # a step fuses only each sensor's latest capture (update() drops the older ones), so once the
+            # start-up is over (its frontal scores use every frame) the older frames need not be filed
+            latest: dict[str, float] = {}
+            for time, name, _, _ in batch:
+                latest[name] = time
+            batch = [f for f in batch if f[0] >= latest[f[1]] - SAME_CAPTURE_S]
+        for time, name, b, i in batch:
             tr = by_name[name]
             fusion.update(SkeletonFrame(time, name, b, tr.positions[i, b], tr.states[i, b], "world"))
-            k += 1
         out = fusion.step(float(t))
         pos[n], sig[n] = out.positions, out.sigma
     return steps, pos, sig

@@ -207,13 +207,17 @@ class RealtimeFusion:
             state.pending = {}
             state.latest_time = t
         state.pending[frame.body_id] = SkeletonFrame(t, frame.sensor, frame.body_id, pos, st, "world")
-        if self._last_step is None or self.bank.initialised.sum() < MIN_REFERENCE_JOINTS:
+        if not self.has_reference():
             centre = body_centre(pos)
             if np.linalg.norm(centre[:2] - self.room_centre[:2]) < STARTUP_RADIUS_M:
                 state.frontal_sum += frontal_score(pos, st, camera.position)
                 state.frontal_count += 1
         self._newest_frame = max(self._newest_frame, t)
         return True
+
+    def has_reference(self) -> bool:
+        """True once a step has initialised enough joints to serve as the reference (start-up is over)."""
+        return self._last_step is not None and int(self.bank.initialised.sum()) >= MIN_REFERENCE_JOINTS
 
     # ------------------------------------------------------------------ correspondence
     def _reference(self, t: float) -> np.ndarray | None:

@@ -118,6 +118,9 @@ class FusionSettings:
     #: Offline, the trunk and head joints' maximum speed is scaled by this instead (they move smoothly, so a
     #: stronger smoothing steadies the back angle; limbs keep offline_speed_scale).
     offline_trunk_speed_scale: float = 0.15
+    #: Offline, resample a joint when its effective sample size falls below this fraction of the particles (the
+    #: offline filter has 4× the particles and slower transitions, so it resamples less often than ess_threshold).
+    offline_ess_threshold: float = 0.15
     #: Threads of the offline filter (its joints spread over them; numba only): 1 = one core, 0 = every core.
     #: The real-time filter always runs on one thread.
     offline_threads: int = 1
