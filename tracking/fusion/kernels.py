@@ -111,22 +111,33 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
     xs, ys, zs = x[0, j], x[1, j], x[2, j]
     lw = logw[j]
     ex_, ey_, ez_ = pool[o:o + p], pool[o + p:o + 2 * p], pool[o + 2 * p:o + 3 * p]
-    # pass 1: transition and observation term of eq. 2.10
-    for i in range(p):
-        xi = xs[i] + s * ex_[i] + dx
-        yi = ys[i] + s * ey_[i] + dy
-        zi = zs[i] + s * ez_[i] + dz
-        xs[i] = xi
-        ys[i] = yi
-        zs[i] = zi
-        ex, ey, ez = xi - mx, yi - my, zi - mz
-        lw[i] -= aj * (ex * ex + ey * ey + ez * ez)
-    if bj != 0.0:  # bone term: distance of the particle to the sphere of radius l around the parent
+    # pass 1: transition, observation term of eq. 2.10 and, where constrained, the bone term (distance of the
+    # particle to the sphere of radius l around the parent)
+    if bj != 0.0:
         px, py, pz = np.float32(parent[j, 0]), np.float32(parent[j, 1]), np.float32(parent[j, 2])
         for i in range(p):
-            fx, fy, fz = xs[i] - px, ys[i] - py, zs[i] - pz
+            xi = xs[i] + s * ex_[i] + dx
+            yi = ys[i] + s * ey_[i] + dy
+            zi = zs[i] + s * ez_[i] + dz
+            xs[i] = xi
+            ys[i] = yi
+            zs[i] = zi
+            ex, ey, ez = xi - mx, yi - my, zi - mz
+            fx, fy, fz = xi - px, yi - py, zi - pz
             r = np.sqrt(fx * fx + fy * fy + fz * fz) - lj
-            lw[i] -= bj * r * r
+            v = lw[i] - aj * (ex * ex + ey * ey + ez * ez) - bj * r * r
+            lw[i] = v
+    else:
+        for i in range(p):
+            xi = xs[i] + s * ex_[i] + dx
+            yi = ys[i] + s * ey_[i] + dy
+            zi = zs[i] + s * ez_[i] + dz
+            xs[i] = xi
+            ys[i] = yi
+            zs[i] = zi
+            ex, ey, ez = xi - mx, yi - my, zi - mz
+            v = lw[i] - aj * (ex * ex + ey * ey + ez * ez)
+            lw[i] = v
     top = lw[0]
     for i in range(p):
         top = max(top, lw[i])
