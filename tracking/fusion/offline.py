@@ -308,7 +308,8 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
         if not all_active:
             m[~active] = np.nan
             tot = np.where(active, tot, 0.0)
-        bank.initialise(active & (tot >= s.init_quality), m, s.init_spread)
+        if not bank.initialised.all():
+            bank.initialise(active & (tot >= s.init_quality), m, s.init_spread)
         live = active & bank.initialised
         if live.any():
             prev_row = np.where(t_idx > 0, row - N_JOINTS, row)

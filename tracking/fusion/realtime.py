@@ -153,6 +153,7 @@ class RealtimeFusion:
         self.settings = settings or FusionSettings()
         self.rng = rng if rng is not None else np.random.default_rng(self.settings.seed)
         self.cameras = {cam.name: cam for cam in calibration.cameras}
+        self._camera_position = {cam.name: cam.position for cam in calibration.cameras}   # (3,) world m, computed once
         self.bounds = RoomBounds.from_calibration(calibration, self.settings)
         positions = np.array([cam.position for cam in calibration.cameras]) if calibration.cameras else np.zeros((1, 3))
         self.room_centre = positions.mean(axis=0)
@@ -210,7 +211,7 @@ class RealtimeFusion:
         if not self.has_reference():
             centre = body_centre(pos)
             if np.linalg.norm(centre[:2] - self.room_centre[:2]) < STARTUP_RADIUS_M:
-                state.frontal_sum += frontal_score(pos, st, camera.position)
+                state.frontal_sum += frontal_score(pos, st, self._camera_position[frame.sensor])
                 state.frontal_count += 1
         self._newest_frame = max(self._newest_frame, t)
         return True
@@ -310,7 +311,7 @@ class RealtimeFusion:
             slack = 3.0 * np.where(np.isfinite(self._sigma), self._sigma, 1.0)
         mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
         pos, st = apply_mirror(pos, st, mirrored)
-        sensor_positions = np.array([self.cameras[n].position for n in names])
+        sensor_positions = np.array([self._camera_position[n] for n in names])
         judge, consensus = consensus_reference(pos, st, reference)
         raw = observation_quality(pos, st, sensor_positions, judge, self.settings, np.where(consensus, 0.0, slack))
         raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
