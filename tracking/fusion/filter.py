@@ -335,7 +335,10 @@ class ParticleBank:
         """
         s = self.settings
         live = self.initialised.copy() if live is None else np.asarray(live, dtype=bool) & self.initialised
-        tot = np.where(live & np.isfinite(mean).all(axis=1), np.nan_to_num(total), 0.0)
+        total = np.asarray(total, dtype=np.float64)
+        if not np.isfinite(total).all():   # (nan_to_num is slow on these small arrays: only when needed)
+            total = np.nan_to_num(total)
+        tot = np.where(live & np.isfinite(mean).all(axis=1), total, 0.0)
         if parent is not None and lengths is not None:
             active = live & np.isfinite(parent).all(axis=1) & np.isfinite(lengths)
         else:

@@ -296,6 +296,8 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     base = seq * n_t * N_JOINTS + joint                        # (n_j,) row of time 0
     sig_per_s = transition_sigma(1.0, v_max, None, s)          # σ for dt = 1 s; scaled by dt each step
     parent_shift = joint[parent[has_parent]] - joint[has_parent]   # parent's row at the child's instant = child row + shift
+    # time step into each grid time (the first: one output period), so each step indexes it once
+    dt_table = np.concatenate([np.full((n_seq, 1), 1.0 / s.offline_rate), np.diff(grid, axis=1)], axis=1)
     for n in range(n_steps):
         t_idx = n - depth
         active = (t_idx >= 0) & (t_idx < n_t)
@@ -313,7 +315,7 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
         live = active & bank.initialised
         if live.any():
             prev_row = np.where(t_idx > 0, row - N_JOINTS, row)
-            dt = np.where(t_idx > 0, now - grid[seq, np.maximum(ti - 1, 0)], 1.0 / s.offline_rate)
+            dt = dt_table[seq, ti]
             drift = (s.velocity_drift * dt)[:, None] * velocity
             drift[((now - last_obs) > s.coast_after) | ~live] = 0.0
             sig = np.where(live, sig_per_s * dt, 0.0)
