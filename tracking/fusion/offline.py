@@ -395,7 +395,7 @@ def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settin
             batch = [f for f in batch if f[0] >= latest[f[1]] - SAME_CAPTURE_S]
         for time, name, b, i in batch:
             tr = by_name[name]
-            fusion.update(SkeletonFrame(time, name, b, tr.positions[i, b], tr.states[i, b], "world"))
+            fusion._file(SkeletonFrame(time, name, b, tr.positions[i, b], tr.states[i, b], "world"), clean=False)   # cleaned by prepare_tracks
         out = fusion.step(float(t))
         pos[n], sig[n] = out.positions, out.sigma
     return steps, pos, sig

@@ -180,6 +180,10 @@ class RealtimeFusion:
 
     def update(self, frame: SkeletonFrame) -> bool:
         """File one sensor skeleton; returns False when it was skipped (the reason is counted)."""
+        return self._file(frame, clean=True)
+
+    def _file(self, frame: SkeletonFrame, clean: bool) -> bool:
+        """``update``; ``clean=False`` for world frames already through ``clean_joints`` (the offline reference pass)."""
         camera = self.cameras.get(frame.sensor)
         state = self._state(frame.sensor)
         state.diag.frames += 1
@@ -203,7 +207,10 @@ class RealtimeFusion:
             return False
         with np.errstate(invalid="ignore"):
             world = frame_to_world(frame, camera)
-        pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
+        if clean:
+            pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
+        else:
+            pos, st = world.positions, world.states
         if not same_capture:
             state.pending = {}
             state.latest_time = t
