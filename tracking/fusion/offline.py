@@ -34,7 +34,7 @@ from tracking.skeleton import BONES, JOINT_NAMES, N_JOINTS, PARENT, TREE_ORDER, 
 log = logging.getLogger(__name__)
 
 #: Rate of the quick real-time pass that provides the reference skeleton, Hz.
-REFERENCE_RATE_HZ = 15.0
+REFERENCE_RATE_HZ = 12.0
 
 
 @dataclass(frozen=True, eq=False)
