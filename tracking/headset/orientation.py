@@ -230,7 +230,7 @@ class ImuOrientation:
         bias_s = np.asarray(self._filter.getBiasEstimate()[0])
         bias_h = DK2_TO_VQF.T @ bias_s
         q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
-        R_es = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+        R_es = quat_to_matrix(q)
         R_eh = R_es @ DK2_TO_VQF
         R_eh.setflags(write=False)
         gyro = report.gyro[-1] - bias_h
@@ -240,6 +240,20 @@ class ImuOrientation:
     @property
     def latest(self) -> OrientationSample | None:
         return self._latest
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """(w, x, y, z) unit quaternion → (3, 3) rotation matrix.
+
+    Written out by hand because it runs for every IMU report (hundreds a second): scipy's
+    ``Rotation.from_quat(...).as_matrix()`` gives the same matrix but costs about ten times more per call.
+    """
+    w, x, y, z = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def predict_rotation(rotation: np.ndarray, gyro_head: np.ndarray, dt: float) -> np.ndarray:

@@ -123,3 +123,15 @@ def test_device_clock_unwraps_and_tracks_drift(rng):
 
 def test_clock_before_data_is_nan():
     assert math.isnan(DeviceClock().to_host(1.0))
+
+
+def test_quaternion_to_matrix_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from tracking.headset.orientation import quat_to_matrix
+
+    rng = np.random.default_rng(7)
+    for q in rng.normal(size=(20, 4)):
+        q /= np.linalg.norm(q)
+        expected = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+        np.testing.assert_allclose(quat_to_matrix(q), expected, atol=1e-12)
