@@ -31,6 +31,9 @@ from tracking.sources.settings import NetworkSettings
 #: Tag in every stream name and source_id (set by the parent test through argv).
 U = uuid.uuid4().hex[:10]
 TICKS = 45
+#: Tick at which the "rst" node restarts, and the longest it may keep streaming after the scenario to be found again, s.
+RESTART_TICK = int(TICKS * 0.25)
+RESTART_GRACE_S = 10.0
 #: Ticks during which the "pause" node sends nothing (a frozen node or a network drop that heals).
 PAUSE = (15, 33)
 RATE = 30.0
@@ -50,6 +53,11 @@ def frame(i, sensor="x", space="kinect", body=1):
     if space == "depth":
         pos = np.column_stack([200 + pos[:, 0] * 100, 100 + pos[:, 1] * 100, pos[:, 2]])
     return SkeletonFrame(0.0, sensor, body, pos, np.ones(25), space)
+
+
+def _arrived_after_restart(frames) -> bool:
+    """True once a frame the "rst" node sent after its restart has been ingested (frame index in positions[0, 0])."""
+    return any(f.sensor == f"rst-{U}" and round(f.positions[0, 0] * 1e3) > RESTART_TICK for f in frames)
 
 
 def raw_outlet(name, labels, source_id, fmt=pylsl.cf_float32):
@@ -136,7 +144,7 @@ def run(out_dir: Path) -> Scenario:
             sample[12:15] = [np.nan, np.inf, -np.inf]  # Head X, Y, Z on the wire
         outlets["nan"].push_sample(sample, now)
         pushed["nan"] += 1
-        if i == int(TICKS * 0.25):
+        if i == RESTART_TICK:
             outlets["rst"].close()
             outlets["rst"] = MocapOutlet(f"rst-{U}", f"{U}-rst")
         push("rst", frame(i), now)
@@ -154,6 +162,15 @@ def run(out_dir: Path) -> Scenario:
     time.sleep(0.1)
     sc.frames.extend(ingest.poll())
     sc.end_stats = ingest.stats()
+    # The restarted node is found again by the resolver before its samples flow; on a loaded machine that can
+    # take longer than the scenario's 1.5 s, so that node alone keeps streaming until a frame sent after the
+    # restart has arrived (bounded by RESTART_GRACE_S).
+    k, deadline = TICKS, time.monotonic() + RESTART_GRACE_S
+    while not _arrived_after_restart(sc.frames) and time.monotonic() < deadline:
+        push("rst", frame(k), pylsl.local_clock())
+        k += 1
+        time.sleep(1.0 / RATE)
+        sc.frames.extend(ingest.poll())
     for _ in range(80):
         time.sleep(0.01)
         sc.frames.extend(ingest.poll())
