@@ -111,9 +111,14 @@ class SimulatedLab:
 
     exercise : name of the simulated patient's exercise
     calibration : Calibration of the simulated sensors (their true layout)
-    robot_settings : the [robot] section (haptics, walls); the demo adds the lifting task's shelves
+    robot_settings : the [robot] section (haptics, walls, the lab's shelves and tables)
     seed : seeds every simulated effect
     """
+
+    @property
+    def source_prefix(self) -> str:
+        """Start of this run's node source_ids (``demo-<run id>-``)."""
+        return f"demo-{self.run_id}-"
 
     def __init__(self, exercise: str, calibration: Any, robot_settings: Any, headset_settings: Any, seed: int = 0,
                  slow_frames: bool = False) -> None:
@@ -149,8 +154,8 @@ class SimulatedLab:
         self.headset = SimulatedHeadset(traj, pylsl.local_clock, seed=headset_settings.sim_seed,
                                         samples_per_report=headset_settings.sim_samples_per_report, start_time=self.t0)
         # This run's nodes get their own source_ids, so another simulated node on the machine is never fused in.
-        run_id = uuid.uuid4().hex[:8]
-        cameras = tuple(dataclasses.replace(c, source_id=f"demo-{run_id}-{c.name}") for c in calibration.cameras)
+        self.run_id = uuid.uuid4().hex[:8]
+        cameras = tuple(dataclasses.replace(c, source_id=f"{self.source_prefix}{c.name}") for c in calibration.cameras)
         self.calibration = dataclasses.replace(
             calibration, cameras=cameras, robot=RobotCalibration(T_world_robot, {"source": "robot simulator start pose"}),
             headset=HeadsetCalibration(self.headset.true_yaw_offset, calibration.headset.head_to_eye, {"source": "simulated headset"}))
@@ -225,7 +230,9 @@ def build_rig(lab: SimulatedLab, config: Any) -> Rig:
     from tracking.sources.ingest import LiveIngest
 
     calibration = lab.calibration
-    ingest = LiveIngest(calibration, config.network)
+    # Only this demo's own nodes are resolved: the demo's inlets must not subscribe to (and so start, or record)
+    # other LSL streams on the machine, such as another demo's or a test's.
+    ingest = LiveIngest(calibration, config.network, predicate=f"starts-with(source_id,'{lab.source_prefix}')")
     fusion = RealtimeFusion(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
     hs = config.headset
     device = HeadsetDevice(lab.headset.open, pylsl.local_clock, keepalive_ms=hs.keepalive_ms,

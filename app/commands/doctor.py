@@ -151,6 +151,9 @@ def check_lsl() -> Check:
 
 #: Seconds the stream survey listens for MoCap streams.
 SURVEY_WAIT_S = 1.5
+#: LSL XPath predicate narrowing the survey (None: every MoCap stream).  Tests narrow it to their own streams, so
+#: the survey's inlets never count as consumers of other tests' nodes.
+SURVEY_PREDICATE: str | None = None
 
 
 def check_streams(calibration) -> Check:
@@ -159,7 +162,7 @@ def check_streams(calibration) -> Check:
     from tracking.sources.ingest import survey_streams
 
     try:
-        stats = survey_streams(calibration or Calibration(), wait=SURVEY_WAIT_S)
+        stats = survey_streams(calibration or Calibration(), wait=SURVEY_WAIT_S, predicate=SURVEY_PREDICATE)
     except Exception as exc:  # a broken LSL stack is already a FAIL line of its own; say why here too
         return Check("streams", False, f"could not survey MoCap streams ({exc})")
     if not stats:

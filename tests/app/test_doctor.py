@@ -16,6 +16,12 @@ NAMES = ["GL (EGL)", "display", "USB", "HID", "LSL", "config", "calibration", "s
 LINE = re.compile(r"^\[( ok |FAIL| -- )\] (\S.*?)\s{2,}(\S.*)$")
 
 
+@pytest.fixture(autouse=True)
+def own_streams_only(monkeypatch):
+    """The survey looks only at this module's streams: its inlets must not start other tests' nodes early."""
+    monkeypatch.setattr("app.commands.doctor.SURVEY_PREDICATE", "starts-with(name,'doctor-')")
+
+
 def _report(capsys, argv):
     rc = main(["doctor", *argv])
     out = capsys.readouterr().out.splitlines()
