@@ -25,7 +25,6 @@ import os
 import struct
 import subprocess
 import sys
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,10 +32,13 @@ import ezc3d
 import numpy as np
 
 from tracking.errors import FormatError
+from tracking.io.trc import UNIT_SCALE_M, check_trajectories, rate_of
+from tracking.tomlfile import read_toml
 from tracking.skeleton import JOINT_INDEX, JOINT_NAMES, N_JOINTS
 
 #: Metres per C3D POINT:UNITS value.
-UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+#: Rate written when it cannot be told from the times (a single frame), Hz.
+DEFAULT_RATE_HZ = 30.0
 C3D_BLOCK = 512
 C3D_KEY = 0x50
 PROCESSOR_INTEL = 84
@@ -70,16 +72,9 @@ def write_c3d(path: str | os.PathLike, times: np.ndarray, positions: np.ndarray,
     names : M labels;  units : "mm" (default) or "m"
     """
     path = Path(path)
-    times = np.asarray(times, dtype=np.float64).reshape(-1)
-    pos = np.asarray(positions, dtype=np.float64)
-    names = [str(n) for n in names]
-    if units not in UNIT_SCALE_M:
-        raise FormatError(f"{path}: C3D units must be mm, cm or m, not {units!r}")
-    if pos.ndim != 3 or pos.shape[0] != times.size or pos.shape[1:] != (len(names), 3):
-        raise FormatError(f"{path}: positions {pos.shape} do not match {times.size} times and {len(names)} labels")
+    times, pos, names = check_trajectories(path, times, positions, names, units, "C3D")
     if rate is None:
-        dt = float(np.median(np.diff(times))) if times.size > 1 else 0.0
-        rate = 1.0 / dt if dt > 0 else 30.0
+        rate = rate_of(times) or DEFAULT_RATE_HZ
     c3d = ezc3d.c3d()
     c3d["parameters"]["POINT"]["RATE"]["value"] = [float(rate)]
     c3d["parameters"]["POINT"]["LABELS"]["value"] = names
@@ -141,12 +136,7 @@ def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
         doc, where = mapping, "the marker mapping"
     else:
         where = str(mapping)
-        try:
-            doc = tomllib.loads(Path(mapping).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FormatError(f"marker mapping file {mapping} does not exist") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise FormatError(f"marker mapping {mapping} is not valid TOML ({exc})") from None
+        doc = read_toml(mapping, FormatError, "marker mapping file")
     joints = doc.get("joints", doc)
     if not isinstance(joints, dict) or not joints:
         raise FormatError(f"{where} has no [joints] table")

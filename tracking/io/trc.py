@@ -50,11 +50,27 @@ def trc_to_world(points: np.ndarray) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ R_TRC_WORLD
 
 
-def _rate_of(times: np.ndarray) -> float:
+def rate_of(times: np.ndarray) -> float:
+    """Sampling rate (Hz) from the median step of (T,) times, seconds; 0.0 when it cannot be told."""
     if times.size < 2:
         return 0.0
     dt = float(np.median(np.diff(times)))
     return 1.0 / dt if dt > 0 else 0.0
+
+
+def check_trajectories(path: Path, times, positions, names, units: str, kind: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Validate the arguments of a marker-file writer (``kind`` "TRC" or "C3D" names the format in errors).
+
+    returns times (T,) float64, positions (T, M, 3) float64 and the M names as strings
+    """
+    times = np.asarray(times, dtype=np.float64).reshape(-1)
+    pos = np.asarray(positions, dtype=np.float64)
+    names = [str(n) for n in names]
+    if units not in UNIT_SCALE_M:
+        raise FormatError(f"{path}: {kind} units must be one of {', '.join(UNIT_SCALE_M)}, not {units!r}")
+    if pos.ndim != 3 or pos.shape[0] != times.size or pos.shape[1:] != (len(names), 3):
+        raise FormatError(f"{path}: positions {pos.shape} do not match {times.size} times and {len(names)} marker names")
+    return times, pos, names
 
 
 def write_trc(path: str | os.PathLike, times: np.ndarray, positions: np.ndarray, names: list[str] | tuple[str, ...],
@@ -68,16 +84,10 @@ def write_trc(path: str | os.PathLike, times: np.ndarray, positions: np.ndarray,
     rate : DataRate in Hz (default: from the median time step)
     """
     path = Path(path)
-    times = np.asarray(times, dtype=np.float64).reshape(-1)
-    pos = np.asarray(positions, dtype=np.float64)
-    names = [str(n) for n in names]
-    if units not in UNIT_SCALE_M:
-        raise FormatError(f"{path}: TRC units must be one of {', '.join(UNIT_SCALE_M)}, not {units!r}")
-    if pos.ndim != 3 or pos.shape[0] != times.size or pos.shape[2] != 3 or pos.shape[1] != len(names):
-        raise FormatError(f"{path}: positions {pos.shape} do not match {times.size} times and {len(names)} marker names")
+    times, pos, names = check_trajectories(path, times, positions, names, units, "TRC")
     if any(("\t" in n or not n) for n in names):
         raise FormatError(f"{path}: TRC marker names must be non-empty and contain no tabs")
-    rate = float(rate) if rate is not None else _rate_of(times)
+    rate = float(rate) if rate is not None else rate_of(times)
     t_count, m_count = pos.shape[:2]
     coords = world_to_trc(pos) / UNIT_SCALE_M[units]
     lines = [
