@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 import tomli_w
 
 from tracking.errors import CalibrationError
+from tracking.tomlfile import read_toml
 from tracking.skeleton import BONE_NAMES, BONES, N_JOINTS, bone_lengths
 
 #: Plausible range of any Kinect bone, metres.
@@ -118,12 +118,7 @@ def save_bones(bones: BoneLengths, path: str | os.PathLike) -> Path:
 def load_bones(path: str | os.PathLike) -> BoneLengths:
     """Read a ``bones.toml``; unknown bone names and bad values raise CalibrationError."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationError(f"bone-length file {path} does not exist (run `rehabvr bones` to make one)") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path} is not valid TOML ({exc})") from None
+    doc = read_toml(path, CalibrationError, "bone-length file", "(run `rehabvr bones` to make one)")
     table = doc.get("bones")
     if not isinstance(table, dict) or not table:
         raise CalibrationError(f"{path} has no [bones] table")
