@@ -54,7 +54,7 @@ def _fused_from_recording(recording):
 
     from tracking.analysis.reference import Trajectory
 
-    for t in recording.tracks:
+    for t in recording.outputs:
         if t.name == FUSED_STREAM and len(t) > 1:
             return Trajectory(t.times, t.positions[:, 0], "Fusion")
     for s in recording.streams:
@@ -118,7 +118,7 @@ def build_report(args, console):
     else:
         notes.append("fused skeleton as recorded")
     cameras = {c.name for c in calib.cameras}
-    tracks = [t for t in recording.tracks if t.name != FUSED_STREAM and (t.sensor in cameras)]
+    tracks = [t for t in recording.tracks if t.sensor in cameras]
     coverage = {}
     for t in tracks:
         score = (t.states > NOT_TRACKED).sum(axis=-1)

@@ -24,7 +24,8 @@ class MocapTrack:
 
     name, source_id, hostname : the stream's LSL identity
     sensor : name of the calibrated camera it matched (``Calibration.match_stream``), or None
-    layout : "A" or "B";  space : "kinect" or "depth"
+    layout : "A" or "B";  space : "kinect" or "depth" (sensor streams) or "world" (a skeleton this application
+        recorded, e.g. the fused one: positions in the world frame W, metres)
     times : (N,) float64 — seconds on the recorder's LSL clock (clock-corrected)
     positions : (N, B, 25, 3) float64 — stream space (K metres, or u/v px + depth m); NaN absent
     states : (N, B, 25) float64 — 0 not tracked, 0.5 inferred, 1 tracked
@@ -85,8 +86,8 @@ class MocapTrack:
 
     @property
     def frame_name(self) -> str:
-        """The ``SkeletonFrame.frame`` of this track's positions ("kinect" or "depth")."""
-        return "depth" if self.space == "depth" else "kinect"
+        """The ``SkeletonFrame.frame`` of this track's positions ("kinect", "depth" or "world")."""
+        return self.space if self.space in ("depth", "world") else "kinect"
 
     def frames(self) -> Iterator[SkeletonFrame]:
         """One SkeletonFrame per sample and present body slot, in time order."""
@@ -133,6 +134,9 @@ class RawStream:
 class MocapRecording:
     """A loaded session: skeleton tracks, every other stream raw, and what the reader had to repair.
 
+    tracks : the sensors' skeleton streams (Kinect or depth space) — what fusion, resync and analysis consume
+    outputs : skeleton streams this application recorded in the world frame (the real-time fused skeleton,
+        desc role "fused"); kept apart so they are never mistaken for a sensor
     problems : human-readable notes (truncated tail dropped, corrupted chunk skipped…); empty for a clean file
     """
 
@@ -141,6 +145,7 @@ class MocapRecording:
     streams: list[RawStream] = field(default_factory=list)
     header: dict = field(default_factory=dict)
     problems: tuple[str, ...] = ()
+    outputs: list[MocapTrack] = field(default_factory=list)
 
     def stream(self, name: str) -> RawStream:
         """The first raw stream called ``name``; FormatError naming the known ones."""
@@ -155,11 +160,11 @@ class MocapRecording:
         return [s for s in self.streams if s.type.lower() == stream_type.lower()]
 
     def track(self, key: str) -> MocapTrack:
-        """The track whose ``key`` (matched sensor or stream name) is ``key``."""
-        for t in self.tracks:
+        """The sensor track, else the output track, whose ``key`` (matched sensor or stream name) is ``key``."""
+        for t in [*self.tracks, *self.outputs]:
             if key in (t.key, t.sensor, t.name):
                 return t
-        known = ", ".join(t.key for t in self.tracks) or "none"
+        known = ", ".join(t.key for t in [*self.tracks, *self.outputs]) or "none"
         raise FormatError(f"{self.path}: no skeleton track {key!r} (known: {known})")
 
     def frames(self) -> list[SkeletonFrame]:

@@ -1,9 +1,11 @@
 """Read XDF session recordings (ours or LabRecorder's) into skeleton tracks; write them with ``XdfWriter``.
 
-``read_mocap_xdf`` returns one ``MocapTrack`` per ``MoCap`` stream, decoded by
+``read_mocap_xdf`` returns one ``MocapTrack`` per sensor ``MoCap`` stream, decoded by
 its channel labels (layout A 100/101 channels, layout B, kinect or depth
-space), matched to a calibrated sensor by source_id, hostname, then name, and
-every other stream raw.  Times are the recorder's LSL clock.
+space), matched to a calibrated sensor by source_id, hostname, then name; the
+world-frame skeletons this application records (desc ``role`` = ``fused``) as
+``outputs``, never as sensors; every other stream raw.  Times are the
+recorder's LSL clock.
 
 Timing decisions (pyxdf 1.17):
 
@@ -29,6 +31,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +47,9 @@ __all__ = ["MocapRecording", "MocapTrack", "RawStream", "XdfWriter", "read_mocap
            "write_mocap_xdf"]
 
 log = logging.getLogger(__name__)
+
+#: ``<desc><role>`` of MoCap streams that hold this application's own world-frame output, not a sensor.
+OUTPUT_ROLES = ("fused",)
 
 
 def _text(d: dict | None, key: str) -> str:
@@ -157,17 +163,21 @@ def read_mocap_xdf(path: str | os.PathLike, calibration=None, strict: bool = Tru
     tracks: list[MocapTrack] = []
     raws: list[RawStream] = []
     notes = list(problems)
+    outputs: list[MocapTrack] = []
     for stream in streams:
         if _text(stream["info"], "type").lower() == MOCAP_STREAM_TYPE.lower():
             try:
-                tracks.append(_track(stream, path, calibration))
+                if _text(_first_dict(stream["info"], "desc"), "role") in OUTPUT_ROLES:
+                    outputs.append(replace(_track(stream, path, None), space="world"))
+                else:
+                    tracks.append(_track(stream, path, calibration))
                 continue
             except FormatError as exc:
                 if strict:
                     raise
                 notes.append(f"kept raw: {exc}")
         raws.append(_raw(stream))
-    return MocapRecording(path, tracks, raws, header, tuple(notes))
+    return MocapRecording(path, tracks, raws, header, tuple(notes), outputs)
 
 
 def add_mocap_stream(writer: XdfWriter, name: str, source_id: str = "", layout: str = "A", bodies: int = 6,

@@ -322,3 +322,27 @@ def test_deduced_timestamps_as_other_writers_use_them(tmp_path):
     path.write_bytes(data[:-3])  # cut inside the last deduced sample: the whole chunk is dropped
     rec = read_mocap_xdf(path)
     assert len(rec.stream("sig")) == 0 and rec.problems
+
+
+def test_fused_output_is_kept_apart_from_the_sensor_tracks(tmp_path):
+    """The application's own fused skeleton (world frame) must never be taken for a sensor by fusion or resync."""
+    from types import SimpleNamespace
+
+    from tracking.skeleton import SkeletonFrame
+    from tracking.sources.recorder import FUSED_STREAM, SessionRecorder
+
+    path = tmp_path / "session.xdf"
+    pose = np.linspace(0.0, 1.0, 75).reshape(25, 3)
+    with SessionRecorder(path) as rec:
+        for i in range(5):
+            t = 100.0 + i / 30
+            rec.record_sensor(SkeletonFrame(t, "kinect_1", 4, pose + [0, 0, 2.0], np.ones(25)))
+            rec.record_fused(SimpleNamespace(time=t, positions=pose, sigma=np.full(25, 0.01), coasting=np.zeros(25),
+                                             quality=np.ones(25)))
+    recording = read_mocap_xdf(path)
+    assert [t.name for t in recording.outputs] == [FUSED_STREAM]
+    assert FUSED_STREAM not in [t.name for t in recording.tracks] and len(recording.tracks) == 1
+    fused = recording.track(FUSED_STREAM)
+    assert fused.space == "world" and fused.sensor is None and len(fused) == 5
+    assert next(fused.frames()).frame == "world"
+    np.testing.assert_allclose(fused.positions[2, 0], pose, atol=1e-6)
