@@ -30,6 +30,14 @@ def _rays_near(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radius:
     return (oc @ oc - along**2 < radius**2) & (along > -radius)
 
 
+def _culled(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radius: float, exact) -> np.ndarray:
+    """(N,) hit distances: ``exact(origin, dirs)`` run only on the rays within the bounding sphere, inf elsewhere."""
+    out = np.full(len(dirs), np.inf)
+    near_rays = _rays_near(origin, dirs, centre, radius)
+    out[near_rays] = exact(origin, dirs[near_rays])
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Plane:
     """Infinite plane through ``point`` with unit ``normal`` (world, metres)."""
@@ -55,10 +63,7 @@ class Sphere:
     material: int = MAT_DIFFUSE
 
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        out = np.full(len(dirs), np.inf)
-        near_rays = _rays_near(origin, dirs, np.asarray(self.centre), self.radius)
-        out[near_rays] = self._intersect(origin, dirs[near_rays])
-        return out
+        return _culled(origin, dirs, np.asarray(self.centre), self.radius, self._intersect)
 
     def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         oc = origin - np.asarray(self.centre)
@@ -80,10 +85,7 @@ class Box:
     material: int = MAT_DIFFUSE
 
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        out = np.full(len(dirs), np.inf)
-        near_rays = _rays_near(origin, dirs, self.pose[:3, 3], float(np.linalg.norm(self.half)))
-        out[near_rays] = self._intersect(origin, dirs[near_rays])
-        return out
+        return _culled(origin, dirs, self.pose[:3, 3], float(np.linalg.norm(self.half)), self._intersect)
 
     def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         r, p = self.pose[:3, :3], self.pose[:3, 3]
@@ -129,10 +131,7 @@ class HoledPlate:
     def intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         half = np.array([(self.cols - 1) * self.spacing / 2 + self.margin, (self.rows - 1) * self.spacing / 2 + self.margin, self.thickness])
         centre = self.pose[:3, :3] @ [(self.cols - 1) * self.spacing / 2, (self.rows - 1) * self.spacing / 2, 0.0] + self.pose[:3, 3]
-        out = np.full(len(dirs), np.inf)
-        near_rays = _rays_near(origin, dirs, centre, float(np.linalg.norm(half)))
-        out[near_rays] = self._intersect(origin, dirs[near_rays])
-        return out
+        return _culled(origin, dirs, centre, float(np.linalg.norm(half)), self._intersect)
 
     def _intersect(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         r, p = self.pose[:3, :3], self.pose[:3, 3]
