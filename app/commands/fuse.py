@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="output rate (default: [fusion] offline_rate)")
     p.add_argument("--config", metavar="FILE", help="rehabvr.toml to use (default: built-in defaults)")
     p.add_argument("--no-smoothing", action="store_true", help="forward pass only (no backward pass)")
+    p.add_argument("--joint-model", metavar="FILE",
+                   help="joint-model TOML applied to the output (Kinect joints → anatomical joint centres; default: "
+                        "[fusion] joint_model; '' = off); fit one with `rehabvr validate … --fit-joint-model`")
     add_resync_option(p)
     p.add_argument("--seed", type=int, help="seed of the filter (default: [fusion] seed)")
     p.set_defaults(func=run)
@@ -49,6 +52,11 @@ def fuse_file(args: argparse.Namespace, console, start: float | None = None, end
         settings = replace(settings, smoothing=False)
     if getattr(args, "seed", None) is not None:
         settings = replace(settings, seed=args.seed)
+    if not hasattr(args, "joint_model"):
+        # `rehabvr bones` measures the Kinect-definition skeleton the filter constrains: no joint model there
+        settings = replace(settings, joint_model="")
+    elif args.joint_model is not None:
+        settings = replace(settings, joint_model=args.joint_model)
     if args.particles is not None and args.particles < 16:
         raise ConfigError("--particles must be at least 16")
     rate = args.rate if args.rate is not None else settings.offline_rate

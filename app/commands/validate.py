@@ -34,6 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--still-reference", help="reference of the still take")
     p.add_argument("--exercise", default="", help="exercise name printed in the table titles")
     p.add_argument("--output", "-o", help="folder for the CSV tables (default: next to FUSED)")
+    p.add_argument("--fit-joint-model", metavar="OUT.toml",
+                   help="instead of the tables: fit the joint model (Kinect joints → anatomical joint centres: per-joint "
+                        "offsets in the segment frame plus a knee/hip flexion term) by least squares from FUSED against "
+                        "--reference (and the --still-* pair when given), and write it for [fusion] joint_model or "
+                        "`rehabvr fuse --joint-model`; FUSED must have been fused without a joint model")
     p.add_argument("--config", help="rehabvr.toml to read [analysis] from")
     p.set_defaults(func=run)
 
@@ -106,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         return run_benchmark(args, console)
     if not (args.fused and args.reference):
         raise ConfigError("give the fused skeleton and --reference (or --benchmark)")
+    if args.fit_joint_model:
+        return run_fit_joint_model(args, console)
     results, tables = run_validation(args, console)
     r0 = results[0]
     console.print(f"lag {r0.lag:+.3f} s, {r0.times.size} samples compared after trimming; bias correction: "
@@ -132,4 +139,45 @@ def run_benchmark(args: argparse.Namespace, console) -> int:
         console.print(to_rich(t))
     if args.output:
         console.print(f"[green]wrote[/] {len(write_csv(tables, args.output, 'benchmark'))} CSV tables to {args.output}")
+    return 0
+
+
+def run_fit_joint_model(args: argparse.Namespace, console) -> int:
+    """Fit the joint model from (fused, reference) pairs aligned like a validation, and save it as TOML."""
+    import numpy as np
+
+    from app.config import load_config
+    from calibration.files import load_calibration
+    from tracking.analysis.reference import load_reference, load_tracked
+    from tracking.analysis.validate import prepare
+    from tracking.fusion.jointmodel import fit_joint_model, save_joint_model
+    from tracking.skeleton import JOINT_NAMES
+
+    settings = load_config(args.config).analysis
+    calib = load_calibration(args.calibration) if args.calibration else None
+    takes = [(args.fused, args.reference)]
+    if args.still_fused or args.still_reference:
+        if not (args.still_fused and args.still_reference):
+            raise ConfigError("--still-fused and --still-reference go together")
+        takes.append((args.still_fused, args.still_reference))
+    transform = load_transform(args.transform)
+    fused_all, ref_all = [], []
+    with console.status("loading and aligning…"):
+        for fused_path, ref_path in takes:
+            _, trk, ref, _, lag = prepare(load_tracked(fused_path, calib), load_reference(ref_path, args.mapping), settings, transform)
+            console.print(f"{fused_path}: {len(trk)} samples, lag {lag:+.3f} s")
+            fused_all.append(trk)
+            ref_all.append(ref)
+    fused, ref = np.concatenate(fused_all), np.concatenate(ref_all)
+    model = fit_joint_model(fused, ref, metadata={"fitted_from": [f"{a} vs {b}" for a, b in takes]})
+    with np.errstate(invalid="ignore"):
+        before = np.nanmean(np.linalg.norm(fused - ref, axis=-1), axis=0)
+        after = np.nanmean(np.linalg.norm(model.apply(fused) - ref, axis=-1), axis=0)
+    if not np.isfinite(after).any():
+        raise ConfigError("the fused skeleton and the reference share no joint samples to fit a joint model on")
+    for j in np.argsort(-np.nan_to_num(before))[:8]:
+        console.print(f"  {JOINT_NAMES[j]:<14} {100 * before[j]:5.2f} cm → {100 * after[j]:5.2f} cm")
+    path = save_joint_model(args.fit_joint_model, model)
+    console.print(f"mean joint error on the fitting takes {100 * np.nanmean(before):.2f} cm → {100 * np.nanmean(after):.2f} cm; "
+                  f"[green]wrote[/] {path}")
     return 0

@@ -26,6 +26,7 @@ from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
 from tracking.fusion.filter import TRUNK_JOINTS, ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
+from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
 from tracking.fusion.realtime import CONSENSUS_MIN, SAME_CAPTURE_S, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
@@ -368,7 +369,8 @@ def _coasting(grid: np.ndarray, observed: np.ndarray, coast_after: float, both_s
 def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settings: FusionSettings, rng: np.random.Generator,
                    bones: BoneLengths | None, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quick real-time fusion over the recording: the reference skeleton (times, (R, 25, 3), (R, 25) sigma)."""
-    fusion = RealtimeFusion(calibration, settings, rng, bones, particles=settings.reference_particles)
+    # the reference is matched against raw sensor skeletons, so it stays in the Kinect joint definition
+    fusion = RealtimeFusion(calibration, replace(settings, joint_model=""), rng, bones, particles=settings.reference_particles)
     frames = []
     for tr in tracks:
         for i in range(len(tr.times)):
@@ -403,17 +405,20 @@ def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settin
 
 def fuse_recording(recording, calibration: Calibration, settings: FusionSettings | None = None, bones: BoneLengths | None = None,
                    rate: float = 30.0, particles: int | None = None, progress: Callable[[int, int], None] | None = None,
-                   rng: np.random.Generator | None = None, offsets: dict[str, float] | None = None) -> FusedTrajectory:
+                   rng: np.random.Generator | None = None, offsets: dict[str, float] | None = None,
+                   joint_model: JointModel | None = None) -> FusedTrajectory:
     """Fuse a whole recording offline.
 
     recording : ``MocapRecording`` (``.tracks`` of ``MocapTrack``; positions in Kinect or depth space)
     calibration : the lab's calibration;  settings : ``[fusion]``;  bones : calibrated lengths (else estimated)
     rate : output grid rate, Hz;  particles : per joint (default ``settings.offline_particles``)
     progress : called as progress(done, total) while filtering;  offsets : informational, already applied
+    joint_model : correction to anatomical joint centres applied to the output (default: ``settings.joint_model``)
     Raises FusionInputError when no track has usable samples.
     """
     s = settings or FusionSettings()
     rng = rng if rng is not None else np.random.default_rng(s.seed)
+    joint_model = joint_model if joint_model is not None else joint_model_from_settings(s.joint_model)
     if not rate > 0:
         raise FusionInputError(f"the output rate must be positive, got {rate} Hz")
     skips = SkipLog()
@@ -477,5 +482,7 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
         positions[wsum == 0] = np.nan
     else:
         positions, sigma = fwd_p, fwd_s
+    if joint_model is not None:
+        positions = joint_model.apply(positions)
     quality = combined_quality(qual_a)
     return FusedTrajectory(grid, positions, sigma, coasting, quality, skips.by_sensor(), dict(offsets or {}), bones_used)

@@ -24,6 +24,7 @@ from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, nanmedian
 from tracking.fusion.filter import ParticleBank, combine_observations, log_likelihood, max_speeds, transition_sigma
 from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
+from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
 from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame, bone_lengths
@@ -146,11 +147,15 @@ class RealtimeFusion:
     settings : ``[fusion]`` settings;  rng : the filter's random generator
     bones : calibrated bone lengths (optional; else learnt online when ``online_bones``)
     particles : particles per joint (default ``settings.particles``)
+    joint_model : correction applied to the output poses (default: loaded from ``settings.joint_model``, empty = off);
+    the filter itself and its correspondence reference stay in the Kinect joint definition
     """
 
     def __init__(self, calibration: Calibration, settings: FusionSettings | None = None, rng: np.random.Generator | None = None,
-                 bones: BoneLengths | None = None, particles: int | None = None):
+                 bones: BoneLengths | None = None, particles: int | None = None, joint_model: JointModel | None = None):
         self.settings = settings or FusionSettings()
+        self.joint_model = joint_model if joint_model is not None else joint_model_from_settings(self.settings.joint_model)
+        self._head_shift = np.zeros(3)
         self.rng = rng if rng is not None else np.random.default_rng(self.settings.seed)
         self.cameras = {cam.name: cam for cam in calibration.cameras}
         self._camera_position = {cam.name: cam.position for cam in calibration.cameras}   # (3,) world m, computed once
@@ -386,7 +391,12 @@ class RealtimeFusion:
             self.online_bones.add(est, observed & ~coasting)
         self._estimate, self._sigma, self._last_step = est, sigma, t
         quality = combined_quality(q) if len(q) else np.zeros(N_JOINTS)
-        self.last = FusedSkeleton(t, est.copy(), sigma.copy(), coasting, quality)
+        out = est.copy()
+        if self.joint_model is not None:
+            out = self.joint_model.apply(est)
+            shift = out[HEAD] - est[HEAD]
+            self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
+        self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)
         return self.last
 
     # ------------------------------------------------------------------ outputs
@@ -394,7 +404,7 @@ class RealtimeFusion:
         """Head joint extrapolated to ``t`` with its velocity (cheap, for 75 Hz headset frames): ((3,) world m, σ m)."""
         if self._last_step is None:
             return np.full(3, np.nan), float("inf")
-        return self._estimate[HEAD] + self._velocity[HEAD] * (t - self._last_step), float(self._sigma[HEAD])
+        return self._estimate[HEAD] + self._head_shift + self._velocity[HEAD] * (t - self._last_step), float(self._sigma[HEAD])
 
     def diagnostics(self) -> dict[str, SensorDiagnostics]:
         """Per sensor: frames seen and used, mirror events, chosen body, mean quality, skipped input by reason."""

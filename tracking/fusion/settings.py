@@ -129,3 +129,8 @@ class FusionSettings:
     #: Transition noise: > 0 reads it from a pool of Gaussian values (64 one-joint windows, each joint at a random
     #: offset per step, a quarter window redrawn per step); 0 draws all of it fresh every step (slower).
     noise_pool: int = 16
+
+    # --- joint model (thesis §3.4.3, tracking/fusion/jointmodel.py) ---
+    #: Joint-model TOML (Kinect joint definition → anatomical joint centre) applied to the fused output in real
+    #: time and offline; fit one with `rehabvr validate … --fit-joint-model`.  Empty = off.
+    joint_model: str = ""

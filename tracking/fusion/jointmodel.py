@@ -1,0 +1,250 @@
+"""Joint model: Kinect joint definition → anatomical joint centre, a calibration product (thesis §3.4.3).
+
+The Kinect's skeleton places each joint where its body-part classifier puts
+it, not at the anatomical joint centre a marker-based system reconstructs:
+hips sit high and wide, knees toward the skin, the spine toward the back.
+That offset is (nearly) fixed in the frame of the segment ending at the joint
+and common to every sensor, so fusing four sensors cannot average it away.
+The thesis removes it for validation only (eq. 3.2–3.4, fitted on the take
+itself); here the clinic fits it once against its reference system and the
+fusion applies it to every fused pose, in real time and offline.
+
+Model, per joint j, with R_j the (3, 3) segment frame built from the fused
+skeleton itself (columns x forward, y to the subject's left, z along the
+segment toward the parent — "up" when standing), f_j ≥ 0 the joint's flexion
+(knees: knee flexion, hips: hip flexion, in units of 90°; 0 for other joints):
+
+    anatomical_j = fused_j − R_j (d_j + c_j f_j)
+
+d_j (3,) m is the constant offset (thesis eq. 3.4's bias), c_j (3,) m per 90°
+the flexion-dependent part that a constant offset cannot remove.  Both are
+fitted by least squares from (fused, reference) pairs in world frame, metres.
+The model is stored as TOML (``save_joint_model`` / ``load_joint_model``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tracking.errors import FormatError
+from tracking.skeleton import JOINT_INDEX, JOINT_NAMES, N_JOINTS, PARENT
+from tracking.tomlfile import read_toml
+
+J = JOINT_INDEX
+FORMAT = "rehabvr-joint-model"
+VERSION = 1
+#: Flexion is expressed in units of this many degrees (so c_j is the offset at a right-angle flexion).
+FLEXION_UNIT_DEG = 90.0
+#: A fitted residual farther than this many robust sigmas (1.4826 × MAD) from the fit is refitted without, once.
+OUTLIER_SIGMAS = 3.0
+#: Fewer finite (fused, reference) pairs than this for a joint: its correction stays zero.
+MIN_SAMPLES = 30
+#: Below this norm the lateral reference is too close to the segment axis; the forward axis is used instead.
+DEGENERATE = 0.3
+
+PELVIS = (J["SpineBase"], J["HipLeft"], J["HipRight"])
+THORAX = (J["SpineMid"], J["SpineShoulder"], J["Neck"], J["Head"], J["ShoulderLeft"], J["ShoulderRight"])
+ARMS = tuple(J[n + s] for n in ("Elbow", "Wrist", "Hand", "HandTip", "Thumb") for s in ("Left", "Right"))
+FLEXING = {J["KneeLeft"]: "knee", J["KneeRight"]: "knee", J["HipLeft"]: "hip", J["HipRight"]: "hip"}
+
+
+@dataclass(frozen=True, eq=False)
+class JointModel:
+    """Per-joint correction in the segment frame.
+
+    offsets : (25, 3) float — d_j, metres, segment frame (x forward, y left, z toward the parent)
+    flexion : (25, 3) float — c_j, metres per 90° of flexion (non-zero only for knees and hips)
+    metadata : free text about the fit (source takes, residuals)
+    """
+
+    offsets: np.ndarray
+    flexion: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    def apply(self, positions: np.ndarray) -> np.ndarray:
+        """Fused skeletons (..., 25, 3) world m → anatomical joint centres, same shape (NaN stays NaN)."""
+        p = np.asarray(positions, dtype=np.float64)
+        return p - correction(p, self.offsets, self.flexion)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _frame(axis: np.ndarray, lateral: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) frames with z = axis, y = lateral ⟂ z (forward × z when lateral is nearly along z), x = y × z."""
+    z = _unit(axis)
+    y = lateral - np.einsum("...i,...i", lateral, z)[..., None] * z
+    ny = np.linalg.norm(y, axis=-1, keepdims=True)
+    alt = np.cross(z, forward)     # z × forward points to the subject's left when z is up
+    y = np.where(ny >= DEGENERATE * np.linalg.norm(lateral, axis=-1, keepdims=True), y, alt)
+    y = _unit(y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=-1)
+
+
+def segment_frames(positions: np.ndarray) -> np.ndarray:
+    """Segment frame of every joint from the skeleton itself: (..., 25, 3) world m → (..., 25, 3, 3) R_world_segment.
+
+    Pelvis joints (SpineBase, hips): z SpineBase→SpineMid, y HipRight→HipLeft.  Thorax joints (SpineMid up to
+    Head, shoulders): z SpineMid→SpineShoulder, y ShoulderRight→ShoulderLeft.  Limbs: z from the joint to its
+    parent, y the pelvis (legs) or thorax (arms) lateral axis made orthogonal, x = y × z.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    sb, sm, ss = p[..., J["SpineBase"], :], p[..., J["SpineMid"], :], p[..., J["SpineShoulder"], :]
+    hip_lat = p[..., J["HipLeft"], :] - p[..., J["HipRight"], :]
+    sho_lat = p[..., J["ShoulderLeft"], :] - p[..., J["ShoulderRight"], :]
+    pelvis = _frame(sm - sb, hip_lat, np.cross(hip_lat, sm - sb))
+    thorax = _frame(ss - sm, sho_lat, np.cross(sho_lat, ss - sm))
+    parent = np.where(PARENT >= 0, PARENT, J["SpineBase"])
+    limb_axis = p[..., parent, :] - p                                                  # (..., 25, 3)
+    arm = np.zeros(N_JOINTS, dtype=bool)
+    arm[list(ARMS)] = True
+    lat = np.where(arm[:, None], sho_lat[..., None, :], hip_lat[..., None, :])
+    fwd_ref = np.where(arm[:, None, None], thorax[..., None, :, :], pelvis[..., None, :, :])[..., :, 0]
+    frames = _frame(limb_axis, lat, fwd_ref)
+    frames[..., list(PELVIS), :, :] = pelvis[..., None, :, :]
+    frames[..., list(THORAX), :, :] = thorax[..., None, :, :]
+    return frames
+
+
+def flexion_features(positions: np.ndarray) -> np.ndarray:
+    """(..., 25, 3) world m → (..., 25) flexion of knees and hips in units of 90°, clipped at 0 (extension); 0 elsewhere."""
+    from tracking.analysis.angles import hip_flexion, knee_flexion
+
+    p = np.asarray(positions, dtype=np.float64)
+    out = np.zeros(p.shape[:-1])
+    for j, kind in FLEXING.items():
+        side = JOINT_NAMES[j].removeprefix("Knee").removeprefix("Hip")
+        angle = knee_flexion(p, side) if kind == "knee" else hip_flexion(p, side)
+        out[..., j] = np.clip(angle, 0.0, 180.0) / FLEXION_UNIT_DEG
+    return out
+
+
+def correction(positions: np.ndarray, offsets: np.ndarray, flexion: np.ndarray) -> np.ndarray:
+    """World offsets R_j (d_j + c_j f_j) to subtract: (..., 25, 3) world m (NaN where the frame is undefined)."""
+    frames = segment_frames(positions)
+    f = np.nan_to_num(flexion_features(positions))
+    local = offsets + f[..., None] * flexion                                 # (..., 25, 3) segment frame
+    return np.einsum("...jab,...jb->...ja", frames, local)
+
+
+def _lstsq_robust(design: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares target ≈ design @ beta, refitted once without residuals beyond OUTLIER_SIGMAS robust sigmas.
+
+    design : (N, P);  target : (N, 3)  →  (beta (P, 3), kept (N,) bool)
+    """
+    beta = np.linalg.lstsq(design, target, rcond=None)[0]
+    res = np.linalg.norm(target - design @ beta, axis=1)
+    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    kept = res <= np.median(res) + OUTLIER_SIGMAS * max(mad, 1e-6)
+    if kept.sum() >= design.shape[1] + 2 and not kept.all():
+        beta = np.linalg.lstsq(design[kept], target[kept], rcond=None)[0]
+    return beta, kept
+
+
+def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = True, metadata: dict | None = None) -> JointModel:
+    """Least-squares joint model from paired skeletons (thesis eq. 3.3–3.4, plus the flexion term).
+
+    fused : (T, 25, 3) world m — the fusion's output;  reference : (T, 25, 3) world m — anatomical joint centres
+    at the same instants (NaN where missing);  flexion : also fit c_j for knees and hips
+    Residuals in the fused segment frame, e_t = R_jᵀ (fused − reference), are fitted as e_t = d_j + c_j f_t
+    (constant only for joints without a flexion term).  Joints with fewer than MIN_SAMPLES pairs get zeros.
+    """
+    fused = np.asarray(fused, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
+    if fused.shape != reference.shape or fused.ndim != 3 or fused.shape[1:] != (N_JOINTS, 3):
+        raise FormatError(f"joint-model fit needs fused and reference skeletons of the same shape (T, 25, 3), "
+                          f"got {fused.shape} and {reference.shape}")
+    frames = segment_frames(fused)
+    local = np.einsum("tjab,tja->tjb", frames, fused - reference)         # R_jᵀ (f_j − t_j)
+    feat = flexion_features(fused)
+    offsets = np.zeros((N_JOINTS, 3))
+    gains = np.zeros((N_JOINTS, 3))
+    residual = np.full(N_JOINTS, np.nan)
+    counts = np.zeros(N_JOINTS, dtype=int)
+    for j in range(N_JOINTS):
+        ok = np.isfinite(local[:, j]).all(axis=1) & np.isfinite(feat[:, j])
+        counts[j] = int(ok.sum())
+        if counts[j] < MIN_SAMPLES:
+            continue
+        e = local[ok, j]
+        use_flex = flexion and j in FLEXING and np.ptp(feat[ok, j]) > 0.1
+        design = np.column_stack([np.ones(counts[j]), feat[ok, j]]) if use_flex else np.ones((counts[j], 1))
+        beta, kept = _lstsq_robust(design, e)
+        offsets[j] = beta[0]
+        if use_flex:
+            gains[j] = beta[1]
+        residual[j] = float(np.sqrt(np.mean(np.sum((e[kept] - design[kept] @ beta) ** 2, axis=1))))
+    meta = dict(metadata or {})
+    meta.setdefault("samples", int(counts.max(initial=0)))
+    meta["residual_rms_m"] = {JOINT_NAMES[j]: round(float(residual[j]), 5) for j in range(N_JOINTS) if np.isfinite(residual[j])}
+    return JointModel(offsets, gains, meta)
+
+
+# ---------------------------------------------------------------- TOML
+
+def save_joint_model(path: str | os.PathLike, model: JointModel) -> Path:
+    """Write ``model`` as TOML: format/version, [metadata], and [joints.<Name>] offset / flexion (metres)."""
+    import tomli_w
+
+    doc = {"format": FORMAT, "version": VERSION,
+           "units": "metres; segment frame x forward, y to the subject's left, z toward the parent joint; "
+                    "flexion is per 90 degrees of knee or hip flexion",
+           "metadata": {k: v for k, v in model.metadata.items() if v is not None},
+           "joints": {}}
+    for j, name in enumerate(JOINT_NAMES):
+        entry = {"offset": [round(float(v), 6) for v in model.offsets[j]]}
+        if np.any(model.flexion[j] != 0):
+            entry["flexion"] = [round(float(v), 6) for v in model.flexion[j]]
+        doc["joints"][name] = entry
+    path = Path(path)
+    path.write_text("# rehabvr joint model: anatomical = fused - R_segment (offset + flexion x f), see docs/fusion.md\n"
+                    + tomli_w.dumps(doc), encoding="utf-8")
+    return path
+
+
+def _vector(value, where: str) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or v.shape != (3,) or not np.isfinite(v).all() or np.abs(v).max() > 0.5:
+        raise FormatError(f"{where} must be three finite numbers in metres (each within ±0.5), got {value!r}")
+    return v
+
+
+def load_joint_model(path: str | os.PathLike) -> JointModel:
+    """Read a joint-model TOML file; any problem raises one FormatError sentence naming the file."""
+    path = Path(path)
+    doc = read_toml(path, FormatError, "joint-model file", "(fit one with `rehabvr validate … --fit-joint-model`)")
+    if doc.get("format") != FORMAT:
+        raise FormatError(f"joint-model file {path} is not a rehabvr joint model (format = {doc.get('format')!r})")
+    if doc.get("version") != VERSION:
+        raise FormatError(f"joint-model file {path} has version {doc.get('version')!r}; this rehabvr reads version {VERSION}")
+    joints = doc.get("joints")
+    if not isinstance(joints, dict):
+        raise FormatError(f"joint-model file {path} has no [joints] table")
+    offsets = np.zeros((N_JOINTS, 3))
+    gains = np.zeros((N_JOINTS, 3))
+    for name, entry in joints.items():
+        if name not in J:
+            raise FormatError(f"joint-model file {path} names an unknown joint {name!r}")
+        if not isinstance(entry, dict) or set(entry) - {"offset", "flexion"}:
+            raise FormatError(f"joint-model file {path}: [joints.{name}] may hold only offset and flexion")
+        if "offset" in entry:
+            offsets[J[name]] = _vector(entry["offset"], f"joint-model file {path}: joints.{name}.offset")
+        if "flexion" in entry:
+            gains[J[name]] = _vector(entry["flexion"], f"joint-model file {path}: joints.{name}.flexion")
+    meta = doc.get("metadata", {})
+    return JointModel(offsets, gains, dict(meta) if isinstance(meta, dict) else {})
+
+
+def joint_model_from_settings(path: str) -> JointModel | None:
+    """The ``[fusion] joint_model`` setting → the loaded model, or None when empty (off)."""
+    return load_joint_model(path) if path else None
