@@ -26,6 +26,7 @@ from dataclasses import replace
 import numpy as np
 
 from calibration.files import Calibration
+from tracking.fusion.jointmodel import JointModel, fit_joint_model
 from tracking.fusion.offline import fuse_recording
 from tracking.fusion.realtime import RealtimeFusion
 from tracking.fusion.settings import FusionSettings
@@ -84,12 +85,15 @@ def model_aligned(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return est - np.einsum("tjab,jb->tja", frames, bias)
 
 
-def metrics(est: np.ndarray, truth: np.ndarray) -> dict:
-    """Errors of (T, 25, 3) estimates against truth, raw and after model alignment."""
+def metrics(est: np.ndarray, truth: np.ndarray, joint_model: JointModel | None = None) -> dict:
+    """Errors of (T, 25, 3) estimates against truth: raw, after model alignment, and with the joint model applied."""
     raw = metrics_raw(est, truth)
     with np.errstate(invalid="ignore"):
         aligned = metrics_raw(model_aligned(est, truth), truth)
+        modelled = metrics_raw(joint_model.apply(est), truth) if joint_model is not None else None
     raw.update({f"aligned_{k}": v for k, v in aligned.items()})
+    if modelled is not None:
+        raw.update({f"model_{k}": v for k, v in modelled.items()})
     return raw
 
 
@@ -168,38 +172,67 @@ def run_offline(session, settings: FusionSettings, grid: np.ndarray, particles: 
     return out.reshape(len(grid), N_JOINTS, 3), (traj.times[-1] - traj.times[0]) / elapsed
 
 
+# ---------------------------------------------------------------- joint model
+
+#: Calibration takes the joint model is fitted on: other exercises AND other seeds than any evaluation take.
+CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102))
+
+
+def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration: float) -> JointModel:
+    """The clinic's procedure on the simulator: fuse the calibration takes offline (no joint model), pair them with
+    their anatomical truth in world (the reference system shares the world frame, no per-take alignment) and fit."""
+    from tracking.sim.session import simulate_session
+
+    fused, truth = [], []
+    for exercise, seed in CALIBRATION_TAKES:
+        session = simulate_session(exercise, duration=duration, seed=seed, calibration_error=True)
+        grid = np.arange(WARMUP_S, session.truth.times[-1] - 0.1, 1 / EVAL_RATE)
+        fused.append(run_offline(session, replace(settings, joint_model=""), grid, particles)[0])
+        truth.append(session.truth.at(grid))
+    takes = ", ".join(f"{e} seed {s}" for e, s in CALIBRATION_TAKES)
+    return fit_joint_model(np.concatenate(fused), np.concatenate(truth), metadata={"fitted_from": takes})
+
+
 # ---------------------------------------------------------------- report
 
 def evaluate(exercise: str, duration: float | None, seed: int, settings: FusionSettings, rt_particles: int, off_particles: int,
-             variants: bool) -> dict:
+             variants: bool, joint_model: JointModel | None = None) -> dict:
     from tracking.sim.session import simulate_session
 
     session = simulate_session(exercise, duration=duration, seed=seed, calibration_error=True)
     t_end = session.truth.times[-1]
     grid = np.arange(WARMUP_S, t_end - 0.1, 1 / EVAL_RATE)
     truth = session.truth.at(grid)
+    jm = joint_model
     rows: dict[str, dict] = {}
     rt, rt_ms = run_realtime(session, settings, grid, rt_particles)
-    rows["fused real time"] = metrics(rt, truth)
+    rows["fused real time"] = metrics(rt, truth, jm)
     off, off_xrt = run_offline(session, settings, grid, off_particles)
-    rows["fused offline"] = metrics(off, truth)
+    rows["fused offline"] = metrics(off, truth, jm)
     if variants:
-        rows["real time, max-weight"] = metrics(run_realtime(session, replace(settings, estimate="max_weight"), grid, rt_particles)[0], truth)
-        rows["offline, max-weight"] = metrics(run_offline(session, replace(settings, estimate="max_weight"), grid, off_particles)[0], truth)
-        rows["offline, forward only"] = metrics(run_offline(session, replace(settings, smoothing=False), grid, off_particles)[0], truth)
+        rows["real time, max-weight"] = metrics(run_realtime(session, replace(settings, estimate="max_weight"), grid, rt_particles)[0], truth, jm)
+        rows["offline, max-weight"] = metrics(run_offline(session, replace(settings, estimate="max_weight"), grid, off_particles)[0], truth, jm)
+        rows["offline, forward only"] = metrics(run_offline(session, replace(settings, smoothing=False), grid, off_particles)[0], truth, jm)
     pos, st = latest_frames(session.tracks, session.calibration_used, grid)
     for k, tr in enumerate(session.tracks):
-        rows[f"single {tr.sensor}"] = metrics(pos[k], truth)
+        rows[f"single {tr.sensor}"] = metrics(pos[k], truth, jm)
     with np.errstate(invalid="ignore"):
-        rows["naive average"] = metrics(naive_average(pos, st), truth)
+        rows["naive average"] = metrics(naive_average(pos, st), truth, jm)
     return {"rows": rows, "rt_ms": rt_ms, "offline_xrt": off_xrt, "duration": t_end}
+
+
+BLOCKS = (("", "raw (Kinect joint definition vs anatomical truth)"),
+          ("model_", "joint model applied (fitted on other takes: " + ", ".join(f"{e} seed {s}" for e, s in CALIBRATION_TAKES) + ")"),
+          ("aligned_", "after model alignment (thesis §3.4.3, fitted on this same take: optimistic)"))
 
 
 def print_exercise(name: str, result: dict) -> None:
     rows = result["rows"]
     print(f"\n== {name} ({result['duration']:.0f} s; real-time step {result['rt_ms']:.2f} ms mean incl. correspondence; "
           f"offline {result['offline_xrt']:.1f}x real time)")
-    for prefix, title in (("", "raw (Kinect joint definition vs anatomical truth)"), ("aligned_", "after model alignment (thesis §3.4.3)")):
+    for prefix, title in BLOCKS:
+        if prefix + "mean_cm" not in next(iter(rows.values())):
+            continue
         print(f"  {title}")
         print(f"  {'method':<24} {'mean cm':>8} {'<10 cm %':>9} {'cover %':>8} {'leg °':>7} {'leg r':>6} {'back °':>7} {'back r':>7}")
         for method, m in rows.items():
@@ -210,25 +243,32 @@ def print_exercise(name: str, result: dict) -> None:
 
 def print_per_joint(results: dict[str, dict]) -> None:
     methods = ["fused real time", "fused offline", "best single", "naive average"]
-    print("\nper-joint mean error over all exercises (cm):")
-    print(f"  {'joint':<14}" + "".join(f"{m:>17}" for m in methods))
-    acc = {m: [] for m in methods}
+    modelled = "model_per_joint_cm" in next(iter(results.values()))["rows"]["fused offline"]
+    columns = methods + (["offline + jmodel"] if modelled else [])
+    print("\nper-joint mean error over all exercises (cm), raw" + (" and offline with the joint model:" if modelled else ":"))
+    print(f"  {'joint':<14}" + "".join(f"{m:>17}" for m in columns))
+    acc = {m: [] for m in columns}
     for res in results.values():
         rows = res["rows"]
         singles = {k: v for k, v in rows.items() if k.startswith("single")}
         best = min(singles.values(), key=lambda m: m["mean_cm"])
         for m in methods:
             acc[m].append((best if m == "best single" else rows[m])["per_joint_cm"])
+        if modelled:
+            acc["offline + jmodel"].append(rows["fused offline"]["model_per_joint_cm"])
+    methods = columns
     for j, name in enumerate(JOINT_NAMES):
         print(f"  {name:<14}" + "".join(f"{np.nanmean([a[j] for a in acc[m]]):17.2f}" for m in methods))
 
 
 def check_targets(results: dict[str, dict]) -> None:
-    print("\ntargets (issue 3), raw and after model alignment:")
+    print("\ntargets (issue 3): raw, with the joint model fitted on other takes, and after same-take model alignment:")
     for name, res in results.items():
         rows = res["rows"]
-        for prefix in ("", "aligned_"):
-            tag = "aligned" if prefix else "raw    "
+        for prefix in ("", "model_", "aligned_"):
+            if prefix + "mean_cm" not in rows["fused offline"]:
+                continue
+            tag = {"": "raw    ", "model_": "jmodel ", "aligned_": "aligned"}[prefix]
             g = {k: {m: v[prefix + m] for m in ("mean_cm", "within_10cm", "leg_deg", "back_deg")} for k, v in rows.items()}
             rt, off = g["fused real time"], g["fused offline"]
             best = min(v["mean_cm"] for k, v in g.items() if k.startswith("single"))
@@ -256,14 +296,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=None, help="take length, s (default: 20, quick 8)")
     parser.add_argument("--variants", action="store_true", help="also max-weight estimates and offline forward-only")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--no-joint-model", action="store_true", help="skip fitting the joint model on the calibration takes")
     args = parser.parse_args(argv)
     exercises = args.exercises or (["walking", "marching"] if args.quick else ["walking", "marching", "lifting", "squat", "rotation_right"])
     duration = args.duration or (8.0 if args.quick else 20.0)
     settings = FusionSettings()
     off_particles = 1024 if args.quick else settings.offline_particles
+    joint_model = None
+    if not args.no_joint_model:
+        t0 = time.perf_counter()
+        joint_model = fit_benchmark_joint_model(settings, off_particles, duration)
+        print(f"joint model fitted on {joint_model.metadata['fitted_from']} ({time.perf_counter() - t0:.0f} s); "
+              "applied to every method's output below (rows 'joint model applied')")
     results = {}
     for ex in exercises:
-        results[ex] = evaluate(ex, duration, args.seed, settings, settings.particles, off_particles, args.variants)
+        results[ex] = evaluate(ex, duration, args.seed, settings, settings.particles, off_particles, args.variants, joint_model)
         print_exercise(ex, results[ex])
     print_per_joint(results)
     check_targets(results)
