@@ -81,22 +81,35 @@ def fused_step_numpy(x, logw, pool, offsets, sig, drift, mean, a, parent, length
             lw[:] = 0.0
 
 
-def _exp_nonpositive(z, top, out, bits):
-    """out[i] = exp(z[i] − top) for z ≤ top (float32), the exponent clamped below at EXP_FLOOR.
+def _exp_nonpositive_parts(z, top, out, bits):
+    """The two factors of exp(z[i] − top) for z ≤ top (float32), the exponent clamped below at EXP_FLOOR:
+    out[i] = 2^f (polynomial) and bits[i] = the bits of the float 2^n; exp = out[i] · bits.view(float32)[i].
 
     Hand-written because numba has no vector exp without Intel's SVML: exp(z) = 2^n · 2^f, n = ⌊z log2 e⌋,
-    2^f by polynomial and 2^n built in the float's exponent bits, so the loop vectorises.
+    2^f by polynomial and 2^n built in the float's exponent bits, so the loop vectorises.  The product is left
+    to the caller's next pass over the weights (one sweep fewer).
     """
     c0, c1, c2, c3, c4, c5 = EXP2_POLY
-    fbits = bits.view(np.float32)
     for i in range(z.size):
         t = max(z[i] - top, np.float32(EXP_FLOOR)) * np.float32(LOG2E)
         n = np.floor(t)
         f = t - n
         out[i] = np.float32(c0) + f * (np.float32(c1) + f * (np.float32(c2) + f * (np.float32(c3) + f * (np.float32(c4) + f * np.float32(c5)))))
         bits[i] = (np.int32(n) + np.int32(127)) << np.int32(23)
-    for i in range(z.size):
-        out[i] *= fbits[i]
+
+
+def _max_f32(v):
+    """max of a float32 array: eight running maxima, because a single ``top = max(top, v[i])`` chain does not vectorise
+    (a third of the step's time went into it)."""
+    n = v.size
+    m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = v[0]
+    k = n - n % 8
+    for i in range(0, k, 8):
+        m0, m1, m2, m3 = max(m0, v[i]), max(m1, v[i + 1]), max(m2, v[i + 2]), max(m3, v[i + 3])
+        m4, m5, m6, m7 = max(m4, v[i + 4]), max(m5, v[i + 5]), max(m6, v[i + 6]), max(m7, v[i + 7])
+    for i in range(k, n):
+        m0 = max(m0, v[i])
+    return max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
 
 
 def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, ess_min, uniforms, use_max,
@@ -138,11 +151,10 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
             ex, ey, ez = xi - mx, yi - my, zi - mz
             v = lw[i] - aj * (ex * ex + ey * ey + ez * ez)
             lw[i] = v
-    top = lw[0]
-    for i in range(p):
-        top = max(top, lw[i])
-    _exp_nonpositive(lw, top, wbuf, bits)
-    # pass 2: weighted moments about the first particle (less cancellation in float32)
+    _exp_nonpositive_parts(lw, _max_f32(lw), wbuf, bits)
+    scale2n = bits.view(np.float32)
+    # pass 2: the weights (product of the exp's factors) and their moments about the first particle (less
+    # cancellation in float32)
     cx, cy, cz = xs[0], ys[0], zs[0]
     # float32 sums: fastmath splits them over the vector lanes, and the moments are about a nearby particle
     sw = np.float32(0.0)
@@ -152,7 +164,8 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
     s1z = np.float32(0.0)
     s2 = np.float32(0.0)
     for i in range(p):
-        w = wbuf[i]
+        w = wbuf[i] * scale2n[i]
+        wbuf[i] = w
         ux, uy, uz = xs[i] - cx, ys[i] - cy, zs[i] - cz
         sw += w
         sww += w * w
@@ -225,7 +238,8 @@ def _fused_step_threads(x, logw, pool, offsets, sig, drift, mean, a, parent, len
                         np.zeros((3, p), dtype=np.float32))
 
 
-_exp_nonpositive = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive) if HAVE_NUMBA else _exp_nonpositive
+_exp_nonpositive_parts = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive_parts) if HAVE_NUMBA else _exp_nonpositive_parts
+_max_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_max_f32) if HAVE_NUMBA else _max_f32
 _joint_step = numba.njit(cache=True, fastmath=True, nogil=True)(_joint_step) if HAVE_NUMBA else _joint_step
 fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_serial) if HAVE_NUMBA else fused_step_numpy
 #: The same kernel with the joints spread over numba's threads (offline, ``offline_threads`` ≠ 1); compiled on first use in each
