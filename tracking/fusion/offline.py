@@ -30,6 +30,7 @@ from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
 from tracking.fusion.realtime import CONSENSUS_MIN, SAME_CAPTURE_S, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
+from tracking.fusion.trunk import apply_trunk_model, fit_trunk_model
 from tracking.skeleton import BONES, JOINT_NAMES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
@@ -482,6 +483,10 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
         positions[wsum == 0] = np.nan
     else:
         positions, sigma = fwd_p, fwd_s
+    if s.trunk_model and s.trunk_weight > 0:
+        trunk = fit_trunk_model(positions)
+        if trunk is not None:
+            positions = apply_trunk_model(positions, trunk, s.trunk_weight)
     if joint_model is not None:
         positions = joint_model.apply(positions)
     quality = combined_quality(qual_a)

@@ -130,6 +130,13 @@ class FusionSettings:
     #: offset per step, a quarter window redrawn per step); 0 draws all of it fresh every step (slower).
     noise_pool: int = 16
 
+    # --- trunk model (tracking/fusion/trunk.py) ---
+    #: Offline: refit the eight pelvis and spine joints together as one shape that bends with the trunk's lean,
+    #: learnt from the take's own fused poses (steadies the back angle against slow per-joint errors).
+    trunk_model: bool = True
+    #: Share of the trunk model in the output trunk joints (0 = fused joints as they are, 1 = the fitted shape).
+    trunk_weight: float = 1.0
+
     # --- joint model (thesis §3.4.3, tracking/fusion/jointmodel.py) ---
     #: Joint-model TOML (Kinect joint definition → anatomical joint centre) applied to the fused output in real
     #: time and offline; fit one with `rehabvr validate … --fit-joint-model`.  Empty = off.

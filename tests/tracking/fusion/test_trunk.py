@@ -1,0 +1,75 @@
+"""Trunk model: rigid fit, lean-dependent shape, back angle steadied against slow per-joint errors."""
+
+import numpy as np
+
+from tracking.analysis.angles import back_angle
+from tracking.fusion.trunk import TRUNK, apply_trunk_model, fit_trunk_model, kabsch, trunk_template
+from tracking.sim.kinect import gauss_markov
+from tracking.sim.motion import make_motion
+from tracking.skeleton import JOINT_INDEX
+
+J = JOINT_INDEX
+
+
+def _wobbly(exercise: str, seed: int):
+    """Truth (T, 25, 3) and the same with a slow independent error per joint (1 cm, τ 1.5 s) plus white noise."""
+    m = make_motion(exercise, duration=12.0, rate=30.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    noisy = m.positions + gauss_markov(rng, m.times, (25, 3), 0.01, 1.5) + rng.normal(0, 0.003, m.positions.shape)
+    return m.positions, noisy
+
+
+def _back_err(est, truth):
+    return float(np.nanmean(np.abs(back_angle(est) - back_angle(truth))))
+
+
+def test_kabsch_recovers_a_rigid_motion():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(8, 3))
+    a = np.radians(30)
+    r = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    x = (src @ r.T + [1.0, 2.0, 0.5])[None]
+    w = np.ones((1, 8))
+    w[0, 3] = 0.0
+    x[0, 3] = np.nan                      # a missing joint does not disturb the fit
+    rr, t = kabsch(src, x, w)
+    np.testing.assert_allclose(rr[0], r, atol=1e-9)
+    np.testing.assert_allclose(t[0], [1.0, 2.0, 0.5], atol=1e-9)
+
+
+def test_trunk_model_steadies_the_back_angle_when_upright_and_when_bending():
+    for exercise in ("marching", "flexion"):
+        before = after = 0.0
+        for seed in (3, 4, 5):     # the slow error's own average over a 12 s take varies: judge three takes
+            truth, noisy = _wobbly(exercise, seed)
+            out = apply_trunk_model(noisy, fit_trunk_model(noisy))
+            before += _back_err(noisy, truth)
+            after += _back_err(out, truth)
+            other = np.setdiff1d(np.arange(25), TRUNK)
+            np.testing.assert_array_equal(out[:, other], noisy[:, other])   # limbs untouched
+        assert after < 0.65 * before, exercise
+
+
+def test_bending_needs_the_lean_dependent_shape():
+    rigid = bending = 0.0
+    for seed in (4, 5):
+        truth, noisy = _wobbly("flexion", seed)
+        rigid += _back_err(apply_trunk_model(noisy, trunk_template(noisy)), truth)
+        bending += _back_err(apply_trunk_model(noisy, fit_trunk_model(noisy)), truth)
+        assert np.abs(fit_trunk_model(noisy).slope).max() > 0.005
+    assert bending < 0.85 * rigid
+
+
+def test_weight_blends_and_sparse_poses_stay_as_fused():
+    truth, noisy = _wobbly("walking", 5)
+    model = fit_trunk_model(noisy)
+    half = apply_trunk_model(noisy, model, 0.5)
+    full = apply_trunk_model(noisy, model, 1.0)
+    np.testing.assert_allclose(half, 0.5 * (noisy + full), atol=1e-12)
+    sparse = noisy[:3].copy()
+    sparse[:, TRUNK[:4]] = np.nan                       # 4 of 8 trunk joints left: below MIN_JOINTS
+    np.testing.assert_array_equal(apply_trunk_model(sparse, model), sparse)
+    one = noisy[10].copy()
+    one[J["SpineMid"]] = np.nan                         # one missing trunk joint is filled by the fit
+    assert np.isfinite(apply_trunk_model(one, model)[J["SpineMid"]]).all()
+    assert fit_trunk_model(np.full((10, 25, 3), np.nan)) is None

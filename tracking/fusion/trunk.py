@@ -1,0 +1,176 @@
+"""Rigid trunk model: pelvis and spine joints estimated together (steadies the back angle).
+
+The back angle (SpineBase→SpineMid against the floor, thesis §3.5) rests on two
+joints only 15–20 cm apart, so a slow per-joint error of 1 cm tilts it by
+several degrees, and a temporal filter cannot remove an error that drifts over
+seconds.  The trunk — pelvis and spine from SpineBase to the shoulders — is
+nearly rigid in most exercises, so its eight joints are fitted together: a
+template shape (learnt from the fused skeleton itself by generalised
+Procrustes) is placed on each fused pose by a least-squares rigid fit (Kabsch),
+and the fitted trunk joints replace the fused ones, blended by ``weight``.  The
+longer baseline (hips to shoulders, ~50 cm) and eight independent joints make
+the trunk's orientation several times steadier than the SpineBase→SpineMid
+segment alone.  Positions are world metres, (..., 25, 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.skeleton import JOINT_INDEX
+
+J = JOINT_INDEX
+#: Joints of the rigid trunk.
+TRUNK = np.array([J[n] for n in ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "HipLeft", "HipRight",
+                                 "ShoulderLeft", "ShoulderRight")])
+#: Fewer finite trunk joints than this in a pose: the pose is left as fused.
+MIN_JOINTS = 5
+#: Procrustes iterations when learning the template.
+ITERATIONS = 3
+
+
+def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid (R, t) minimising Σ w_i |R s_i + t − x_i|², batched (Kabsch 1976; no reflection).
+
+    source : (M, 3) template;  target : (N, M, 3) poses;  weights : (N, M) ≥ 0 (0 = missing)
+    returns : R (N, 3, 3), t (N, 3)
+    """
+    w = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    x = np.nan_to_num(target)
+    cs = np.einsum("nm,mi->ni", w, source)
+    cx = np.einsum("nm,nmi->ni", w, x)
+    h = np.einsum("nm,nmi,nmj->nij", w, source[None] - cs[:, None], x - cx[:, None])   # H = Σ w s̃ x̃ᵀ
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", u, vt)))
+    fix = np.ones((len(h), 3))
+    fix[:, 2] = d
+    r = np.einsum("nji,nj,nkj->nik", vt, fix, u)                                        # R = V diag(1, 1, d) Uᵀ
+    t = cx - np.einsum("nij,nj->ni", r, cs)
+    return r, t
+
+
+def kabsch_shapes(sources: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``kabsch`` with one source shape per pose: sources (N, M, 3), target (N, M, 3), weights (N, M)."""
+    w = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    x = np.nan_to_num(target)
+    cs = np.einsum("nm,nmi->ni", w, sources)
+    cx = np.einsum("nm,nmi->ni", w, x)
+    h = np.einsum("nm,nmi,nmj->nij", w, sources - cs[:, None], x - cx[:, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", u, vt)))
+    fix = np.ones((len(h), 3))
+    fix[:, 2] = d
+    r = np.einsum("nji,nj,nkj->nik", vt, fix, u)
+    t = cx - np.einsum("nij,nj->ni", r, cs)
+    return r, t
+
+
+def _weights(trunk: np.ndarray, sigma: np.ndarray | None) -> np.ndarray:
+    ok = np.isfinite(trunk).all(axis=-1)
+    if sigma is None:
+        return ok.astype(float)
+    s = np.where(np.isfinite(sigma) & (sigma > 0), sigma, np.inf)
+    return np.where(ok, 1.0 / np.maximum(s, 0.005) ** 2, 0.0)
+
+
+def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None) -> np.ndarray | None:
+    """Template trunk shape from fused poses by generalised Procrustes: (T, 25, 3) world m → (8, 3) m, or None.
+
+    sigma : (T, 25) m fused spread (weights 1/σ²), optional.  Poses with fewer than MIN_JOINTS trunk joints are left out.
+    """
+    trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
+    w = _weights(trunk, None if sigma is None else np.asarray(sigma)[:, TRUNK])
+    good = (w > 0).sum(axis=1) >= MIN_JOINTS
+    good &= (w[:, :2] > 0).all(axis=1)                  # SpineBase and SpineMid both present
+    if good.sum() < 3:
+        return None
+    trunk, w = trunk[good], w[good]
+    full = (w > 0).all(axis=1)
+    first = trunk[np.flatnonzero(full)[0]] if full.any() else np.nan_to_num(trunk[0])
+    template = first - first.mean(axis=0)
+    for _ in range(ITERATIONS):
+        r, t = kabsch(template, trunk, w)
+        # each pose brought back into the template frame: Rᵀ (x − t)
+        back = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])
+        template = np.nansum(back * w[..., None], axis=0) / np.maximum(w.sum(axis=0)[:, None], 1e-12)
+        template -= template.mean(axis=0)
+    return template
+
+
+def _inclination(r: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """(N,) lean of the fitted trunk from vertical, radians: angle of R·(SpineBase→SpineShoulder of the template) to +Z."""
+    up = template[2] - template[0]
+    up = up / np.linalg.norm(up)
+    axis = np.einsum("nij,j->ni", r, up)
+    return np.arccos(np.clip(axis[:, 2], -1.0, 1.0))
+
+
+@dataclass(frozen=True, eq=False)
+class TrunkModel:
+    """Trunk shape as a function of its lean: s(θ) = mean + θ · slope, (8, 3) m in the trunk frame, θ radians.
+
+    The slope lets the lumbar segment curve as the subject bends forward (a rigid template cannot); both are
+    fitted by least squares from the fused poses themselves, whose per-joint errors average out over a take.
+    """
+
+    mean: np.ndarray
+    slope: np.ndarray
+
+    def shape(self, theta: np.ndarray) -> np.ndarray:
+        """(N,) radians → (N, 8, 3) template shapes."""
+        return self.mean[None] + np.asarray(theta)[:, None, None] * self.slope[None]
+
+
+def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None) -> TrunkModel | None:
+    """Rigid template by generalised Procrustes, then its lean-dependent part by least squares: (T, 25, 3) → TrunkModel."""
+    template = trunk_template(positions, sigma)
+    if template is None:
+        return None
+    trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
+    w = _weights(trunk, None if sigma is None else np.asarray(sigma)[:, TRUNK])
+    good = ((w > 0).sum(axis=1) >= MIN_JOINTS) & (w[:, :2] > 0).all(axis=1)
+    trunk, w = trunk[good], w[good]
+    r, t = kabsch(template, trunk, w)
+    theta = _inclination(r, template)
+    local = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])             # Rᵀ (x − t), (N, 8, 3)
+    if np.ptp(theta) < np.radians(5.0):
+        return TrunkModel(template, np.zeros_like(template))
+    mean, slope = np.zeros_like(template), np.zeros_like(template)
+    for m in range(len(TRUNK)):
+        ok = w[:, m] > 0
+        a = np.column_stack([np.ones(ok.sum()), theta[ok]]) * np.sqrt(w[ok, m])[:, None]
+        beta = np.linalg.lstsq(a, local[ok, m] * np.sqrt(w[ok, m])[:, None], rcond=None)[0]
+        mean[m], slope[m] = beta
+    return TrunkModel(mean, slope)
+
+
+def apply_trunk_model(positions: np.ndarray, template: np.ndarray, weight: float = 1.0,
+                      sigma: np.ndarray | None = None) -> np.ndarray:
+    """Fused poses (..., 25, 3) world m → the same with the trunk joints moved toward the rigid fit of ``template``.
+
+    p_j ← (1 − weight) p_j + weight (R s_j + t) for the eight trunk joints (missing ones are filled by the fit);
+    poses with fewer than MIN_JOINTS trunk joints are returned unchanged.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    flat = p.reshape(-1, p.shape[-2], 3).copy()
+    trunk = flat[:, TRUNK]
+    sig = None if sigma is None else np.asarray(sigma, dtype=np.float64).reshape(-1, p.shape[-2])[:, TRUNK]
+    w = _weights(trunk, sig)
+    ok = (w > 0).sum(axis=1) >= MIN_JOINTS
+    if ok.any():
+        if isinstance(template, TrunkModel):
+            # rigid fit of the upright shape gives the lean; the shape at that lean is then fitted again
+            r, _ = kabsch(template.mean, trunk[ok], w[ok])
+            shapes = template.shape(_inclination(r, template.mean))
+            r, t = kabsch_shapes(shapes, trunk[ok], w[ok])
+        else:
+            shapes = np.broadcast_to(template, (int(ok.sum()),) + template.shape)
+            r, t = kabsch(template, trunk[ok], w[ok])
+        fitted = np.einsum("nij,nmj->nmi", r, shapes) + t[:, None]
+        old = trunk[ok]
+        blended = np.where(np.isfinite(old), (1.0 - weight) * np.nan_to_num(old) + weight * fitted, fitted)
+        rows = np.flatnonzero(ok)
+        flat[rows[:, None], TRUNK[None, :]] = blended
+    return flat.reshape(p.shape)
