@@ -101,7 +101,9 @@ def clean_joints(positions: np.ndarray, states: np.ndarray, bounds: RoomBounds, 
     returns : (positions, states) copies with the bad samples removed
     """
     pos = np.array(positions, dtype=np.float64)
-    st = np.nan_to_num(np.array(states, dtype=np.float64), nan=NOT_TRACKED)
+    st = np.array(states, dtype=np.float64)
+    if not np.isfinite(st).all():   # (nan_to_num is slow on one frame's 25 values: only when needed)
+        st = np.nan_to_num(st, nan=NOT_TRACKED)
     finite = np.isfinite(pos).all(axis=-1)
     bad_value = (~finite & (st > NOT_TRACKED)) | np.isinf(pos).any(axis=-1)
     outside = finite & ~bounds.inside(pos)

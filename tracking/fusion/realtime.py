@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.files import Calibration
-from tracking.fusion.align import frame_to_world
+from tracking.fusion.align import SensorToWorld
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, nanmedian
 from tracking.fusion.filter import ParticleBank, combine_observations, log_likelihood, max_speeds, transition_sigma
@@ -118,26 +118,33 @@ def consensus_reference(positions: np.ndarray, states: np.ndarray, reference: np
 class OnlineBones:
     """Running mean of the fused bone lengths over well-observed poses (used when there is no bones.toml)."""
 
+    _PARENTS = np.array([p for p, _ in BONES])
+    _CHILDREN = np.array([c for _, c in BONES])
+
     def __init__(self) -> None:
         self.sum = np.zeros(len(BONES))
         self.count = np.zeros(len(BONES))
+        self._cached: tuple[int, np.ndarray] | None = None   # (min_count, per_joint) until the next add
 
     def add(self, positions: np.ndarray, good: np.ndarray) -> None:
         """positions (25, 3) world m;  good (25,) bool — joints observed this step and not coasting."""
         lengths = bone_lengths(positions)
-        ok = np.array([good[p] and good[c] for p, c in BONES]) & np.isfinite(lengths)
+        ok = good[self._PARENTS] & good[self._CHILDREN] & np.isfinite(lengths)
         self.sum[ok] += lengths[ok]
         self.count[ok] += 1
+        self._cached = None
 
     def per_joint(self, min_count: int) -> np.ndarray:
         """(25,) learnt length of the bone ending at each joint, NaN until ``min_count`` poses."""
+        if self._cached is not None and self._cached[0] == min_count:
+            return self._cached[1].copy()
         out = np.full(N_JOINTS, np.nan)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = self.sum / self.count
-        for (_, child), m, n in zip(BONES, mean, self.count):
-            if n >= min_count:
-                out[child] = m
-        return out
+        ready = self.count >= min_count
+        out[self._CHILDREN[ready]] = mean[ready]
+        self._cached = (min_count, out)
+        return out.copy()
 
 
 class RealtimeFusion:
@@ -159,6 +166,7 @@ class RealtimeFusion:
         self.rng = rng if rng is not None else np.random.default_rng(self.settings.seed)
         self.cameras = {cam.name: cam for cam in calibration.cameras}
         self._camera_position = {cam.name: cam.position for cam in calibration.cameras}   # (3,) world m, computed once
+        self._to_world = {cam.name: SensorToWorld(cam) for cam in calibration.cameras}
         self.bounds = RoomBounds.from_calibration(calibration, self.settings)
         positions = np.array([cam.position for cam in calibration.cameras]) if calibration.cameras else np.zeros((1, 3))
         self.room_centre = positions.mean(axis=0)
@@ -211,7 +219,7 @@ class RealtimeFusion:
             self.skips.skip(frame.sensor, "duplicate")
             return False
         with np.errstate(invalid="ignore"):
-            world = frame_to_world(frame, camera)
+            world = self._to_world[frame.sensor].frame(frame)
         if clean:
             pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
         else:
