@@ -3,6 +3,8 @@
 Real time: one ``RealtimeFusion.step`` for 25 joints × 4 sensors (each sensor
 with a new frame every step) at 256, 1024 and 4096 particles per joint, and
 the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
+App tick: what the application loop spends per 75 Hz display tick — ``update`` of the
+sensor frames that arrived since the previous tick (4 sensors at 30 Hz), then ``step``.
 Offline: ``fuse_recording`` frames per second and × real time at 4096
 particles (with and without the backward pass; one thread, then numba's
 threads with ``offline_threads = 0``), and the loop version of the sequential
@@ -62,6 +64,22 @@ def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSetting
         for f in batch:
             fusion.update(f)
         t0, c0 = time.perf_counter(), time.process_time()
+        fusion.step(t)
+        if n >= warmup:
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+    return 1e3 * np.array(wall), 1e3 * np.array(cpu)
+
+
+def app_tick_ms(calibration, ticks, settings: FusionSettings, warmup: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Per display tick (wall, CPU) time of what the application loop calls: ``update`` for every sensor frame
+    that arrived since the previous tick, then ``step`` (as ``app.loop``), ms."""
+    fusion = RealtimeFusion(calibration, settings, np.random.default_rng(0))
+    wall, cpu = [], []
+    for n, (t, batch) in enumerate(ticks):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for f in batch:
+            fusion.update(f)
         fusion.step(t)
         if n >= warmup:
             wall.append(time.perf_counter() - t0)
@@ -146,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {particles:>9}  {np.median(vec):8.2f} / {np.percentile(vec, 90):7.2f}  {np.median(vec_cpu):6.2f}"
               f"  {np.median(loop):8.2f} / {np.percentile(loop, 90):7.2f}  {np.median(loop) / np.median(vec):7.1f}x")
     print("  target: <= 2 ms median at 1024 particles")
+    app_ticks = _frames_by_tick(frames, rate=75.0)
+    tick, tick_cpu = app_tick_ms(session.calibration_used, app_ticks, settings)
+    per_tick = np.mean([len(b) for _, b in app_ticks])
+    print(f"app tick: update+step median {np.median(tick):.2f} ms wall / {np.percentile(tick, 90):.2f} ms 90th percentile;"
+          f" median CPU {np.median(tick_cpu):.2f} ms ({settings.particles} particles, 4 sensors at 30 Hz, 75 Hz ticks,"
+          f" {per_tick:.1f} sensor frames per tick)")
     print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz (x real time on the wall clock; in CPU time):")
     for particles in (1024, 4096):
         for smoothing in (False, True):
