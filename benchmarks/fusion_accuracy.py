@@ -174,8 +174,9 @@ def run_offline(session, settings: FusionSettings, grid: np.ndarray, particles: 
 
 # ---------------------------------------------------------------- joint model
 
-#: Calibration takes the joint model is fitted on: other exercises AND other seeds than any evaluation take.
-CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102))
+#: Calibration takes the joint model is fitted on: other exercises AND other seeds than any evaluation take (a still
+#: pose, a trunk flexion and a deep squat, so that hips and knees bend through their range).
+CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102), ("deep_squat", 103))
 
 
 def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration: float) -> JointModel:

@@ -43,6 +43,8 @@ FLEXION_UNIT_DEG = 90.0
 OUTLIER_SIGMAS = 3.0
 #: Fewer finite (fused, reference) pairs than this for a joint: its correction stays zero.
 MIN_SAMPLES = 30
+#: Standard deviation of a joint's flexion (90° units) the fitting takes need before its flexion term is fitted.
+MIN_FLEXION_SPREAD = 0.1
 #: Below this norm the lateral reference is too close to the segment axis; the forward axis is used instead.
 DEGENERATE = 0.3
 
@@ -58,17 +60,19 @@ class JointModel:
 
     offsets : (25, 3) float — d_j, metres, segment frame (x forward, y left, z toward the parent)
     flexion : (25, 3) float — c_j, metres per 90° of flexion (non-zero only for knees and hips)
+    flexion_max : (25,) float — largest flexion the fit saw, in 90° units; f_j is clipped to it (no extrapolation)
     metadata : free text about the fit (source takes, residuals)
     """
 
     offsets: np.ndarray
     flexion: np.ndarray
+    flexion_max: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
 
     def apply(self, positions: np.ndarray) -> np.ndarray:
         """Fused skeletons (..., 25, 3) world m → anatomical joint centres, same shape (NaN stays NaN)."""
         p = np.asarray(positions, dtype=np.float64)
-        return p - correction(p, self.offsets, self.flexion)
+        return p - correction(p, self.offsets, self.flexion, self.flexion_max)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -126,10 +130,15 @@ def flexion_features(positions: np.ndarray) -> np.ndarray:
     return out
 
 
-def correction(positions: np.ndarray, offsets: np.ndarray, flexion: np.ndarray) -> np.ndarray:
-    """World offsets R_j (d_j + c_j f_j) to subtract: (..., 25, 3) world m (NaN where the frame is undefined)."""
+def correction(positions: np.ndarray, offsets: np.ndarray, flexion: np.ndarray, flexion_max: np.ndarray | None = None) -> np.ndarray:
+    """World offsets R_j (d_j + c_j f_j) to subtract: (..., 25, 3) world m (NaN where the frame is undefined).
+
+    flexion_max : (25,) clip of f_j (the range the model was fitted on), or None for no clip
+    """
     frames = segment_frames(positions)
     f = np.nan_to_num(flexion_features(positions))
+    if flexion_max is not None:
+        f = np.minimum(f, flexion_max)
     local = offsets + f[..., None] * flexion                                 # (..., 25, 3) segment frame
     return np.einsum("...jab,...jb->...ja", frames, local)
 
@@ -166,6 +175,7 @@ def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = Tr
     feat = flexion_features(fused)
     offsets = np.zeros((N_JOINTS, 3))
     gains = np.zeros((N_JOINTS, 3))
+    f_max = np.zeros(N_JOINTS)
     residual = np.full(N_JOINTS, np.nan)
     counts = np.zeros(N_JOINTS, dtype=int)
     for j in range(N_JOINTS):
@@ -174,17 +184,19 @@ def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = Tr
         if counts[j] < MIN_SAMPLES:
             continue
         e = local[ok, j]
-        use_flex = flexion and j in FLEXING and np.ptp(feat[ok, j]) > 0.1
+        # the flexion term only where the takes bent the joint enough to tell it from a constant
+        use_flex = flexion and j in FLEXING and np.std(feat[ok, j]) > MIN_FLEXION_SPREAD
         design = np.column_stack([np.ones(counts[j]), feat[ok, j]]) if use_flex else np.ones((counts[j], 1))
         beta, kept = _lstsq_robust(design, e)
         offsets[j] = beta[0]
         if use_flex:
             gains[j] = beta[1]
+            f_max[j] = float(np.quantile(feat[ok, j], 0.99))
         residual[j] = float(np.sqrt(np.mean(np.sum((e[kept] - design[kept] @ beta) ** 2, axis=1))))
     meta = dict(metadata or {})
     meta.setdefault("samples", int(counts.max(initial=0)))
     meta["residual_rms_m"] = {JOINT_NAMES[j]: round(float(residual[j]), 5) for j in range(N_JOINTS) if np.isfinite(residual[j])}
-    return JointModel(offsets, gains, meta)
+    return JointModel(offsets, gains, f_max, meta)
 
 
 # ---------------------------------------------------------------- TOML
@@ -195,13 +207,16 @@ def save_joint_model(path: str | os.PathLike, model: JointModel) -> Path:
 
     doc = {"format": FORMAT, "version": VERSION,
            "units": "metres; segment frame x forward, y to the subject's left, z toward the parent joint; "
-                    "flexion is per 90 degrees of knee or hip flexion",
+                    "flexion is per 90 degrees of knee or hip flexion, "
+                    "clipped to flexion_max",
            "metadata": {k: v for k, v in model.metadata.items() if v is not None},
            "joints": {}}
     for j, name in enumerate(JOINT_NAMES):
         entry = {"offset": [round(float(v), 6) for v in model.offsets[j]]}
         if np.any(model.flexion[j] != 0):
             entry["flexion"] = [round(float(v), 6) for v in model.flexion[j]]
+            if model.flexion_max is not None:
+                entry["flexion_max"] = round(float(model.flexion_max[j]), 4)
         doc["joints"][name] = entry
     path = Path(path)
     path.write_text("# rehabvr joint model: anatomical = fused - R_segment (offset + flexion x f), see docs/fusion.md\n"
@@ -232,17 +247,26 @@ def load_joint_model(path: str | os.PathLike) -> JointModel:
         raise FormatError(f"joint-model file {path} has no [joints] table")
     offsets = np.zeros((N_JOINTS, 3))
     gains = np.zeros((N_JOINTS, 3))
+    f_max = np.zeros(N_JOINTS)
     for name, entry in joints.items():
         if name not in J:
             raise FormatError(f"joint-model file {path} names an unknown joint {name!r}")
-        if not isinstance(entry, dict) or set(entry) - {"offset", "flexion"}:
-            raise FormatError(f"joint-model file {path}: [joints.{name}] may hold only offset and flexion")
+        if not isinstance(entry, dict) or set(entry) - {"offset", "flexion", "flexion_max"}:
+            raise FormatError(f"joint-model file {path}: [joints.{name}] may hold only offset, flexion and flexion_max")
         if "offset" in entry:
             offsets[J[name]] = _vector(entry["offset"], f"joint-model file {path}: joints.{name}.offset")
         if "flexion" in entry:
             gains[J[name]] = _vector(entry["flexion"], f"joint-model file {path}: joints.{name}.flexion")
+        if "flexion_max" in entry:
+            v = entry["flexion_max"]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 2.0:
+                raise FormatError(f"joint-model file {path}: joints.{name}.flexion_max must be a number from 0 to 2 "
+                                  f"(units of 90°), got {v!r}")
+            f_max[J[name]] = float(v)
+        elif "flexion" in entry:
+            f_max[J[name]] = 2.0
     meta = doc.get("metadata", {})
-    return JointModel(offsets, gains, dict(meta) if isinstance(meta, dict) else {})
+    return JointModel(offsets, gains, f_max, dict(meta) if isinstance(meta, dict) else {})
 
 
 def joint_model_from_settings(path: str) -> JointModel | None:

@@ -30,7 +30,7 @@ def _kinect_defined(exercise: str, seed: int, noise: float = 0.0, duration: floa
 
 @pytest.fixture(scope="module")
 def model():
-    fits = [_kinect_defined("fixed_pose", 101, 0.01), _kinect_defined("flexion", 101, 0.01), _kinect_defined("squat", 102, 0.01)]
+    fits = [_kinect_defined("fixed_pose", 101, 0.01), _kinect_defined("flexion", 101, 0.01), _kinect_defined("deep_squat", 102, 0.01, duration=10.0)]
     return fit_joint_model(np.concatenate([f for f, _ in fits]), np.concatenate([t for _, t in fits]))
 
 
@@ -50,13 +50,27 @@ def test_model_fitted_on_other_takes_removes_the_simulated_joint_definition_bias
 
 
 def test_the_flexion_term_removes_what_a_constant_offset_cannot(model):
-    fits = [_kinect_defined("fixed_pose", 101, 0.01), _kinect_defined("flexion", 101, 0.01), _kinect_defined("squat", 102, 0.01)]
+    fits = [_kinect_defined("fixed_pose", 101, 0.01), _kinect_defined("flexion", 101, 0.01), _kinect_defined("deep_squat", 102, 0.01, duration=10.0)]
     constant = fit_joint_model(np.concatenate([f for f, _ in fits]), np.concatenate([t for _, t in fits]), flexion=False)
-    kin, truth = _kinect_defined("squat", 9)
+    kin, truth = _kinect_defined("squat", 9, duration=10.0)
     knees = [J["KneeLeft"], J["KneeRight"]]
     assert not np.any(constant.flexion)
     assert np.linalg.norm(model.flexion[knees], axis=1).min() > 0.02
     assert _mean_cm(model.apply(kin)[:, knees], truth[:, knees]) < 0.5 * _mean_cm(constant.apply(kin)[:, knees], truth[:, knees])
+
+
+def test_an_unbent_joint_gets_no_flexion_term_and_flexion_is_clipped_to_the_fitted_range():
+    kin, truth = _kinect_defined("fixed_pose", 101, 0.01)       # no knee flexion in a fixed pose
+    model = fit_joint_model(kin, truth)
+    assert not model.flexion[J["KneeLeft"]].any()
+    assert model.flexion_max[J["KneeLeft"]] == 0.0
+    bent = JointModel(np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS))
+    gains = bent.flexion.copy()
+    gains[J["KneeLeft"]] = [0.04, 0.0, 0.0]
+    squat, _ = _kinect_defined("deep_squat", 3, duration=10.0)
+    clipped = JointModel(bent.offsets, gains, np.full(N_JOINTS, 0.2)).apply(squat)
+    shift = np.linalg.norm(clipped - squat, axis=-1)[:, J["KneeLeft"]]
+    assert shift.max() <= 0.04 * 0.2 + 1e-9 and shift.max() > 0.0079
 
 
 def test_apply_keeps_shape_and_missing_joints(model):
@@ -67,7 +81,7 @@ def test_apply_keeps_shape_and_missing_joints(model):
     assert out.shape == (N_JOINTS, 3)
     assert np.isnan(out[J["WristLeft"]]).all() and np.isfinite(out[J["KneeLeft"]]).all()
     np.testing.assert_allclose(model.apply(kin)[10, J["KneeLeft"]], out[J["KneeLeft"]])
-    zero = JointModel(np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)))
+    zero = JointModel(np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS))
     np.testing.assert_allclose(zero.apply(kin), kin)
 
 
@@ -84,6 +98,7 @@ def test_toml_round_trip(model, tmp_path):
     back = load_joint_model(path)
     np.testing.assert_allclose(back.offsets, model.offsets, atol=1e-6)
     np.testing.assert_allclose(back.flexion, model.flexion, atol=1e-6)
+    np.testing.assert_allclose(back.flexion_max[model.flexion.any(axis=1)], model.flexion_max[model.flexion.any(axis=1)], atol=1e-4)
     assert "residual_rms_m" in back.metadata
 
 
@@ -97,7 +112,8 @@ def test_toml_round_trip(model, tmp_path):
     ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\noffset = [0, 0]\n', "three finite numbers"),
     ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\noffset = [0, 0, "a"]\n', "three finite numbers"),
     ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\nflexion = [0, 0, 3.0]\n', "within"),
-    ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\nscale = 1\n', "only offset and flexion"),
+    ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\nscale = 1\n', "only offset, flexion"),
+    ('format = "rehabvr-joint-model"\nversion = 1\n[joints.KneeLeft]\nflexion_max = 5\n', "from 0 to 2"),
 ])
 def test_bad_files_raise_one_format_error(tmp_path, text, words):
     path = tmp_path / "jm.toml"
