@@ -321,6 +321,16 @@ class ParticleBank:
             self._kcursor = (self._kcursor + chunk) % (self._kpool.size - chunk + 1)
         return self._kpool, self.rng.integers(0, self._kpool.size - w + 1, self.n_joints)
 
+    def kernel_draws(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The random inputs of one fused step, drawn as ``fused_step`` draws them: (pool, offsets, (J,) uniforms)."""
+        pool, offsets = self._kernel_noise()
+        return pool, offsets, self.rng.random(self.n_joints)
+
+    def kernel_stepped(self, any_resampled: bool) -> None:
+        """Book-keeping after a caller ran a fused kernel step on ``x`` / ``logw`` itself (weights now stale)."""
+        self._weights = None
+        self.resample_count += int(any_resampled)
+
     def fused_step(self, sigma: np.ndarray, drift: np.ndarray | None, mean: np.ndarray, total: np.ndarray,
                    observation_sigma: float, parent: np.ndarray | None = None, lengths: np.ndarray | None = None,
                    bone_sigma: float = 1.0, live: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -238,10 +238,102 @@ def _fused_step_threads(x, logw, pool, offsets, sig, drift, mean, a, parent, len
                         np.zeros((3, p), dtype=np.float32))
 
 
+def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f, velocity, last_obs,
+                    initialised, parent_shift, length, use_bones, sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec,
+                    smoothing, x, logw, pool, offsets, uniforms, ess_min, use_max, resampled):
+    """One step of the offline wavefront (``offline.sequential_filter``) for every joint row, bookkeeping included.
+
+    The per-step work around the fused step — each joint's grid row, time step, drift, noise, bone parent,
+    then its velocity, outputs and coasting clock — done here instead of in some sixty numpy calls on
+    (J,) arrays; the same arithmetic in the same order (compiled without fastmath), so the same results.
+    Joint row j filters grid time n − depth[j] of its sequence: flat row ``row0[j] + t·25`` of mean_f (R, 3),
+    total_f, observed_f (R,), pos_f (R, 3), sigma_f (R,); grid time and dt at ``grid0[j] + t`` of grid_f, dt_f.
+    initialised : (J,) bool;  parent_shift : (J,) row offset of the parent's row (0 = no parent);  length : (J,) m
+    sig_per_s : (J,) σ for dt = 1 s;  drift_gain : velocity_drift;  two_var_obs : 2σ_obs²;  bone_prec : 1/(2σ_bone²)
+    smoothing : VELOCITY_SMOOTHING;  x, logw, pool, offsets, uniforms, ess_min, use_max, resampled : as ``fused_step``
+    velocity (J, 3), last_obs (J,), pos_f, sigma_f are updated;  returns whether any joint resampled
+    """
+    n_j = depth.size
+    p_count = logw.shape[1]
+    wbuf = np.zeros(p_count, dtype=np.float32)
+    bits = np.zeros(p_count, dtype=np.int32)
+    tmp = np.zeros((3, p_count), dtype=np.float32)
+    sig = np.zeros(n_j)
+    a = np.zeros(n_j)
+    b = np.zeros(n_j)
+    lng = np.zeros(n_j)
+    drift = np.zeros((n_j, 3))
+    mean = np.zeros((n_j, 3))
+    par = np.zeros((n_j, 3))
+    est = np.zeros((n_j, 3))
+    spread = np.zeros(n_j)
+    live = np.zeros(n_j, dtype=np.bool_)
+    for j in range(n_j):
+        t = n - depth[j]
+        if t < 0 or t >= n_t or not initialised[j]:
+            continue
+        live[j] = True
+        r = row0[j] + t * 25
+        g = grid0[j] + t
+        dt = dt_f[g]
+        if (grid_f[g] - last_obs[j]) <= coast_after:
+            for c in range(3):
+                drift[j, c] = (drift_gain * dt) * velocity[j, c]
+        sig[j] = sig_per_s[j] * dt
+        tot = total_f[r]
+        if not np.isfinite(tot):
+            tot = 0.0
+        if np.isfinite(mean_f[r, 0]) and np.isfinite(mean_f[r, 1]) and np.isfinite(mean_f[r, 2]) and tot > 0:
+            a[j] = tot / two_var_obs
+            for c in range(3):
+                mean[j, c] = mean_f[r, c]
+        if use_bones and parent_shift[j] != 0 and np.isfinite(length[j]):
+            q = r + parent_shift[j]
+            if np.isfinite(pos_f[q, 0]) and np.isfinite(pos_f[q, 1]) and np.isfinite(pos_f[q, 2]):
+                b[j] = bone_prec
+                lng[j] = length[j]
+                for c in range(3):
+                    par[j, c] = pos_f[q, c]
+    any_resampled = False
+    for j in range(n_j):
+        resampled[j] = False
+        if live[j]:
+            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, par, lng, b, ess_min, uniforms, use_max,
+                        est, spread, resampled, wbuf, bits, tmp)
+            any_resampled = any_resampled or resampled[j]
+    for j in range(n_j):
+        t = n - depth[j]
+        if t < 0 or t >= n_t:
+            continue
+        r = row0[j] + t * 25
+        g = grid0[j] + t
+        if live[j]:
+            dt = dt_f[g]
+            p = r - 25 if t > 0 else r
+            vx = (est[j, 0] - pos_f[p, 0]) / dt
+            vy = (est[j, 1] - pos_f[p, 1]) / dt
+            vz = (est[j, 2] - pos_f[p, 2]) / dt
+            if t > 0 and np.isfinite(vx) and np.isfinite(vy) and np.isfinite(vz):
+                velocity[j, 0] = smoothing * vx + (1 - smoothing) * velocity[j, 0]
+                velocity[j, 1] = smoothing * vy + (1 - smoothing) * velocity[j, 1]
+                velocity[j, 2] = smoothing * vz + (1 - smoothing) * velocity[j, 2]
+            for c in range(3):
+                pos_f[r, c] = est[j, c]
+            sigma_f[r] = spread[j]
+        if observed_f[r]:
+            last_obs[j] = grid_f[g]
+        if (grid_f[g] - last_obs[j]) > coast_after:
+            for c in range(3):
+                velocity[j, c] *= 0.5
+    return any_resampled
+
+
 _exp_nonpositive_parts = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive_parts) if HAVE_NUMBA else _exp_nonpositive_parts
 _max_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_max_f32) if HAVE_NUMBA else _max_f32
 _joint_step = numba.njit(cache=True, fastmath=True, nogil=True)(_joint_step) if HAVE_NUMBA else _joint_step
 fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_serial) if HAVE_NUMBA else fused_step_numpy
+#: Offline wavefront step with its bookkeeping (numba only; ``offline.sequential_filter`` runs numpy without it).
+wavefront_step = numba.njit(cache=True, nogil=True)(_wavefront_step) if HAVE_NUMBA else None
 #: The same kernel with the joints spread over numba's threads (offline, ``offline_threads`` ≠ 1); compiled on first use in each
 #: process (not cached: numba would file it under the serial kernel's cache entry).
 fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_threads) if HAVE_NUMBA else fused_step_numpy

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from calibration.files import Calibration
+from tracking.fusion import kernels
 from tracking.fusion.align import points_to_world
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
@@ -30,6 +31,7 @@ from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter_series, band_parabola, combined_quality, observation_quality
 from tracking.fusion.realtime import CONSENSUS_MIN, SAME_CAPTURE_S, VELOCITY_SMOOTHING, RealtimeFusion
 from tracking.fusion.settings import FusionSettings
+from tracking.fusion.smoother import rts_constant_velocity
 from tracking.fusion.trunk import apply_trunk_model, fit_trunk_model
 from tracking.skeleton import BONES, JOINT_NAMES, N_JOINTS, PARENT, TREE_ORDER, SkeletonFrame, bone_lengths
 
@@ -300,7 +302,25 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     parent_shift = joint[parent[has_parent]] - joint[has_parent]   # parent's row at the child's instant = child row + shift
     # time step into each grid time (the first: one output period), so each step indexes it once
     dt_table = np.concatenate([np.full((n_seq, 1), 1.0 / s.offline_rate), np.diff(grid, axis=1)], axis=1)
+    # once every joint is placed, the numba wavefront step does a whole step, bookkeeping included (same results)
+    fast = kernels.HAVE_NUMBA and obs_all is None and s.resampling == "systematic" and bank.threads == 1
+    wavefront = kernels.wavefront_step if fast else None
+    if wavefront is not None:
+        grid_f, dt_f, grid0 = np.ascontiguousarray(grid).reshape(-1), np.ascontiguousarray(dt_table).reshape(-1), seq * n_t
+        shift_f = np.where(has_parent, PARENT[joint] - joint, 0)
+        use_max = s.estimate == "max_weight"
+        ess_min = bank.settings.ess_threshold * bank.n_particles
+        two_var_obs, bone_prec = 2.0 * s.observation_sigma * s.observation_sigma, 1.0 / (2.0 * s.bone_sigma * s.bone_sigma)
     for n in range(n_steps):
+        if wavefront is not None and bank.initialised.all():
+            pool, offsets, uniforms = bank.kernel_draws()
+            bank.kernel_stepped(wavefront(n, depth, n_t, base, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f,
+                                          velocity, last_obs, bank.initialised, shift_f, length, bool(use_bones), sig_per_s,
+                                          s.velocity_drift, s.coast_after, two_var_obs, bone_prec, VELOCITY_SMOOTHING, bank.x,
+                                          bank.logw, pool, offsets, uniforms, ess_min, use_max, bank._resampled))
+            if progress is not None and (n % 50 == 0 or n == n_steps - 1):
+                progress(n + 1, n_steps)
+            continue
         t_idx = n - depth
         active = (t_idx >= 0) & (t_idx < n_t)
         all_active = bool(active.all())
@@ -461,7 +481,8 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
     mean, total = mean.reshape(len(grid), N_JOINTS, 3), total.reshape(len(grid), N_JOINTS)
     grids, means, totals = [grid], [mean], [total]
     obs_list, q_list = ([obs_a], [q]) if s.likelihood == "student" else (None, None)
-    if s.smoothing:
+    particle_backward = s.smoothing and s.smoother != "rts"
+    if particle_backward:
         grids.append(-grid[::-1])
         means.append(mean[::-1])
         totals.append(total[::-1])
@@ -471,7 +492,7 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
     passes = sequential_filter(grids, means, totals, lengths, s, n_particles, rng, obs_list, q_list, progress)
     fwd_p, fwd_s, observed = passes[0]
     coasting = _coasting(grid, observed, s.coast_after, both_sides=s.smoothing)
-    if s.smoothing:
+    if particle_backward:
         bwd_p, bwd_s = passes[1][0][::-1], passes[1][1][::-1]
         # two-pass combination: inverse-variance weighted mean of the forward and backward estimates
         wf = np.where(np.isfinite(fwd_p).all(axis=-1), 1.0 / np.maximum(fwd_s, 1e-4) ** 2, 0.0)
@@ -483,6 +504,9 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
         positions[wsum == 0] = np.nan
     else:
         positions, sigma = fwd_p, fwd_s
+    if s.smoothing and s.smoother != "particle":
+        # fixed-interval RTS over the per-joint moments, constant-velocity model (tracking/fusion/smoother.py)
+        positions, sigma = rts_constant_velocity(grid, positions, sigma, np.full(N_JOINTS, s.smoother_accel))
     if s.trunk_model and s.trunk_weight > 0:
         trunk = fit_trunk_model(positions)
         if trunk is not None:

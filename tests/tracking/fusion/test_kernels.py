@@ -128,6 +128,24 @@ def test_offline_kernel_and_numpy_paths_give_the_same_statistics(monkeypatch):
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("estimate", ["mean", "max_weight"])
+def test_offline_wavefront_step_gives_the_python_loop_result(monkeypatch, estimate):
+    from tracking.sim.session import simulate_session
+
+    session = simulate_session("marching", duration=2.0, seed=5)
+    settings = replace(S, reference_particles=64, estimate=estimate)
+    out = []
+    for wavefront in (kernels.wavefront_step, None):
+        monkeypatch.setattr(kernels, "wavefront_step", wavefront)
+        out.append(fuse_recording(_Recording(session.tracks), session.calibration_used, settings, particles=128,
+                                  rng=np.random.default_rng(1)))
+    assert np.isfinite(out[0].positions).all(axis=-1).mean() > 0.9
+    np.testing.assert_array_equal(out[0].positions, out[1].positions)
+    np.testing.assert_array_equal(out[0].sigma, out[1].sigma)
+    np.testing.assert_array_equal(out[0].coasting, out[1].coasting)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 def test_parallel_kernel_gives_the_serial_result(rng):
     args = _inputs(rng, n_j=4, p=128)
     out = []
