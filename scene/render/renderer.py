@@ -16,16 +16,16 @@ import numpy as np
 
 from scene.camera import View, camera_projection, frustum_planes, look_at, orthographic
 from scene.graph import Node, Scene
+from scene.render.blocks import BONES_BINDING, FRAME_BINDING, FRAME_BYTES, OBJECT_BINDING, OBJECT_BYTES, frame_block, object_block
 from scene.render.gpu import GpuResources
 from scene.render.shaders import DEPTH_FRAGMENT, MAX_BONES, SURFACE_FRAGMENT, SURFACE_VERTEX, program_source
 from scene.settings import RenderSettings
 from tracking.errors import FormatError
 
 _F4 = "f4"
-
-
-def _mat4(m: np.ndarray) -> bytes:
-    return np.ascontiguousarray(np.asarray(m, dtype=_F4).T).tobytes()
+#: Frame-block buffers used in turn, one per pass (shadow, eyes, operator view), so a pass never overwrites
+#: the block a queued pass of the same frame still reads.
+FRAME_RING = 8
 
 
 def _samples(fbo: moderngl.Framebuffer) -> int:
@@ -50,8 +50,9 @@ class Renderer:
         self._vaos: dict[tuple, moderngl.VertexArray] = {}
         self._msaa: dict[tuple, moderngl.Framebuffer] = {}
         self._bounds_cache: dict[int, tuple[np.ndarray, int, tuple]] = {}
-        self._material_cache: dict[tuple, list] = {}
         self._records: dict[int, tuple] = {}
+        self._frames = [ctx.buffer(reserve=FRAME_BYTES, dynamic=True) for _ in range(FRAME_RING)]
+        self._frame_index = 0
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
         self._bones_owner: tuple[int, int] | None = None
         size = max(self.settings.shadow_map_size, 1)
@@ -75,8 +76,9 @@ class Renderer:
             fragment = SURFACE_FRAGMENT if kind == "surface" else DEPTH_FRAGMENT
             prog = self.ctx.program(vertex_shader=program_source(SURFACE_VERTEX, defines),
                                     fragment_shader=program_source(fragment, defines))
-            if skinned:
-                prog["Bones"].binding = 0
+            for block, binding in (("Bones", BONES_BINDING), ("Frame", FRAME_BINDING), ("Object", OBJECT_BINDING)):
+                if block in prog:
+                    prog[block].binding = binding
             if kind == "surface":
                 prog["u_texture"].value = 0
                 prog["u_shadow_map"].value = 1
@@ -108,16 +110,21 @@ class Renderer:
         return vao, n_inst
 
     # -- culling ----------------------------------------------------------------------------------------
-    def _node_cache(self, node: Node) -> tuple[np.ndarray, bytes, bytes]:
-        """(world AABB (2, 3), model matrix bytes, normal matrix bytes), recomputed only when the node moved."""
+    def _node_cache(self, node: Node) -> tuple[np.ndarray, moderngl.Buffer]:
+        """(world AABB (2, 3), the node's ``Object`` uniform buffer); the box is recomputed when the node or its
+        instances/skin changed, the buffer rewritten only when the node moved or got another mesh."""
         world = node.world_pose
         mesh = node.mesh
         cached = self._bounds_cache.get(id(node))
-        change = (mesh.instance_version, mesh.skin.version if mesh.skin is not None else -1)
+        change = (mesh.uid, mesh.instance_version, mesh.skin.version if mesh.skin is not None else -1)
         if cached is not None and cached[0] is world and cached[1] == change:
             return cached[2]
-        normal_matrix = np.linalg.inv(world[:3, :3]).T
-        entry = (mesh.world_bounds(world), _mat4(world), np.ascontiguousarray(normal_matrix.T, dtype=_F4).tobytes())
+        if cached is not None and cached[0] is world and cached[1][0] == mesh.uid:
+            ubo = cached[2][1]  # same place, same mesh: only the box changes
+        else:
+            ubo = cached[2][1] if cached is not None else self.ctx.buffer(reserve=OBJECT_BYTES, dynamic=True)
+            ubo.write(object_block(world, mesh.material))
+        entry = (mesh.world_bounds(world), ubo)
         self._bounds_cache[id(node)] = (world, change, entry)
         return entry
 
@@ -158,14 +165,14 @@ class Renderer:
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
-        vp = _mat4(self._light_vp)
+        self._frame_buffer(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
         for node, entry in self._visible([n for n in casters if n.mesh.material.casts_shadow], self._light_vp):
             mesh = node.mesh
-            prog, members = self._program("depth", mesh.skinned, mesh.instances is not None)
+            key = ("depth", mesh.skinned, mesh.instances is not None)
+            prog, members = self._program(*key)
             self._bind_skin(mesh)
-            prog["u_view_proj"].write(vp)
-            prog["u_model"].write(entry[1])
-            vao, n = self._vao(mesh, prog, members, ("depth", mesh.skinned, mesh.instances is not None))
+            entry[1].bind_to_uniform_block(OBJECT_BINDING)
+            vao, n = self._vao(mesh, prog, members, key)
             if n:
                 vao.render(moderngl.TRIANGLES, instances=n)
         self._shadows_valid = True
@@ -180,7 +187,15 @@ class Renderer:
                 raise FormatError(f"mesh {mesh.name!r} has {len(m)} joints; the renderer supports {MAX_BONES}")
             self._bones.write(np.ascontiguousarray(m.transpose(0, 2, 1), dtype=_F4).tobytes())
             self._bones_owner = owner
-        self._bones.bind_to_uniform_block(0)
+        self._bones.bind_to_uniform_block(BONES_BINDING)
+
+    def _frame_buffer(self, data: bytes) -> moderngl.Buffer:
+        """Write one pass's ``Frame`` block into the next buffer of the ring and bind it."""
+        ubo = self._frames[self._frame_index]
+        self._frame_index = (self._frame_index + 1) % len(self._frames)
+        ubo.write(data)
+        ubo.bind_to_uniform_block(FRAME_BINDING)
+        return ubo
 
     # -- drawing ------------------------------------------------------------------------------------------
     def view_for(self, camera: View | Node, width: int, height: int) -> View:
@@ -237,14 +252,9 @@ class Renderer:
             light_color = np.asarray(lights[0].light.color) * lights[0].light.intensity
         else:
             to_light, light_color = np.array([0.0, 0.0, 1.0]), np.zeros(3)
-        vp, light_vp = _mat4(view.view_projection), _mat4(self._light_vp)
+        self._frame_buffer(frame_block(view.view_projection, self._light_vp, to_light, light_color, scene.ambient, view.position,
+                                       shadows, 1.0 / max(self.settings.shadow_map_size, 1)))
         self._shadow_tex.use(location=1)
-        frame_uniforms = {
-            "u_view_proj": vp, "u_light_vp": light_vp, "u_to_light": tuple(to_light), "u_light_color": tuple(light_color),
-            "u_ambient": tuple(scene.ambient), "u_eye": tuple(view.position), "u_shadows": shadows,
-            "u_shadow_texel": 1.0 / max(self.settings.shadow_map_size, 1),
-        }
-        prepared: set[tuple] = set()
         nodes = scene.mesh_nodes()
         # opaque first, then blended, so translucent overlays composite over the scene
         nodes.sort(key=lambda n: n.mesh.material.base_color[3] < 1.0)
@@ -252,26 +262,17 @@ class Renderer:
         culled = len(nodes) - len(visible)
         drawn = 0
         culling = False
+        bound = None  # the texture on unit 0 (other passes use that unit too, so tracked per pass)
         ctx.disable(moderngl.CULL_FACE)
         for node, entry in visible:
             mesh = node.mesh
-            prog, members, vao, n, texture, uniforms, cull, mode, key, u_model, u_normal = self._record(mesh)
-            if key not in prepared:
-                for name, value in frame_uniforms.items():
-                    if name in members:
-                        if isinstance(value, bytes):
-                            prog[name].write(value)
-                        else:
-                            prog[name].value = value
-                prepared.add(key)
-            if key[1]:
+            vao, n, texture, cull, mode, skinned = self._record(mesh)
+            if skinned:
                 self._bind_skin(mesh)
-            u_model.write(entry[1])
-            if u_normal is not None:
-                u_normal.write(entry[2])
-            for uniform, value in uniforms:
-                uniform.value = value
-            texture.use(location=0)
+            entry[1].bind_to_uniform_block(OBJECT_BINDING)
+            if texture is not bound:
+                texture.use(location=0)
+                bound = texture
             if cull != culling:
                 (ctx.enable if cull else ctx.disable)(moderngl.CULL_FACE)
                 culling = cull
@@ -282,7 +283,7 @@ class Renderer:
         self.last_draw_count, self.last_culled = drawn, culled
 
     def _record(self, mesh) -> tuple:
-        """Everything needed to draw one mesh with the surface program, rebuilt only when the mesh changed."""
+        """(VAO, instances, texture, cull, mode, skinned) to draw one mesh with the surface program, rebuilt only when the mesh changed."""
         version = (mesh.version, mesh.instance_version, mesh.skin is not None)
         rec = self._records.get(mesh.uid)
         if rec is not None and rec[0] == version:
@@ -291,23 +292,10 @@ class Renderer:
         prog, members = self._program(*key)
         vao, n = self._vao(mesh, prog, members, key)
         mat = mesh.material
-        uniforms = [(prog[name], value) for name, value in self._material_uniforms(mat, key, members)]
-        body = (prog, members, vao, n, self.resources.texture(mat), uniforms,
-                not (mat.double_sided or mesh.mode == "lines"), moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, key,
-                prog["u_model"], prog["u_normal_matrix"] if "u_normal_matrix" in members else None)
+        body = (vao, n, self.resources.texture(mat), not (mat.double_sided or mesh.mode == "lines"),
+                moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, mesh.skinned)
         self._records[mesh.uid] = (version, body)
         return body
-
-    def _material_uniforms(self, mat, key: tuple, members: set[str]) -> list[tuple[str, object]]:
-        """The uniform values of a material for one program variant (computed once per material)."""
-        ck = (mat.uid, key)
-        values = self._material_cache.get(ck)
-        if values is None:
-            values = [(n, v) for n, v in (("u_base_color", tuple(mat.base_color)), ("u_emissive", tuple(mat.emissive)),
-                                          ("u_shininess", mat.shininess), ("u_metalness", mat.metalness), ("u_unlit", mat.unlit),
-                                          ("u_has_texture", mat.texture is not None)) if n in members]
-            self._material_cache[ck] = values
-        return values
 
     def release(self) -> None:
         """Free this renderer's per-context objects (and the resources when it owns them)."""
@@ -322,6 +310,11 @@ class Renderer:
         self._shadow_fbo.release()
         self._shadow_tex.release()
         self._bones.release()
+        for ubo in self._frames:
+            ubo.release()
+        for _, _, (_, ubo) in self._bounds_cache.values():
+            ubo.release()
+        self._bounds_cache.clear()
         self._vaos.clear()
         self._programs.clear()
         self._msaa.clear()

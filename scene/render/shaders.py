@@ -11,11 +11,29 @@ from __future__ import annotations
 #: Maximum joints of one skinned mesh (the avatar uses the 25 Kinect v2 joints).
 MAX_BONES = 32
 
-SURFACE_VERTEX = """
-uniform mat4 u_model;
-uniform mat3 u_normal_matrix;
-uniform mat4 u_view_proj;
-uniform mat4 u_light_vp;
+#: Uniform blocks shared by the surface vertex and fragment shaders (std140; ``scene.render.blocks`` packs them).
+#: ``Frame`` is written once per pass (camera, light, shadow switches), ``Object`` once per node when it moves
+#: (model and normal matrices, material), ``Bones`` once per skin change.
+SURFACE_BLOCKS = """
+layout(std140) uniform Frame {
+    mat4 u_view_proj;
+    mat4 u_light_vp;
+    vec4 u_to_light;      // xyz: unit vector toward the light, world
+    vec4 u_light_color;   // rgb
+    vec4 u_ambient;       // rgb
+    vec4 u_eye;           // xyz: camera position, world
+    vec4 u_shadow;        // x: shadows on (1) / off (0), y: one shadow-map texel in uv
+};
+layout(std140) uniform Object {
+    mat4 u_model;
+    mat4 u_normal_matrix; // upper-left 3x3 used
+    vec4 u_base_color;
+    vec4 u_emissive;      // rgb
+    vec4 u_material;      // x: shininess, y: metalness, z: unlit (1/0), w: has texture (1/0)
+};
+"""
+
+SURFACE_VERTEX = SURFACE_BLOCKS + """
 in vec3 in_position;
 in vec3 in_normal;
 in vec2 in_uv;
@@ -50,28 +68,16 @@ void main() {
 #endif
     vec4 world = u_model * p;
     v_world = world.xyz;
-    v_normal = u_normal_matrix * n;
+    v_normal = mat3(u_normal_matrix) * n;
     v_uv = in_uv;
     v_light = u_light_vp * world;
     gl_Position = u_view_proj * world;
 }
 """
 
-SURFACE_FRAGMENT = """
-uniform vec4 u_base_color;
-uniform vec3 u_emissive;
-uniform bool u_has_texture;
+SURFACE_FRAGMENT = SURFACE_BLOCKS + """
 uniform sampler2D u_texture;
-uniform bool u_shadows;
 uniform sampler2DShadow u_shadow_map;
-uniform float u_shadow_texel;
-uniform vec3 u_to_light;      // unit vector toward the light, world
-uniform vec3 u_light_color;
-uniform vec3 u_ambient;
-uniform vec3 u_eye;
-uniform float u_shininess;
-uniform float u_metalness;
-uniform bool u_unlit;
 in vec3 v_world;
 in vec3 v_normal;
 in vec2 v_uv;
@@ -82,7 +88,7 @@ in vec4 v_icolor;
 out vec4 f_color;
 
 float shadow_factor(float ndotl) {
-    if (!u_shadows) return 1.0;
+    if (u_shadow.x < 0.5) return 1.0;
     vec3 s = v_light.xyz / v_light.w * 0.5 + 0.5;
     if (s.x < 0.0 || s.x > 1.0 || s.y < 0.0 || s.y > 1.0 || s.z > 1.0) return 1.0;
     float bias = max(0.0025 * (1.0 - ndotl), 0.0006);
@@ -91,7 +97,7 @@ float shadow_factor(float ndotl) {
     float lit = 0.0;
     for (int i = 0; i < 2; ++i)
         for (int j = 0; j < 2; ++j)
-            lit += texture(u_shadow_map, vec3(s.xy + (vec2(i, j) - 0.5) * u_shadow_texel, s.z - bias));
+            lit += texture(u_shadow_map, vec3(s.xy + (vec2(i, j) - 0.5) * u_shadow.y, s.z - bias));
     return lit / 4.0;
 }
 
@@ -100,28 +106,30 @@ void main() {
 #ifdef INSTANCED
     base = v_icolor;
 #endif
-    if (u_has_texture) {
+    if (u_material.w > 0.5) {
         vec4 t = texture(u_texture, v_uv);
         base *= vec4(pow(t.rgb, vec3(2.2)), t.a);
     }
     vec3 color;
-    if (u_unlit) {
+    if (u_material.z > 0.5) {
         color = base.rgb;
     } else {
         vec3 n = normalize(v_normal);
         if (!gl_FrontFacing) n = -n;
-        vec3 v = normalize(u_eye - v_world);
-        float ndotl = max(dot(n, u_to_light), 0.0);
-        vec3 h = normalize(u_to_light + v);
+        vec3 v = normalize(u_eye.xyz - v_world);
+        vec3 to_light = u_to_light.xyz;
+        float ndotl = max(dot(n, to_light), 0.0);
+        vec3 h = normalize(to_light + v);
         // Blinn-Phong: diffuse (1 - metalness) c, specular tinted by the base colour for metals
-        vec3 spec_color = mix(vec3(0.04), base.rgb, u_metalness);
-        float spec = pow(max(dot(n, h), 0.0), u_shininess) * (u_shininess + 8.0) / 25.1327;
+        float shininess = u_material.x, metalness = u_material.y;
+        vec3 spec_color = mix(vec3(0.04), base.rgb, metalness);
+        float spec = pow(max(dot(n, h), 0.0), shininess) * (shininess + 8.0) / 25.1327;
         float sh = shadow_factor(ndotl);
         // hemisphere ambient: brighter from above (world Z up) so shapes read without direct light
-        vec3 ambient = u_ambient * (0.65 + 0.35 * n.z) * base.rgb;
-        color = ambient + sh * ndotl * u_light_color * (base.rgb * (1.0 - u_metalness) + spec_color * spec);
+        vec3 ambient = u_ambient.rgb * (0.65 + 0.35 * n.z) * base.rgb;
+        color = ambient + sh * ndotl * u_light_color.rgb * (base.rgb * (1.0 - metalness) + spec_color * spec);
     }
-    color += u_emissive;
+    color += u_emissive.rgb;
     f_color = vec4(pow(clamp(color, 0.0, 1.0), vec3(1.0 / 2.2)), base.a);
 }
 """

@@ -1,0 +1,50 @@
+"""std140 packing of the surface shaders' uniform blocks (``Frame``, ``Object``; see ``scene.render.shaders``).
+
+Pure numpy: each function returns the bytes one uniform buffer holds.  Matrices
+arrive row-major (numpy) and are stored column-major (GLSL); a ``mat4`` is 64
+bytes and every ``vec3`` is padded to a ``vec4`` (std140 rules).  Poses are lab
+world W (Z up, metres).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scene.components import Material
+
+#: Bytes of the ``Frame`` block: two mat4, five vec4.
+FRAME_BYTES = 2 * 64 + 5 * 16
+#: Bytes of the ``Object`` block: two mat4, three vec4.
+OBJECT_BYTES = 2 * 64 + 3 * 16
+#: Uniform-block binding points (``Bones`` is the skinning matrices, ``scene.render.renderer``).
+BONES_BINDING, FRAME_BINDING, OBJECT_BINDING = 0, 1, 2
+
+
+def frame_block(view_proj: np.ndarray, light_vp: np.ndarray, to_light: np.ndarray, light_color: np.ndarray,
+                ambient: np.ndarray, eye: np.ndarray, shadows: bool, shadow_texel: float) -> bytes:
+    """The per-pass block: (4, 4) view-projection and light view-projection, unit (3,) direction toward the light
+    (world), (3,) light colour and ambient (linear RGB), (3,) camera position (world, m), shadow switch and texel size (uv)."""
+    out = np.zeros(FRAME_BYTES // 4, dtype=np.float32)
+    out[0:16] = np.asarray(view_proj, dtype=np.float32).T.ravel()
+    out[16:32] = np.asarray(light_vp, dtype=np.float32).T.ravel()
+    out[32:35] = to_light
+    out[36:39] = light_color
+    out[40:43] = ambient
+    out[44:47] = eye
+    out[48:50] = (1.0 if shadows else 0.0, shadow_texel)
+    return out.tobytes()
+
+
+def object_block(world: np.ndarray, material: Material) -> bytes:
+    """The per-node block: (4, 4) model matrix ``T_world_node``, its normal matrix (inverse transpose of the
+    rotation/scale part) and the material (base colour, emissive, shininess, metalness, unlit, texture flag)."""
+    out = np.zeros(OBJECT_BYTES // 4, dtype=np.float32)
+    w = np.asarray(world, dtype=np.float64)
+    out[0:16] = w.astype(np.float32).T.ravel()
+    normal = np.eye(4, dtype=np.float32)
+    normal[:3, :3] = np.linalg.inv(w[:3, :3]).T
+    out[16:32] = normal.T.ravel()
+    out[32:36] = material.base_color
+    out[36:39] = material.emissive
+    out[40:44] = (material.shininess, material.metalness, 1.0 if material.unlit else 0.0, 0.0 if material.texture is None else 1.0)
+    return out.tobytes()
