@@ -112,6 +112,12 @@ class FusionSettings:
     max_gap: float = 0.2
     #: Run the filter forward and backward in time and combine both (inverse-variance weighting).
     smoothing: bool = True
+    #: Offline smoother when smoothing is on: "rts" (Rauch–Tung–Striebel over the forward pass's per-joint moments with a
+    #: constant-velocity model; no backward particle pass), "particle" (a backward particle pass combined with the
+    #: forward one by inverse variance), or "particle+rts" (both; the most accurate and the slowest).
+    smoother: Literal["rts", "particle", "particle+rts"] = "rts"
+    #: RTS smoother: standard deviation of the joints' white acceleration, m/s².
+    smoother_accel: float = 6.0
     #: Offline, the maximum joint speeds are scaled by this (the backward pass removes the lag a slower
     #: transition would cause in real time, so it can average more).
     offline_speed_scale: float = 0.3
