@@ -200,12 +200,9 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
             idx[start] = i
         cum += wbuf[i]
         start = min(int(cum * scale + u1), p)
-    run = 0
-    for k in range(p):
-        run = max(run, idx[k])
-        idx[k] = run
-    for k in range(p):
-        m = idx[k]
+    m = 0
+    for k in range(p):   # slot k copies the last source that started at or before it
+        m = max(m, idx[k])
         tmp[0, k] = xs[m]
         tmp[1, k] = ys[m]
         tmp[2, k] = zs[m]
