@@ -5,11 +5,12 @@ with a new frame every step) at 256, 1024 and 4096 particles per joint, and
 the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
 App tick: what the application loop spends per 75 Hz display tick — ``update`` of the
 sensor frames that arrived since the previous tick (4 sensors at 30 Hz), then ``step``.
-Offline: ``fuse_recording`` frames per second and × real time at 4096
-particles (with and without the backward pass; one thread, then numba's
-threads with ``offline_threads = 0``), and the loop version of the sequential
-filter.  numpy/BLAS pinned to one thread.  Targets (issue 3): real-time step
-≤ 2 ms median at 1024 particles; offline ≥ 20× real time at 4096.
+Offline: ``fuse_recording`` frames per second and × real time at 1024 and 4096
+particles: forward only, forward + RTS smoother (the default) and forward-backward
+particle passes (``smoother = "particle"``); one thread, then numba's threads with
+``offline_threads = 0``; and the loop version of the sequential filter.  numpy/BLAS
+pinned to one thread.  Targets (issue 3): real-time step ≤ 2 ms median at 1024
+particles; offline ≥ 20× real time at 4096.
 
     .venv/bin/python benchmarks/fusion_speed.py [--quick] [--numpy]
 """
@@ -142,6 +143,13 @@ def offline_rate(session, particles: int, settings: FusionSettings) -> tuple[flo
     return len(traj) / elapsed, duration / elapsed, duration / cpu
 
 
+#: Offline variants timed: (label, settings changes).  The default is the forward pass with the RTS smoother.
+_DEFAULT = {"smoothing": True, "smoother": "rts"}
+_VARIANTS = (("forward only                 ", {"smoothing": False}),
+             ("forward + RTS smoother       ", _DEFAULT),
+             ("forward-backward particle    ", {"smoothing": True, "smoother": "particle"}))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a few seconds each)")
@@ -170,28 +178,31 @@ def main(argv: list[str] | None = None) -> int:
     print(f"app tick: update+step median {np.median(tick):.2f} ms wall / {np.percentile(tick, 90):.2f} ms 90th percentile;"
           f" median CPU {np.median(tick_cpu):.2f} ms ({settings.particles} particles, 4 sensors at 30 Hz, 75 Hz ticks,"
           f" {per_tick:.1f} sensor frames per tick)")
-    print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz (x real time on the wall clock; in CPU time):")
+    print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz, whole fuse_recording pipeline"
+          " (x real time on the wall clock; in CPU time):")
     for particles in (1024, 4096):
-        for smoothing in (False, True):
-            fps, xrt, xcpu = offline_rate(session, particles, replace(settings, smoothing=smoothing))
-            print(f"  {particles:>5} particles, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s = {xrt:5.1f}x real time"
-                  f" (CPU {xcpu:5.1f}x)")
+        for label, variant in _VARIANTS:
+            fps, xrt, xcpu = offline_rate(session, particles, replace(settings, **variant))
+            if particles == 4096 and not variant["smoothing"]:
+                fps_forward = fps
+            default = "  <- default" if variant == _DEFAULT else ""
+            print(f"  {particles:>5} particles, {label}: {fps:7.1f} frames/s = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x){default}")
     if kernels.HAVE_NUMBA:
         threaded = replace(settings, offline_threads=0)
         offline_rate(session, 64, threaded)   # compiles the parallel kernel (not cached)
-        for smoothing in (False, True):
-            fps, xrt, xcpu = offline_rate(session, 4096, replace(threaded, smoothing=smoothing))
-            print(f"   4096 particles, offline_threads=0 ({os.cpu_count()} cores), {'forward-backward' if smoothing else 'forward only    '}:"
+        for label, variant in _VARIANTS[1:]:
+            fps, xrt, xcpu = offline_rate(session, 4096, replace(threaded, **variant))
+            print(f"   4096 particles, offline_threads=0 ({os.cpu_count()} cores), {label}:"
                   f" {fps:7.1f} frames/s = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x)")
     if kernels.HAVE_NUMBA and args.numpy:
         kernels.HAVE_NUMBA = False
-        for smoothing in (False, True):
-            fps, xrt, xcpu = offline_rate(session, 4096, replace(settings, smoothing=smoothing))
-            print(f"   4096 particles, numpy path, {'forward-backward' if smoothing else 'forward only    '}: {fps:7.1f} frames/s"
-                  f" = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x)")
+        for label, variant in _VARIANTS[1:]:
+            fps, xrt, xcpu = offline_rate(session, 4096, replace(settings, **variant))
+            print(f"   4096 particles, numpy path, {label}: {fps:7.1f} frames/s = {xrt:5.1f}x real time (CPU {xcpu:5.1f}x)")
         kernels.HAVE_NUMBA = True
     fps_loop = loop_offline_fps(4096, 5 if args.quick else 15, settings, rng)
-    print(f"  4096 particles, per-joint loop, forward only: {fps_loop:7.1f} frames/s = {fps_loop / 30:5.2f}x real time (filter only)")
+    print(f"  4096 particles, per-joint loop, forward only: {fps_loop:7.1f} frames/s = {fps_loop / 30:5.2f}x real time (filter only);"
+          f" the whole vectorised pipeline, forward only, is {fps_forward / fps_loop:.0f}x faster")
     print("  target: >= 20x real time at 4096 particles")
     return 0
 
