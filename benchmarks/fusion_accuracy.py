@@ -175,8 +175,9 @@ def run_offline(session, settings: FusionSettings, grid: np.ndarray, particles: 
 # ---------------------------------------------------------------- joint model
 
 #: Calibration takes the joint model is fitted on: other exercises AND other seeds than any evaluation take (a still
-#: pose, a trunk flexion and a deep squat, so that hips and knees bend through their range).
-CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102), ("deep_squat", 103))
+#: pose, a trunk flexion, a deep squat so that hips and knees bend through their range, a lift from the floor and a
+#: turn to the left so that the arms and the facing vary too).
+CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102), ("deep_squat", 103), ("lifting_floor", 104), ("rotation_left", 105))
 
 
 def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration: float) -> JointModel:
@@ -184,14 +185,16 @@ def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration
     their anatomical truth in world (the reference system shares the world frame, no per-take alignment) and fit."""
     from tracking.sim.session import simulate_session
 
-    fused, truth = [], []
-    for exercise, seed in CALIBRATION_TAKES:
+    fused, truth, groups = [], [], []
+    for k, (exercise, seed) in enumerate(CALIBRATION_TAKES):
         session = simulate_session(exercise, duration=duration, seed=seed, calibration_error=True)
         grid = np.arange(WARMUP_S, session.truth.times[-1] - 0.1, 1 / EVAL_RATE)
         fused.append(run_offline(session, replace(settings, joint_model=""), grid, particles)[0])
         truth.append(session.truth.at(grid))
+        groups.append(np.full(len(grid), k))
     takes = ", ".join(f"{e} seed {s}" for e, s in CALIBRATION_TAKES)
-    return fit_joint_model(np.concatenate(fused), np.concatenate(truth), metadata={"fitted_from": takes})
+    return fit_joint_model(np.concatenate(fused), np.concatenate(truth), metadata={"fitted_from": takes},
+                           groups=np.concatenate(groups))
 
 
 # ---------------------------------------------------------------- report
@@ -308,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         joint_model = fit_benchmark_joint_model(settings, off_particles, duration)
         print(f"joint model fitted on {joint_model.metadata['fitted_from']} ({time.perf_counter() - t0:.0f} s); "
+              f"left uncorrected (offset not reproducible across those takes): {', '.join(joint_model.metadata['not_reproducible'])}; "
               "applied to every method's output below (rows 'joint model applied')")
     results = {}
     for ex in exercises:

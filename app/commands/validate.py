@@ -161,15 +161,19 @@ def run_fit_joint_model(args: argparse.Namespace, console) -> int:
             raise ConfigError("--still-fused and --still-reference go together")
         takes.append((args.still_fused, args.still_reference))
     transform = load_transform(args.transform)
-    fused_all, ref_all = [], []
+    fused_all, ref_all, groups = [], [], []
     with console.status("loading and aligning…"):
         for fused_path, ref_path in takes:
             _, trk, ref, _, lag = prepare(load_tracked(fused_path, calib), load_reference(ref_path, args.mapping), settings, transform)
             console.print(f"{fused_path}: {len(trk)} samples, lag {lag:+.3f} s")
             fused_all.append(trk)
             ref_all.append(ref)
+            groups.append(np.full(len(trk), len(groups)))
     fused, ref = np.concatenate(fused_all), np.concatenate(ref_all)
-    model = fit_joint_model(fused, ref, metadata={"fitted_from": [f"{a} vs {b}" for a, b in takes]})
+    # with two takes, a joint whose offset differs between them is left uncorrected (not the sensor's definition)
+    model = fit_joint_model(fused, ref, metadata={"fitted_from": [f"{a} vs {b}" for a, b in takes]}, groups=np.concatenate(groups))
+    if model.metadata.get("not_reproducible"):
+        console.print("left uncorrected (offset not reproducible between the takes): " + ", ".join(model.metadata["not_reproducible"]))
     with np.errstate(invalid="ignore"):
         before = np.nanmean(np.linalg.norm(fused - ref, axis=-1), axis=0)
         after = np.nanmean(np.linalg.norm(model.apply(fused) - ref, axis=-1), axis=0)

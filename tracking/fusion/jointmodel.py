@@ -45,6 +45,8 @@ OUTLIER_SIGMAS = 3.0
 MIN_SAMPLES = 30
 #: Standard deviation of a joint's flexion (90° units) the fitting takes need before its flexion term is fitted.
 MIN_FLEXION_SPREAD = 0.1
+#: A joint's offset must be this many standard errors (between calibration takes) from zero to be kept.
+MIN_CONSISTENCY = 2.0
 #: Below this norm the lateral reference is too close to the segment axis; the forward axis is used instead.
 DEGENERATE = 0.3
 
@@ -157,11 +159,16 @@ def _lstsq_robust(design: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, n
     return beta, kept
 
 
-def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = True, metadata: dict | None = None) -> JointModel:
+def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = True, metadata: dict | None = None,
+                    groups: np.ndarray | None = None, min_consistency: float = MIN_CONSISTENCY) -> JointModel:
     """Least-squares joint model from paired skeletons (thesis eq. 3.3–3.4, plus the flexion term).
 
     fused : (T, 25, 3) world m — the fusion's output;  reference : (T, 25, 3) world m — anatomical joint centres
     at the same instants (NaN where missing);  flexion : also fit c_j for knees and hips
+    groups : (T,) int — the calibration take of each sample (optional).  With two or more takes, a joint is
+    corrected only when its constant offset is reproducible across them: |mean of the per-take offsets| ≥
+    ``min_consistency`` × its standard error.  An offset that changes from take to take is a pose-specific
+    tracking error of those takes, not the sensor's joint definition, and would not carry over to others.
     Residuals in the fused segment frame, e_t = R_jᵀ (fused − reference), are fitted as e_t = d_j + c_j f_t
     (constant only for joints without a flexion term).  Joints with fewer than MIN_SAMPLES pairs get zeros.
     """
@@ -194,9 +201,34 @@ def fit_joint_model(fused: np.ndarray, reference: np.ndarray, flexion: bool = Tr
             f_max[j] = float(np.quantile(feat[ok, j], 0.99))
         residual[j] = float(np.sqrt(np.mean(np.sum((e[kept] - design[kept] @ beta) ** 2, axis=1))))
     meta = dict(metadata or {})
+    if groups is not None:
+        kept = consistent_joints(local, np.asarray(groups), min_consistency)
+        offsets[~kept] = 0.0
+        gains[~kept] = 0.0
+        f_max[~kept] = 0.0
+        meta["not_reproducible"] = [JOINT_NAMES[j] for j in np.flatnonzero(~kept & np.isfinite(residual))]
     meta.setdefault("samples", int(counts.max(initial=0)))
     meta["residual_rms_m"] = {JOINT_NAMES[j]: round(float(residual[j]), 5) for j in range(N_JOINTS) if np.isfinite(residual[j])}
     return JointModel(offsets, gains, f_max, meta)
+
+
+def consistent_joints(local: np.ndarray, groups: np.ndarray, min_consistency: float) -> np.ndarray:
+    """(25,) bool — joints whose mean segment-frame residual is reproducible across the takes in ``groups``.
+
+    local : (T, 25, 3) residuals R_jᵀ (fused − reference), m;  groups : (T,) take of each sample
+    z_j = |d̄_j| / sqrt(Σ_axes SE²), with d̄_j the mean of the per-take means and SE their standard error;
+    fewer than two takes with data: every joint is kept.
+    """
+    takes = [g for g in np.unique(groups) if np.isfinite(local[groups == g]).any()]
+    if len(takes) < 2:
+        return np.ones(N_JOINTS, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        per_take = np.array([np.nanmedian(local[groups == g], axis=0) for g in takes])     # (G, 25, 3), robust
+    n = np.isfinite(per_take).all(axis=-1).sum(axis=0)                                    # takes with data per joint
+    mean = np.nanmean(per_take, axis=0)
+    se2 = (np.nanvar(per_take, axis=0, ddof=1) / np.maximum(n, 1)[:, None]).sum(axis=-1)
+    z = np.linalg.norm(mean, axis=-1) / np.sqrt(np.maximum(se2, 1e-12))
+    return (n < 2) | (z >= min_consistency)
 
 
 # ---------------------------------------------------------------- TOML

@@ -73,6 +73,20 @@ def test_an_unbent_joint_gets_no_flexion_term_and_flexion_is_clipped_to_the_fitt
     assert shift.max() <= 0.04 * 0.2 + 1e-9 and shift.max() > 0.0079
 
 
+def test_offsets_that_change_between_calibration_takes_are_left_out():
+    takes = [_kinect_defined(e, 101 + k, 0.005) for k, e in enumerate(("fixed_pose", "flexion", "marching"))]
+    rng = np.random.default_rng(0)
+    fused = []
+    for kin, _ in takes:
+        kin = kin.copy()
+        kin[:, J["WristLeft"]] += rng.normal(0, 0.03, 3)          # a pose-specific error of each take, not a definition
+        fused.append(kin)
+    groups = np.concatenate([np.full(len(f), k) for k, f in enumerate(fused)])
+    model = fit_joint_model(np.concatenate(fused), np.concatenate([t for _, t in takes]), groups=groups)
+    assert not model.offsets[J["WristLeft"]].any() and "WristLeft" in model.metadata["not_reproducible"]
+    assert model.offsets[J["HipLeft"], 2] > 0.03 and "HipLeft" not in model.metadata["not_reproducible"]
+
+
 def test_apply_keeps_shape_and_missing_joints(model):
     kin, _ = _kinect_defined("walking", 3, duration=2.0)
     pose = kin[10].copy()
