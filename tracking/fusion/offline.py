@@ -217,8 +217,13 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
     """
     out_p = np.full((len(grid), N_JOINTS, 3), np.nan)
     out_q = np.zeros((len(grid), N_JOINTS))
+    usable_rows = np.isfinite(positions).all(axis=-1) & (quality >= min_quality)     # (N, 25)
+    # joints usable at exactly the same samples share one spline fit (one call, 4 columns per joint)
+    groups: dict[bytes, list[int]] = {}
     for j in range(N_JOINTS):
-        ok = np.isfinite(positions[:, j]).all(axis=1) & (quality[:, j] >= min_quality)
+        groups.setdefault(np.packbits(usable_rows[:, j]).tobytes(), []).append(j)
+    for joints in groups.values():
+        ok = usable_rows[:, joints[0]]
         t = times[ok]
         if len(t) < 2:
             continue
@@ -230,13 +235,15 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
         usable = (inside & (gap <= max_gap)) | exact
         if not usable.any():
             continue
+        columns = np.concatenate([positions[ok][:, joints], quality[ok][:, joints, None]], axis=-1).reshape(len(t), -1)
         if len(t) >= 4:
-            spline = CubicSpline(t, np.column_stack([positions[ok, j], quality[ok, j]]), axis=0)
-            values = spline(grid[usable])
+            values = CubicSpline(t, columns, axis=0)(grid[usable])
         else:
-            values = np.column_stack([np.interp(grid[usable], t, c) for c in np.column_stack([positions[ok, j], quality[ok, j]]).T])
-        out_p[usable, j] = values[:, :3]
-        out_q[usable, j] = np.clip(values[:, 3], 0.0, 1.0)
+            values = np.column_stack([np.interp(grid[usable], t, c) for c in columns.T])
+        values = values.reshape(-1, len(joints), 4)
+        rows = np.flatnonzero(usable)
+        out_p[rows[:, None], joints] = values[..., :3]
+        out_q[rows[:, None], joints] = np.clip(values[..., 3], 0.0, 1.0)
     return out_p, out_q
 
 
