@@ -38,6 +38,7 @@ class SceneViews:
         self.T_world_head = DEFAULT_HEAD.copy()
         self._fused: Any = None
         self._optics_source: Any = None
+        self._operator_view: tuple[tuple, Any] | None = None
 
     def follow_optics(self, headset: Any) -> None:
         """Take the lens pass's optics from the headset's feature reports whenever it (re)connects."""
@@ -59,7 +60,7 @@ class SceneViews:
         fused = state.fused
         self._fused = fused
         lab = self.lab
-        lab.fused_overlay.update(fused.positions if fused is not None else np.full((25, 3), np.nan))
+        lab.set_overlay_skeleton(fused.positions if fused is not None else None)
         lab.set_raw_skeletons(dict(model.raw_world) if model.show_raw else {})
         if state.effector_pose is not None:
             lab.set_effector_pose(state.effector_pose)  # a stale pose stays where it was; the banner says so
@@ -86,12 +87,19 @@ class SceneViews:
 
     def draw_operator(self, fbo: Any, show_raw: bool, reuse_shadows: bool = False) -> None:
         """The third-person orbit view of lab, avatar, fused skeleton (and raw skeletons) into ``fbo``."""
-        from scene.camera import View
-
         w, h = fbo.size
         self.lab.operator_mode(skeleton=True, raw=show_raw)
-        view = View(self.orbit.view(), self.orbit.projection(w / max(h, 1)), self.orbit.eye())
-        self.renderer.render(self.lab.scene, view, fbo, reuse_shadows=reuse_shadows)
+        self.renderer.render(self.lab.scene, self.operator_view(w, h), fbo, reuse_shadows=reuse_shadows)
+
+    def operator_view(self, width: int, height: int) -> Any:
+        """The orbit camera's View for a target of ``width`` × ``height`` px (rebuilt only when the camera moved)."""
+        from scene.camera import View
+
+        o = self.orbit
+        key = (tuple(np.asarray(o.target, dtype=np.float64).tolist()), o.yaw, o.pitch, o.distance, o.fov_y, width, height)
+        if self._operator_view is None or self._operator_view[0] != key:
+            self._operator_view = (key, View(o.view(), o.projection(width / max(height, 1)), o.eye()))
+        return self._operator_view[1]
 
 
 def orbit_from_pose(T_world_camera: np.ndarray | None, fov_deg: float, target_distance: float = 4.2) -> OrbitCamera:

@@ -245,8 +245,7 @@ class WindowedViews:
         return self._portrait
 
     def update_scene(self, state: Any, model: Any) -> None:
-        self.headset_views.update_scene(state, model)
-        self.operator_views.update_scene(state, model)
+        self.headset_views.update_scene(state, model)  # one lab scene: updated once for both windows
 
     def skin(self) -> None:
         self.headset_views.skin()  # one lab scene: the avatar is skinned once for both windows

@@ -117,22 +117,31 @@ class Mesh:
 
     def world_bounds(self, world_pose: np.ndarray) -> np.ndarray:
         """(2, 3) float — AABB in world of this mesh placed at ``world_pose`` (instances included)."""
-        lo, hi = self.bounds
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        poses = [world_pose] if self.instances is None else [world_pose @ m for m in self.instances.astype(np.float64)]
-        if not poses:
+        if self.instances is not None and not len(self.instances):
             return np.stack([world_pose[:3, 3], world_pose[:3, 3]])
         if self.skinned:
             if self.skin.bounds is not None:  # the posed skeleton's box (node frame), set with the matrices
-                lo, hi = self.skin.bounds
-                corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-                pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
+                pts = box_corners(*self.skin.bounds) @ world_pose[:3, :3].T + world_pose[:3, 3]
                 return np.stack([pts.min(axis=0), pts.max(axis=0)])
             pad = self.skin.bound_padding
-            pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
+            pts = box_corners(*self.bounds) @ world_pose[:3, :3].T + world_pose[:3, 3]
             return np.stack([pts.min(axis=0) - pad, pts.max(axis=0) + pad])
-        pts = np.concatenate([corners @ p[:3, :3].T + p[:3, 3] for p in poses])
+        corners = box_corners(*self.bounds)
+        if self.instances is None:
+            pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
+        else:  # every instance's box at once: (K, 8, 3)
+            poses = world_pose @ self.instances.astype(np.float64)
+            pts = (corners @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]).reshape(-1, 3)
         return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+
+#: Which of (min, max) each of a box's 8 corners takes per axis.
+_CORNER_MAX = np.array([[x, y, z] for x in (False, True) for y in (False, True) for z in (False, True)])
+
+
+def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(8, 3) float corners of the axis-aligned box from ``lo`` to ``hi`` (3,)."""
+    return np.where(_CORNER_MAX, np.asarray(hi, dtype=np.float64), np.asarray(lo, dtype=np.float64))
 
 
 class Skin:

@@ -60,7 +60,7 @@ class Node:
     def mesh(self, mesh: Mesh | None) -> None:
         self._mesh = mesh
         if self._scene is not None:
-            self._scene._changed()
+            self._scene._changed(structure=True)
 
     @property
     def visible(self) -> bool:
@@ -73,7 +73,7 @@ class Node:
         if value != self._visible:
             self._visible = value
             if self._scene is not None:
-                self._scene._changed()
+                self._scene._set_hidden(self, not value)
 
     # -- pose -------------------------------------------------------------------------------------------
     @property
@@ -133,7 +133,7 @@ class Node:
             node = node._parent
         if self._scene is not None:
             self._scene._register(child)
-            self._scene._changed()
+            self._scene._changed(structure=True)
         child._parent = self
         self._children.append(child)
         child._invalidate()
@@ -146,7 +146,7 @@ class Node:
         child._parent = None
         if self._scene is not None:
             self._scene._unregister(child)
-            self._scene._changed()
+            self._scene._changed(structure=True)
         child._invalidate()
         child._world = None
 
@@ -179,11 +179,24 @@ class Scene:
         self._by_name: dict[str, Node] = {"__root__": self.root}
         #: bumped whenever nodes are added, removed, shown or hidden, or a mesh is attached
         self.version = 0
-        self._mesh_nodes: tuple[int, list[Node]] | None = None
-        self._lights: tuple[int, list[Node]] | None = None
+        # the node lists are cached per (tree version, set of hidden nodes): the app hides the operator's overlays
+        # for the headset and shows them again every frame, which then costs a dictionary look-up, not a tree walk
+        self._structure = 0
+        self._hidden: set[int] = set()
+        self._lists: dict[tuple, tuple[list[Node], list[Node]]] = {}
 
-    def _changed(self) -> None:
+    #: Visibility combinations whose node lists are kept (headset / operator modes, a few raw skeletons).
+    MAX_CACHED_LISTS = 16
+
+    def _changed(self, structure: bool = False) -> None:
         self.version += 1
+        if structure:
+            self._structure += 1
+            self._lists.clear()
+
+    def _set_hidden(self, node: Node, hidden: bool) -> None:
+        (self._hidden.add if hidden else self._hidden.discard)(id(node))
+        self._changed()
 
     def _register(self, node: Node) -> None:
         for n in node.walk():
@@ -192,11 +205,14 @@ class Scene:
         for n in node.walk():
             self._by_name[n.name] = n
             n._scene = self
+            if not n._visible:
+                self._hidden.add(id(n))
 
     def _unregister(self, node: Node) -> None:
         for n in node.walk():
             self._by_name.pop(n.name, None)
             n._scene = None
+            self._hidden.discard(id(n))
 
     def add(self, node: Node, parent: Node | str | None = None) -> Node:
         """Attach ``node`` under ``parent`` (a node, a node name, or the root when None)."""
@@ -229,17 +245,25 @@ class Scene:
             yield n
             stack.extend(c for c in reversed(n._children) if c._visible)
 
+    def _visible_lists(self) -> tuple[list[Node], list[Node]]:
+        """(visible mesh nodes, visible light nodes) for the current tree and visibilities."""
+        key = frozenset(self._hidden)
+        lists = self._lists.get(key)
+        if lists is None:
+            visible = list(self.visible_nodes())
+            lists = ([n for n in visible if n.mesh is not None], [n for n in visible if n.light is not None])
+            if len(self._lists) >= self.MAX_CACHED_LISTS:
+                self._lists.clear()
+            self._lists[key] = lists
+        return lists
+
     def mesh_nodes(self) -> list[Node]:
-        """Visible nodes carrying a mesh (cached until the tree or a visibility changes; a fresh list each call)."""
-        if self._mesh_nodes is None or self._mesh_nodes[0] != self.version:
-            self._mesh_nodes = (self.version, [n for n in self.visible_nodes() if n.mesh is not None])
-        return list(self._mesh_nodes[1])
+        """Visible nodes carrying a mesh, parents first (cached per tree and visibility; a fresh list each call)."""
+        return list(self._visible_lists()[0])
 
     def lights(self) -> list[Node]:
         """Visible nodes carrying a light (cached like ``mesh_nodes``)."""
-        if self._lights is None or self._lights[0] != self.version:
-            self._lights = (self.version, [n for n in self.visible_nodes() if n.light is not None])
-        return list(self._lights[1])
+        return list(self._visible_lists()[1])
 
     def cameras(self) -> list[Node]:
         return [n for n in self.nodes() if n.camera is not None]

@@ -96,6 +96,7 @@ class LabScene:
         self.fused_overlay = SkeletonOverlay("fused_skeleton", FUSED_COLOR).attach(self.scene)
         self.fused_overlay.group.visible = False
         self._fused: tuple | None = None
+        self._fused_stale = False  # the overlay has not been brought up to ``_fused`` yet
         self._raw: dict[str, SkeletonOverlay] = {}
         self.cameras: dict[str, Node] = {}
         for c in description.cameras:
@@ -135,15 +136,28 @@ class LabScene:
         if positions is None:
             if self.avatar is not None:
                 self.avatar.node.visible = False
-            self._fused = None
-            self.fused_overlay.update(np.full((25, 3), np.nan))
+            self.set_overlay_skeleton(None)
             return
         if self.avatar is not None:
             self.avatar.node.visible = True
             self.avatar.update(positions, valid, coasting)
-        self._fused = (positions, valid)
-        if self.fused_overlay.group.visible:  # hidden overlays are brought up to date when shown (operator_mode)
-            self.fused_overlay.update(positions, valid)
+        self.set_overlay_skeleton(positions, valid)
+
+    def set_overlay_skeleton(self, positions: np.ndarray | None, valid: np.ndarray | None = None) -> None:
+        """The fused skeleton drawn as bones and joints in the operator view, (25, 3) world m (None or NaN rows hide).
+
+        A hidden overlay (headset view, or operator frames skipped by ``[app] operator_every``) is brought up to
+        date only when ``operator_mode`` shows it, so frames that do not draw it do not pay for it.
+        """
+        self._fused = None if positions is None else (positions, valid)
+        self._fused_stale = True
+        if self.fused_overlay.group.visible:
+            self._refresh_overlay()
+
+    def _refresh_overlay(self) -> None:
+        if self._fused_stale:
+            self.fused_overlay.update(*(self._fused or (np.full((25, 3), np.nan),)))
+            self._fused_stale = False
 
     def set_fused(self, fused: Any) -> None:
         """Same as ``set_skeleton`` from a ``FusedSkeleton`` (or None)."""
@@ -169,8 +183,8 @@ class LabScene:
     # -- view modes ---------------------------------------------------------------------------------------
     def operator_mode(self, skeleton: bool = True, raw: bool = True) -> None:
         """Show overlays for the operator (the fused skeleton, raw skeletons)."""
-        if skeleton and self._fused is not None:
-            self.fused_overlay.update(*self._fused)
+        if skeleton:
+            self._refresh_overlay()
         self.fused_overlay.group.visible = skeleton and self.fused_overlay.joints.mesh.instances is not None and len(self.fused_overlay.joints.mesh.instances) > 0
         for o in self._raw.values():
             o.group.visible = raw and o.joints.mesh.instances is not None and len(o.joints.mesh.instances) > 0

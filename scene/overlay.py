@@ -29,13 +29,22 @@ def segment_matrices(starts: np.ndarray, vectors: np.ndarray, lengths: np.ndarra
     """(K, 4, 4) instance matrices mapping the unit cylinder (z from 0 to 1, radius 1) onto segments."""
     z = vectors / np.maximum(lengths, 1e-12)[:, None]
     helper = np.where((np.abs(z[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
+    x = _cross_rows(helper, z)
     x /= np.linalg.norm(x, axis=1, keepdims=True)
-    y = np.cross(z, x)
+    y = _cross_rows(z, x)
     m = np.zeros((len(z), 4, 4))
     m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x * radius, y * radius, z * lengths[:, None], starts
     m[:, 3, 3] = 1.0
     return m
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (K, 3) arrays (np.cross's axis handling costs more than the maths here)."""
+    out = np.zeros_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 class SkeletonOverlay:
