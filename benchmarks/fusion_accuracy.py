@@ -6,7 +6,9 @@ passer-by) and a realistic calibration error, then compared with the truth
 on a 30 Hz grid (first second left out):
 
 - fused, real time (``RealtimeFusion``, 1024 particles, weighted mean and max-weight estimates);
-- fused, offline (``fuse_recording``, 4096 particles, forward-backward; and max-weight);
+- fused, offline (``fuse_recording``, 4096 particles, the default pipeline: forward pass, max-weight estimate,
+  RTS smoother, trunk model; with --variants also the mean estimate, forward only, the backward particle pass
+  instead of RTS, and no trunk model);
 - every single sensor (its latest frame, mirrored or not, as the Kinect gave it);
 - a naive baseline: the confidence-weighted average of the sensors' latest frames (no mirror handling, no filter).
 
@@ -215,8 +217,11 @@ def evaluate(exercise: str, duration: float | None, seed: int, settings: FusionS
     rows["fused offline"] = metrics(off, truth, jm)
     if variants:
         rows["real time, max-weight"] = metrics(run_realtime(session, replace(settings, estimate="max_weight"), grid, rt_particles)[0], truth, jm)
-        rows["offline, max-weight"] = metrics(run_offline(session, replace(settings, estimate="max_weight"), grid, off_particles)[0], truth, jm)
+        other = "mean" if settings.offline_estimate == "max_weight" else "max_weight"
+        rows[f"offline, {other}"] = metrics(run_offline(session, replace(settings, offline_estimate=other), grid, off_particles)[0], truth, jm)
         rows["offline, forward only"] = metrics(run_offline(session, replace(settings, smoothing=False), grid, off_particles)[0], truth, jm)
+        rows["offline, particle f-b"] = metrics(run_offline(session, replace(settings, smoother="particle"), grid, off_particles)[0], truth, jm)
+        rows["offline, no trunk model"] = metrics(run_offline(session, replace(settings, trunk_model=False), grid, off_particles)[0], truth, jm)
     pos, st = latest_frames(session.tracks, session.calibration_used, grid)
     for k, tr in enumerate(session.tracks):
         rows[f"single {tr.sensor}"] = metrics(pos[k], truth, jm)
@@ -298,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="two short takes, fewer particles offline")
     parser.add_argument("--exercises", nargs="+", default=None, help="exercises to simulate (default: walking marching lifting squat rotation_right)")
     parser.add_argument("--duration", type=float, default=None, help="take length, s (default: 20, quick 8)")
-    parser.add_argument("--variants", action="store_true", help="also max-weight estimates and offline forward-only")
+    parser.add_argument("--variants", action="store_true", help="also the other estimates, offline forward only, particle "
+                                                                "forward-backward and no trunk model")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--no-joint-model", action="store_true", help="skip fitting the joint model on the calibration takes")
     args = parser.parse_args(argv)

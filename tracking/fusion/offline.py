@@ -496,7 +496,8 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
         if obs_list is not None:
             obs_list.append(obs_a[:, ::-1])
             q_list.append(q[:, ::-1])
-    passes = sequential_filter(grids, means, totals, lengths, s, n_particles, rng, obs_list, q_list, progress)
+    passes = sequential_filter(grids, means, totals, lengths, replace(s, estimate=s.offline_estimate), n_particles, rng,
+                               obs_list, q_list, progress)
     fwd_p, fwd_s, observed = passes[0]
     coasting = _coasting(grid, observed, s.coast_after, both_sides=s.smoothing)
     if particle_backward:

@@ -22,6 +22,8 @@ class FusionSettings:
     seed: int = 0
     #: State estimate: "mean" (weighted mean of the particles) or "max_weight" (the thesis's highest-weight particle).
     estimate: Literal["mean", "max_weight"] = "mean"
+    #: Offline state estimate (the smoother then removes its noise): "max_weight" or "mean" (see estimate).
+    offline_estimate: Literal["mean", "max_weight"] = "max_weight"
     #: Resampling scheme: "systematic" or "stratified".
     resampling: Literal["systematic", "stratified"] = "systematic"
     #: Resample a joint when its effective sample size falls below this fraction of the particles.
