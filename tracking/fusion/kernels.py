@@ -112,6 +112,16 @@ def _max_f32(v):
     return max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
 
 
+def _argmax_f32(v):
+    """np.argmax of a float32 array (first index of the maximum): the vectorised maximum, then a scan for it —
+    about a third of a compare-and-branch loop's time."""
+    m = _max_f32(v)
+    for i in range(v.size):
+        if v[i] == m:
+            return i
+    return 0
+
+
 def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, b, ess_min, uniforms, use_max,
                 est, spread, resampled, wbuf, bits, tmp):
     """The fused step of joint ``j``; wbuf (P,) float32, bits (P,) int32 and tmp (3, P) float32 are scratch."""
@@ -175,7 +185,7 @@ def _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, parent, length, 
         s2 += w * (ux * ux + uy * uy + uz * uz)
     sw, sww, s1x, s1y, s1z, s2 = np.float64(sw), np.float64(sww), np.float64(s1x), np.float64(s1y), np.float64(s1z), np.float64(s2)
     if use_max:
-        best = np.argmax(wbuf)
+        best = _argmax_f32(wbuf)
         ox, oy, oz = np.float64(xs[best] - cx), np.float64(ys[best] - cy), np.float64(zs[best] - cz)
     else:
         ox, oy, oz = s1x / sw, s1y / sw, s1z / sw
@@ -327,6 +337,7 @@ def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, o
 
 _exp_nonpositive_parts = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive_parts) if HAVE_NUMBA else _exp_nonpositive_parts
 _max_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_max_f32) if HAVE_NUMBA else _max_f32
+_argmax_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_argmax_f32) if HAVE_NUMBA else _argmax_f32
 _joint_step = numba.njit(cache=True, fastmath=True, nogil=True)(_joint_step) if HAVE_NUMBA else _joint_step
 fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_serial) if HAVE_NUMBA else fused_step_numpy
 #: Offline wavefront step with its bookkeeping (numba only; ``offline.sequential_filter`` runs numpy without it).
