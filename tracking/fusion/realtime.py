@@ -219,11 +219,11 @@ class RealtimeFusion:
             self.skips.skip(frame.sensor, "duplicate")
             return False
         with np.errstate(invalid="ignore"):
-            world = self._to_world[frame.sensor].frame(frame)
+            world = self._to_world[frame.sensor].points(frame.positions, frame.frame)
         if clean:
-            pos, st = clean_joints(world.positions, world.states, self.bounds, self.skips, frame.sensor)
+            pos, st = clean_joints(world, frame.states, self.bounds, self.skips, frame.sensor)
         else:
-            pos, st = world.positions, world.states
+            pos, st = world, frame.states
         if not same_capture:
             state.pending = {}
             state.latest_time = t
@@ -287,6 +287,8 @@ class RealtimeFusion:
         Vectorised over every body of every sensor: one body-distance call, one mirror test,
         one quality evaluation for the K sensors with a new frame.
         """
+        if not any(state.pending for state in self._sensors.values()):   # no new frame since the last step
+            return np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), []
         reference = self._reference(t)
         if reference is None and self._waiting_for_sensors(t):
             return np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), []
@@ -363,7 +365,8 @@ class RealtimeFusion:
         q = np.where(q >= s.min_quality, q, 0.0)
         if len(obs):
             mean, total = combine_observations(obs, q)
-            self.bank.initialise(total >= s.init_quality, mean, s.init_spread)
+            if not self.bank.initialised.all():
+                self.bank.initialise(total >= s.init_quality, mean, s.init_spread)
         else:
             mean, total = np.full((N_JOINTS, 3), np.nan), np.zeros(N_JOINTS)
         prev = self._estimate.copy()
