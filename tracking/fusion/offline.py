@@ -398,7 +398,7 @@ def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settin
                    bones: BoneLengths | None, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quick real-time fusion over the recording: the reference skeleton (times, (R, 25, 3), (R, 25) sigma)."""
     # the reference is matched against raw sensor skeletons, so it stays in the Kinect joint definition
-    fusion = RealtimeFusion(calibration, replace(settings, joint_model=""), rng, bones, particles=settings.reference_particles)
+    fusion = RealtimeFusion(calibration, replace(settings, joint_model="", trunk_model_realtime=False), rng, bones, particles=settings.reference_particles)
     frames = []
     for tr in tracks:
         for i in range(len(tr.times)):

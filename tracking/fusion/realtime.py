@@ -27,6 +27,7 @@ from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
 from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
+from tracking.fusion.trunk import OnlineTrunk
 from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
@@ -163,6 +164,8 @@ class RealtimeFusion:
         self.settings = settings or FusionSettings()
         self.joint_model = joint_model if joint_model is not None else joint_model_from_settings(self.settings.joint_model)
         self._head_shift = np.zeros(3)
+        # output-only models: the filter and its correspondence reference stay in the fused Kinect joints
+        self.trunk = OnlineTrunk() if self.settings.trunk_model_realtime and self.settings.trunk_weight > 0 else None
         self.rng = rng if rng is not None else np.random.default_rng(self.settings.seed)
         self.cameras = {cam.name: cam for cam in calibration.cameras}
         self._camera_position = {cam.name: cam.position for cam in calibration.cameras}   # (3,) world m, computed once
@@ -403,8 +406,10 @@ class RealtimeFusion:
         self._estimate, self._sigma, self._last_step = est, sigma, t
         quality = combined_quality(q) if len(q) else np.zeros(N_JOINTS)
         out = est.copy()
+        if self.trunk is not None:
+            out = self.trunk.apply(t, out, s.trunk_weight)
         if self.joint_model is not None:
-            out = self.joint_model.apply(est)
+            out = self.joint_model.apply(out)
             shift = out[HEAD] - est[HEAD]
             self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
         self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)

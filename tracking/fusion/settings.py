@@ -144,6 +144,9 @@ class FusionSettings:
     trunk_model: bool = True
     #: Share of the trunk model in the output trunk joints (0 = fused joints as they are, 1 = the fitted shape).
     trunk_weight: float = 1.0
+    #: Real time too: the trunk model learnt from the last 30 s of fused poses (refitted every 2 s; until the first
+    #: fit, 3 s after start, the trunk passes unchanged).
+    trunk_model_realtime: bool = True
 
     # --- joint model (thesis §3.4.3, tracking/fusion/jointmodel.py) ---
     #: Joint-model TOML (Kinect joint definition → anatomical joint centre) applied to the fused output in real

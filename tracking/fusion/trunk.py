@@ -75,10 +75,12 @@ def _weights(trunk: np.ndarray, sigma: np.ndarray | None) -> np.ndarray:
     return np.where(ok, 1.0 / np.maximum(s, 0.005) ** 2, 0.0)
 
 
-def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None) -> np.ndarray | None:
+def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None, initial: np.ndarray | None = None,
+                   iterations: int = ITERATIONS) -> np.ndarray | None:
     """Template trunk shape from fused poses by generalised Procrustes: (T, 25, 3) world m → (8, 3) m, or None.
 
     sigma : (T, 25) m fused spread (weights 1/σ²), optional.  Poses with fewer than MIN_JOINTS trunk joints are left out.
+    initial : (8, 3) starting template (e.g. the previous fit, so one iteration suffices), optional
     """
     trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
     w = _weights(trunk, None if sigma is None else np.asarray(sigma)[:, TRUNK])
@@ -89,8 +91,8 @@ def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None) -> np
     trunk, w = trunk[good], w[good]
     full = (w > 0).all(axis=1)
     first = trunk[np.flatnonzero(full)[0]] if full.any() else np.nan_to_num(trunk[0])
-    template = first - first.mean(axis=0)
-    for _ in range(ITERATIONS):
+    template = (initial if initial is not None else first) - (initial if initial is not None else first).mean(axis=0)
+    for _ in range(iterations):
         r, t = kabsch(template, trunk, w)
         # each pose brought back into the template frame: Rᵀ (x − t)
         back = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])
@@ -122,10 +124,41 @@ class TrunkModel:
         """(N,) radians → (N, 8, 3) template shapes."""
         return self.mean[None] + np.asarray(theta)[:, None, None] * self.slope[None]
 
+    def apply_one(self, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
+        """``apply_trunk_model`` for one (25, 3) pose without the batch machinery (the real-time path, same result)."""
+        x = pose[TRUNK]
+        ok = np.isfinite(x).all(axis=1)
+        if ok.sum() < MIN_JOINTS:
+            return pose
+        w = ok / ok.sum()
+        x0 = np.where(ok[:, None], x, 0.0)
+        r, _ = _kabsch_one(self.mean, x0, w)
+        up = self.mean[2] - self.mean[0]
+        theta = float(np.arccos(np.clip((r @ up)[2] / np.linalg.norm(up), -1.0, 1.0)))
+        shape = self.mean + theta * self.slope
+        r, t = _kabsch_one(shape, x0, w)
+        fitted = shape @ r.T + t
+        out = pose.copy()
+        out[TRUNK] = np.where(ok[:, None], (1.0 - weight) * x0 + weight * fitted, fitted)
+        return out
 
-def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None) -> TrunkModel | None:
-    """Rigid template by generalised Procrustes, then its lean-dependent part by least squares: (T, 25, 3) → TrunkModel."""
-    template = trunk_template(positions, sigma)
+
+def _kabsch_one(source: np.ndarray, target: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``kabsch`` for one pose: source, target (M, 3), weights (M,) summing to 1 → R (3, 3), t (3,)."""
+    cs, cx = w @ source, w @ target
+    h = (source - cs).T @ ((target - cx) * w[:, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, cx - r @ cs
+
+
+def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None, previous: TrunkModel | None = None) -> TrunkModel | None:
+    """Rigid template by generalised Procrustes, then its lean-dependent part by least squares: (T, 25, 3) → TrunkModel.
+
+    previous : an earlier fit to start from (one Procrustes iteration instead of ITERATIONS)
+    """
+    template = trunk_template(positions, sigma, None if previous is None else previous.mean, 1 if previous is not None else ITERATIONS)
     if template is None:
         return None
     trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
@@ -174,3 +207,34 @@ def apply_trunk_model(positions: np.ndarray, template: np.ndarray, weight: float
         rows = np.flatnonzero(ok)
         flat[rows[:, None], TRUNK[None, :]] = blended
     return flat.reshape(p.shape)
+
+
+class OnlineTrunk:
+    """The trunk model in real time: learnt from the recent fused poses, refitted now and then, applied to each pose.
+
+    window_s : poses kept for the fit, s;  every_s : refit period, s;  sample_s : one pose kept per this period, s
+    min_poses : poses needed before the first fit (until then poses pass unchanged)
+    """
+
+    def __init__(self, window_s: float = 30.0, every_s: float = 2.0, sample_s: float = 0.1, min_poses: int = 30):
+        self.window_s, self.every_s, self.sample_s, self.min_poses = window_s, every_s, sample_s, min_poses
+        self.model: TrunkModel | None = None
+        self._times: list[float] = []
+        self._poses: list[np.ndarray] = []
+        self._last_fit = -np.inf
+
+    def apply(self, t: float, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
+        """(25, 3) world m fused pose at time t (s) → the same with the trunk model applied (once one is learnt)."""
+        if np.isfinite(pose[TRUNK]).all(axis=1).sum() >= MIN_JOINTS and (not self._times or t - self._times[-1] >= self.sample_s):
+            self._times.append(t)
+            self._poses.append(pose.copy())
+            while self._times and t - self._times[0] > self.window_s:
+                self._times.pop(0)
+                self._poses.pop(0)
+        if len(self._poses) >= self.min_poses and t - self._last_fit >= self.every_s:
+            fitted = fit_trunk_model(np.array(self._poses), previous=self.model)
+            self.model = fitted if fitted is not None else self.model
+            self._last_fit = t
+        if self.model is None:
+            return pose
+        return self.model.apply_one(pose, weight)

@@ -73,3 +73,44 @@ def test_weight_blends_and_sparse_poses_stay_as_fused():
     one[J["SpineMid"]] = np.nan                         # one missing trunk joint is filled by the fit
     assert np.isfinite(apply_trunk_model(one, model)[J["SpineMid"]]).all()
     assert fit_trunk_model(np.full((10, 25, 3), np.nan)) is None
+
+
+def test_online_trunk_learns_then_steadies_real_time_poses():
+    from tracking.fusion.trunk import OnlineTrunk
+
+    before = after = 0.0
+    for seed in (3, 4):
+        truth, noisy = _wobbly("marching", seed)
+        online = OnlineTrunk()
+        t = np.arange(len(noisy)) / 30.0
+        out = np.array([online.apply(float(ti), p) for ti, p in zip(t, noisy)])
+        np.testing.assert_array_equal(out[:60], noisy[:60])           # nothing learnt in the first 2 s
+        before += _back_err(noisy[120:], truth[120:])
+        after += _back_err(out[120:], truth[120:])
+        batch = apply_trunk_model(noisy[200:201], online.model)[0]
+        np.testing.assert_allclose(online.model.apply_one(noisy[200]), batch, atol=1e-9)
+    assert after < 0.7 * before
+
+
+def test_realtime_fusion_applies_the_trunk_model_to_its_output_only():
+    from dataclasses import replace
+
+    from tracking.fusion.realtime import RealtimeFusion
+    from tracking.fusion.settings import FusionSettings
+    from tracking.fusion.testing import Effects, simulate
+
+    rec = simulate("standing", duration=5.0, seed=5, effects=Effects(outlier_rate=0.0, occlusion=False))
+    s = replace(FusionSettings(), particles=128)
+    plain = RealtimeFusion(rec.calibration, replace(s, trunk_model_realtime=False), np.random.default_rng(0))
+    trunk = RealtimeFusion(rec.calibration, s, np.random.default_rng(0))
+    frames, i = rec.merged_frames(), 0
+    for t in np.arange(0.05, 4.5, 1 / 30):
+        while i < len(frames) and frames[i].time <= t:
+            plain.update(frames[i])
+            trunk.update(frames[i])
+            i += 1
+        a, b = plain.step(float(t)), trunk.step(float(t))
+    other = np.setdiff1d(np.arange(25), TRUNK)
+    np.testing.assert_allclose(b.positions[other], a.positions[other], atol=1e-12)
+    assert np.abs(b.positions[TRUNK] - a.positions[TRUNK]).max() > 1e-5
+    np.testing.assert_allclose(trunk._estimate, plain._estimate, atol=1e-12)
