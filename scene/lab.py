@@ -26,7 +26,7 @@ from scene.description import DEFAULT_SCENE_FILE, SceneDescription, load_descrip
 from scene.gltf import load_gltf
 from scene.graph import Node, Scene
 from scene.components import Material
-from scene.overlay import FUSED_COLOR, SENSOR_COLORS, SkeletonOverlay, segment_matrices
+from scene.overlay import FUSED_COLOR, SENSOR_COLORS, SkeletonBatch, SkeletonOverlay, segment_matrices
 from scene.primitives import cylinder, to_mesh
 from tracking.errors import FormatError
 
@@ -97,7 +97,10 @@ class LabScene:
         self.fused_overlay.group.visible = False
         self._fused: tuple | None = None
         self._fused_stale = False  # the overlay has not been brought up to ``_fused`` yet
-        self._raw: dict[str, SkeletonOverlay] = {}
+        #: every sensor's raw skeleton, one colour each, all in two draw calls (operator view)
+        self.raw_overlay = SkeletonBatch("raw_skeletons").attach(self.scene)
+        self.raw_overlay.group.visible = False
+        self._raw_colors: dict[str, tuple] = {}
         self.cameras: dict[str, Node] = {}
         for c in description.cameras:
             node = Node(f"camera/{c.name}", look_at(c.position, c.target), camera=Camera(yfov=np.radians(c.fov_deg)))
@@ -169,16 +172,16 @@ class LabScene:
     def set_raw_skeletons(self, skeletons: dict[str, np.ndarray]) -> None:
         """Per-sensor raw skeletons in world (name → (25, 3) m), each in its own colour; absent names hide."""
         for name, pos in skeletons.items():
-            if name not in self._raw:
-                color = SENSOR_COLORS[len(self._raw) % len(SENSOR_COLORS)]
-                self._raw[name] = SkeletonOverlay(f"raw/{name}", color, joint_radius=0.018, bone_radius=0.007).attach(self.scene)
-            self._raw[name].update(pos)
-        for name, overlay in self._raw.items():
+            if name not in self._raw_colors:
+                self._raw_colors[name] = SENSOR_COLORS[len(self._raw_colors) % len(SENSOR_COLORS)]
+            self.raw_overlay.set(name, pos, self._raw_colors[name])
+        for name in self.raw_overlay.names:
             if name not in skeletons:
-                overlay.group.visible = False
+                self.raw_overlay.remove(name)
 
     def raw_color(self, name: str) -> tuple:
-        return self._raw[name].color if name in self._raw else FUSED_COLOR
+        """RGBA of sensor ``name``'s raw skeleton (the fused skeleton's colour for an unknown name)."""
+        return self._raw_colors.get(name, FUSED_COLOR)
 
     # -- view modes ---------------------------------------------------------------------------------------
     def operator_mode(self, skeleton: bool = True, raw: bool = True) -> None:
@@ -186,14 +189,14 @@ class LabScene:
         if skeleton:
             self._refresh_overlay()
         self.fused_overlay.group.visible = skeleton and self.fused_overlay.joints.mesh.instances is not None and len(self.fused_overlay.joints.mesh.instances) > 0
-        for o in self._raw.values():
-            o.group.visible = raw and o.joints.mesh.instances is not None and len(o.joints.mesh.instances) > 0
+        if raw:
+            self.raw_overlay.refresh()
+        self.raw_overlay.group.visible = raw and not self.raw_overlay.empty
 
     def headset_mode(self, avatar: bool = True) -> None:
         """Hide the overlays: the patient sees the lab, the crate and their avatar."""
         self.fused_overlay.group.visible = False
-        for o in self._raw.values():
-            o.group.visible = False
+        self.raw_overlay.group.visible = False
         if self.avatar is not None:
             self.avatar.node.visible = avatar
 

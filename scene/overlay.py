@@ -47,6 +47,33 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def skeleton_matrices(positions: np.ndarray, valid: np.ndarray | None, joint_radius: float, bone_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Instance matrices of one skeleton: (J, 4, 4) joint spheres and (K, 4, 4) bone cylinders.
+
+    positions : (25, 3) world m (NaN rows and rows with ``valid`` False are left out, with the bones touching them)
+    joint_radius, bone_radius : metres
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    ok = np.isfinite(p).all(axis=1) if valid is None else (np.asarray(valid, bool) & np.isfinite(p).all(axis=1))
+    j = np.flatnonzero(ok)
+    m = np.tile(np.eye(4), (len(j), 1, 1))
+    m[:, :3, :3] *= joint_radius
+    m[:, :3, 3] = p[j]
+    a, b = _PARENTS, _CHILDREN
+    seg = p[b] - p[a]
+    length = np.linalg.norm(seg, axis=1)
+    keep = ok[a] & ok[b] & (length > 1e-6)
+    return m, segment_matrices(p[a][keep], seg[keep], length[keep], bone_radius)
+
+
+def _overlay_nodes(name: str, color) -> tuple[Node, Node, Node]:
+    """Group node with an instanced unit-sphere node (joints) and an instanced unit-cylinder node (bones)."""
+    group = Node(name)
+    joints = group.add(Node(f"{name}_joints", mesh=to_mesh(sphere(1.0, 8, 12), Material(f"{name}_joint", tuple(color), roughness=0.4))))
+    bones = group.add(Node(f"{name}_bones", mesh=to_mesh(cylinder(1.0, 1.0, 10, caps=False), Material(f"{name}_bone", tuple(color), roughness=0.5))))
+    return group, joints, bones
+
+
 class SkeletonOverlay:
     """Two instanced nodes (``<name>_joints``, ``<name>_bones``) under a group node ``name``.
 
@@ -57,9 +84,7 @@ class SkeletonOverlay:
         self.name = name
         self.color = tuple(color)
         self.joint_radius, self.bone_radius = joint_radius, bone_radius
-        self.group = Node(name)
-        self.joints = self.group.add(Node(f"{name}_joints", mesh=to_mesh(sphere(1.0, 8, 12), Material(f"{name}_joint", self.color, roughness=0.4))))
-        self.bones = self.group.add(Node(f"{name}_bones", mesh=to_mesh(cylinder(1.0, 1.0, 10, caps=False), Material(f"{name}_bone", self.color, roughness=0.5))))
+        self.group, self.joints, self.bones = _overlay_nodes(name, self.color)
         self.update(np.full((N_JOINTS, 3), np.nan))
 
     def attach(self, scene: Scene) -> SkeletonOverlay:
@@ -68,16 +93,61 @@ class SkeletonOverlay:
 
     def update(self, positions: np.ndarray, valid: np.ndarray | None = None) -> None:
         """Place joints and bones at (25, 3) world positions, metres (NaN / invalid rows hidden)."""
-        p = np.asarray(positions, dtype=np.float64)
-        ok = np.isfinite(p).all(axis=1) if valid is None else (np.asarray(valid, bool) & np.isfinite(p).all(axis=1))
-        j = np.flatnonzero(ok)
-        m = np.tile(np.eye(4), (len(j), 1, 1))
-        m[:, :3, :3] *= self.joint_radius
-        m[:, :3, 3] = p[j]
-        self.joints.mesh.set_instances(m)
-        a, b = _PARENTS, _CHILDREN
-        seg = p[b] - p[a]
-        length = np.linalg.norm(seg, axis=1)
-        keep = ok[a] & ok[b] & (length > 1e-6)
-        self.bones.mesh.set_instances(segment_matrices(p[a][keep], seg[keep], length[keep], self.bone_radius))
-        self.group.visible = bool(len(j))
+        joints, bones = skeleton_matrices(positions, valid, self.joint_radius, self.bone_radius)
+        self.joints.mesh.set_instances(joints)
+        self.bones.mesh.set_instances(bones)
+        self.group.visible = bool(len(joints))
+
+
+class SkeletonBatch:
+    """Any number of skeletons, each in its own colour, drawn as two instanced nodes: every joint of every
+    skeleton in one draw call, every bone in another (the sensors' raw skeletons in the operator view).
+
+    ``set`` and ``remove`` only record the skeletons; ``refresh`` rebuilds the instances (once per change), so a
+    batch that is not drawn this frame costs nothing.  joint_radius, bone_radius : metres
+    """
+
+    def __init__(self, name: str, joint_radius: float = 0.018, bone_radius: float = 0.007) -> None:
+        self.name = name
+        self.joint_radius, self.bone_radius = joint_radius, bone_radius
+        self.group, self.joints, self.bones = _overlay_nodes(name, FUSED_COLOR)
+        self._skeletons: dict[str, tuple[tuple, np.ndarray, np.ndarray | None]] = {}
+        self._dirty = True
+        self.refresh()
+
+    def attach(self, scene: Scene) -> SkeletonBatch:
+        scene.add(self.group)
+        return self
+
+    def set(self, name: str, positions: np.ndarray, color, valid: np.ndarray | None = None) -> None:
+        """Skeleton ``name`` at (25, 3) world positions, metres (NaN / invalid rows hidden), RGBA ``color``."""
+        self._skeletons[name] = (tuple(color), np.array(positions, dtype=np.float64), None if valid is None else np.array(valid, bool))
+        self._dirty = True
+
+    def remove(self, name: str) -> None:
+        if self._skeletons.pop(name, None) is not None:
+            self._dirty = True
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._skeletons)
+
+    @property
+    def empty(self) -> bool:
+        """No joint to draw (after ``refresh``)."""
+        return self.joints.mesh.instances is None or not len(self.joints.mesh.instances)
+
+    def refresh(self) -> None:
+        """Rebuild the instance matrices and colours from the recorded skeletons (nothing to do when unchanged)."""
+        if not self._dirty:
+            return
+        joint_parts, bone_parts, joint_colors, bone_colors = [np.zeros((0, 4, 4))], [np.zeros((0, 4, 4))], [np.zeros((0, 4))], [np.zeros((0, 4))]
+        for color, positions, valid in self._skeletons.values():
+            joints, bones = skeleton_matrices(positions, valid, self.joint_radius, self.bone_radius)
+            joint_parts.append(joints)
+            bone_parts.append(bones)
+            joint_colors.append(np.tile(np.asarray(color, dtype=np.float32), (len(joints), 1)))
+            bone_colors.append(np.tile(np.asarray(color, dtype=np.float32), (len(bones), 1)))
+        self.joints.mesh.set_instances(np.concatenate(joint_parts), np.concatenate(joint_colors))
+        self.bones.mesh.set_instances(np.concatenate(bone_parts), np.concatenate(bone_colors))
+        self._dirty = False
