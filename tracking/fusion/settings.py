@@ -119,7 +119,7 @@ class FusionSettings:
     #: forward one by inverse variance), or "particle+rts" (both; the most accurate and the slowest).
     smoother: Literal["rts", "particle", "particle+rts"] = "rts"
     #: RTS smoother: standard deviation of the joints' white acceleration, m/s².
-    smoother_accel: float = 6.0
+    smoother_accel: float = 10.0
     #: Offline, the maximum joint speeds are scaled by this (the backward pass removes the lag a slower
     #: transition would cause in real time, so it can average more).
     offline_speed_scale: float = 0.3
