@@ -236,7 +236,8 @@ def build_rig(lab: SimulatedLab, config: Any) -> Rig:
     fusion = RealtimeFusion(calibration, config.fusion, np.random.default_rng(config.fusion.seed))
     hs = config.headset
     device = HeadsetDevice(lab.headset.open, pylsl.local_clock, keepalive_ms=hs.keepalive_ms,
-                           reconnect_interval=hs.reconnect_interval, simulated=True)
+                           reconnect_interval=hs.reconnect_interval, simulated=True,
+                           reader_thread=hs.reader_thread)
     tracker = HeadTracker(device, HeadPoseEstimator(calibration.headset, hs))
     robot = RobotPort(RobotLink(lab.robot_settings, calibration.robot.T_world_robot, clock=pylsl.local_clock))
     rig = Rig(calibration, ingest, fusion, tracker, tracker, robot, pylsl.local_clock)

@@ -48,7 +48,8 @@ def make_head_tracker(config: Any, calibration: Any, clock: Any, missing: list[s
         from tracking.headset.sim import SimulatedHeadset, synthetic_trajectory
 
         sim = SimulatedHeadset(synthetic_trajectory(rest_s=0.0), clock, seed=hs.sim_seed, samples_per_report=hs.sim_samples_per_report)
-        device = HeadsetDevice(sim.open, clock, keepalive_ms=hs.keepalive_ms, reconnect_interval=hs.reconnect_interval, simulated=True)
+        device = HeadsetDevice(sim.open, clock, keepalive_ms=hs.keepalive_ms, reconnect_interval=hs.reconnect_interval, simulated=True,
+                               reader_thread=hs.reader_thread)
         missing.append('headset: simulated ([headset] device = "simulated")')
     else:
         from tracking.devices import find_headsets
@@ -61,7 +62,8 @@ def make_head_tracker(config: Any, calibration: Any, clock: Any, missing: list[s
         if not usable:
             reason = "; ".join(problems) if problems else "no Oculus Rift DK2 on USB"
             missing.append(f"headset: {reason} — the patient view opens in a normal window; a headset plugged in later is picked up")
-        device = HeadsetDevice(hid_opener(), clock, keepalive_ms=hs.keepalive_ms, reconnect_interval=hs.reconnect_interval)
+        device = HeadsetDevice(hid_opener(), clock, keepalive_ms=hs.keepalive_ms, reconnect_interval=hs.reconnect_interval,
+                               reader_thread=hs.reader_thread)
     return HeadTracker(device, HeadPoseEstimator(calibration.headset, hs))
 
 

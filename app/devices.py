@@ -17,24 +17,19 @@ from typing import Any
 
 import numpy as np
 
-from tracking.headset.device import MAX_REPORTS_PER_POLL
-
 log = logging.getLogger(__name__)
-
-#: Extra polls of the headset in one frame after a full one (the device bounds each poll to its MAX_REPORTS_PER_POLL).
-CATCH_UP_POLLS = 3
 
 
 class HeadTracker:
     """Headset port (``orientation``, ``status``) and head-pose port (``update``) of the rig.
 
-    device : HeadsetDevice — non-blocking ``poll()`` of timed IMU reports, reconnects by itself
+    device : HeadsetDevice — non-blocking ``poll_batch()`` of timed IMU reports, reconnects by itself
+        (with its reader thread on, the device is read, kept alive and reopened there: the loop only decodes)
     estimator : HeadPoseEstimator
     """
 
     def __init__(self, device: Any, estimator: Any) -> None:
         self.device, self.estimator = device, estimator
-        self._was_connected = False
         self.last_pose: Any = None
 
     @property
@@ -45,19 +40,12 @@ class HeadTracker:
 
     def orientation(self, t: float) -> np.ndarray | None:
         """R_world_head (3, 3) at display time ``t`` (LSL s), or None while the IMU is unplugged or stale."""
-        reports = self.device.poll()
-        for _ in range(CATCH_UP_POLLS):  # a full poll means the loop fell behind the IMU: catch up, boundedly
-            if len(reports) < MAX_REPORTS_PER_POLL:
-                break
-            reports += self.device.poll()
-        connected = self.device.connected
-        if connected and not self._was_connected and self.device.connections > 1:
-            self.estimator.restart_stream()  # a replugged headset restarts its µs counter
-        self._was_connected = connected
-        for r in reports:
-            self.estimator.add_report(r.report, r.host_time)
+        # every report since the last frame, decoded and filtered in one batch (a new connection — a replugged
+        # headset — restarts the estimator's clock mapping: its µs counter restarted)
+        for part in self.device.poll_batch():
+            self.estimator.add_batch(part.batch, part.host_times, part.connection)
         rotation, _imu_time, _predicted, ok = self.estimator.rotation(t)
-        return rotation if ok and connected else None
+        return rotation if ok and self.device.connected else None
 
     @property
     def optics(self) -> Any:

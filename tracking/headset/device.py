@@ -10,14 +10,19 @@ share this loop.  Report arrival times are on the LSL clock.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numpy as np
+
 from tracking.errors import DeviceError
 from tracking.headset import packet as pk
+from tracking.headset.batch import SensorBatch, decode_sensor_batch
 
 log = logging.getLogger(__name__)
 
@@ -25,6 +30,9 @@ READ_SIZE = 64                   # largest input report
 MAX_REPORTS_PER_POLL = 256       # bounded work per call (a 1 kHz stream and a 75 Hz loop give ~14)
 MAX_BAD_REPORTS_LOGGED = 5
 SILENT_AFTER_S = 0.25            # a connected headset with no report for this long is reported silent
+READ_WAIT_MS = 20                # the reader thread's blocking read: how long it waits for a report before checking for shutdown
+READER_PAUSE_S = 0.002           # the reader thread drains what is there, then sleeps this long (≤ 2 reports late at 1 kHz)
+MAX_QUEUED_REPORTS = 4096        # reports held for the loop by the reader thread (4 s at 1 kHz); older ones are dropped
 
 
 class HidLike(Protocol):
@@ -61,6 +69,15 @@ class TimedReport:
     connection: int = 1
 
 
+@dataclass(frozen=True, eq=False)
+class TimedBatch:
+    """Reports of one connection decoded together: ``batch`` (N reports) and their arrival times (N,), LSL seconds."""
+
+    host_times: np.ndarray
+    batch: SensorBatch
+    connection: int = 1
+
+
 @dataclass(frozen=True)
 class HeadsetStatus:
     """What the operator window shows about the headset."""
@@ -85,7 +102,8 @@ class HeadsetDevice:
     """
 
     def __init__(self, opener: Callable[[], HidLike], clock: Callable[[], float], *, keepalive_ms: int = pk.DEFAULT_KEEPALIVE_MS,
-                 keepalive_margin: float = 0.2, reconnect_interval: float = 0.5, simulated: bool = False, dk1: bool = False):
+                 keepalive_margin: float = 0.2, reconnect_interval: float = 0.5, simulated: bool = False, dk1: bool = False,
+                 reader_thread: bool = False):
         if not 0 < keepalive_margin < 1:
             raise DeviceError("keep-alive margin must be a fraction of the interval between 0 and 1")
         self._opener = opener
@@ -107,6 +125,14 @@ class HeadsetDevice:
         self.last_error = ""
         self._disconnect_reason = ""
         self.optics = pk.HeadsetOptics()
+        self.dropped_reports = 0
+        # reader thread: (arrival LSL s, raw bytes, connection) of every report read, for poll_batch to decode
+        self._raw: collections.deque = collections.deque()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if reader_thread:
+            self._thread = threading.Thread(target=self._reader, name="headset-reader", daemon=True)
+            self._thread.start()
 
     # --- connection ------------------------------------------------------------------------
     @property
@@ -154,6 +180,9 @@ class HeadsetDevice:
             log.warning("headset disconnected: %s", reason)
 
     def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
         self._disconnect("closed", warn=False)
 
     # --- keep-alive ------------------------------------------------------------------------
@@ -194,6 +223,71 @@ class HeadsetDevice:
             self.last_report_time = out[-1].host_time
         return out
 
+    # --- batches (the main loop's path) -------------------------------------------------------
+    def _read_raw(self, now: float, first_wait_ms: int, limit: int) -> None:
+        """Connect if needed, keep alive, and queue up to ``limit`` raw reports with their arrival times."""
+        if self._dev is None and (now < self._next_attempt or not self._connect(now)):
+            return
+        try:
+            self._keepalive(now)
+            wait = first_wait_ms
+            for _ in range(limit):
+                data = self._dev.read(READ_SIZE, wait)
+                if not data:
+                    break
+                wait = 0
+                self._raw.append((self._clock(), bytes(data), self.connections))
+        except OSError as exc:
+            self._disconnect(f"unplugged or not answering ({exc})")
+            self._next_attempt = now + self.reconnect_interval
+        while len(self._raw) > MAX_QUEUED_REPORTS:
+            self._raw.popleft()
+            self.dropped_reports += 1
+
+    def _reader(self) -> None:
+        """The reader thread: owns the handle (open, keep-alive, blocking reads, reconnect), so the loop never waits for the device."""
+        while not self._stop.is_set():
+            if self._dev is None and self._clock() < self._next_attempt:
+                self._stop.wait(min(self.reconnect_interval, 0.05))
+                continue
+            try:
+                self._read_raw(self._clock(), READ_WAIT_MS, MAX_REPORTS_PER_POLL)
+            except Exception as exc:  # a driver failing in an unexpected way: drop the handle and retry later
+                self._disconnect(f"reader failed ({type(exc).__name__}: {exc})")
+                self._next_attempt = self._clock() + self.reconnect_interval
+            self._stop.wait(READER_PAUSE_S)
+
+    def poll_batch(self) -> list[TimedBatch]:
+        """Reports that arrived since the last call, decoded together (``batch.decode_sensor_batch``), one batch per connection.
+
+        With the reader thread the device is read there and this only decodes; without it the device is read here
+        (non-blocking, up to MAX_REPORTS_PER_POLL × 4 reports).
+        """
+        if self._thread is None:
+            self._read_raw(self._clock(), 0, 4 * MAX_REPORTS_PER_POLL)
+        items = []
+        while self._raw:
+            items.append(self._raw.popleft())
+        if not items:
+            return []
+        out: list[TimedBatch] = []
+        conns = np.fromiter((c for _, _, c in items), dtype=np.int64, count=len(items))
+        starts = np.flatnonzero(np.r_[True, conns[1:] != conns[:-1]])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(items)]):
+            part = items[lo:hi]
+            batch = decode_sensor_batch([d for _, d, _ in part])
+            times = np.fromiter((t for t, _, _ in part), dtype=np.float64, count=len(part))
+            if batch.errors:
+                self.bad_reports += len(batch.errors)
+                for msg in batch.errors[:max(0, MAX_BAD_REPORTS_LOGGED - self.bad_reports + len(batch.errors))]:
+                    log.warning("headset report dropped: %s", msg)
+                times = times[batch.kept]
+            if len(batch):
+                out.append(TimedBatch(times, batch, int(conns[lo])))
+                self.reports += len(batch)
+                self.last_report_time = float(times[-1])
+        return out
+
     def status(self) -> HeadsetStatus:
         if self.connected:
             silent = not math.isfinite(self.last_report_time) or self._clock() - self.last_report_time > SILENT_AFTER_S
@@ -203,3 +297,4 @@ class HeadsetDevice:
         else:
             msg = self.last_error or "not connected"
         return HeadsetStatus(self.connected, self.simulated, self.reports, self.bad_reports, self.reconnects, self.last_report_time, msg)
+

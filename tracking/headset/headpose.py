@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.files import HeadsetCalibration
+from tracking.headset.batch import SensorBatch
 from tracking.headset.orientation import ImuOrientation, OrientationSample, earth_to_world, estimate_yaw_offset, predict_rotation
 from tracking.headset.packet import SensorReport
 from tracking.headset.settings import HeadsetSettings
@@ -111,6 +112,14 @@ class HeadPoseEstimator:
                 self.restart_stream()
             self._connection = connection
         return self.orientation.update(report, host_time)
+
+    def add_batch(self, batch: SensorBatch, host_times: np.ndarray, connection: int | None = None) -> OrientationSample | None:
+        """N decoded IMU reports (``batch.SensorBatch``) received at LSL times (N,), fed to the filter together."""
+        if connection is not None and connection != self._connection:
+            if self._connection is not None:
+                self.restart_stream()
+            self._connection = connection
+        return self.orientation.update_batch(batch, host_times)
 
     def update_head(self, time: float, head_position: np.ndarray) -> None:
         """The fused Head joint (3,), world m, at LSL ``time``; NaNs (joint lost) are ignored."""

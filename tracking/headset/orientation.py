@@ -27,7 +27,8 @@ import numpy as np
 import vqf
 from scipy.spatial.transform import Rotation
 
-from tracking.headset.packet import IMU_RATE_HZ, SAMPLE_COUNT_MODULUS, TIMESTAMP_SCALE_S, SensorReport
+from tracking.headset.batch import MAX_SLOTS, SensorBatch
+from tracking.headset.packet import ACCEL_SCALE_M_S2, GYRO_SCALE_RAD_S, IMU_RATE_HZ, SAMPLE_COUNT_MODULUS, TIMESTAMP_SCALE_S, SensorReport
 
 #: v_S = DK2_TO_VQF @ v_H: forward (−z_H) → x_S, left (−x_H) → y_S, up (y_H) → z_S.  det = +1.
 DK2_TO_VQF = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -114,6 +115,44 @@ class DeviceClock:
         while self._bins and next(iter(self._bins)) < key - self.window_s / self.bin_s:
             self._bins.popitem(last=False)
             self._fit = None
+
+    def observe_batch(self, device_s: np.ndarray, host_s: np.ndarray) -> None:
+        """Add N (device, host-arrival) pairs, seconds, oldest first: what N ``observe`` calls do, in a few numpy passes."""
+        device_s, host_s = np.asarray(device_s, dtype=np.float64), np.asarray(host_s, dtype=np.float64)
+        if len(device_s) == 0:
+            return
+        if self._bins:
+            self._fit = self._fit or self._solve()
+            a, b, d_ref = self._fit
+            jumped = np.flatnonzero(np.abs(device_s + a + b * (device_s - d_ref) - host_s) > CLOCK_JUMP_S)
+            if len(jumped):
+                # the device counter restarted: learn the mapping again from the first report of the new epoch
+                self._bins.clear()
+                self._fit = None
+                device_s, host_s = device_s[jumped[0]:], host_s[jumped[0]:]
+        offsets = host_s - device_s
+        keys = (device_s // self.bin_s).astype(np.int64)
+        starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(keys)]):   # one or two bins per frame
+            i = lo + int(np.argmin(offsets[lo:hi]))
+            key, old = int(keys[i]), self._bins.get(int(keys[i]))
+            if old is None or offsets[i] < old[1]:
+                self._bins[key] = (float(device_s[i]), float(offsets[i]))
+                self._fit = None
+        while self._bins and next(iter(self._bins)) < int(keys[-1]) - self.window_s / self.bin_s:
+            self._bins.popitem(last=False)
+            self._fit = None
+
+    def unwrap_batch(self, timestamp_us: np.ndarray, wrap_us: np.ndarray) -> np.ndarray:
+        """(N,) device seconds of N raw counters, oldest first: ``unwrap`` for each, vectorised."""
+        ts = np.asarray(timestamp_us, dtype=np.int64)
+        wrap = np.broadcast_to(np.asarray(wrap_us, dtype=np.int64), ts.shape)
+        prev = np.r_[ts[0] if self._last_raw is None else self._last_raw, ts[:-1]]
+        wraps = (ts < prev) & (prev - ts > wrap // 2)
+        epoch = self._epoch_us + np.cumsum(np.where(wraps, wrap, 0))
+        if len(ts):
+            self._epoch_us, self._last_raw = int(epoch[-1]), int(ts[-1])
+        return (epoch + ts) * TIMESTAMP_SCALE_S
 
     def _solve(self) -> tuple[float, float, float]:
         pts = np.array(list(self._bins.values()))
@@ -237,9 +276,79 @@ class ImuOrientation:
         self._latest = OrientationSample(self.clock.to_host(device_s), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
         return self._latest
 
+    def update_batch(self, batch: SensorBatch, host_times: np.ndarray) -> OrientationSample | None:
+        """Fuse N reports (a ``batch.SensorBatch``) received at LSL times (N,): the same samples as N ``update`` calls,
+        fed to VQF in one ``updateBatch`` (its loop in C); returns the newest orientation (None for an empty batch)."""
+        n_rep = len(batch)
+        if n_rep == 0:
+            return self._latest
+        counts, samples = batch_samples(batch, self._next_count)
+        self.lost_samples += int(counts[1])
+        n = np.maximum(batch.num_samples, batch.slots)
+        self._next_count = int((batch.sample_count[-1] + n[-1]) % SAMPLE_COUNT_MODULUS)
+        gyr_h, acc_h, mag_h = samples
+        gyr = np.ascontiguousarray(gyr_h @ DK2_TO_VQF.T)
+        acc = np.ascontiguousarray(acc_h @ DK2_TO_VQF.T)
+        mag = np.ascontiguousarray(mag_h @ DK2_TO_VQF.T) if self.use_magnetometer else None
+        total = len(gyr)
+        split = total if self._fast_until is None else int(np.clip(self._fast_until - self.samples, 0, total))
+        for lo, hi in ((0, split), (split, total)):
+            if hi > lo:
+                if mag is None:
+                    self._filter.updateBatch(gyr[lo:hi], acc[lo:hi])
+                else:
+                    self._filter.updateBatch(gyr[lo:hi], acc[lo:hi], mag[lo:hi])
+            if lo == 0 and self._fast_until is not None and self.samples + split >= self._fast_until:
+                self._filter.setTauAcc(self._params["tauAcc"])
+                self._fast_until = None
+        self.samples += total
+        device_s = self.clock.unwrap_batch(batch.timestamp_us, batch.timestamp_wrap_us)
+        self.clock.observe_batch(device_s, host_times)
+        bias_h = DK2_TO_VQF.T @ np.asarray(self._filter.getBiasEstimate()[0])
+        q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
+        R_eh = quat_to_matrix(q) @ DK2_TO_VQF
+        R_eh.setflags(write=False)
+        gyro = batch.newest_raw[1][-1] * GYRO_SCALE_RAD_S - bias_h
+        self._latest = OrientationSample(self.clock.to_host(float(device_s[-1])), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
+        return self._latest
+
     @property
     def latest(self) -> OrientationSample | None:
         return self._latest
+
+
+def batch_samples(batch: SensorBatch, next_count: int | None) -> tuple[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The IMU sample stream of N reports, in feeding order, as ``ImuOrientation.update`` builds it report by report.
+
+    Per report: a gap since the expected ``sample_count`` of up to MAX_BRIDGED_SAMPLES is bridged with the
+    report's newest sample; then one slot → it once; more samples than slots → slot 0 ``num_samples − 1`` times
+    then the newest; otherwise every slot once.  Returns ((samples, lost), (gyro, accel, mag)), each (S, 3)
+    in the head frame (rad/s, m/s², gauss).
+    """
+    slots, num = batch.slots, batch.num_samples
+    n = np.maximum(num, slots)
+    expected = np.zeros(len(batch), dtype=np.int64)
+    expected[1:] = (batch.sample_count[:-1] + n[:-1]) % SAMPLE_COUNT_MODULUS
+    expected[0] = batch.sample_count[0] if next_count is None else next_count
+    gap = (batch.sample_count - expected) % SAMPLE_COUNT_MODULUS
+    gap = np.where(gap < SAMPLE_COUNT_MODULUS // 2, gap, 0)
+    bridge = np.where(gap <= MAX_BRIDGED_SAMPLES, gap, 0)
+    # repeats (N, 1 + MAX_SLOTS): [bridge with the newest sample, slot 0, slot 1, slot 2]
+    reps = np.zeros((len(batch), 1 + MAX_SLOTS), dtype=np.int64)
+    reps[:, 0] = bridge
+    squeezed = n > slots
+    reps[:, 1] = np.where(squeezed & (slots > 1), n - 1, 1)
+    for k in range(1, MAX_SLOTS):
+        # squeezed: slot 0 then only the newest slot (a DK1's middle slot is skipped, as in ``update``)
+        reps[:, 1 + k] = ((k < slots) & (~squeezed | (k == slots - 1))).astype(np.int64)
+    newest = slots - 1
+    rows = np.arange(len(batch))
+
+    def stream(raw: np.ndarray, scale: float) -> np.ndarray:
+        entries = np.concatenate([raw[rows, newest][:, None], raw], axis=1) * scale   # (N, 1 + MAX_SLOTS, 3)
+        return np.repeat(entries.reshape(-1, 3), reps.reshape(-1), axis=0)
+    mag = np.repeat(batch.mag, reps.sum(axis=1), axis=0)
+    return (int(reps.sum()), int(gap.sum())), (stream(batch.raw_gyro, GYRO_SCALE_RAD_S), stream(batch.raw_accel, ACCEL_SCALE_M_S2), mag)
 
 
 def quat_to_matrix(q) -> np.ndarray:

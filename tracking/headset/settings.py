@@ -18,6 +18,8 @@ class HeadsetSettings:
     keepalive_ms: int = 10000
     #: Seconds between attempts to reopen an unplugged headset.
     reconnect_interval: float = 0.5
+    #: Read the HID device on its own thread (open, keep-alive, reads, reconnects), so the loop never waits for it.
+    reader_thread: bool = True
     #: Time constant of the accelerometer (tilt) correction of the VQF filter, s.
     tau_acc: float = 3.0
     #: Use the magnetometer for yaw (off: unreliable indoors, thesis §2.2.4).

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,7 +28,7 @@ from tracking.headset import packet as pk
 from tracking.headset.orientation import yaw_rotation
 
 GRAVITY_M_S2 = 9.80665
-SIM_CHUNK_S = 1.0            # IMU samples are synthesised in chunks of this length
+SIM_CHUNK_S = 0.25           # IMU samples are synthesised in chunks of this length (short: the reader thread holds the GIL meanwhile)
 
 
 @dataclass(frozen=True)
@@ -239,6 +240,10 @@ class SimulatedHeadset:
         return pk.encode_dk2_sensor_report(acc, gyr, sample_count=first, timestamp_us=device_us, temperature_centi_c=self.temperature_centi_c,
                                            raw_mag=(2500, -1200, 3000))
 
+    def _seconds_to_next(self) -> float:
+        """Host seconds until the next report is due (it may still not be sent without a keep-alive)."""
+        return self._power_time + (self._next_sample + self.samples_per_report) / pk.IMU_RATE_HZ - self.clock()
+
     def _feature(self, data: bytes) -> None:
         if data[:1] in (bytes([pk.DK2_KEEPALIVE_REPORT_ID]), bytes([pk.DK1_KEEPALIVE_REPORT_ID])):
             keep = pk.decode_keepalive(data)
@@ -275,10 +280,19 @@ class FakeHidDevice:
         return 0
 
     def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
-        with self._port._lock:
-            self._alive()
-            data = self._port._next_report()
-        return list(data[:max_length]) if data else []
+        """The next report, like hidapi: at once with ``timeout_ms`` 0, else waiting up to that long for one (−1: for ever)."""
+        end = None if timeout_ms < 0 else time.monotonic() + timeout_ms / 1000.0
+        while True:
+            with self._port._lock:
+                self._alive()
+                data = self._port._next_report()
+                wait = self._port._seconds_to_next()
+            if data or timeout_ms == 0:
+                return list(data[:max_length]) if data else []
+            left = math.inf if end is None else end - time.monotonic()
+            if left <= 0:
+                return []
+            time.sleep(min(max(wait, 1e-4), left, 0.05))
 
     def send_feature_report(self, data) -> int:
         with self._port._lock:

@@ -53,10 +53,11 @@ class HeadsetTracker:
 
     def poll(self) -> int:
         """Drain the reports that arrived into the filter; returns how many."""
-        reports = self.device.poll()
-        for r in reports:
-            self.estimator.add_report(r.report, r.host_time, r.connection)
-        return len(reports)
+        n = 0
+        for part in self.device.poll_batch():
+            self.estimator.add_batch(part.batch, part.host_times, part.connection)
+            n += len(part.batch)
+        return n
 
     def orientation(self, t: float) -> np.ndarray | None:
         """R_world_head (3, 3) predicted to ``t``, or None while the IMU is unplugged or silent."""
