@@ -182,9 +182,15 @@ def run_offline(session, settings: FusionSettings, grid: np.ndarray, particles: 
 CALIBRATION_TAKES = (("fixed_pose", 101), ("flexion", 102), ("deep_squat", 103), ("lifting_floor", 104), ("rotation_left", 105))
 
 
+#: Joints a marker-based reference reconstructs as anatomical joint centres: not the hands, hand tips and thumbs,
+#: which have no joint centre (the fit leaves them uncorrected; they are still evaluated against the truth).
+UNMEASURED = tuple(JOINT_INDEX[n + s] for n in ("Hand", "HandTip", "Thumb") for s in ("Left", "Right"))
+
+
 def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration: float) -> JointModel:
     """The clinic's procedure on the simulator: fuse the calibration takes offline (no joint model), pair them with
-    their anatomical truth in world (the reference system shares the world frame, no per-take alignment) and fit."""
+    their anatomical truth in world (the reference system shares the world frame, no per-take alignment; joint
+    centres only, see UNMEASURED) and fit."""
     from tracking.sim.session import simulate_session
 
     fused, truth, groups = [], [], []
@@ -192,7 +198,9 @@ def fit_benchmark_joint_model(settings: FusionSettings, particles: int, duration
         session = simulate_session(exercise, duration=duration, seed=seed, calibration_error=True)
         grid = np.arange(WARMUP_S, session.truth.times[-1] - 0.1, 1 / EVAL_RATE)
         fused.append(run_offline(session, replace(settings, joint_model=""), grid, particles)[0])
-        truth.append(session.truth.at(grid))
+        reference = session.truth.at(grid)
+        reference[:, list(UNMEASURED)] = np.nan
+        truth.append(reference)
         groups.append(np.full(len(grid), k))
     takes = ", ".join(f"{e} seed {s}" for e, s in CALIBRATION_TAKES)
     return fit_joint_model(np.concatenate(fused), np.concatenate(truth), metadata={"fitted_from": takes},
