@@ -11,6 +11,13 @@ skinned on the CPU and re-uploaded each frame) and no lens pass.
 Printed: frame time (wall, including glFinish) for both, their ratio, and the
 CPU time per frame spent in Python (scene update + skinning matrices + draw
 submission, measured with a 16 × 16 target so rasterisation does not count).
+The submission is measured twice: on llvmpipe, subtracting the time spent inside
+Mesa's draw/clear/blit calls, and in a child process on Mesa's no-op driver
+(``GALLIUM_NOOP=1``, with ``GALLIUM_THREAD=0``: the no-op driver behind Mesa's
+threaded context crashes in glBufferSubData), where every GL call returns at
+once, so what is left is Python, moderngl and Mesa's GL front end — what a GPU
+machine pays.  The GL calls per frame (draws, buffer writes, uniform writes,
+texture binds) are counted there too.
 
     .venv/bin/python benchmarks/render_speed.py [--quick] [--frames N]
 
@@ -76,29 +83,98 @@ def bench_ours(frames: int) -> dict:
             ctx.finish()
             wall.append(time.perf_counter() - t0)
         # Python CPU per frame: same work into tiny targets (no MSAA), so rasterisation is negligible
-        tiny_renderer = Renderer(ctx, RenderSettings(msaa=0, shadow_map_size=16), resources=renderer.resources)
-        tiny = StereoRenderer(tiny_renderer, eye_size=(16, 16))
-        tiny_panel = oc.target(32, 16)
-        tiny.render_headset(lab.scene, heads[0], tiny_panel.fbo)
-        ctx.finish()
-        update, submit, driver = [], [], []
-        with _DriverTimer() as timer:
-            for k in range(frames):
-                t0 = time.thread_time()
-                lab.set_skeleton(skel[k])
-                lab.set_effector_pose(crate[k])
-                t1 = time.thread_time()
-                timer.total = 0.0
-                tiny.render_headset(lab.scene, heads[k], tiny_panel.fbo)
-                t2 = time.thread_time()
-                ctx.finish()
-                update.append(t1 - t0)
-                submit.append(t2 - t1 - timer.total)
-                driver.append(timer.total)
+        cpu = _cpu_frames(oc, lab, renderer.resources, skel, crate, heads)
         draws = renderer.last_draw_count
         info = oc.renderer_name
-    return {"frame_ms": 1e3 * float(np.median(wall)), "update_ms": 1e3 * float(np.median(update)),
-            "submit_ms": 1e3 * float(np.median(submit)), "driver_ms": 1e3 * float(np.median(driver)), "draws_per_eye": draws, "gl": info}
+    return {"frame_ms": 1e3 * float(np.median(wall)), **cpu, "draws_per_eye": draws, "gl": info}
+
+
+def _cpu_frames(oc, lab, resources, skel, crate, heads, count: bool = False) -> dict:
+    """Python CPU per frame: the same work into tiny targets (no MSAA), so rasterisation is negligible (ms medians);
+    with ``count``, also the GL calls per frame (``calls``)."""
+    from scene.render import Renderer, StereoRenderer
+    from scene.settings import RenderSettings
+
+    ctx = oc.ctx
+    tiny_renderer = Renderer(ctx, RenderSettings(msaa=0, shadow_map_size=16), resources=resources)
+    tiny = StereoRenderer(tiny_renderer, eye_size=(16, 16))
+    tiny_panel = oc.target(32, 16)
+    tiny.render_headset(lab.scene, heads[0], tiny_panel.fbo)
+    ctx.finish()
+    update, submit, driver = [], [], []
+    with _DriverTimer() as timer, _CallCounter(enabled=count) as counter:
+        for k in range(len(skel)):
+            t0 = time.thread_time()
+            lab.set_skeleton(skel[k])
+            lab.set_effector_pose(crate[k])
+            t1 = time.thread_time()
+            timer.total = 0.0
+            tiny.render_headset(lab.scene, heads[k], tiny_panel.fbo)
+            t2 = time.thread_time()
+            ctx.finish()
+            update.append(t1 - t0)
+            submit.append(t2 - t1 - timer.total)
+            driver.append(timer.total)
+    return {"update_ms": 1e3 * float(np.median(update)), "submit_ms": 1e3 * float(np.median(submit)),
+            "driver_ms": 1e3 * float(np.median(driver)), "calls_ms": 1e3 * float(np.median(np.add(submit, driver))),
+            "calls": {k: v / len(skel) for k, v in counter.counts.items()}}
+
+
+def bench_noop(frames: int) -> dict:
+    """Runs in a subprocess on Mesa's no-op driver: CPU per frame with every GL call returning at once, and GL calls per frame."""
+    from headless_render.context import OffscreenContext
+    from scene.lab import build_default_scene
+
+    skel, crate, heads = _poses(frames)
+    lab = build_default_scene()
+    lab.headset_mode()
+    with OffscreenContext("egl") as oc:
+        cpu = _cpu_frames(oc, lab, None, skel, crate, heads)
+        cpu["calls"] = _cpu_frames(oc, lab, None, skel, crate, heads, count=True)["calls"]  # counting slows the calls: apart
+        return {**cpu, "gl": oc.renderer_name}
+
+
+class _CallCounter:
+    """Benchmark-only: counts moderngl calls by kind (draws, buffer writes, uniform writes, texture binds, state changes)."""
+
+    NAMES = (("draws", "VertexArray", "render"), ("buffer writes", "Buffer", "write"), ("uniform writes", "Uniform", "write"),
+             ("texture binds", "Texture", "use"), ("uniform-block binds", "Buffer", "bind_to_uniform_block"),
+             ("enable/disable", "Context", "enable"), ("enable/disable", "Context", "disable"))
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.counts: dict[str, int] = {}
+        self._saved: list = []
+
+    def __enter__(self):
+        import moderngl
+
+        if not self.enabled:
+            return self
+        for key, cls_name, meth in self.NAMES:
+            cls = getattr(moderngl, cls_name)
+            orig = getattr(cls, meth)
+            self._saved.append((cls, meth, orig))
+            self.counts.setdefault(key, 0)
+
+            def wrapped(*a, __orig=orig, __key=key, **kw):
+                self.counts[__key] += 1
+                return __orig(*a, **kw)
+            setattr(cls, meth, wrapped)
+        # Uniform.value is a property: count its setter too
+        cls = moderngl.Uniform
+        prop = cls.value
+        self._saved.append((cls, "value", prop))
+
+        def setter(uniform, value, __prop=prop):
+            self.counts["uniform writes"] += 1
+            __prop.fset(uniform, value)
+        cls.value = property(prop.fget, setter)
+        return self
+
+    def __exit__(self, *exc):
+        for cls, meth, orig in reversed(self._saved):
+            setattr(cls, meth, orig)
 
 
 class _DriverTimer:
@@ -211,10 +287,14 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--ours-only", action="store_true", help="skip the pyrender comparison")
     ap.add_argument("--pyrender-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--noop-worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     frames = args.frames or (8 if args.quick else 30)
     if args.pyrender_worker:
         print(json.dumps(bench_pyrender(frames)))
+        return 0
+    if args.noop_worker:
+        print(json.dumps(bench_noop(max(frames, 30))))
         return 0
     rounds = 1 if args.quick else 2
     env = dict(os.environ, PYOPENGL_PLATFORM="egl")
@@ -243,6 +323,16 @@ def main() -> int:
     elif failure:
         print("pyrender : could not run — " + failure)
     _print_python(ours)
+    noop_env = dict(os.environ, GALLIUM_NOOP="1", GALLIUM_THREAD="0")
+    proc = subprocess.run([sys.executable, __file__, "--noop-worker", "--frames", str(frames)], env=noop_env,
+                          capture_output=True, text=True, timeout=600)
+    if proc.returncode == 0 and proc.stdout.strip():
+        noop = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(f"no-op GL: {noop['update_ms'] + noop['calls_ms']:8.2f} ms/frame CPU = scene update + skinning {noop['update_ms']:.2f} + "
+              f"draw submission {noop['calls_ms']:.2f} with every GL call returning at once ({noop['gl']}, GALLIUM_NOOP=1 GALLIUM_THREAD=0)")
+        print("GL calls : " + ", ".join(f"{k} {v:.0f}" for k, v in noop["calls"].items()) + " per headset frame")
+    else:
+        print("no-op GL: could not run — " + " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:]))
     return 0
 
 
