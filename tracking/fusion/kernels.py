@@ -245,26 +245,11 @@ def _fused_step_threads(x, logw, pool, offsets, sig, drift, mean, a, parent, len
                         np.zeros((3, p), dtype=np.float32))
 
 
-def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f, velocity, last_obs,
-                    initialised, parent_shift, length, use_bones, sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec,
-                    smoothing, x, logw, pool, offsets, uniforms, ess_min, use_max, resampled):
-    """One step of the offline wavefront (``offline.sequential_filter``) for every joint row, bookkeeping included.
-
-    The per-step work around the fused step — each joint's grid row, time step, drift, noise, bone parent,
-    then its velocity, outputs and coasting clock — done here instead of in some sixty numpy calls on
-    (J,) arrays; the same arithmetic in the same order (compiled without fastmath), so the same results.
-    Joint row j filters grid time n − depth[j] of its sequence: flat row ``row0[j] + t·25`` of mean_f (R, 3),
-    total_f, observed_f (R,), pos_f (R, 3), sigma_f (R,); grid time and dt at ``grid0[j] + t`` of grid_f, dt_f.
-    initialised : (J,) bool;  parent_shift : (J,) row offset of the parent's row (0 = no parent);  length : (J,) m
-    sig_per_s : (J,) σ for dt = 1 s;  drift_gain : velocity_drift;  two_var_obs : 2σ_obs²;  bone_prec : 1/(2σ_bone²)
-    smoothing : VELOCITY_SMOOTHING;  x, logw, pool, offsets, uniforms, ess_min, use_max, resampled : as ``fused_step``
-    velocity (J, 3), last_obs (J,), pos_f, sigma_f are updated;  returns whether any joint resampled
-    """
+def _wavefront_prepare(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, pos_f, velocity, last_obs, initialised,
+                       parent_shift, length, use_bones, sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec):
+    """The fused step's per-joint inputs for wavefront step ``n``: (live, sig, drift, mean, a, parent, length, b)."""
     n_j = depth.size
-    p_count = logw.shape[1]
-    wbuf = np.zeros(p_count, dtype=np.float32)
-    bits = np.zeros(p_count, dtype=np.int32)
-    tmp = np.zeros((3, p_count), dtype=np.float32)
+    live = np.zeros(n_j, dtype=np.bool_)
     sig = np.zeros(n_j)
     a = np.zeros(n_j)
     b = np.zeros(n_j)
@@ -272,9 +257,6 @@ def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, o
     drift = np.zeros((n_j, 3))
     mean = np.zeros((n_j, 3))
     par = np.zeros((n_j, 3))
-    est = np.zeros((n_j, 3))
-    spread = np.zeros(n_j)
-    live = np.zeros(n_j, dtype=np.bool_)
     for j in range(n_j):
         t = n - depth[j]
         if t < 0 or t >= n_t or not initialised[j]:
@@ -301,14 +283,13 @@ def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, o
                 lng[j] = length[j]
                 for c in range(3):
                     par[j, c] = pos_f[q, c]
-    any_resampled = False
-    for j in range(n_j):
-        resampled[j] = False
-        if live[j]:
-            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, par, lng, b, ess_min, uniforms, use_max,
-                        est, spread, resampled, wbuf, bits, tmp)
-            any_resampled = any_resampled or resampled[j]
-    for j in range(n_j):
+    return live, sig, drift, mean, a, par, lng, b
+
+
+def _wavefront_finish(n, depth, n_t, row0, grid0, grid_f, dt_f, observed_f, pos_f, sigma_f, velocity, last_obs, coast_after,
+                      smoothing, live, est, spread):
+    """After the fused step of wavefront step ``n``: velocities, outputs and the coasting clock of every active joint."""
+    for j in range(depth.size):
         t = n - depth[j]
         if t < 0 or t >= n_t:
             continue
@@ -332,7 +313,61 @@ def _wavefront_step(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, o
         if (grid_f[g] - last_obs[j]) > coast_after:
             for c in range(3):
                 velocity[j, c] *= 0.5
-    return any_resampled
+
+
+def _wavefront_serial(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f, velocity, last_obs,
+                      initialised, parent_shift, length, use_bones, sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec,
+                      smoothing, x, logw, pool, offsets, uniforms, ess_min, use_max, resampled):
+    """One step of the offline wavefront (``offline.sequential_filter``) for every joint row, bookkeeping included.
+
+    The per-step work around the fused step — each joint's grid row, time step, drift, noise, bone parent,
+    then its velocity, outputs and coasting clock — done here instead of in some sixty numpy calls on
+    (J,) arrays; the same arithmetic in the same order (compiled without fastmath), so the same results.
+    Joint row j filters grid time n − depth[j] of its sequence: flat row ``row0[j] + t·25`` of mean_f (R, 3),
+    total_f, observed_f (R,), pos_f (R, 3), sigma_f (R,); grid time and dt at ``grid0[j] + t`` of grid_f, dt_f.
+    initialised : (J,) bool;  parent_shift : (J,) row offset of the parent's row (0 = no parent);  length : (J,) m
+    sig_per_s : (J,) σ for dt = 1 s;  drift_gain : velocity_drift;  two_var_obs : 2σ_obs²;  bone_prec : 1/(2σ_bone²)
+    smoothing : VELOCITY_SMOOTHING;  x, logw, pool, offsets, uniforms, ess_min, use_max, resampled : as ``fused_step``
+    velocity (J, 3), last_obs (J,), pos_f, sigma_f are updated;  returns whether any joint resampled
+    """
+    live, sig, drift, mean, a, par, lng, b = _wavefront_prepare(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, pos_f,
+                                                                velocity, last_obs, initialised, parent_shift, length, use_bones,
+                                                                sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec)
+    n_j, p_count = logw.shape
+    est = np.zeros((n_j, 3))
+    spread = np.zeros(n_j)
+    wbuf = np.zeros(p_count, dtype=np.float32)      # scratch shared by the joints
+    bits = np.zeros(p_count, dtype=np.int32)
+    tmp = np.zeros((3, p_count), dtype=np.float32)
+    for j in range(n_j):
+        resampled[j] = False
+        if live[j]:
+            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, par, lng, b, ess_min, uniforms, use_max,
+                        est, spread, resampled, wbuf, bits, tmp)
+    _wavefront_finish(n, depth, n_t, row0, grid0, grid_f, dt_f, observed_f, pos_f, sigma_f, velocity, last_obs, coast_after,
+                      smoothing, live, est, spread)
+    return resampled.any()
+
+
+def _wavefront_threads(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f, velocity, last_obs,
+                       initialised, parent_shift, length, use_bones, sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec,
+                       smoothing, x, logw, pool, offsets, uniforms, ess_min, use_max, resampled):
+    """``wavefront_step`` with the joints' fused steps spread over numba's threads (same results)."""
+    live, sig, drift, mean, a, par, lng, b = _wavefront_prepare(n, depth, n_t, row0, grid0, grid_f, dt_f, mean_f, total_f, pos_f,
+                                                                velocity, last_obs, initialised, parent_shift, length, use_bones,
+                                                                sig_per_s, drift_gain, coast_after, two_var_obs, bone_prec)
+    n_j, p_count = logw.shape
+    est = np.zeros((n_j, 3))
+    spread = np.zeros(n_j)
+    for j in numba.prange(n_j):
+        resampled[j] = False
+        if live[j]:   # scratch per joint: the joints run on different threads
+            _joint_step(j, x, logw, pool, offsets, sig, drift, mean, a, par, lng, b, ess_min, uniforms, use_max,
+                        est, spread, resampled, np.zeros(p_count, dtype=np.float32), np.zeros(p_count, dtype=np.int32),
+                        np.zeros((3, p_count), dtype=np.float32))
+    _wavefront_finish(n, depth, n_t, row0, grid0, grid_f, dt_f, observed_f, pos_f, sigma_f, velocity, last_obs, coast_after,
+                      smoothing, live, est, spread)
+    return resampled.any()
 
 
 _exp_nonpositive_parts = numba.njit(cache=True, fastmath=True, nogil=True)(_exp_nonpositive_parts) if HAVE_NUMBA else _exp_nonpositive_parts
@@ -340,11 +375,22 @@ _max_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_max_f32) if HAVE_N
 _argmax_f32 = numba.njit(cache=True, fastmath=True, nogil=True)(_argmax_f32) if HAVE_NUMBA else _argmax_f32
 _joint_step = numba.njit(cache=True, fastmath=True, nogil=True)(_joint_step) if HAVE_NUMBA else _joint_step
 fused_step = numba.njit(cache=True, fastmath=True, nogil=True)(_fused_step_serial) if HAVE_NUMBA else fused_step_numpy
-#: Offline wavefront step with its bookkeeping (numba only; ``offline.sequential_filter`` runs numpy without it).
-wavefront_step = numba.njit(cache=True, nogil=True)(_wavefront_step) if HAVE_NUMBA else None
+#: Offline wavefront step with its bookkeeping (numba only; ``offline.sequential_filter`` runs numpy without it), compiled
+#: without fastmath so that its arithmetic is the numpy loop's; the threaded version compiles on first use in each process.
+_wavefront_prepare = numba.njit(cache=True, nogil=True)(_wavefront_prepare) if HAVE_NUMBA else None
+_wavefront_finish = numba.njit(cache=True, nogil=True)(_wavefront_finish) if HAVE_NUMBA else None
+wavefront_step = numba.njit(cache=True, nogil=True)(_wavefront_serial) if HAVE_NUMBA else None
+wavefront_step_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_wavefront_threads) if HAVE_NUMBA else None
 #: The same kernel with the joints spread over numba's threads (offline, ``offline_threads`` ≠ 1); compiled on first use in each
 #: process (not cached: numba would file it under the serial kernel's cache entry).
 fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_threads) if HAVE_NUMBA else fused_step_numpy
+
+
+def wavefront_for_threads(threads: int):
+    """The offline wavefront step to run with ``threads`` threads (None without numba); as ``step_for_threads``."""
+    if not HAVE_NUMBA:
+        return None
+    return wavefront_step if step_for_threads(threads) is fused_step else wavefront_step_parallel
 
 
 def step_for_threads(threads: int):

@@ -310,8 +310,8 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
     # time step into each grid time (the first: one output period), so each step indexes it once
     dt_table = np.concatenate([np.full((n_seq, 1), 1.0 / s.offline_rate), np.diff(grid, axis=1)], axis=1)
     # once every joint is placed, the numba wavefront step does a whole step, bookkeeping included (same results)
-    fast = kernels.HAVE_NUMBA and obs_all is None and s.resampling == "systematic" and bank.threads == 1
-    wavefront = kernels.wavefront_step if fast else None
+    fast = kernels.HAVE_NUMBA and obs_all is None and s.resampling == "systematic"
+    wavefront = kernels.wavefront_for_threads(bank.threads) if fast else None
     if wavefront is not None:
         grid_f, dt_f, grid0 = np.ascontiguousarray(grid).reshape(-1), np.ascontiguousarray(dt_table).reshape(-1), seq * n_t
         shift_f = np.where(has_parent, PARENT[joint] - joint, 0)

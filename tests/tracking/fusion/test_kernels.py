@@ -146,6 +146,19 @@ def test_offline_wavefront_step_gives_the_python_loop_result(monkeypatch, estima
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+def test_threaded_offline_wavefront_gives_the_serial_result():
+    from tracking.sim.session import simulate_session
+
+    session = simulate_session("walking", duration=1.0, seed=6)
+    out = [fuse_recording(_Recording(session.tracks), session.calibration_used, replace(S, reference_particles=64, offline_threads=threads),
+                          particles=64, rng=np.random.default_rng(2)) for threads in (1, 2)]
+    assert kernels.wavefront_for_threads(2) is kernels.wavefront_step_parallel or kernels.numba.config.NUMBA_NUM_THREADS < 2
+    assert np.isfinite(out[0].positions).all(axis=-1).mean() > 0.8
+    np.testing.assert_array_equal(out[0].positions, out[1].positions)
+    np.testing.assert_array_equal(out[0].sigma, out[1].sigma)
+
+
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 def test_parallel_kernel_gives_the_serial_result(rng):
     args = _inputs(rng, n_j=4, p=128)
     out = []
