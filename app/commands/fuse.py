@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--particles", type=int, metavar="N", help="particles per joint (default: [fusion] offline_particles)")
     p.add_argument("--rate", type=float, metavar="HZ", help="output rate (default: [fusion] offline_rate)")
     p.add_argument("--config", metavar="FILE", help="rehabvr.toml to use (default: built-in defaults)")
-    p.add_argument("--no-smoothing", action="store_true", help="forward pass only (no backward pass)")
+    p.add_argument("--no-smoothing", action="store_true", help="forward pass only (no RTS smoother or backward pass)")
     p.add_argument("--joint-model", metavar="FILE",
                    help="joint-model TOML applied to the output (Kinect joints → anatomical joint centres; default: "
                         "[fusion] joint_model; '' = off); fit one with `rehabvr validate … --fit-joint-model`")

@@ -77,10 +77,11 @@ def test_offline_rts_smoother_beats_the_forward_pass_alone():
     s = replace(FusionSettings(), offline_particles=256, reference_particles=128, trunk_model=False)
     errs = {}
     for name, settings in (("forward", replace(s, smoothing=False)), ("rts", replace(s, smoother="rts")),
-                           ("particle", replace(s, smoother="particle"))):
+                           ("particle", replace(s, smoother="particle")), ("both", replace(s, smoother="particle+rts"))):
         traj = fuse_recording(rec, rec.calibration, settings, rate=30.0, rng=np.random.default_rng(2))
         err = np.linalg.norm(traj.positions - rec.truth_at(traj.times), axis=-1)[15:]
         errs[name] = float(np.nanmean(err))
         assert np.isfinite(traj.positions[15:]).all()
     assert errs["rts"] < errs["forward"]
     assert errs["rts"] < 1.1 * errs["particle"]
+    assert errs["both"] < errs["forward"]
