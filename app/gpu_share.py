@@ -48,6 +48,10 @@ class SharedGpuResources(GpuResources):
             self._views[key] = view
         return view
 
+    def texture_view(self, texture: Any) -> Any:
+        """A texture of the primary context (e.g. its shadow map) as an object of this context."""
+        return self._texture_view(texture)
+
     def mesh(self, mesh: Any) -> GpuMesh:
         g = self.primary.mesh(mesh)
         skin = self._buffer_view(g.skin) if g.skin is not None else None

@@ -137,10 +137,12 @@ def settings_for_context(ctx: Any, settings: Any) -> Any:
 
 
 def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size: tuple[int, int] | None = None,
-                     lab: Any = None, resources: Any = None) -> SceneViews:
+                     lab: Any = None, resources: Any = None, shadows_from: Any = None) -> SceneViews:
     """Renderer (and stereo renderer when ``headset``) for context ``ctx`` over a shared or new lab scene.
 
     resources : the GpuResources of a context ``ctx`` shares objects with (glfw ``share=``), or None for its own
+    shadows_from : the Renderer of that context: its shadow map (drawn for the headset each frame) is sampled by
+                   ``draw_operator(..., reuse_shadows=True)`` instead of drawing a second one (needs ``resources``)
     """
     from scene.lab import build_default_scene
     from scene.render.renderer import Renderer
@@ -153,6 +155,8 @@ def make_scene_views(ctx: Any, config: Any, clock: Any, headset: bool, eye_size:
 
         resources = SharedGpuResources(ctx, resources)  # the other context's buffers and textures, seen from this one
     renderer = Renderer(ctx, render_settings, resources)
+    if shadows_from is not None and resources is not None:
+        renderer.share_shadows(shadows_from, resources.texture_view(shadows_from.shadow_texture))
     stereo = StereoRenderer(renderer, eye_size=eye_size) if headset else None
     return SceneViews(lab, renderer, stereo, clock, config.render.operator_fov_deg)
 

@@ -277,7 +277,7 @@ class WindowedViews:
         size = glfw.get_window_size(w.operator)
         if fb[0] > 0 and fb[1] > 0:
             screen = w.screen(w.operator_ctx, fb)
-            self.operator_views.draw_operator(screen, model.show_raw)
+            self.operator_views.draw_operator(screen, model.show_raw, reuse_shadows=True)
             if w.ui is not None:
                 screen.use()
                 w.ui.draw(model, tuple(size), tuple(fb))
@@ -305,8 +305,9 @@ def run_windowed(runner: Any, duration: float | None, say: Callable[[str], None]
         headset_views.follow_optics(runner.rig.headset)
         system.glfw.make_context_current(windows.operator)
         # Same lab scene; the operator context shares the headset context's buffers and textures (VAOs are its own).
+        # The operator view samples the headset's shadow map (drawn earlier in the same frame) rather than drawing its own.
         operator_views = make_scene_views(windows.operator_ctx, runner.config, clock, headset=False, lab=headset_views.lab,
-                                          resources=headset_views.renderer.resources)
+                                          resources=headset_views.renderer.resources, shadows_from=headset_views.renderer)
         windows.ui = UiOverlay(windows.operator_ctx)
         views = WindowedViews(windows, headset_views, operator_views, runner.config.app.portrait_counter_clockwise,
                               runner.config.app.operator_every)

@@ -63,6 +63,11 @@ class Renderer:
         self._shadow_fbo = ctx.framebuffer(depth_attachment=self._shadow_tex)
         self._light_vp = np.eye(4)
         self._shadows_valid = False
+        self._shadow_source: Renderer | None = None   # a renderer of a sharing context whose shadow map this one samples
+        self._shadow_view: moderngl.Texture | None = None
+        #: shadow maps drawn so far, and whether the last ``render`` had a valid one (its own or a shared one)
+        self.shadow_passes = 0
+        self.last_shadowed = False
         #: draw calls issued by the last ``render`` (culled meshes excluded)
         self.last_draw_count = 0
         self.last_culled = 0
@@ -176,6 +181,20 @@ class Renderer:
             if n:
                 vao.render(moderngl.TRIANGLES, instances=n)
         self._shadows_valid = True
+        self.shadow_passes += 1
+
+    @property
+    def shadow_texture(self) -> moderngl.Texture:
+        """The depth texture of this renderer's shadow map (shareable with contexts created with ``share=``)."""
+        return self._shadow_tex
+
+    def share_shadows(self, source: Renderer, texture_view: moderngl.Texture) -> None:
+        """On ``render(..., reuse_shadows=True)``, sample ``source``'s shadow map instead of this renderer's own.
+
+        source : Renderer of a context this one shares objects with (glfw ``share=``), drawn earlier in the frame
+        texture_view : ``source.shadow_texture`` as an object of this renderer's context
+        """
+        self._shadow_source, self._shadow_view = source, texture_view
 
     def _bind_skin(self, mesh) -> None:
         if not mesh.skinned:
@@ -219,6 +238,8 @@ class Renderer:
         view = self.view_for(camera, width, height)
         if shadows and not reuse_shadows:
             self.update_shadows(scene)
+        elif shadows and self._shadow_source is not None:  # the other context's map, drawn earlier this frame
+            self._light_vp, self._shadows_valid = self._shadow_source._light_vp, self._shadow_source._shadows_valid
         draw_fbo = target
         if self.settings.msaa > 0 and _samples(target) == 0:
             draw_fbo = self._msaa_fbo(width, height)
@@ -226,7 +247,8 @@ class Renderer:
         draw_fbo.viewport = (0, 0, width, height)
         if clear:
             draw_fbo.clear(*scene.background, 1.0, depth=1.0)
-        self._draw(scene, view, shadows and self._shadows_valid)
+        self.last_shadowed = shadows and self._shadows_valid
+        self._draw(scene, view, self.last_shadowed)
         if draw_fbo is not target:
             self.ctx.copy_framebuffer(target, draw_fbo)
 
@@ -252,9 +274,11 @@ class Renderer:
             light_color = np.asarray(lights[0].light.color) * lights[0].light.intensity
         else:
             to_light, light_color = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+        shared = self._shadow_source is not None and self._light_vp is self._shadow_source._light_vp
+        map_size = (self._shadow_source if shared else self).settings.shadow_map_size
         self._frame_buffer(frame_block(view.view_projection, self._light_vp, to_light, light_color, scene.ambient, view.position,
-                                       shadows, 1.0 / max(self.settings.shadow_map_size, 1)))
-        self._shadow_tex.use(location=1)
+                                       shadows, 1.0 / max(map_size, 1)))
+        (self._shadow_view if shared else self._shadow_tex).use(location=1)
         nodes = scene.mesh_nodes()
         # opaque first, then blended, so translucent overlays composite over the scene
         nodes.sort(key=lambda n: n.mesh.material.base_color[3] < 1.0)

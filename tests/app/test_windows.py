@@ -23,6 +23,7 @@ def test_closing_the_operator_window_ends_the_session_cleanly(tmp_path):
     seen = json.loads(proc.stdout.strip().splitlines()[-1])
     assert seen["windows"] == [1, 1]  # headset and operator windows open
     assert seen["frames_before_close"] >= 5 and seen["ui_frames"] >= 2  # both drew frames (the operator view every other one)
+    assert seen["shadow_passes"][0] >= 5 and seen["shadow_passes"][1] == 0 and seen["operator_shadowed"]  # one shadow map per frame
     assert seen["quit"] and seen["frames"] >= seen["frames_before_close"]
     assert seen["robot_safe"] and not seen["recording"]  # robot told to go safe, recording closed
     assert seen["last_marker"] == "recording stop"

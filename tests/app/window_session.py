@@ -36,6 +36,9 @@ def main(out_dir: str) -> int:
                 seen["frames_before_close"] = loop.stats.frames
                 seen["ui_frames"] = views.windows.ui.frames
                 seen["windows"] = [glfw.get_window_attrib(w, glfw.VISIBLE) for w in (views.windows.headset, views.windows.operator)]
+                # the operator view samples the headset's shadow map instead of drawing its own
+                seen["shadow_passes"] = [views.headset_views.renderer.shadow_passes, views.operator_views.renderer.shadow_passes]
+                seen["operator_shadowed"] = views.operator_views.renderer.last_shadowed
                 glfw.set_window_should_close(views.windows.operator, True)  # the operator clicks the close box
                 return
             time.sleep(0.05)
