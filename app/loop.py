@@ -35,6 +35,9 @@ STAGES = ("ingest", "fusion", "head_pose", "robot", "scene", "skinning", "draw",
 HEAD = JOINT_INDEX["Head"]
 #: Period of the per-sensor statistics shown by the operator window (not needed every frame), s.
 STATS_EVERY_S = 0.1
+#: The fusion steps when new sensor frames arrived, and at least this often without (so coasting and the
+#: fused skeleton's clock advance at ≥ 30 Hz, the sensors' rate), s.
+FUSION_MAX_GAP_S = 1.0 / 30.0
 MS = 1e3
 
 
@@ -51,6 +54,8 @@ class FrameState:
     effector_stale: bool = True
     newest_capture: float = float("nan")
     sensor_stats: dict | None = None
+    #: True when the fusion stepped this frame (``fused`` is then new; else it is the last step's skeleton).
+    fused_new: bool = False
 
 
 class FrameStats:
@@ -76,12 +81,12 @@ class FrameStats:
         self.frames += 1
 
     def summary(self) -> dict[str, Any]:
-        """Medians and 95th percentiles in ms, the share of frames within budget, missed frames."""
+        """Medians, means and 95th percentiles in ms, the share of frames within budget, missed frames."""
         def stat(values) -> dict[str, float]:
             arr = np.asarray(values, dtype=np.float64)
             if arr.size == 0:
-                return {"median": float("nan"), "p95": float("nan")}
-            return {"median": float(np.median(arr)), "p95": float(np.percentile(arr, 95))}
+                return {"median": float("nan"), "mean": float("nan"), "p95": float("nan")}
+            return {"median": float(np.median(arr)), "mean": float(np.mean(arr)), "p95": float(np.percentile(arr, 95))}
 
         wall = np.asarray(self.wall_ms)
         return {
@@ -112,6 +117,10 @@ class MainLoop:
         self.stats = FrameStats(self.period)
         self._stage_errors: dict[str, str] = {}
         self._stats_time = -np.inf
+        self._fusion_time = -np.inf
+        self._fused: Any = None
+        #: Fusion steps run so far (each one recorded once; ≥ 30 Hz, see FUSION_MAX_GAP_S).
+        self.fusion_steps = 0
         self.state: FrameState | None = None
 
     # -- one frame -------------------------------------------------------------------------------
@@ -127,6 +136,21 @@ class MainLoop:
             return default
         self._stage_errors.pop(stage, None)
         return result
+
+    def _head_joint(self, t: float, fused: Any) -> np.ndarray:
+        """The fused Head joint (3,) world m for display time ``t``: the fusion's velocity extrapolation
+        (``head_at``) when it has one, else the last step's Head; NaN when there is none or the head is coasting."""
+        if fused is None or bool(fused.coasting[HEAD]):
+            return fused.positions[HEAD] if fused is not None else np.full(3, np.nan)
+        head_at = getattr(self.rig.fusion, "head_at", None)
+        if head_at is not None:
+            try:
+                head, _sigma = head_at(t)
+                if np.isfinite(head).all():
+                    return np.asarray(head, dtype=np.float64)
+            except Exception:  # the plain fused Head is as good a fallback
+                pass
+        return fused.positions[HEAD]
 
     @property
     def stage_errors(self) -> dict[str, str]:
@@ -159,13 +183,20 @@ class MainLoop:
             self._guard("fusion", lambda f=frame: rig.fusion.update(f))
         if state.frames:
             state.newest_capture = max(f.time for f in state.frames)
-        state.fused = self._guard("fusion", lambda: rig.fusion.step(now))
+        # Step policy: a step per frame that brought sensor data, else one every FUSION_MAX_GAP_S; between steps
+        # the scene keeps the last skeleton and the head joint is extrapolated to the display time (head_at).
+        if state.frames or now - self._fusion_time >= FUSION_MAX_GAP_S or self._fused is None:
+            fused = self._guard("fusion", lambda: rig.fusion.step(now))
+            if fused is not None:
+                self._fused, self._fusion_time, state.fused_new = fused, now, True
+                self.fusion_steps += 1
+        state.fused = self._fused
         lap("fusion")
 
         # The frame is shown at the next display refresh: the head pose is predicted to then (thesis §2.4.1).
         display_time = now + self.period
         state.head_rotation = self._guard("headset", lambda: rig.headset.orientation(display_time))
-        head_joint = state.fused.positions[HEAD] if state.fused is not None else np.full(3, np.nan)
+        head_joint = self._head_joint(display_time, state.fused)
         rotation = state.head_rotation if state.head_rotation is not None else model.last_head_rotation
         state.head = self._guard("head_pose", lambda: rig.head_pose.update(display_time, head_joint, rotation))
         lap("head_pose")

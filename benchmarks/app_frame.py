@@ -3,31 +3,34 @@
 The embedded demo's lab (four simulated sensor nodes on LSL loopback, the
 simulated DK2 through the real HID decoder, the robot simulator over UDP) feeds
 the application's main loop, rendered offscreen through EGL with the operator UI.
-Two phases, each half of ``--duration``:
+Three phases, each a third of ``--duration``:
 
-1. **as deployed**: headset frame and operator view at the headless sizes
-   ([app] headless_*_size); reports the share of frames that met the DK2's
-   13.3 ms budget (wall time, GPU included) and the end-to-end latency from a
-   sensor's capture time (the node's LSL timestamp) to the end of the frame
-   that first shows it (after glFinish);
-2. **CPU only**: the same loop with 16 × 16 render targets, so the software
-   rasteriser's work (the GPU's own work on a real machine) is negligible and
-   the per-stage CPU time is what a GPU machine would spend in Python: ingest,
-   fusion, head pose, robot, scene update, skinning, draw submission, recording, UI.
+1. **as deployed** (llvmpipe, the headless sizes [app] headless_*_size): the
+   frame wall time, the share of frames within the DK2's 13.3 ms, and the
+   end-to-end latency from a sensor's capture (the node's LSL timestamp) to the
+   end of the frame that first shows it (after glFinish);
+2. **CPU only** (llvmpipe, 16 × 16 render targets: almost no rasterisation);
+3. **no-op GPU** (a child process with ``GALLIUM_NOOP=1``: Mesa validates and
+   submits every GL call but renders nothing — glReadPixels returns what was in
+   memory, checked at start), at the deployed sizes.  On a machine without a
+   GPU this is the honest "everything except the GPU's own work" figure.
 
-Target: everything except the GPU's own work ≤ 4 ms median per frame.  Note
-that head pose includes synthesising the simulated DK2's 1 kHz IMU reports
-(work the headset's firmware does in a real session), and that on this
-machine other processes compete for the two cores, which inflates every figure.
+Per-stage figures are CPU time of the loop thread (``time.thread_time``):
+work other threads do — the LSL receivers, the recorder's writer, the headset
+reader thread, which also runs the simulated DK2's report synthesis (the
+headset firmware's work in a real session) — is not in them.  Target:
+everything except the GPU's own work ≤ 4 ms median per frame.  Other processes
+compete for this machine's two cores, which inflates every figure.
 
-    .venv/bin/python benchmarks/app_frame.py [--duration 60] [--quick]
+    .venv/bin/python benchmarks/app_frame.py [--duration 60] [--quick] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import statistics
+import json
+import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -40,8 +43,8 @@ CPU_TARGET_MS = 4.0
 TINY = (16, 16)
 
 
-def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye_size):
-    """Run the loop offscreen for ``seconds``; returns its FrameStats summary."""
+def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye_size) -> dict:
+    """Run the loop offscreen for ``seconds``; returns its FrameStats summary plus per-frame device counts."""
     from app.loop import MainLoop
     from app.session import SessionFolder
     from app.ui.model import OperatorModel
@@ -64,29 +67,49 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
     loop.stats = type(loop.stats)(loop.period)
     reports0 = rig.headset.device.reports
     frames0 = {k: v.frames for k, v in rig.ingest.stats().items()}
-    loop.run(duration=seconds)
+    steps = 0
+
+    def count(state) -> None:
+        nonlocal steps
+        steps += bool(state.fused_new)
+
+    loop.run(duration=seconds, on_frame=count)
     n = max(loop.stats.frames, 1)
-    loop.stats.reports_per_frame = (rig.headset.device.reports - reports0) / n
-    loop.stats.sensor_frames_per_frame = sum(v.frames - frames0.get(k, 0) for k, v in rig.ingest.stats().items()
-                                             if v.sensor is not None) / n
+    summary = loop.stats.summary()
+    summary["renderer"] = gl.info.get("GL_RENDERER", "?")
+    summary["reports_per_frame"] = (rig.headset.device.reports - reports0) / n
+    summary["sensor_frames_per_frame"] = sum(v.frames - frames0.get(k, 0) for k, v in rig.ingest.stats().items() if v.sensor is not None) / n
+    summary["fusion_steps_per_frame"] = steps / n
+    summary["latency_frames"] = len(loop.stats.latency_ms)
     model.close()
     views.ui.release()
     views.release()
     offscreen.release()
-    return loop.stats
+    return summary
 
 
-def median(values) -> float:
-    return statistics.median(values) if values else float("nan")
+def noop_works() -> tuple[bool, str]:
+    """Does GALLIUM_NOOP=1 give a no-op driver here?  (renderer name; a cleared framebuffer does not read back the clear colour)"""
+    import numpy as np
+
+    from headless_render.context import OffscreenContext
+
+    ctx = OffscreenContext("egl")
+    try:
+        fbo = ctx.ctx.simple_framebuffer((8, 8))
+        fbo.use()
+        ctx.ctx.clear(1.0, 0.0, 0.0, 1.0)
+        pixels = np.frombuffer(fbo.read(components=4), np.uint8).reshape(-1, 4)
+        renderer = ctx.ctx.info.get("GL_RENDERER", "?")
+        rendered = bool((pixels == (255, 0, 0, 255)).all())
+        fbo.release()
+    finally:
+        ctx.release()
+    return (not rendered and "noop" in renderer.lower()), renderer
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=60.0, help="seconds of loop in total (both phases), default 60")
-    parser.add_argument("--quick", action="store_true", help="10 s in total")
-    args = parser.parse_args()
-    total = 10.0 if args.quick else args.duration
-
+def with_lab(body):
+    """Start the simulated lab and its rig, run ``body(config, lab, rig)``, stop everything."""
     from app import lslconfig
 
     lslconfig.use_loopback()
@@ -95,49 +118,100 @@ def main() -> int:
     from tracking.sim.layout import default_layout
 
     config = parse_config({})
-    a = config.app
-    lab = SimulatedLab(a.demo_exercise, default_layout(), config.robot, config.headset, slow_frames=True)
+    lab = SimulatedLab(config.app.demo_exercise, default_layout(), config.robot, config.headset, slow_frames=True)
     lab.start()
     rig = build_rig(lab, config)
     try:
         n = wait_for_sensors(rig, len(lab.calibration.cameras), timeout=30.0)
-        print(f"{n} simulated sensors streaming; exercise {a.demo_exercise}; {total:.0f} s of loop in two phases")
-        hw, hh = a.headless_headset_size
-        deployed = run_phase(config, lab, rig, total / 2, a.headless_headset_size, a.headless_operator_size, (hw // 2, hh))
-        cpu_only = run_phase(dataclasses.replace(config), lab, rig, total / 2, TINY, TINY, (8, 16))
+        return body(config, lab, rig, n)
     finally:
         rig.close()
         lab.close()
 
-    d, c = deployed.summary(), cpu_only.summary()
+
+def child_noop(seconds: float) -> int:
+    """Phase 3 inside the GALLIUM_NOOP child: print its summary as JSON on the last line."""
+    ok, renderer = noop_works()
+
+    def body(config, lab, rig, n):
+        a = config.app
+        hw, hh = a.headless_headset_size
+        return run_phase(config, lab, rig, seconds, a.headless_headset_size, a.headless_operator_size, (hw // 2, hh))
+
+    summary = with_lab(body)
+    summary["noop_ok"], summary["noop_renderer"] = ok, renderer
+    print(json.dumps(summary))
+    return 0
+
+
+def stage_table(summary: dict, indent: str = "  ") -> None:
+    print(f"{indent}{'stage':<10} {'median':>8} {'mean':>8} {'p95':>8}   (ms of loop-thread CPU per frame)")
+    for stage, v in summary["stages"].items():
+        print(f"{indent}{stage:<10} {v['median']:>8.3f} {v['mean']:>8.3f} {v['p95']:>8.3f}")
+    cpu = summary["cpu"]
+    print(f"{indent}{'total':<10} {cpu['median']:>8.3f} {cpu['mean']:>8.3f} {cpu['p95']:>8.3f}   (target <= {CPU_TARGET_MS:.1f} ms median: "
+          f"{'met' if cpu['median'] <= CPU_TARGET_MS else 'NOT met'})")
+
+
+def frame_lines(summary: dict, indent: str = "  ") -> None:
+    w, lat = summary["wall"], summary["latency"]
+    print(f"{indent}frames {summary['frames']}, missed {summary['missed']}, within the {BUDGET_MS:.1f} ms budget: "
+          f"{100 * summary['within_budget']:.1f} %; frame wall time median {w['median']:.1f} ms, mean {w['mean']:.1f}, p95 {w['p95']:.1f}")
+    print(f"{indent}capture-to-display latency median {lat['median']:.1f} ms, mean {lat['mean']:.1f}, p95 {lat['p95']:.1f} "
+          f"over {summary['latency_frames']} frames")
+    print(f"{indent}per frame: {summary['reports_per_frame']:.1f} IMU reports, {summary['sensor_frames_per_frame']:.2f} sensor frames, "
+          f"{summary['fusion_steps_per_frame']:.2f} fusion steps (renderer {summary['renderer']})")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds of loop in total (three phases), default 60")
+    parser.add_argument("--quick", action="store_true", help="15 s in total")
+    parser.add_argument("--no-noop", action="store_true", help="skip the GALLIUM_NOOP phase")
+    parser.add_argument("--child-noop", type=float, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child_noop is not None:
+        return child_noop(args.child_noop)
+    total = 15.0 if args.quick else args.duration
+    third = total / 3.0
+
+    def body(config, lab, rig, n):
+        a = config.app
+        print(f"{n} simulated sensors streaming; exercise {a.demo_exercise}; {total:.0f} s of loop in three phases")
+        hw, hh = a.headless_headset_size
+        deployed = run_phase(config, lab, rig, third, a.headless_headset_size, a.headless_operator_size, (hw // 2, hh))
+        cpu_only = run_phase(config, lab, rig, third, TINY, TINY, (8, 16))
+        return config, deployed, cpu_only
+
+    config, deployed, cpu_only = with_lab(body)
+    noop = None
+    if not args.no_noop:
+        env = dict(os.environ, GALLIUM_NOOP="1")
+        proc = subprocess.run([sys.executable, __file__, "--child-noop", str(third)], env=env, capture_output=True, text=True,
+                              timeout=third + 180)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        noop = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
+        if noop is None:
+            print(f"GALLIUM_NOOP phase failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}")
+    a = config.app
+    hw, hh = a.headless_headset_size
+    ow, oh = a.headless_operator_size
     print()
-    print(f"phase 1 — as deployed ({hw}x{hh} headset frame + {a.headless_operator_size[0]}x{a.headless_operator_size[1]} operator view, llvmpipe)")
-    print(f"  frames {d['frames']}, missed {d['missed']}, within the {BUDGET_MS:.1f} ms budget: {100 * d['within_budget']:.1f} %")
-    print(f"  frame wall time median {d['wall']['median']:.1f} ms (p95 {d['wall']['p95']:.1f})")
-    print(f"  capture-to-display latency median {d['latency']['median']:.1f} ms (p95 {d['latency']['p95']:.1f}) over {len(deployed.latency_ms)} frames")
+    print(f"phase 1 — as deployed ({hw}x{hh} headset frame + {ow}x{oh} operator view every {a.operator_every} frames, llvmpipe)")
+    frame_lines(deployed)
+    stage_table(deployed)
     print()
-    print("phase 2 — CPU only (16x16 targets: no rasterisation to speak of)")
-    print(f"  {'stage':<10} {'median ms':>10} {'p95 ms':>8}")
-    for stage, v in c["stages"].items():
-        print(f"  {stage:<10} {v['median']:>10.3f} {v['p95']:>8.3f}")
-    cpu = c["cpu"]["median"]
-    print(f"  {'total':<10} {cpu:>10.3f} {c['cpu']['p95']:>8.3f}   (target <= {CPU_TARGET_MS:.1f} ms median: "
-          f"{'met' if cpu <= CPU_TARGET_MS else 'NOT met'})")
-    print(f"  frames {c['frames']}, within the {BUDGET_MS:.1f} ms budget: {100 * c['within_budget']:.1f} %, "
-          f"capture-to-display latency median {c['latency']['median']:.1f} ms")
-    # Ingest, fusion updates and IMU decoding grow with the time between frames: at a slow frame rate each frame has
-    # more sensor frames and IMU reports to handle than at 75 Hz.  Scale those stages to what a 75 Hz frame would carry.
-    period_s = 1.0 / config.headset.refresh_hz
-    imu_75 = period_s * 1000.0 / max(config.headset.sim_samples_per_report, 1)   # DK2 reports per display frame
-    sensors_75 = period_s * 30.0 * len(lab.calibration.cameras)                 # sensor frames per display frame
-    rpf, spf = cpu_only.reports_per_frame, cpu_only.sensor_frames_per_frame
-    stages = c["stages"]
-    head_75 = stages["head_pose"]["median"] * min(1.0, imu_75 / rpf) if rpf > 0 else stages["head_pose"]["median"]
-    ingest_75 = stages["ingest"]["median"] * min(1.0, sensors_75 / spf) if spf > 0 else stages["ingest"]["median"]
-    scaled = cpu - stages["head_pose"]["median"] - stages["ingest"]["median"] + head_75 + ingest_75
-    print(f"  per frame here: {rpf:.0f} IMU reports and {spf:.1f} sensor frames (at 75 Hz: {imu_75:.0f} and {sensors_75:.1f})")
-    print(f"  scaled to a 75 Hz frame: head_pose {head_75:.3f} ms, ingest {ingest_75:.3f} ms, total {scaled:.3f} ms "
-          f"(target <= {CPU_TARGET_MS:.1f} ms: {'met' if scaled <= CPU_TARGET_MS else 'NOT met'}; fusion not scaled: one step per frame)")
+    print("phase 2 — CPU only (16x16 targets on llvmpipe: almost no rasterisation)")
+    frame_lines(cpu_only)
+    stage_table(cpu_only)
+    if noop is not None:
+        print()
+        verdict = "no-op driver confirmed: the clear colour does not read back" if noop["noop_ok"] else \
+            "GALLIUM_NOOP did NOT give a no-op driver here: this phase rasterised"
+        print(f"phase 3 — GALLIUM_NOOP=1 child process at the deployed sizes ({noop['noop_renderer']}; {verdict})")
+        frame_lines(noop)
+        stage_table(noop)
+        print("  -> phase 3's total is the figure for everything except the GPU's own work")
     return 0
 
 

@@ -131,6 +131,10 @@ class OperatorModel:
         self._now = 0.0
         self._summary_time = -math.inf
         self._latest_states: dict[str, np.ndarray] = {}
+        #: Streams on the network that feed no sensor (no calibrated match, a sensor already taken, or a refused
+        #: header): recorded when the ingest records raw streams, never fused; one sentence each, from the 10 Hz stats.
+        self.unmatched_streams: list[str] = []
+        self._to_world: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- recording ------------------------------------------------------------------------------
     @property
@@ -183,7 +187,7 @@ class OperatorModel:
             return
         for frame in state.frames:
             rec.record_sensor(frame)
-        if state.fused is not None:
+        if state.fused is not None and getattr(state, "fused_new", True):   # each fusion step once
             rec.record_fused(state.fused)
         if state.head_rotation is not None:
             position = state.head.position if state.head is not None else None
@@ -259,7 +263,7 @@ class OperatorModel:
         self._now = state.time
         if state.head_rotation is not None:
             self.last_head_rotation = state.head_rotation
-        fused = state.fused
+        fused = state.fused if getattr(state, "fused_new", True) else None   # only a new fusion step adds to the plots
         if fused is not None and np.isfinite(fused.positions[JOINT_INDEX["Head"]]).all() and not bool(fused.coasting[JOINT_INDEX["Head"]]):
             self._last_head_time = state.time
         if fused is not None and np.isfinite(fused.positions).any():
@@ -272,11 +276,13 @@ class OperatorModel:
         latest = {f.sensor: f for f in state.frames}  # only each sensor's newest frame is shown
         for frame in latest.values():
             self._latest_states[frame.sensor] = frame.states
-            try:
-                cam = rig.calibration.camera(frame.sensor)
-            except Exception:
+            if frame.frame != "kinect":
+                self.raw_world[frame.sensor] = frame.positions
                 continue
-            self.raw_world[frame.sensor] = cam.kinect_to_world(frame.positions) if frame.frame == "kinect" else frame.positions
+            to_world = self._camera_to_world(rig, frame.sensor)
+            if to_world is not None:
+                A, b = to_world
+                self.raw_world[frame.sensor] = frame.positions @ A.T + b
         self._update_sensors(rig, state)
         if self.robot_start_pending and state.effector_pose is not None and not state.effector_stale:
             rearm = getattr(rig.robot, "rearm", None)
@@ -297,10 +303,27 @@ class OperatorModel:
         self.plots["knee_right"].append(float(knee_flexion(positions, "Right")))
         self.plots["back"].append(float(back_angle(positions)))
 
+    def _camera_to_world(self, rig: Any, sensor: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """(A (3, 3), b (3,)) with world = A · p_kinect + b for a sensor, from its calibration (computed once).
+
+        ``kinect_to_world`` is a rigid map, so it is read off the images of the origin and the three unit vectors.
+        """
+        if sensor not in self._to_world:
+            try:
+                cam = rig.calibration.camera(sensor)
+            except Exception:
+                return None
+            image = np.asarray(cam.kinect_to_world(np.vstack([np.zeros(3), np.eye(3)])), dtype=np.float64)
+            self._to_world[sensor] = ((image[1:] - image[0]).T.copy(), image[0].copy())
+        return self._to_world[sensor]
+
     def _update_sensors(self, rig: Any, state: Any) -> None:
         if state.sensor_stats is None:  # statistics come ten times a second (app.loop.STATS_EVERY_S)
             return
         stats = state.sensor_stats
+        sensors = {cam.name for cam in rig.calibration.cameras}
+        self.unmatched_streams = [f"{key}: {(_get(st, 'reasons', ()) or (_get(st, 'state', 'unknown'),))[0]}"
+                                  for key, st in stats.items() if key not in sensors and _get(st, "state", "") in ("unknown", "refused")]
         diag = {}
         try:
             diag = rig.fusion.diagnostics() or {}
@@ -346,9 +369,9 @@ class OperatorModel:
             out.extend(problems())
         for stage, message in loop.stage_errors.items():
             out.append(f"{stage} failing: {message}")
-        unknown = list(getattr(rig.ingest, "unknown_streams", []) or [])
-        if unknown:
-            out.append(f"unknown streams ignored: {', '.join(map(str, unknown))}")
+        if self.unmatched_streams:   # as of the last 10 Hz statistics (asking the ingest every frame costs a stats pass)
+            names = ", ".join(line.split(": ", 1)[0] for line in self.unmatched_streams)
+            out.append(f"unmatched streams recorded, not fused: {names}")
         return out
 
     def close(self) -> None:
@@ -361,11 +384,10 @@ class OperatorModel:
 
 
 def rotation_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z)."""
-    from scipy.spatial.transform import Rotation
+    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z), w ≥ 0 (``tracking.sources.recorder.quaternion_wxyz``)."""
+    from tracking.sources.recorder import quaternion_wxyz
 
-    x, y, z, w = Rotation.from_matrix(np.asarray(r, dtype=np.float64)).as_quat()
-    return np.array([w, x, y, z])
+    return quaternion_wxyz(r)
 
 
 def still_bone_lengths(positions: np.ndarray) -> tuple[np.ndarray, float]:

@@ -94,6 +94,9 @@ def test_faults_are_named_recorded_through_and_recovered(tmp_path):
     assert (times < t_killed).any() and (times > t_killed + 1.0).any()
     fused = next(s for s in recording.streams if s.name == "rehabvr-fused") if any(s.name == "rehabvr-fused" for s in recording.streams) \
         else recording.track("rehabvr-fused")
-    assert len(fused.times) >= loop.stats.frames * 0.9  # the fused skeleton was recorded every frame, faults or not
+    # the fusion stepped with every frame that brought data and at least every 1/30 s between (one 30 Hz sensor,
+    # 75 Hz loop: about 0.4 steps per frame), and every step was recorded, faults or not
+    assert loop.fusion_steps >= loop.stats.frames * 0.3
+    assert len(fused.times) >= loop.fusion_steps * 0.9
     markers = [str(v[0]) for s in recording.streams if s.name == "rehabvr-markers" for v in s.values]
     assert "robot re-armed" in markers and markers[-1] == "recording stop"

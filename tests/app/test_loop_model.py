@@ -34,7 +34,8 @@ def test_every_stage_is_timed_and_fusion_tracks_the_subject(session):
     assert all(np.isfinite(summary["stages"][s]["median"]) for s in ("ingest", "fusion", "head_pose", "robot"))
     head = state.fused.positions[3]
     assert np.isfinite(head).all() and 1.4 < head[2] < 1.9  # the fused Head joint of a standing subject
-    assert state.head is not None and np.allclose(state.head.position, head)
+    # the head pose follows the fused Head joint, extrapolated to the display time by the fusion's head_at
+    assert state.head is not None and np.allclose(state.head.position, head, atol=0.01)
     assert set(model.sensors) == {c.name for c in rig.calibration.cameras}
     assert all(r.connected and r.tracked_joints == 25 for r in model.sensors.values())
     assert len(model.plot_time) == 20 and np.isfinite(model.plots["knee_left"][-1])

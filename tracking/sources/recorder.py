@@ -30,7 +30,6 @@ import json
 import logging
 import math
 import os
-import queue
 import threading
 from pathlib import Path
 
@@ -52,24 +51,49 @@ ROBOT_STATE_STREAM = "rehabvr-robot-state"
 MARKER_STREAM = "rehabvr-markers"
 
 
-def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z)."""
-    from scipy.spatial.transform import Rotation
+def quaternion_wxyz(r: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z), w ≥ 0.
 
-    x, y, z, w = Rotation.from_matrix(np.asarray(rotation, dtype=np.float64)).as_quat()
-    return np.array([w, x, y, z])
+    Shepperd's method written out (it runs every frame; scipy's ``Rotation.from_matrix`` gives the same
+    quaternion up to sign at several times the cost — the tests compare them).
+    """
+    m = np.asarray(r, dtype=np.float64)
+    m00, m11, m22 = m[0, 0], m[1, 1], m[2, 2]
+    trace = m00 + m11 + m22
+    if trace > max(m00, m11, m22):
+        w = 0.5 * math.sqrt(1.0 + trace)
+        q = (w, (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w))
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = ((m[2, 1] - m[1, 2]) / (4 * x), x, (m[0, 1] + m[1, 0]) / (4 * x), (m[0, 2] + m[2, 0]) / (4 * x))
+    elif m11 >= m22:
+        y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
+        q = ((m[0, 2] - m[2, 0]) / (4 * y), (m[0, 1] + m[1, 0]) / (4 * y), y, (m[1, 2] + m[2, 1]) / (4 * y))
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
+        q = ((m[1, 0] - m[0, 1]) / (4 * z), (m[0, 2] + m[2, 0]) / (4 * z), (m[1, 2] + m[2, 1]) / (4 * z), z)
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    return -out if out[0] < 0 else out
+
+
+#: The writer thread takes the queued operations this often, s: a hand-off per operation would wake it (and
+#: pass the GIL over) several hundred times a second; the file is still flushed and fsynced every flush interval.
+HANDOFF_S = 0.05
 
 
 class _QueuedWriter:
     """The ``XdfWriter`` calls SessionRecorder makes, queued to one writer thread (same method names).
 
-    ``add_stream`` returns a handle at once; the thread maps it to the file's stream id when it gets there,
-    and operations run in the order they were queued.
+    A call only appends the operation (its data copied) to a list; the writer thread swaps the list out every
+    HANDOFF_S (at once for ``flush``/``close``) and runs the operations in the order they were queued.
+    ``add_stream`` returns a handle at once; the thread maps it to the file's stream id when it gets there.
     """
 
     def __init__(self, writer: XdfWriter) -> None:
         self._writer = writer
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._ops: list = []
+        self._wake = threading.Event()
         self._ids: dict[int, int] = {}
         self._next = 1
         self._lock = threading.Lock()
@@ -81,54 +105,64 @@ class _QueuedWriter:
     def closed(self) -> bool:
         return self._writer.closed
 
+    def _put(self, op: tuple, wake: bool = False) -> None:
+        with self._lock:
+            self._ops.append(op)
+        if wake:
+            self._wake.set()
+
     def add_stream(self, *args, **kwargs) -> int:
         with self._lock:
             handle, self._next = self._next, self._next + 1
-        self._queue.put(("add", handle, args, kwargs))
+            self._ops.append(("add", handle, args, kwargs))
         return handle
 
     def append(self, handle: int, timestamps, samples) -> None:
         data = np.array(samples, copy=True) if isinstance(samples, np.ndarray) else [list(row) for row in samples]
-        self._queue.put(("append", handle, (np.array(timestamps, dtype=np.float64, copy=True), data), {}))
+        self._put(("append", handle, (np.array(timestamps, dtype=np.float64, copy=True), data), {}))
 
     def clock_offset(self, handle: int, collection_time: float, offset: float) -> None:
-        self._queue.put(("offset", handle, (float(collection_time), float(offset)), {}))
+        self._put(("offset", handle, (float(collection_time), float(offset)), {}))
 
     def flush(self, timeout: float = 30.0) -> None:
         """Wait until everything queued so far is written and fsynced."""
         done = threading.Event()
-        self._queue.put(("flush", done, (), {}))
+        self._put(("flush", done, (), {}), wake=True)
         done.wait(timeout)
 
     def close(self, timeout: float = 30.0) -> None:
         done = threading.Event()
-        self._queue.put(("close", done, (), {}))
+        self._put(("close", done, (), {}), wake=True)
         done.wait(timeout)
         self._thread.join(timeout)
 
     def _run(self) -> None:
         while True:
-            op, target, args, kwargs = self._queue.get()
-            try:
-                if op == "add":
-                    self._ids[target] = self._writer.add_stream(*args, **kwargs)
-                elif op == "append":
-                    self._writer.append(self._ids[target], *args)
-                elif op == "offset":
-                    self._writer.clock_offset(self._ids[target], *args)
-                elif op == "flush":
-                    self._writer.flush()
-                elif op == "close":
-                    self._writer.close()
-            except (RehabvrError, OSError, ValueError, KeyError) as exc:  # keep recording the other streams
-                if self.error is None:
-                    log.error("recording %s: %s", self._writer.path, exc)
-                self.error = str(exc)
-            finally:
-                if op in ("flush", "close"):
-                    target.set()
-            if op == "close":
-                return
+            self._wake.wait(HANDOFF_S)
+            self._wake.clear()
+            with self._lock:
+                ops, self._ops = self._ops, []
+            for op, target, args, kwargs in ops:
+                try:
+                    if op == "add":
+                        self._ids[target] = self._writer.add_stream(*args, **kwargs)
+                    elif op == "append":
+                        self._writer.append(self._ids[target], *args)
+                    elif op == "offset":
+                        self._writer.clock_offset(self._ids[target], *args)
+                    elif op == "flush":
+                        self._writer.flush()
+                    elif op == "close":
+                        self._writer.close()
+                except (RehabvrError, OSError, ValueError, KeyError) as exc:  # keep recording the other streams
+                    if self.error is None:
+                        log.error("recording %s: %s", self._writer.path, exc)
+                    self.error = str(exc)
+                finally:
+                    if op in ("flush", "close"):
+                        target.set()
+                if op == "close":
+                    return
 
 
 class SessionRecorder:
@@ -273,7 +307,7 @@ class SessionRecorder:
                                            {"frame": "world", "quaternion_order": "wxyz"})
 
         pose = np.asarray(pose, dtype=np.float64)
-        sample = np.concatenate([pose[:3, 3], _quat_wxyz(pose[:3, :3]), [1.0 if stale else 0.0]])
+        sample = np.concatenate([pose[:3, 3], quaternion_wxyz(pose[:3, :3]), [1.0 if stale else 0.0]])
         self._writer.append(self._stream(ROBOT_STREAM, create_pose), [float(t)], sample[None])
         if state is not None:
             text = json.dumps(state, sort_keys=True, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
