@@ -161,6 +161,12 @@ def draw_sensors(model: Any, x: float, top: float, height: float) -> None:
     for row in model.sensors.values():
         for reason in row.degraded:
             imgui.text_colored(AMBER, f"{row.name}: {reason}")
+    unmatched = getattr(model, "unmatched_streams", [])
+    if unmatched:   # MoCap streams that feed no calibrated sensor: not sensors, but their data is in the recording
+        imgui.separator()
+        imgui.text_colored(AMBER, f"Unmatched streams ({len(unmatched)}), recorded but not fused:")
+        for line in unmatched:
+            imgui.text_colored(AMBER, f"  {line}")
     imgui.end()
 
 

@@ -37,7 +37,7 @@ def _run_until(loop, predicate, timeout):
 
 def _faults(model) -> list[str]:
     """Banner lines about this session's devices (other tests' LSL streams on the machine show as unknown streams)."""
-    return [b for b in model.banner if not b.startswith("unknown streams")]
+    return [b for b in model.banner if not b.startswith("unmatched streams")]
 
 
 def test_faults_are_named_recorded_through_and_recovered(tmp_path):

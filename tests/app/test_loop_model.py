@@ -132,3 +132,55 @@ def test_missed_frames_are_counted_when_a_frame_overruns(session):
     loop.views = SlowViews()
     loop.run(duration=0.2)
     assert loop.stats.missed >= 3 and loop.stats.summary()["within_budget"] < 0.5
+
+
+def test_unmatched_streams_are_listed_apart_from_the_sensors(session):
+    from types import SimpleNamespace
+
+    rig, _, model, loop = session
+    rig.clock.step = 0.11  # statistics every frame
+    plain_stats = rig.ingest.stats
+
+    def stats_with_a_stranger():
+        out = plain_stats()
+        out["stranger@pc9 (lab9-k1)"] = SimpleNamespace(state="unknown", sensor=None, rate_hz=30.0, latency_ms=5.0, clock_offset_ms=0.0,
+                                                        reasons=("matches no calibrated sensor by source_id, hostname or name",))
+        return out
+
+    rig.ingest.stats = stats_with_a_stranger
+    for _ in range(3):
+        loop.step()
+    assert set(model.sensors) == {c.name for c in rig.calibration.cameras}   # not a sensor row
+    assert model.unmatched_streams == ["stranger@pc9 (lab9-k1): matches no calibrated sensor by source_id, hostname or name"]
+    assert any(b == "unmatched streams recorded, not fused: stranger@pc9 (lab9-k1)" for b in model.banner)
+    assert not any("sensor lost" in b for b in model.banner)
+    rig.ingest.stats = plain_stats
+    loop.step()
+    assert model.unmatched_streams == [] and not any("unmatched" in b for b in model.banner)
+
+
+def test_fusion_steps_only_with_new_data_or_every_thirtieth_of_a_second(session):
+    rig, _, model, loop = session
+    rig.clock.step = 0.004            # 250 frames a second of simulated time
+    plain_poll = rig.ingest.poll
+    polls = iter(range(10_000))
+    rig.ingest.poll = lambda: plain_poll() if next(polls) % 5 == 0 else []
+    model.start_recording("steps")
+    fresh = [loop.step().fused_new for _ in range(60)]
+    model.stop_recording()
+    assert fresh[0] and 12 <= sum(fresh) <= 40 and sum(fresh) == loop.fusion_steps
+    assert loop.state.fused is not None     # frames between steps keep showing the last skeleton
+
+
+def test_rotation_to_quaternion_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from app.ui.model import rotation_to_quaternion
+
+    rots = Rotation.random(300, random_state=2)
+    mats = np.concatenate([rots.as_matrix(), np.stack([np.diag(d) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])])])
+    for m in mats:
+        x, y, z, w = Rotation.from_matrix(m).as_quat()
+        ref = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
+        got = rotation_to_quaternion(m)
+        assert got[0] >= 0 and (np.allclose(got, ref, atol=1e-9) or (abs(w) < 1e-9 and np.allclose(got, -ref, atol=1e-9)))
