@@ -36,8 +36,8 @@ def test_headless_demo_writes_the_whole_session_folder(tmp_path):
     calib = load_calibration(folder / "calibration.toml")
     rec = read_mocap_xdf(folder / "session.xdf", calib)
     assert {c.name for c in calib.cameras} <= {t.sensor for t in rec.tracks}  # every sensor recorded
-    names = {s.name for s in rec.streams} | {t.name for t in rec.tracks}
-    assert {"rehabvr-fused", "rehabvr-headset", "rehabvr-robot", "rehabvr-markers"} <= names
+    assert [t.name for t in rec.outputs] == ["rehabvr-fused"] and all(t.sensor for t in rec.tracks)  # fused kept apart
+    assert {"rehabvr-headset", "rehabvr-robot", "rehabvr-markers"} <= {s.name for s in rec.streams}
     trc = read_trc(folder / "fused_offline.trc")
     assert trc.positions.shape[1] == 25 and np.isfinite(trc.positions).any()
     html = (folder / "report.html").read_text()

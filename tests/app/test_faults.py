@@ -92,8 +92,7 @@ def test_faults_are_named_recorded_through_and_recovered(tmp_path):
     # the restarted node is a new LSL stream (same source_id): recorded as it arrived, before and after the crash
     times = np.concatenate([t.times for t in recording.tracks if t.sensor == first])
     assert (times < t_killed).any() and (times > t_killed + 1.0).any()
-    fused = next(s for s in recording.streams if s.name == "rehabvr-fused") if any(s.name == "rehabvr-fused" for s in recording.streams) \
-        else recording.track("rehabvr-fused")
+    fused = recording.track("rehabvr-fused")
     # the fusion stepped with every frame that brought data and at least every 1/30 s between (one 30 Hz sensor,
     # 75 Hz loop: about 0.4 steps per frame), and every step was recorded, faults or not
     assert loop.fusion_steps >= loop.stats.frames * 0.3
