@@ -294,8 +294,11 @@ class LiveIngest:
                     self._pull(conn, 0.0)
                 except Exception as exc:
                     conn.problems[f"inlet error: {exc}"] = time.monotonic()
+            chunks = []
             while conn.queue:
-                frames.extend(self._frames(conn, conn.queue.popleft()))
+                chunks.append(conn.queue.popleft())
+            if chunks:
+                frames.extend(self._frames_of(conn, chunks))
             if conn.held and now - conn.held[0][4] > HOLD_MAX_S:
                 frames.extend(self._release_held(conn))  # no verdict came (the stream went quiet): hand them out as they are
             self._report_events(conn, now)
@@ -311,10 +314,41 @@ class LiveIngest:
             if self.recorder is not None:
                 self.recorder.marker(now, f"network: {conn.sensor or conn.label}: {event}")
 
-    def _frames(self, conn: StreamConnection, chunk: _Chunk) -> list[SkeletonFrame]:
-        conn.last_arrival = chunk.arrival
-        # t_local = t_sent + clock offset   (LSL time_correction; thesis §2.3.3 used NTP for the same purpose)
-        times = conn.clock.stamp(chunk.times + chunk.offset, chunk.arrival)
+    def _frames_of(self, conn: StreamConnection, chunks: list[_Chunk]) -> list[SkeletonFrame]:
+        """Frames of every chunk pulled since the last poll, oldest first.
+
+        Each chunk is time-stamped on its own (its arrival feeds the stream clock); when no chunk leaves the
+        clock suspect, the samples of all of them are decoded together (one ``ChannelMap.decode`` per stream and
+        frame instead of one per chunk — the receiver thread pulls about one sample per chunk).
+        """
+        if len(chunks) == 1 or conn.channel_map is None or conn.sensor is None or conn.held:
+            return [f for chunk in chunks for f in self._frames(conn, chunk)]
+        stamped = []
+        for i, chunk in enumerate(chunks):
+            conn.last_arrival = chunk.arrival
+            # t_local = t_sent + clock offset   (LSL time_correction; thesis §2.3.3 used NTP for the same purpose)
+            stamped.append(conn.clock.stamp(chunk.times + chunk.offset, chunk.arrival))
+            if conn.clock.suspect:   # rare: from here on chunk by chunk, through the hold-back logic
+                out = self._decoded(conn, chunks[:i], stamped[:i])
+                out += self._frames(conn, chunk, stamped[i])
+                return out + [f for c in chunks[i + 1:] for f in self._frames(conn, c)]
+        return self._decoded(conn, chunks, stamped)
+
+    def _decoded(self, conn: StreamConnection, chunks: list[_Chunk], stamped: list[np.ndarray]) -> list[SkeletonFrame]:
+        """Decode already stamped chunks together (the clock was not suspect for any of them)."""
+        if not chunks:
+            return []
+        merged = _Chunk(np.concatenate([c.times for c in chunks]), np.concatenate([np.asarray(c.samples) for c in chunks]),
+                        chunks[-1].arrival, chunks[-1].offset)
+        arrivals = np.concatenate([np.full(len(c.times), c.arrival) for c in chunks])
+        return self._frames(conn, merged, np.concatenate(stamped), arrivals)
+
+    def _frames(self, conn: StreamConnection, chunk: _Chunk, times: np.ndarray | None = None,
+                arrivals: np.ndarray | None = None) -> list[SkeletonFrame]:
+        if times is None:
+            conn.last_arrival = chunk.arrival
+            # t_local = t_sent + clock offset   (LSL time_correction; thesis §2.3.3 used NTP for the same purpose)
+            times = conn.clock.stamp(chunk.times + chunk.offset, chunk.arrival)
         if conn.channel_map is None:
             return []
         try:
@@ -337,7 +371,8 @@ class LiveIngest:
             # the sender may be off its LSL clock: hold these until the clock decides, then stamp them alike
             conn.held.append((chunk.times + chunk.offset, positions, states, body_ids, chunk.arrival))
             return []
-        return self._release_held(conn) + self._make_frames(conn, times, positions, states, body_ids, chunk.arrival)
+        return self._release_held(conn) + self._make_frames(conn, times, positions, states, body_ids,
+                                                            chunk.arrival if arrivals is None else arrivals)
 
     def _release_held(self, conn: StreamConnection) -> list[SkeletonFrame]:
         """Frames held while the stream's clock was suspect, stamped with the verdict reached since."""
@@ -347,13 +382,14 @@ class LiveIngest:
             out += self._make_frames(conn, conn.clock.restamp(sent), h_pos, h_st, h_ids, h_arrival)
         return out
 
-    def _make_frames(self, conn: StreamConnection, times, positions, states, body_ids, arrival: float) -> list[SkeletonFrame]:
+    def _make_frames(self, conn: StreamConnection, times, positions, states, body_ids, arrival) -> list[SkeletonFrame]:
+        """arrival : LSL s, one for all samples or (N,) one per sample."""
         space = conn.channel_map.space
+        per_sample = np.ndim(arrival) > 0
         out = []
-        for i, t in enumerate(times):
-            for b in np.flatnonzero(body_ids[i] >= 0):
-                out.append(SkeletonFrame(float(t), conn.sensor, int(body_ids[i, b]), positions[i, b], states[i, b], space,
-                                         {"stream": conn.key, "arrival": arrival}))
+        for i, b in zip(*np.nonzero(body_ids >= 0)):
+            out.append(SkeletonFrame(float(times[i]), conn.sensor, int(body_ids[i, b]), positions[i, b], states[i, b], space,
+                                     {"stream": conn.key, "arrival": float(arrival[i]) if per_sample else arrival}))
         conn.frames += len(out)
         return out
 
