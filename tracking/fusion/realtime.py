@@ -44,6 +44,8 @@ STARTUP_RADIUS_M = 1.5
 SAME_CAPTURE_S = 1e-6
 
 HEAD, NECK = JOINT_INDEX["Head"], JOINT_INDEX["Neck"]
+_HAS_PARENT = PARENT >= 0
+_PARENT_OF = PARENT[_HAS_PARENT]
 
 
 @dataclass(frozen=True, eq=False)
@@ -374,16 +376,15 @@ class RealtimeFusion:
             mean, total = np.full((N_JOINTS, 3), np.nan), np.zeros(N_JOINTS)
         prev = self._estimate.copy()
         coasting_before = (t - self._last_observed) > s.coast_after
-        speed = np.linalg.norm(self._velocity, axis=1)
         drift = s.velocity_drift * self._velocity * dt
         drift[coasting_before] = 0.0
+        speed = np.linalg.norm(self._velocity, axis=1) if s.adaptive_noise else None   # (only the adaptive noise reads it)
         sig = transition_sigma(dt, self.v_max, speed, s)
         parent = None
         lengths = self.bone_lengths_per_joint()
         if s.bone_constraint and np.isfinite(lengths).any():
             parent = np.full((N_JOINTS, 3), np.nan)
-            has_parent = PARENT >= 0
-            parent[has_parent] = (self._estimate + self._velocity * dt)[PARENT[has_parent]]
+            parent[_HAS_PARENT] = (self._estimate + self._velocity * dt)[_PARENT_OF]
         if s.likelihood == "gaussian":
             observed = total > 0
             est, sigma = self.bank.fused_step(sig, drift, mean, total, s.observation_sigma, parent,
