@@ -82,13 +82,18 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     eye = np.asarray(eye, dtype=np.float64)
     back = eye - np.asarray(target, dtype=np.float64)
     back /= np.linalg.norm(back)
-    right = np.cross(np.asarray(up, dtype=np.float64), back)
+    right = _cross(np.asarray(up, dtype=np.float64), back)
     if np.linalg.norm(right) < 1e-9:  # looking straight along up: pick any right
-        right = np.cross([0.0, 1.0, 0.0], back)
+        right = _cross(np.array([0.0, 1.0, 0.0]), back)
     right /= np.linalg.norm(right)
     pose = np.eye(4)
-    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, np.cross(back, right), back, eye
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, _cross(back, right), back, eye
     return pose
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross's general axis handling costs more than the maths here)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def frustum_planes(view_projection: np.ndarray) -> np.ndarray:

@@ -62,6 +62,7 @@ class Renderer:
         self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
         self._shadow_fbo = ctx.framebuffer(depth_attachment=self._shadow_tex)
         self._light_vp = np.eye(4)
+        self._light_fit: tuple | None = None
         self._shadows_valid = False
         self._shadow_source: Renderer | None = None   # a renderer of a sharing context whose shadow map this one samples
         self._shadow_view: moderngl.Texture | None = None
@@ -158,14 +159,17 @@ class Renderer:
         light = lights[0]
         to_light = light.world_pose[:3, 2] / np.linalg.norm(light.world_pose[:3, 2])
         casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
-        boxes = [self._world_bounds(n) for n in casters] or [np.zeros((2, 3))]
-        lo = np.min([b[0] for b in boxes], axis=0)
-        hi = np.max([b[1] for b in boxes], axis=0)
-        centre = (lo + hi) / 2
-        radius = light.light.shadow_extent or max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
-        up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
-        T_world_light = look_at(centre + to_light * radius * 2, centre, up)
-        self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
+        boxes = np.stack([self._world_bounds(n) for n in casters] or [np.zeros((2, 3))])
+        lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+        # the light's frustum is fitted to the casters' box; it only moves when that box does (the lab's, mostly)
+        fit = (lo.tobytes(), hi.tobytes(), to_light.tobytes(), light.light.shadow_extent)
+        if fit != self._light_fit:
+            centre = (lo + hi) / 2
+            radius = light.light.shadow_extent or max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
+            up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
+            T_world_light = look_at(centre + to_light * radius * 2, centre, up)
+            self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
+            self._light_fit = fit
         self._shadow_fbo.use()
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
