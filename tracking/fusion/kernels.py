@@ -386,22 +386,28 @@ wavefront_step_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_wav
 fused_step_parallel = numba.njit(fastmath=True, nogil=True, parallel=True)(_fused_step_threads) if HAVE_NUMBA else fused_step_numpy
 
 
+def _set_threads(threads: int) -> int:
+    """Threads to use for ``threads`` (1 = serial, 0 = every core numba sees); sets numba's count when above 1."""
+    if not HAVE_NUMBA or threads == 1:
+        return 1
+    n = numba.config.NUMBA_NUM_THREADS if threads <= 0 else min(int(threads), numba.config.NUMBA_NUM_THREADS)
+    if n > 1:
+        numba.set_num_threads(n)
+    return max(n, 1)
+
+
 def wavefront_for_threads(threads: int):
     """The offline wavefront step to run with ``threads`` threads (None without numba); as ``step_for_threads``."""
     if not HAVE_NUMBA:
         return None
-    return wavefront_step if step_for_threads(threads) is fused_step else wavefront_step_parallel
+    return wavefront_step if _set_threads(threads) == 1 else wavefront_step_parallel
 
 
 def step_for_threads(threads: int):
     """The kernel to run with ``threads`` threads (1 = the serial kernel, 0 = every core numba sees)."""
-    if not HAVE_NUMBA or threads == 1:
-        return fused_step
-    n = numba.config.NUMBA_NUM_THREADS if threads <= 0 else min(int(threads), numba.config.NUMBA_NUM_THREADS)
-    if n <= 1:
-        return fused_step
-    numba.set_num_threads(n)
-    return fused_step_parallel
+    return fused_step if _set_threads(threads) == 1 else fused_step_parallel
+
+
 fused_step.__doc__ = """Advance the ``live`` joints by one fused filter step (numba kernel, or numpy without numba).
 
 x : (3, J, P) float32 world m, updated;  logw : (J, P) float32, updated (0 after resampling)
