@@ -24,6 +24,7 @@ from calibration.files import Calibration
 from tracking.fusion import kernels
 from tracking.fusion.align import points_to_world
 from tracking.fusion.bones import BoneLengths
+from tracking.fusion.consistency import consistency_weights
 from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
 from tracking.fusion.filter import TRUNK_JOINTS, ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
@@ -483,6 +484,9 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
     lengths = bones_used.per_joint()
     n_particles = particles or s.offline_particles
     q = np.where(qual_a >= s.min_quality, qual_a, 0.0)
+    if s.consistency_weights:
+        # each sensor's joints weighed by their agreement with the other sensors over the take (consistency.py)
+        q = q * consistency_weights(obs_a, q)[:, None, :]
     k = obs_a.shape[0]
     mean, total = combine_observations(obs_a.reshape(k, -1, 3), q.reshape(k, -1))
     mean, total = mean.reshape(len(grid), N_JOINTS, 3), total.reshape(len(grid), N_JOINTS)

@@ -132,6 +132,9 @@ class FusionSettings:
     #: Threads of the offline filter (its joints spread over them; numba only): 1 = one core, 0 = every core.
     #: The real-time filter always runs on one thread.
     offline_threads: int = 1
+    #: Offline, each sensor's joint qualities are multiplied by an inverse-variance weight learnt from how well that
+    #: sensor's joint agrees with the other sensors over the take (tracking/fusion/consistency.py; 0.25–2).
+    consistency_weights: bool = True
     #: Particles per joint of the real-time pass that gives the offline mode its reference skeleton.
     reference_particles: int = 256
     #: Transition noise: > 0 reads it from a pool of Gaussian values (64 one-joint windows, each joint at a random
