@@ -129,9 +129,29 @@ def with_lab(body):
         lab.close()
 
 
+def orphan_before_write() -> None:
+    """Make ``moderngl.Buffer.write`` orphan the buffer first (fresh storage), for the no-op driver only.
+
+    Mesa's no-op driver crashes (SIGSEGV) when a buffer that an earlier draw read is written again (the
+    avatar's skinning buffer every frame).  Orphaning first gives the write fresh storage; nothing is rendered
+    under GALLIUM_NOOP, so the contents do not matter, and the extra call makes the submission figure a little
+    larger, not smaller.
+    """
+    import moderngl
+
+    plain = moderngl.Buffer.write
+
+    def write(self, data, offset: int = 0):
+        self.orphan()
+        return plain(self, data, offset=offset)
+
+    moderngl.Buffer.write = write
+
+
 def child_noop(seconds: float) -> int:
     """Phase 3 inside the GALLIUM_NOOP child: print its summary as JSON on the last line."""
     ok, renderer = noop_works()
+    orphan_before_write()
 
     def body(config, lab, rig, n):
         a = config.app

@@ -108,10 +108,10 @@ class ImguiRenderer:
             for commands in draw_data.cmd_lists:
                 vtx = ctypes.string_at(commands.vtx_buffer.data_address(), commands.vtx_buffer.size() * imgui.VERTEX_SIZE)
                 idx = ctypes.string_at(commands.idx_buffer.data_address(), commands.idx_buffer.size() * imgui.INDEX_SIZE)
-                if len(vtx) > self.vbo.size:
-                    self.vbo.orphan(len(vtx) * 2)
-                if len(idx) > self.ibo.size:
-                    self.ibo.orphan(len(idx) * 2)
+                # fresh storage for each list (orphaning): the driver need not wait for the previous draw from these
+                # buffers, and Mesa's no-op driver (GALLIUM_NOOP, benchmarks) can write them at all
+                self.vbo.orphan(max(self.vbo.size, len(vtx) * 2) if len(vtx) > self.vbo.size else self.vbo.size)
+                self.ibo.orphan(max(self.ibo.size, len(idx) * 2) if len(idx) > self.ibo.size else self.ibo.size)
                 self.vbo.write(vtx)
                 self.ibo.write(idx)
                 for cmd in commands.cmd_buffer:
