@@ -13,10 +13,10 @@ CPU time per frame spent in Python (scene update + skinning matrices + draw
 submission, measured with a 16 × 16 target so rasterisation does not count).
 The submission is measured twice: on llvmpipe, subtracting the time spent inside
 Mesa's draw/clear/blit calls, and in a child process on Mesa's no-op driver
-(``GALLIUM_NOOP=1``, with ``GALLIUM_THREAD=0``: the no-op driver behind Mesa's
-threaded context crashes in glBufferSubData), where every GL call returns at
-once, so what is left is Python, moderngl and Mesa's GL front end — what a GPU
-machine pays.  The GL calls per frame (draws, buffer writes, uniform writes,
+(``GALLIUM_NOOP=1``, with ``GALLIUM_THREAD=0`` so Mesa's GL front end runs in
+the calling thread and is counted, not in a helper thread), where every GL call
+returns at once, so what is left is Python, moderngl and Mesa's front end —
+what a GPU machine pays.  The GL calls per frame (draws, buffer writes, uniform writes,
 texture binds) are counted there too.
 
     .venv/bin/python benchmarks/render_speed.py [--quick] [--frames N]

@@ -208,7 +208,10 @@ class Renderer:
             m = mesh.skin.matrices
             if len(m) > MAX_BONES:
                 raise FormatError(f"mesh {mesh.name!r} has {len(m)} joints; the renderer supports {MAX_BONES}")
-            self._bones.write(np.ascontiguousarray(m.transpose(0, 2, 1), dtype=_F4).tobytes())
+            # the whole buffer each time: a driver can then give it fresh storage instead of waiting for (or copying
+            # around) the draws still reading the previous matrices; Mesa's threaded no-op driver crashes on partial writes
+            data = np.ascontiguousarray(m.transpose(0, 2, 1), dtype=_F4).tobytes()
+            self._bones.write(data.ljust(self._bones.size, b"\0"))
             self._bones_owner = owner
         self._bones.bind_to_uniform_block(BONES_BINDING)
 
