@@ -65,9 +65,10 @@ def node_main(camera: Any, exercise: str, t0: float, seed: int, stop: Any) -> No
     from tracking.sources.outlet import MocapOutlet
 
     outlet = MocapOutlet(camera.name, camera.source_id or camera.name, "A", extra_desc={"sensor": camera.name})
+    parent = os.getppid()
     try:
         for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration((camera,)), start_time=t0, loop=True):
-            if stop.is_set():
+            if stop.is_set() or os.getppid() != parent:   # stopped, or the app died without stopping us
                 break
             wait = capture - pylsl.local_clock()
             if wait < -NODE_MAX_LATE_S:
@@ -100,8 +101,10 @@ def robot_main(settings: Any, port: int, start_position: tuple, t0: float, exerc
     sim = RobotSimulator(dataclasses.replace(settings, port=port), port=port, start_position=start_position,
                          hand_source=hands, clock=pylsl.local_clock)
     sim.start()
+    parent = os.getppid()
     try:
-        stop.wait()
+        while not stop.wait(0.5) and os.getppid() == parent:   # until stopped, or the app died without stopping us
+            pass
     finally:
         sim.stop()
 
