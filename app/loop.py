@@ -17,7 +17,10 @@ thread (``time.thread_time``) in milliseconds, frame figures wall time.
 from __future__ import annotations
 
 import collections
+import faulthandler
 import logging
+import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +31,9 @@ import numpy as np
 from tracking.skeleton import JOINT_INDEX
 
 log = logging.getLogger(__name__)
+
+#: A frame running longer than this is a stall: the watchdog logs every thread's Python stack once per stall, s.
+STALL_REPORT_S = 1.0
 
 #: Stage names, in frame order (the benchmark and the operator panel show them in this order).
 STAGES = ("ingest", "fusion", "head_pose", "robot", "scene", "skinning", "draw", "record", "ui")
@@ -70,6 +76,8 @@ class FrameStats:
         self.latency_ms: collections.deque = collections.deque(maxlen=keep)
         self.frames = 0
         self.missed = 0
+        #: Frames that ran longer than STALL_REPORT_S (their stacks are in the log).
+        self.stalls = 0
 
     def add_frame(self, stages: dict[str, float], wall_s: float, cpu_s: float, stage_wall: dict[str, float] | None = None) -> None:
         for name, value in stages.items():
@@ -92,6 +100,7 @@ class FrameStats:
         return {
             "frames": self.frames,
             "missed": self.missed,
+            "stalls": self.stalls,
             "within_budget": float(np.mean(wall <= self.budget_s * MS)) if wall.size else float("nan"),
             "stages": {s: stat(v) for s, v in self.stage_ms.items()},
             "stages_wall": {s: stat(v) for s, v in self.stage_wall_ms.items()},
@@ -99,6 +108,44 @@ class FrameStats:
             "wall": stat(self.wall_ms),
             "latency": stat(self.latency_ms),
         }
+
+
+class StallWatch:
+    """A thread that notices a frame running longer than ``after_s`` and logs the Python stack of every thread.
+
+    The loop marks each frame's start and end (``begin``/``end``); a stalled frame is reported once, while it
+    is still stalled, so the log shows where it waits (a driver call, a lock, the GIL held by another thread).
+    """
+
+    def __init__(self, stats: FrameStats, after_s: float = STALL_REPORT_S) -> None:
+        self.stats, self.after_s = stats, after_s
+        self._start: float | None = None
+        self._reported = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="frame-stall-watch", daemon=True)
+        self._thread.start()
+
+    def begin(self) -> None:
+        self._start, self._reported = time.perf_counter(), False
+
+    def end(self) -> None:
+        self._start = None
+
+    def _watch(self) -> None:
+        while not self._stop.wait(min(0.25, self.after_s / 2)):
+            start = self._start
+            if start is None or self._reported or time.perf_counter() - start < self.after_s:
+                continue
+            self._reported = True
+            self.stats.stalls += 1
+            with tempfile.TemporaryFile("w+") as out:   # faulthandler writes to a file descriptor, without the GIL's help
+                faulthandler.dump_traceback(out, all_threads=True)
+                out.seek(0)
+                stacks = out.read()
+            log.warning("frame stalled for more than %.1f s; every thread's stack:\n%s", self.after_s, stacks)
+
+    def close(self) -> None:
+        self._stop.set()
 
 
 class MainLoop:
@@ -121,6 +168,8 @@ class MainLoop:
         self._fused: Any = None
         #: Fusion steps run so far (each one recorded once; ≥ 30 Hz, see FUSION_MAX_GAP_S).
         self.fusion_steps = 0
+        #: A frame longer than this is logged with every thread's stack (StallWatch), s.
+        self.stall_report_s = STALL_REPORT_S
         self.state: FrameState | None = None
 
     # -- one frame -------------------------------------------------------------------------------
@@ -241,12 +290,24 @@ class MainLoop:
         """
         start = time.perf_counter()
         deadline = start + self.period
+        watch = StallWatch(self.stats, self.stall_report_s)
+        try:
+            self._run(start, deadline, watch, duration, should_stop, on_frame)
+        finally:
+            watch.close()
+        return self.stats
+
+    def _run(self, start: float, deadline: float, watch: StallWatch, duration: float | None,
+             should_stop: Callable[[], bool] | None, on_frame: Callable[[FrameState], None] | None) -> None:
         while True:
             if duration is not None and time.perf_counter() - start >= duration:
                 break
             if (should_stop is not None and should_stop()) or self.model.quit_requested:
                 break
+            watch.stats = self.stats
+            watch.begin()
             state = self.step()
+            watch.end()
             if on_frame is not None:
                 on_frame(state)
             now = time.perf_counter()
@@ -256,4 +317,3 @@ class MainLoop:
             else:
                 time.sleep(max(0.0, deadline - now))
                 deadline += self.period
-        return self.stats

@@ -184,3 +184,25 @@ def test_rotation_to_quaternion_matches_scipy():
         ref = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
         got = rotation_to_quaternion(m)
         assert got[0] >= 0 and (np.allclose(got, ref, atol=1e-9) or (abs(w) < 1e-9 and np.allclose(got, -ref, atol=1e-9)))
+
+
+def test_a_stalled_frame_is_counted_and_its_stacks_logged(session, caplog):
+    import logging
+    import time
+
+    rig, _, model, loop = session
+    plain_poll = rig.robot.poll
+    calls = iter(range(1000))
+
+    def poll(t):
+        if next(calls) == 2:
+            time.sleep(0.6)   # a device call that blocks (what must never happen in a session)
+        plain_poll(t)
+
+    rig.robot.poll = poll
+    loop.stall_report_s = 0.3
+    with caplog.at_level(logging.WARNING, logger="app.loop"):
+        loop.run(duration=1.2)
+    assert loop.stats.stalls == 1 and loop.stats.summary()["stalls"] == 1
+    text = "\n".join(r.getMessage() for r in caplog.records)
+    assert "frame stalled" in text and "in poll" in text   # the blocked call is named in the stacks
