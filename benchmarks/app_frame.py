@@ -175,7 +175,7 @@ def stage_table(summary: dict, indent: str = "  ") -> None:
 
 def frame_lines(summary: dict, indent: str = "  ") -> None:
     w, lat = summary["wall"], summary["latency"]
-    print(f"{indent}frames {summary['frames']}, missed {summary['missed']}, within the {BUDGET_MS:.1f} ms budget: "
+    print(f"{indent}frames {summary['frames']}, missed {summary['missed']}, stalls over 1 s {summary['stalls']}, within the {BUDGET_MS:.1f} ms budget: "
           f"{100 * summary['within_budget']:.1f} %; frame wall time median {w['median']:.1f} ms, mean {w['mean']:.1f}, p95 {w['p95']:.1f}")
     print(f"{indent}capture-to-display latency median {lat['median']:.1f} ms, mean {lat['mean']:.1f}, p95 {lat['p95']:.1f} "
           f"over {summary['latency_frames']} frames")

@@ -175,7 +175,8 @@ def draw_timing(model: Any, x: float, top: float, height: float) -> None:
     imgui.begin("Frame timing")
     s = model.frame_summary
     if s:
-        imgui.text(f"frames {s['frames']}   missed {s['missed']}   within budget {_fmt(100 * s['within_budget'], '.0f')} %")
+        imgui.text(f"frames {s['frames']}   missed {s['missed']}   within budget {_fmt(100 * s['within_budget'], '.0f')} %"
+                   f"   stalls > 1 s: {s.get('stalls', 0)}")
         imgui.text(f"CPU per frame: median {_fmt(s['cpu']['median'], '.2f')} ms, p95 {_fmt(s['cpu']['p95'], '.2f')} ms")
         imgui.text(f"capture-to-display latency: median {_fmt(s['latency']['median'])} ms")
         for stage in STAGES:
