@@ -23,6 +23,9 @@ each sensor's extrinsic error relative to the others to ~0.5 cm, but the
 error common to the sensors cannot be seen among them, and moving the
 sensors onto their average frame helped some seeds and hurt others (mean
 1.82 → 1.80 cm over 15 takes; these weights: 1.82 → 1.74 cm, every take better).
+A real-time twin (running sums over ~30 s of each step's leave-one-out
+residuals) was tried too: real-time error unchanged (2.169 → 2.167 cm mean),
+so real time keeps its per-step median consensus (``realtime.py``) alone.
 """
 
 from __future__ import annotations
@@ -88,3 +91,4 @@ def consistency_weights(observations: np.ndarray, quality: np.ndarray, floor: fl
         with np.errstate(invalid="ignore", divide="ignore"):
             mult = np.where(np.isfinite(s2), np.clip(ref / np.maximum(s2, 1e-12), floor, ceiling), 1.0)
     return mult
+
