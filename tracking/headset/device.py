@@ -272,8 +272,8 @@ class HeadsetDevice:
             return []
         out: list[TimedBatch] = []
         conns = np.fromiter((c for _, _, c in items), dtype=np.int64, count=len(items))
-        starts = np.flatnonzero(np.r_[True, conns[1:] != conns[:-1]])
-        for lo, hi in zip(starts, np.r_[starts[1:], len(items)]):
+        starts = np.flatnonzero(np.concatenate(([True], conns[1:] != conns[:-1])))
+        for lo, hi in zip(starts, np.append(starts[1:], len(items))):
             part = items[lo:hi]
             batch = decode_sensor_batch([d for _, d, _ in part])
             times = np.fromiter((t for t, _, _ in part), dtype=np.float64, count=len(part))

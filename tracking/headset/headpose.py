@@ -100,6 +100,7 @@ class HeadPoseEstimator:
         self.head_to_eye = np.asarray(self.calibration.head_to_eye, dtype=np.float64)
         self._position = MovingAverage3(self.settings.position_window_s)
         self._last_rotation = np.eye(3)
+        self._rotation_cache: tuple | None = None
         self._connection: int | None = None
         #: True after a reconnection until ``calibrate_yaw`` runs again (the operator window shows it).
         self.needs_yaw_calibration = False
@@ -148,6 +149,9 @@ class HeadPoseEstimator:
         latest = self.orientation.latest
         if latest is None:
             return self._last_rotation, math.nan, 0.0, False
+        cache = self._rotation_cache   # asked twice a frame (orientation, then pose): same sample, same time, same answer
+        if cache is not None and cache[0] == display_time and cache[1] is latest and cache[2] == self.yaw_offset:
+            return cache[3]
         R = earth_to_world(latest.rotation, self.yaw_offset)
         dt = 0.0
         ok = display_time is None or display_time - latest.time <= IMU_STALE_S
@@ -156,6 +160,7 @@ class HeadPoseEstimator:
             if dt > 0:
                 R = predict_rotation(R, latest.gyro, dt)
         self._last_rotation = R
+        self._rotation_cache = (display_time, latest, self.yaw_offset, (R, latest.time, dt, ok))
         return R, latest.time, dt, ok
 
     def pose(self, display_time: float) -> HeadPose:

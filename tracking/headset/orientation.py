@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import vqf
-from scipy.spatial.transform import Rotation
 
 from tracking.headset.batch import MAX_SLOTS, SensorBatch
 from tracking.headset.packet import ACCEL_SCALE_M_S2, GYRO_SCALE_RAD_S, IMU_RATE_HZ, SAMPLE_COUNT_MODULUS, TIMESTAMP_SCALE_S, SensorReport
@@ -132,8 +131,8 @@ class DeviceClock:
                 device_s, host_s = device_s[jumped[0]:], host_s[jumped[0]:]
         offsets = host_s - device_s
         keys = (device_s // self.bin_s).astype(np.int64)
-        starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-        for lo, hi in zip(starts, np.r_[starts[1:], len(keys)]):   # one or two bins per frame
+        starts = np.flatnonzero(np.concatenate(([True], keys[1:] != keys[:-1])))
+        for lo, hi in zip(starts, np.append(starts[1:], len(keys))):   # one or two bins per frame
             i = lo + int(np.argmin(offsets[lo:hi]))
             key, old = int(keys[i]), self._bins.get(int(keys[i]))
             if old is None or offsets[i] < old[1]:
@@ -147,7 +146,7 @@ class DeviceClock:
         """(N,) device seconds of N raw counters, oldest first: ``unwrap`` for each, vectorised."""
         ts = np.asarray(timestamp_us, dtype=np.int64)
         wrap = np.broadcast_to(np.asarray(wrap_us, dtype=np.int64), ts.shape)
-        prev = np.r_[ts[0] if self._last_raw is None else self._last_raw, ts[:-1]]
+        prev = np.concatenate(([ts[0] if self._last_raw is None else self._last_raw], ts[:-1]))
         wraps = (ts < prev) & (prev - ts > wrap // 2)
         epoch = self._epoch_us + np.cumsum(np.where(wraps, wrap, 0))
         if len(ts):
@@ -282,7 +281,7 @@ class ImuOrientation:
         n_rep = len(batch)
         if n_rep == 0:
             return self._latest
-        counts, samples = batch_samples(batch, self._next_count)
+        counts, samples = batch_samples(batch, self._next_count, with_mag=self.use_magnetometer)
         self.lost_samples += int(counts[1])
         n = np.maximum(batch.num_samples, batch.slots)
         self._next_count = int((batch.sample_count[-1] + n[-1]) % SAMPLE_COUNT_MODULUS)
@@ -317,13 +316,14 @@ class ImuOrientation:
         return self._latest
 
 
-def batch_samples(batch: SensorBatch, next_count: int | None) -> tuple[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def batch_samples(batch: SensorBatch, next_count: int | None,
+                  with_mag: bool = True) -> tuple[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
     """The IMU sample stream of N reports, in feeding order, as ``ImuOrientation.update`` builds it report by report.
 
     Per report: a gap since the expected ``sample_count`` of up to MAX_BRIDGED_SAMPLES is bridged with the
     report's newest sample; then one slot → it once; more samples than slots → slot 0 ``num_samples − 1`` times
     then the newest; otherwise every slot once.  Returns ((samples, lost), (gyro, accel, mag)), each (S, 3)
-    in the head frame (rad/s, m/s², gauss).
+    in the head frame (rad/s, m/s², gauss; mag None unless ``with_mag``).
     """
     slots, num = batch.slots, batch.num_samples
     n = np.maximum(num, slots)
@@ -347,7 +347,7 @@ def batch_samples(batch: SensorBatch, next_count: int | None) -> tuple[tuple[int
     def stream(raw: np.ndarray, scale: float) -> np.ndarray:
         entries = np.concatenate([raw[rows, newest][:, None], raw], axis=1) * scale   # (N, 1 + MAX_SLOTS, 3)
         return np.repeat(entries.reshape(-1, 3), reps.reshape(-1), axis=0)
-    mag = np.repeat(batch.mag, reps.sum(axis=1), axis=0)
+    mag = np.repeat(batch.mag, reps.sum(axis=1), axis=0) if with_mag else None
     return (int(reps.sum()), int(gap.sum())), (stream(batch.raw_gyro, GYRO_SCALE_RAD_S), stream(batch.raw_accel, ACCEL_SCALE_M_S2), mag)
 
 
@@ -366,5 +366,14 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def predict_rotation(rotation: np.ndarray, gyro_head: np.ndarray, dt: float) -> np.ndarray:
-    """Constant-rate prediction: R(t + dt) = R(t) · exp([ω_H]× dt), ω in the head frame, rad/s."""
-    return rotation @ Rotation.from_rotvec(np.asarray(gyro_head) * dt).as_matrix()
+    """Constant-rate prediction: R(t + dt) = R(t) · exp([ω_H]× dt), ω in the head frame, rad/s.
+
+    exp([v]×) = I + sin θ/θ [v]× + (1 − cos θ)/θ² [v]×², θ = |v| (Rodrigues' formula; written out because it
+    runs twice a frame and scipy's ``Rotation.from_rotvec`` costs ten times more; the tests compare them).
+    """
+    v = np.asarray(gyro_head, dtype=np.float64) * dt
+    theta = math.sqrt(float(v @ v))
+    if theta < 1e-12:
+        return np.array(rotation, dtype=np.float64)
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return rotation @ (np.eye(3) + (math.sin(theta) / theta) * k + ((1.0 - math.cos(theta)) / theta**2) * (k @ k))

@@ -136,3 +136,15 @@ def test_reader_thread_streams_and_follows_a_replug():
     finally:
         dev.close()
     assert not dev.connected
+
+
+def test_predict_rotation_matches_scipy(rng):
+    from scipy.spatial.transform import Rotation
+
+    from tracking.headset.orientation import predict_rotation
+
+    for _ in range(50):
+        R = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+        w, dt = rng.normal(0.0, 3.0, 3), float(rng.uniform(0.0, 0.05))
+        assert np.allclose(predict_rotation(R, w, dt), R @ Rotation.from_rotvec(w * dt).as_matrix(), atol=1e-12)
+    assert np.array_equal(predict_rotation(np.eye(3), np.zeros(3), 0.01), np.eye(3))
