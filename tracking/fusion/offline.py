@@ -320,7 +320,19 @@ def sequential_filter(grids: list[np.ndarray], means: list[np.ndarray], totals: 
         ess_min = bank.settings.ess_threshold * bank.n_particles
         two_var_obs, bone_prec = 2.0 * s.observation_sigma * s.observation_sigma, 1.0 / (2.0 * s.bone_sigma * s.bone_sigma)
     for n in range(n_steps):
-        if wavefront is not None and bank.initialised.all():
+        if wavefront is not None and not bank.initialised.all():
+            # joints still to place (the start, or a joint never seen well): initialised here as below, then the
+            # wavefront runs the step if any joint is live (a step without one goes through the loop below)
+            t_idx = n - depth
+            active = (t_idx >= 0) & (t_idx < n_t)
+            row = base + np.clip(t_idx, 0, n_t - 1) * N_JOINTS
+            m = np.where(active[:, None], mean_f[row], np.nan)
+            tot = np.where(active, total_f[row], 0.0)
+            bank.initialise(active & (tot >= s.init_quality), m, s.init_spread)
+            ready = bool((active & bank.initialised).any())
+        else:
+            ready = wavefront is not None
+        if ready:
             pool, offsets, uniforms = bank.kernel_draws()
             bank.kernel_stepped(wavefront(n, depth, n_t, base, grid0, grid_f, dt_f, mean_f, total_f, observed_f, pos_f, sigma_f,
                                           velocity, last_obs, bank.initialised, shift_f, length, bool(use_bones), sig_per_s,

@@ -128,18 +128,28 @@ def test_offline_kernel_and_numpy_paths_give_the_same_statistics(monkeypatch):
 
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
-@pytest.mark.parametrize("estimate", ["mean", "max_weight"])
-def test_offline_wavefront_step_gives_the_python_loop_result(monkeypatch, estimate):
+@pytest.mark.parametrize("estimate, unseen", [("mean", ()), ("max_weight", ()), ("mean", ("ThumbLeft", "ThumbRight"))])
+def test_offline_wavefront_step_gives_the_python_loop_result(monkeypatch, estimate, unseen):
     from tracking.sim.session import simulate_session
+    from tracking.skeleton import JOINT_INDEX
 
     session = simulate_session("marching", duration=2.0, seed=5)
+    tracks = session.tracks
+    if unseen:   # joints no sensor ever reports (both sides: mirroring swaps them): never placed, never all initialised
+        tracks = []
+        for tr in session.tracks:
+            pos = np.array(tr.positions, dtype=np.float64)
+            pos[:, :, [JOINT_INDEX[n] for n in unseen]] = np.nan
+            tracks.append(replace(tr, positions=pos))
     settings = replace(S, reference_particles=64, estimate=estimate)
     out = []
     for wavefront in (kernels.wavefront_step, None):
         monkeypatch.setattr(kernels, "wavefront_step", wavefront)
-        out.append(fuse_recording(_Recording(session.tracks), session.calibration_used, settings, particles=128,
+        out.append(fuse_recording(_Recording(tracks), session.calibration_used, settings, particles=128,
                                   rng=np.random.default_rng(1)))
-    assert np.isfinite(out[0].positions).all(axis=-1).mean() > 0.9
+    assert np.isfinite(out[0].positions).all(axis=-1).mean() > 0.85
+    for name in unseen:
+        assert np.isnan(out[0].positions[:, JOINT_INDEX[name]]).all()
     np.testing.assert_array_equal(out[0].positions, out[1].positions)
     np.testing.assert_array_equal(out[0].sigma, out[1].sigma)
     np.testing.assert_array_equal(out[0].coasting, out[1].coasting)
