@@ -131,9 +131,12 @@ class _QueuedWriter:
         done.wait(timeout)
 
     def close(self, timeout: float = 30.0) -> None:
+        """Write everything queued, the footers, and close the file; waits up to ``timeout`` s for the disk."""
         done = threading.Event()
         self._put(("close", done, (), {}), wake=True)
-        done.wait(timeout)
+        if not done.wait(timeout):
+            self.error = f"the recording was still being written {timeout:g} s after close(): its end may be missing"
+            log.error("recording %s: %s", self._writer.path, self.error)
         self._thread.join(timeout)
 
     def _run(self) -> None:

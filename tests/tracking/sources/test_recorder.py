@@ -111,3 +111,33 @@ def test_a_failed_write_is_reported_and_the_rest_still_recorded(tmp_path):
     good_stream = recording.stream("good")
     np.testing.assert_allclose(good_stream.times, [1.5, 2.5], atol=TOL.time_s)  # clock offset applied by the reader
     assert recording.stream(MARKER_STREAM).values[0][0] == "after the failure"
+
+
+def test_record_calls_never_wait_for_the_disk(tmp_path, monkeypatch):
+    """While the writer thread is stuck on the disk, recording calls still return; close() then writes everything."""
+    import threading
+
+    from tracking.io.xdf_writer import XdfWriter
+
+    disk_free = threading.Event()
+    entered = threading.Event()
+    plain_append = XdfWriter.append
+
+    def slow_append(self, *args, **kwargs):
+        entered.set()
+        disk_free.wait(30.0)   # a disk that does not answer
+        return plain_append(self, *args, **kwargs)
+
+    monkeypatch.setattr(XdfWriter, "append", slow_append)
+    rec = SessionRecorder(tmp_path / "slow.xdf")
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for i in range(200):
+        rec.record_headset(10.0 + i / 75, q)   # each call only queues: none of them waits for slow_append
+    assert entered.wait(10.0)                  # the writer thread is inside the stuck write
+    for i in range(200, 300):
+        rec.record_headset(10.0 + i / 75, q)
+    disk_free.set()
+    rec.close()
+    assert rec.error is None
+    headset = read_mocap_xdf(tmp_path / "slow.xdf").stream(HEADSET_STREAM)
+    assert len(headset.times) == 300 and np.all(np.diff(headset.times) > 0)
