@@ -16,7 +16,7 @@ Reported: mean joint error (cm) per joint and overall, share of joint samples wi
 (missing samples count as misses), leg angle (knee angle between ankle–knee and hip–knee) and back
 angle (SpineBase→SpineMid against the floor) mean absolute errors and Pearson r.
 
-    .venv/bin/python benchmarks/fusion_accuracy.py [--quick] [--exercises walking marching ...]
+    .venv/bin/python benchmarks/fusion_accuracy.py [--quick] [--exercises walking marching ...] [--seeds 1 2 3]
 """
 
 from __future__ import annotations
@@ -306,6 +306,47 @@ def check_targets(results: dict[str, dict]) -> None:
                 print(f"  {name:<15} {tag} {'PASS' if ok else 'FAIL'}  {text}")
 
 
+def target_checks(name: str, rows: dict, prefix: str) -> list[tuple[str, bool]]:
+    """(label, passed) of the issue's targets for one take's rows and one block (prefix "", "model_", "aligned_")."""
+    g = {k: {m: v[prefix + m] for m in ("mean_cm", "within_10cm", "leg_deg", "back_deg")} for k, v in rows.items()}
+    rt, off = g["fused real time"], g["fused offline"]
+    best = min(v["mean_cm"] for k, v in g.items() if k.startswith("single"))
+    checks = [("0.5 best", off["mean_cm"] <= 0.5 * best), ("0.7 naive", off["mean_cm"] <= 0.7 * g["naive average"]["mean_cm"]),
+              ("98 %", off["within_10cm"] >= 98.0), ("15 % rt", off["mean_cm"] <= 0.85 * rt["mean_cm"])]
+    if name in ("walking", "marching"):
+        checks += [("leg 6°", off["leg_deg"] <= 6.0), ("back 3°", off["back_deg"] <= 3.0)]
+    return checks
+
+
+def print_seed_summary(by_seed: dict[int, dict[str, dict]]) -> None:
+    """One line per seed and take (offline targets, joint model applied when fitted, else raw), then medians."""
+    first = next(iter(next(iter(by_seed.values())).values()))["rows"]["fused offline"]
+    prefix = "model_" if "model_mean_cm" in first else ""
+    print(f"\nsummary over seeds {', '.join(map(str, by_seed))} ({'joint model applied' if prefix else 'raw'}; offline targets; "
+          "failed targets listed):")
+    print(f"  {'seed':>4} {'take':<15} {'offline cm':>10} {'real time':>9} {'best 1':>7} {'ratio':>6} {'gain %':>7} {'<10cm %':>8} "
+          f"{'leg °':>6} {'back °':>6}  failed")
+    ratios, gains, offs, rts, fails, total = [], [], [], [], 0, 0
+    for seed, results in by_seed.items():
+        for name, res in results.items():
+            rows = res["rows"]
+            off, rt = rows["fused offline"], rows["fused real time"]
+            best = min(v[prefix + "mean_cm"] for k, v in rows.items() if k.startswith("single"))
+            checks = target_checks(name, rows, prefix)
+            failed = [label for label, ok in checks if not ok]
+            fails += len(failed)
+            total += len(checks)
+            ratio, gain = off[prefix + "mean_cm"] / best, 100 * (1 - off[prefix + "mean_cm"] / rt[prefix + "mean_cm"])
+            ratios.append(ratio)
+            gains.append(gain)
+            offs.append(off[prefix + "mean_cm"])
+            rts.append(rt[prefix + "mean_cm"])
+            print(f"  {seed:>4} {name:<15} {off[prefix + 'mean_cm']:10.2f} {rt[prefix + 'mean_cm']:9.2f} {best:7.2f} {ratio:6.3f} {gain:7.1f} "
+                  f"{off[prefix + 'within_10cm']:8.1f} {off[prefix + 'leg_deg']:6.2f} {off[prefix + 'back_deg']:6.2f}  {', '.join(failed) or '-'}")
+    print(f"  mean offline {np.mean(offs):.3f} cm, real time {np.mean(rts):.3f} cm; median ratio {np.median(ratios):.3f} "
+          f"(worst {max(ratios):.3f}); median gain {np.median(gains):.1f} % (least {min(gains):.1f} %); {total - fails}/{total} targets pass")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="two short takes, fewer particles offline")
@@ -314,6 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", action="store_true", help="also the other estimates, offline forward only, particle "
                                                                 "forward-backward and no trunk model")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="run every exercise for each of these seeds (overrides --seed) and end with a summary over them")
     parser.add_argument("--no-joint-model", action="store_true", help="skip fitting the joint model on the calibration takes")
     args = parser.parse_args(argv)
     exercises = args.exercises or (["walking", "marching"] if args.quick else ["walking", "marching", "lifting", "squat", "rotation_right"])
@@ -327,12 +370,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"joint model fitted on {joint_model.metadata['fitted_from']} ({time.perf_counter() - t0:.0f} s); "
               f"left uncorrected (offset not reproducible across those takes): {', '.join(joint_model.metadata['not_reproducible'])}; "
               "applied to every method's output below (rows 'joint model applied')")
-    results = {}
-    for ex in exercises:
-        results[ex] = evaluate(ex, duration, args.seed, settings, settings.particles, off_particles, args.variants, joint_model)
-        print_exercise(ex, results[ex])
-    print_per_joint(results)
-    check_targets(results)
+    by_seed = {}
+    for seed in args.seeds or [args.seed]:
+        if args.seeds:
+            print(f"\n######## seed {seed}")
+        results = {}
+        for ex in exercises:
+            results[ex] = evaluate(ex, duration, seed, settings, settings.particles, off_particles, args.variants, joint_model)
+            print_exercise(ex, results[ex])
+        print_per_joint(results)
+        check_targets(results)
+        by_seed[seed] = results
+    if args.seeds:
+        print_seed_summary(by_seed)
     return 0
 
 
