@@ -2,7 +2,7 @@
 
 The same bootstrap filter as ``tracking.fusion.filter`` (random-walk transition,
 quality-weighted Gaussian likelihood per sensor, bone term, normalisation,
-weighted-mean estimate, systematic resampling under an ESS threshold), written
+weighted-mean or highest-weight estimate, systematic resampling under an ESS threshold), written
 the way a first port of thesis Algorithm 2 would be: each joint's particles are
 a ``(P, 3)`` array and joints and sensors are visited one at a time.  It exists
 so ``benchmarks/fusion_speed.py`` can show what vectorising across joints
@@ -60,9 +60,9 @@ class LoopParticleFilter:
                 logw = logw - (d - lengths[j]) ** 2 / (2 * s.bone_sigma ** 2)
             w = np.exp(logw - logw.max())
             w /= w.sum()
-            mean = w @ x
-            est[j] = mean
-            spread[j] = np.sqrt(w @ ((x - mean) ** 2).sum(axis=1))
+            centre = x[np.argmax(w)] if s.estimate == "max_weight" else w @ x
+            est[j] = centre
+            spread[j] = np.sqrt(w @ ((x - centre) ** 2).sum(axis=1))
             if 1.0 / (w @ w) < s.ess_threshold * self.n_particles:
                 positions = (self.rng.random() + np.arange(self.n_particles)) / self.n_particles
                 idx = np.minimum(np.searchsorted(np.cumsum(w), positions), self.n_particles - 1)

@@ -46,8 +46,9 @@ def test_offline_option_sweep(standing, likelihood, smoothing, bones):
     assert np.nanmean(err) < 0.06
 
 
-def test_loop_filter_tracks_like_the_vectorised_one(rng):
-    s = BASE
+@pytest.mark.parametrize("estimate", ["mean", "max_weight"])
+def test_loop_filter_tracks_like_the_vectorised_one(rng, estimate):
+    s = replace(BASE, estimate=estimate)
     truth = rng.normal(0, 0.2, (5, 3)) + [1.5, 1.5, 1.0]
     loop = LoopParticleFilter(5, 256, rng, s)
     for j in range(5):
