@@ -47,3 +47,22 @@ def test_missing_samples_two_sensors_and_short_takes_leave_weights_at_one(rng):
     assert mult[1, 3] == 1.0 and mult[0, 7] == 1.0
     assert np.all(consistency_weights(obs[:2], q[:2]) == 1.0)
     assert np.all(consistency_weights(obs[:, :50], q[:, :50]) == 1.0)
+
+
+def test_offline_fusion_leans_on_the_consistent_sensors(rng):
+    from dataclasses import replace
+
+    from tracking.fusion.offline import fuse_recording
+    from tracking.fusion.settings import FusionSettings
+    from tracking.fusion.testing import Effects, simulate
+
+    rec = simulate("standing", duration=5.0, seed=5, effects=Effects(mirror=False, outlier_rate=0.0, occlusion=False))
+    noisy = rec.tracks[1]
+    noisy.positions[:] = noisy.positions + rng.normal(0.0, 0.06, noisy.positions.shape)   # one sensor 6 cm noisier
+    base = replace(FusionSettings(), reference_particles=64)
+    errors = {}
+    for on in (False, True):
+        traj = fuse_recording(rec, rec.calibration, replace(base, consistency_weights=on), rate=30.0, particles=256,
+                              rng=np.random.default_rng(0))
+        errors[on] = np.nanmean(np.linalg.norm(traj.positions - rec.truth_at(traj.times), axis=-1)[10:])
+    assert errors[True] < 0.95 * errors[False], errors   # (150 grid samples: enough to judge each sensor)
