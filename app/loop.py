@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import faulthandler
+import itertools
 import logging
 import tempfile
 import threading
@@ -32,6 +33,8 @@ from tracking.skeleton import JOINT_INDEX
 
 log = logging.getLogger(__name__)
 
+#: Frames the operator panel's timing figures cover (the last 10 s at 75 Hz).
+PANEL_FRAMES = 750
 #: A frame running longer than this is a stall: the watchdog logs every thread's Python stack once per stall, s.
 STALL_REPORT_S = 1.0
 
@@ -88,15 +91,24 @@ class FrameStats:
         self.wall_ms.append(wall_s * MS)
         self.frames += 1
 
-    def summary(self) -> dict[str, Any]:
-        """Medians, means and 95th percentiles in ms, the share of frames within budget, missed frames."""
+    def summary(self, last: int | None = None) -> dict[str, Any]:
+        """Medians, means and 95th percentiles in ms, the share of frames within budget, missed frames.
+
+        last : only the newest ``last`` frames (the operator panel's figures: a summary of the whole
+            history every half second would cost milliseconds inside a frame); None: every frame kept.
+        """
+        def recent(values) -> np.ndarray:
+            if last is None or len(values) <= last:
+                return np.asarray(values, dtype=np.float64)
+            return np.fromiter(itertools.islice(reversed(values), last), dtype=np.float64, count=last)
+
         def stat(values) -> dict[str, float]:
-            arr = np.asarray(values, dtype=np.float64)
+            arr = recent(values)
             if arr.size == 0:
                 return {"median": float("nan"), "mean": float("nan"), "p95": float("nan")}
             return {"median": float(np.median(arr)), "mean": float(np.mean(arr)), "p95": float(np.percentile(arr, 95))}
 
-        wall = np.asarray(self.wall_ms)
+        wall = recent(self.wall_ms)
         return {
             "frames": self.frames,
             "missed": self.missed,

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from app.loop import PANEL_FRAMES
 from app.session import check_subject
 from scene.overlay import SENSOR_COLORS as _SCENE_SENSOR_COLORS
 from tracking.skeleton import JOINT_INDEX, N_JOINTS, bone_lengths
@@ -290,7 +291,7 @@ class OperatorModel:
                 rearm()
             self.set_haptics()
         if state.time - self._summary_time >= SUMMARY_EVERY_S:  # the statistics are cheap but not free: twice a second
-            self.frame_summary = loop.stats.summary()
+            self.frame_summary = loop.stats.summary(last=PANEL_FRAMES)   # the recent frames: cheap enough inside a frame
             self._summary_time = state.time
         self.banner = self._degraded(state, rig, loop)
 
