@@ -104,6 +104,8 @@ def clean_joints(positions: np.ndarray, states: np.ndarray, bounds: RoomBounds, 
     st = np.array(states, dtype=np.float64)
     if not np.isfinite(st).all():   # (nan_to_num is slow on one frame's 25 values: only when needed)
         st = np.nan_to_num(st, nan=NOT_TRACKED)
+    elif bounds.inside(pos).all():   # the usual frame: every joint finite and in the room, nothing to drop or count
+        return pos, st
     finite = np.isfinite(pos).all(axis=-1)
     bad_value = (~finite & (st > NOT_TRACKED)) | np.isinf(pos).any(axis=-1)
     outside = finite & ~bounds.inside(pos)
