@@ -1,14 +1,18 @@
 """Head-pose latency and jitter on the simulated DK2 (rehabvr issue 8).
 
-Runs the simulated headset in real time through the real driver loop
-(``HeadsetDevice`` → ``packet`` decoder → VQF ``ImuOrientation`` →
-``HeadPoseEstimator``) at the display rate, and prints:
+Runs the simulated headset in real time through the real driver loop at the
+display rate — as the app does by default: the device read on its own thread,
+every report of a frame decoded together (``batch``) and fed to VQF by
+``updateBatch``; ``--per-report`` runs the device in the loop and decodes and
+fuses report by report (``packet`` decoder → ``ImuOrientation.update``) — and prints:
 
 - IMU-sample-to-head-pose latency: for every display frame, the age of the
   newest IMU sample (its device time mapped to the host clock) when the pose is
   computed, and the CPU time of decoding + fusing one report;
 - orientation error against the simulator's truth, with and without the
   gyro prediction to display time;
+- the loop thread's CPU time per frame for poll + decode + fuse + pose (``time.thread_time``: the reader
+  thread's reads and the simulated firmware's report synthesis are not in it);
 - head-position jitter: a standing patient's Head joint with Kinect-like noise
   (30 Hz frames, held between the 75 Hz loop steps) before and after the moving
   average, and the smoothing's lag.
@@ -44,6 +48,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="5 s run (default 20 s)")
     ap.add_argument("--seconds", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--per-report", action="store_true", help="the old path: device read in the loop, one decode + filter call per report")
     args = ap.parse_args()
     seconds = args.seconds or (5.0 if args.quick else 20.0)
     settings = HeadsetSettings()
@@ -53,7 +58,7 @@ def main() -> None:
     clock = time.monotonic
     traj = synthetic_trajectory(max(seconds, 10.0), rest_s=2.0)
     sim = SimulatedHeadset(traj, clock, seed=args.seed, samples_per_report=settings.sim_samples_per_report)
-    dev = HeadsetDevice(sim.open, clock, simulated=True)
+    dev = HeadsetDevice(sim.open, clock, simulated=True, reader_thread=not args.per_report)
     est = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), settings)
     no_pred = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), HeadsetSettings(predict=False),
                                 orientation=est.orientation)
@@ -67,12 +72,17 @@ def main() -> None:
         next_frame += frame
         while clock() < next_frame:
             time.sleep(0.0005)
-        f0 = time.perf_counter()
-        reports = dev.poll()
-        for r in reports:
-            c0 = time.perf_counter()
-            est.add_report(r.report, r.host_time, r.connection)
-            report_cpu.append(time.perf_counter() - c0)
+        f0 = time.thread_time()
+        if args.per_report:
+            for r in dev.poll():
+                c0 = time.thread_time()
+                est.add_report(r.report, r.host_time, r.connection)
+                report_cpu.append(time.thread_time() - c0)
+        else:
+            for part in dev.poll_batch():
+                c0 = time.thread_time()
+                est.add_batch(part.batch, part.host_times, part.connection)
+                report_cpu.append((time.thread_time() - c0) / max(len(part.batch), 1))
         now = clock()
         tt = now - sim.start_time
         # the fused Head joint: Kinect frames at 30 Hz with noise, held between frames
@@ -82,7 +92,7 @@ def main() -> None:
         est.update_head(now, held)
         display = now + frame        # the frame is shown about one refresh later (scan-out)
         pose = est.pose(display)
-        frame_cpu.append(time.perf_counter() - f0)
+        frame_cpu.append(time.thread_time() - f0)
         if not calibrated and tt >= 1.9 and est.orientation.latest is not None:
             # thesis §2.2.4: with the headset still and facing a known heading, store θ0
             no_pred.yaw_offset = est.calibrate_yaw(true_heading=traj.initial_heading)
@@ -107,12 +117,13 @@ def main() -> None:
     def rms_err(p):
         return 1e3 * float(np.sqrt(np.mean(np.sum((p - pos_true) ** 2, axis=1))))
 
+    print(f"path: {'per report, device read in the loop' if args.per_report else 'batch decode + VQF updateBatch, reader thread'}")
     print(f"simulated DK2, {seconds:.0f} s real time, {dev.reports} reports ({dev.reports / seconds:.0f}/s), "
           f"display {settings.refresh_hz:.0f} Hz, {len(ages)} frames measured")
     print(f"IMU sample age at pose time    : median {1e3 * pct(ages, 50):.2f} ms, p95 {1e3 * pct(ages, 95):.2f} ms, "
           f"max {1e3 * max(ages):.2f} ms")
-    print(f"decode+fuse one report (CPU)   : median {1e6 * pct(report_cpu, 50):.0f} µs, p99 {1e6 * pct(report_cpu, 99):.0f} µs")
-    print(f"whole frame: poll+fuse+pose    : median {1e3 * pct(frame_cpu, 50):.2f} ms, p99 {1e3 * pct(frame_cpu, 99):.2f} ms")
+    print(f"decode+fuse per report (CPU)   : median {1e6 * pct(report_cpu, 50):.0f} µs, p99 {1e6 * pct(report_cpu, 99):.0f} µs")
+    print(f"loop thread per frame: poll+decode+fuse+pose (CPU): median {1e3 * pct(frame_cpu, 50):.2f} ms, p99 {1e3 * pct(frame_cpu, 99):.2f} ms")
     print(f"orientation error at display time (+{1e3 * frame:.1f} ms): predicted median {pct(err_pred, 50):.2f}°, p95 {pct(err_pred, 95):.2f}°; "
           f"unpredicted median {pct(err_raw, 50):.2f}°, p95 {pct(err_raw, 95):.2f}°")
     print(f"head position jitter (Δ/frame) : raw {jitter(pos_raw):.2f} mm, smoothed {jitter(pos_smooth):.2f} mm "
@@ -120,6 +131,7 @@ def main() -> None:
           f"≤ one sensor frame {1e3 / KINECT_HZ:.1f} ms)")
     print(f"head position RMS error        : raw {rms_err(pos_raw):.2f} mm, smoothed {rms_err(pos_smooth):.2f} mm "
           f"(Kinect noise σ {1e3 * KINECT_NOISE_M:.0f} mm per axis)")
+    dev.close()
     print("note: timings on a shared, loaded machine are inflated")
 
 

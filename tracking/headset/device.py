@@ -31,7 +31,7 @@ MAX_REPORTS_PER_POLL = 256       # bounded work per call (a 1 kHz stream and a 7
 MAX_BAD_REPORTS_LOGGED = 5
 SILENT_AFTER_S = 0.25            # a connected headset with no report for this long is reported silent
 READ_WAIT_MS = 20                # the reader thread's blocking read: how long it waits for a report before checking for shutdown
-READER_PAUSE_S = 0.002           # the reader thread drains what is there, then sleeps this long (≤ 2 reports late at 1 kHz)
+READER_PAUSE_S = 0.0             # the reader thread drains what is there, then waits (blocking read) for the next report
 MAX_QUEUED_REPORTS = 4096        # reports held for the loop by the reader thread (4 s at 1 kHz); older ones are dropped
 
 
