@@ -217,6 +217,10 @@ def main() -> int:
     hw, hh = a.headless_headset_size
     ow, oh = a.headless_operator_size
     print()
+    print("stage figures: CPU time of the loop thread only (time.thread_time); the simulated DK2's report synthesis")
+    print(f"(the headset firmware's work) runs on the headset reader thread ([headset] reader_thread = {config.headset.reader_thread}),")
+    print("like the LSL receivers and the recorder's writer, so it is not in head_pose")
+    print()
     print(f"phase 1 — as deployed ({hw}x{hh} headset frame + {ow}x{oh} operator view every {a.operator_every} frames, llvmpipe)")
     frame_lines(deployed)
     stage_table(deployed)
