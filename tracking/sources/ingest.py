@@ -306,6 +306,8 @@ class LiveIngest:
 
     def _report_events(self, conn: StreamConnection, now: float) -> None:
         """Log each new timing event once, and mark it in the recording."""
+        if conn.clock.event_count == conn.events_seen:   # nothing new (every frame but a few)
+            return
         events = list(conn.clock.events)
         new = events[len(events) - (conn.clock.event_count - conn.events_seen):] if conn.clock.event_count > conn.events_seen else []
         conn.events_seen = conn.clock.event_count
