@@ -20,6 +20,10 @@ from tracking.skeleton import JOINT_INDEX, LEFT_JOINTS, MIRROR, RIGHT_JOINTS, TR
 _LATERAL = np.array(LEFT_JOINTS + RIGHT_JOINTS)
 _FEET = (JOINT_INDEX["FootLeft"], JOINT_INDEX["FootRight"])
 _ANKLES = (JOINT_INDEX["AnkleLeft"], JOINT_INDEX["AnkleRight"])
+#: The legs' joints, left then right, and the permutation that swaps the two legs only.
+_LEGS = np.array([JOINT_INDEX[n + s] for s in ("Left", "Right") for n in ("Hip", "Knee", "Ankle", "Foot")])
+LEG_SWAP = np.arange(len(MIRROR))
+LEG_SWAP[_LEGS] = np.roll(_LEGS, 4)
 
 
 def _nanmean(x: np.ndarray, axis: int) -> np.ndarray:
@@ -59,6 +63,27 @@ def is_mirrored(positions: np.ndarray, reference: np.ndarray, margin: float = 0.
     direct, mirrored = mirror_distances(positions, reference)
     m, d = mirrored + margin, direct
     return np.where(np.isnan(m), np.inf, m) < np.where(np.isnan(d), np.inf, d)
+
+
+def legs_swapped(positions: np.ndarray, reference: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(...) bool — the skeleton with only its legs swapped is closer to the reference (mean over the eight leg
+    joints) by more than ``margin`` metres.  In side views, while the knees overlap in the image, a Kinect may
+    swap the two legs' labels and not the arms' (a partial mirror the whole-skeleton test cannot see)."""
+    pos = np.asarray(positions, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    direct = np.linalg.norm(pos[..., _LEGS, :] - ref[..., _LEGS, :], axis=-1)
+    crossed = np.linalg.norm(pos[..., LEG_SWAP[_LEGS], :] - ref[..., _LEGS, :], axis=-1)
+    both = np.isfinite(direct) & np.isfinite(crossed)
+    d, c = _nanmean(np.where(both, direct, np.nan), -1), _nanmean(np.where(both, crossed, np.nan), -1)
+    return np.where(np.isnan(c), np.inf, c + margin) < np.where(np.isnan(d), np.inf, d)
+
+
+def swap_legs(positions: np.ndarray, states: np.ndarray, swapped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Swap the left and right legs' joints where ``swapped``: (..., 25, 3), (..., 25), (...) bool → same shapes."""
+    m = np.asarray(swapped, dtype=bool)
+    pos = np.where(m[..., None, None], np.asarray(positions)[..., LEG_SWAP, :], positions)
+    st = np.where(m[..., None], np.asarray(states)[..., LEG_SWAP], states)
+    return pos, st
 
 
 def apply_mirror(positions: np.ndarray, states: np.ndarray, mirrored: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

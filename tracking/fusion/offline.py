@@ -25,7 +25,7 @@ from tracking.fusion import kernels
 from tracking.fusion.align import points_to_world
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.consistency import consistency_weights
-from tracking.fusion.correspondence import apply_mirror, is_mirrored, nanmedian, select_bodies
+from tracking.fusion.correspondence import apply_mirror, is_mirrored, legs_swapped, nanmedian, select_bodies, swap_legs
 from tracking.fusion.filter import TRUNK_JOINTS, ParticleBank, bone_loglik, combine_observations, max_speeds, student_loglik, transition_sigma
 from tracking.fusion.inputs import FusionInputError, RoomBounds, SkipLog, clean_joints, clean_times, clip_to_common_span
 from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
@@ -180,6 +180,8 @@ def correspond_track(track: PreparedTrack, ref_times: np.ndarray, ref_positions:
     st[body < 0] = 0.0
     mirrored = is_mirrored(pos, ref, settings.mirror_margin)
     pos, st = apply_mirror(pos, st, mirrored)
+    if settings.leg_swap_check:
+        pos, st = swap_legs(pos, st, legs_swapped(pos, ref, settings.leg_swap_margin))
     slack = 3.0 * np.where(np.isfinite(sig), sig, 1.0)
     view = np.where(mirrored, settings.mirrored_weight, 1.0)[:, None]
     raw = observation_quality(pos, st, track.position, ref, settings, slack) * view

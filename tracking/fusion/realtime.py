@@ -21,7 +21,7 @@ import numpy as np
 from calibration.files import Calibration
 from tracking.fusion.align import SensorToWorld
 from tracking.fusion.bones import BoneLengths
-from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, nanmedian
+from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, legs_swapped, nanmedian, swap_legs
 from tracking.fusion.filter import ParticleBank, combine_observations, log_likelihood, max_speeds, transition_sigma
 from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
 from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
@@ -338,6 +338,8 @@ class RealtimeFusion:
             slack = 3.0 * np.where(np.isfinite(self._sigma), self._sigma, 1.0)
         mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
         pos, st = apply_mirror(pos, st, mirrored)
+        if self.settings.leg_swap_check:
+            pos, st = swap_legs(pos, st, legs_swapped(pos, reference[None], self.settings.leg_swap_margin))
         sensor_positions = np.array([self._camera_position[n] for n in names])
         judge, consensus = consensus_reference(pos, st, reference)
         raw = observation_quality(pos, st, sensor_positions, judge, self.settings, np.where(consensus, 0.0, slack))

@@ -98,6 +98,10 @@ class FusionSettings:
     max_body_distance: float = 0.5
     #: The mirrored skeleton must be this much closer (mean lateral-joint distance) to be chosen, metres.
     mirror_margin: float = 0.01
+    #: After the mirror test, also test the legs alone (legs swapped by the sensor in a side view: swapped back when the
+    #: swapped legs are closer to the reference by leg_swap_margin, mean over the eight leg joints, metres).
+    leg_swap_check: bool = True
+    leg_swap_margin: float = 0.03
 
     # --- bad input ---
     #: Joints farther than this outside the cameras' bounding box (horizontally) are outside the room, metres.
