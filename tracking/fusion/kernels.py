@@ -16,6 +16,11 @@ Per joint j and particle i (all inputs already prepared by the caller):
     w_i  = exp(logw_i − max logw) / Σ                (one max-subtraction)
     estimate = Σ w_i x_i (or the highest-weight particle),  spread = sqrt(Σ w_i |x_i − estimate|²)
     resample (systematic, u_j + k over P) when 1 / Σ w_i² < ess_threshold × P, then logw = 0
+
+``wavefront_step`` is one whole step of the offline filter's wavefront (``offline.sequential_filter``): the
+per-joint inputs read from the grid arrays, the fused step of every live joint, then velocities, outputs and the
+coasting clock — the same arithmetic as that function's numpy loop, in one call (``wavefront_step_parallel``
+spreads the joints over numba's threads).
 """
 
 from __future__ import annotations
