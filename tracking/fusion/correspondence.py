@@ -24,6 +24,7 @@ _ANKLES = (JOINT_INDEX["AnkleLeft"], JOINT_INDEX["AnkleRight"])
 _LEGS = np.array([JOINT_INDEX[n + s] for s in ("Left", "Right") for n in ("Hip", "Knee", "Ankle", "Foot")])
 LEG_SWAP = np.arange(len(MIRROR))
 LEG_SWAP[_LEGS] = np.roll(_LEGS, 4)
+_LEG_CROSS = np.roll(np.arange(len(_LEGS)), 4)        # the same swap within the eight leg joints
 
 
 def _nanmean(x: np.ndarray, axis: int) -> np.ndarray:
@@ -69,13 +70,15 @@ def legs_swapped(positions: np.ndarray, reference: np.ndarray, margin: float = 0
     """(...) bool — the skeleton with only its legs swapped is closer to the reference (mean over the eight leg
     joints) by more than ``margin`` metres.  In side views, while the knees overlap in the image, a Kinect may
     swap the two legs' labels and not the arms' (a partial mirror the whole-skeleton test cannot see)."""
-    pos = np.asarray(positions, dtype=np.float64)
-    ref = np.asarray(reference, dtype=np.float64)
-    direct = np.linalg.norm(pos[..., _LEGS, :] - ref[..., _LEGS, :], axis=-1)
-    crossed = np.linalg.norm(pos[..., LEG_SWAP[_LEGS], :] - ref[..., _LEGS, :], axis=-1)
+    legs = np.asarray(positions, dtype=np.float64)[..., _LEGS, :]
+    ref = np.asarray(reference, dtype=np.float64)[..., _LEGS, :]
+    direct = np.sqrt(((legs - ref) ** 2).sum(axis=-1))
+    crossed = np.sqrt(((legs[..., _LEG_CROSS, :] - ref) ** 2).sum(axis=-1))
     both = np.isfinite(direct) & np.isfinite(crossed)
-    d, c = _nanmean(np.where(both, direct, np.nan), -1), _nanmean(np.where(both, crossed, np.nan), -1)
-    return np.where(np.isnan(c), np.inf, c + margin) < np.where(np.isnan(d), np.inf, d)
+    n = both.sum(axis=-1)
+    # mean over the joints present in both (sums, not np.nanmean: this runs every real-time step)
+    d, c = np.where(both, direct, 0.0).sum(axis=-1), np.where(both, crossed, 0.0).sum(axis=-1)
+    return (n > 0) & (c + margin * n < d)
 
 
 def swap_legs(positions: np.ndarray, states: np.ndarray, swapped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
