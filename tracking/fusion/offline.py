@@ -415,11 +415,9 @@ def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settin
     # the reference is matched against raw sensor skeletons, so it stays in the Kinect joint definition
     fusion = RealtimeFusion(calibration, replace(settings, joint_model="", trunk_model_realtime=False), rng, bones, particles=settings.reference_particles)
     frames = []
-    for tr in tracks:
-        for i in range(len(tr.times)):
-            for b in range(tr.positions.shape[1]):
-                if np.isfinite(tr.positions[i, b]).any():
-                    frames.append((tr.times[i], tr.sensor, b, i))
+    for tr in tracks:   # every (sample, body) with a joint, in sample then body order
+        for i, b in np.argwhere(np.isfinite(tr.positions).any(axis=(2, 3))):
+            frames.append((tr.times[i], tr.sensor, int(b), int(i)))
     frames.sort(key=lambda f: f[0])
     by_name = {tr.sensor: tr for tr in tracks}
     steps = np.arange(t0, t1 + 0.5 / REFERENCE_RATE_HZ, 1.0 / REFERENCE_RATE_HZ)
