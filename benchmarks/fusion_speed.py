@@ -179,8 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     tick, tick_cpu = app_tick_ms(session.calibration_used, app_ticks, settings)
     per_tick = np.mean([len(b) for _, b in app_ticks])
     print(f"app tick: update+step median {np.median(tick):.2f} ms wall / {np.percentile(tick, 90):.2f} ms 90th percentile;"
-          f" median CPU {np.median(tick_cpu):.2f} ms ({settings.particles} particles, 4 sensors at 30 Hz, 75 Hz ticks,"
-          f" {per_tick:.1f} sensor frames per tick)")
+          f" median CPU {np.median(tick_cpu):.2f} ms, 99th percentile {np.percentile(tick_cpu, 99):.2f}, max {tick_cpu.max():.2f}"
+          f" ({settings.particles} particles, 4 sensors at 30 Hz, 75 Hz ticks, {per_tick:.1f} sensor frames per tick)")
     print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz, whole fuse_recording pipeline"
           " (x real time on the wall clock; in CPU time):")
     for particles in (1024, 4096):
