@@ -292,6 +292,19 @@ class MainLoop:
         self.state = state
         return state
 
+    def prime(self) -> float:
+        """Run one frame before the session starts, then forget it (statistics, fusion step count).
+
+        The first frame of a new GL context compiles every shader (llvmpipe JIT-compiles them, which takes
+        seconds on a busy machine): done here, before the robot is armed and the recording starts, that stall
+        happens outside the session.  Returns the frame's wall time, s.
+        """
+        t0 = time.perf_counter()
+        self.step()
+        self.stats = FrameStats(self.period)
+        self.fusion_steps = 0
+        return time.perf_counter() - t0
+
     # -- pacing ----------------------------------------------------------------------------------
     def run(self, duration: float | None = None, should_stop: Callable[[], bool] | None = None,
             on_frame: Callable[[FrameState], None] | None = None) -> FrameStats:

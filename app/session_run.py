@@ -70,7 +70,12 @@ class SessionRunner:
         return run_windowed(self, duration, say)
 
     def start(self) -> None:
-        """Re-arm the robot if it went safe while the app was starting, send the haptic settings, start recording."""
+        """Draw a first frame (shaders compiled outside the session), re-arm the robot if it went safe while the app
+        was starting, send the haptic settings, start recording."""
+        loop = getattr(self, "loop", None)
+        if loop is not None and getattr(loop, "views", None) is not None:
+            took = loop.prime()
+            log.info("first frame (pipelines compiled) took %.2f s, before the session started", took)
         robot = self.rig.robot
         try:
             robot.poll(self.rig.clock())

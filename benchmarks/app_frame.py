@@ -61,9 +61,10 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
     views = OffscreenViews(gl, make_scene_views(gl, config, rig.clock, headset=True, eye_size=eye_size), headset_size, operator_size,
                            fps=None, ui=UiOverlay(gl), operator_every=config.app.operator_every)
     loop = MainLoop(rig, views, model, hz=config.headset.refresh_hz)
+    loop.prime()            # the first frame compiles the shaders (as a session does before it starts)
     model.start_recording("bench")
     rig.robot.rearm()
-    loop.run(duration=1.0)  # warm-up: shaders, first uploads, font atlas
+    loop.run(duration=1.0)  # warm-up: first uploads, font atlas
     loop.stats = type(loop.stats)(loop.period)
     reports0 = rig.headset.device.reports
     frames0 = {k: v.frames for k, v in rig.ingest.stats().items()}
