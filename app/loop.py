@@ -300,10 +300,33 @@ class MainLoop:
         happens outside the session.  Returns the frame's wall time, s.
         """
         t0 = time.perf_counter()
-        self.step()
+        state = self.step()
+        if self.views is not None:
+            try:   # and once more with everything in view (avatar, skeleton overlay, crate), so no shader compiles later
+                full = self._everything_in_view(state)
+                self.views.update_scene(full, self.model)
+                self.views.skin()
+                self.views.draw(full, self.model)
+            except Exception as exc:  # priming is an optimisation: a failure here shows up in the first real frame instead
+                log.warning("priming the views failed: %s", exc)
         self.stats = FrameStats(self.period)
         self.fusion_steps = 0
         return time.perf_counter() - t0
+
+    @staticmethod
+    def _everything_in_view(state: FrameState) -> FrameState:
+        """A copy of ``state`` with a standing subject fused at the origin and the crate in front of them."""
+        from types import SimpleNamespace
+
+        from tracking.sim.motion import make_motion
+        from tracking.skeleton import N_JOINTS
+
+        pose = make_motion("fixed_pose", duration=1.0, rate=30.0).positions[0]
+        fused = SimpleNamespace(time=state.time, positions=pose, sigma=np.full(N_JOINTS, 0.01), coasting=np.zeros(N_JOINTS, bool),
+                                quality=np.ones(N_JOINTS))
+        crate = np.eye(4)
+        crate[:3, 3] = pose[HEAD] * (1.0, 1.0, 0.0) + (0.4, 0.0, 0.8)
+        return FrameState(state.time, [], fused, state.head, state.head_rotation, crate, False)
 
     # -- pacing ----------------------------------------------------------------------------------
     def run(self, duration: float | None = None, should_stop: Callable[[], bool] | None = None,
