@@ -30,8 +30,8 @@ READ_SIZE = 64                   # largest input report
 MAX_REPORTS_PER_POLL = 256       # bounded work per call (a 1 kHz stream and a 75 Hz loop give ~14)
 MAX_BAD_REPORTS_LOGGED = 5
 SILENT_AFTER_S = 0.25            # a connected headset with no report for this long is reported silent
-READ_WAIT_MS = 20                # the reader thread's blocking read: how long it waits for a report before checking for shutdown
-READER_PAUSE_S = 0.0             # the reader thread drains what is there, then waits (blocking read) for the next report
+READER_PAUSE_S = 0.001           # the reader thread drains what is there, then sleeps this long (one report at 1 kHz)
+CATCH_UP_LOCK_S = 0.002          # the loop waits at most this long for the reader thread before catching up itself
 MAX_QUEUED_REPORTS = 4096        # reports held for the loop by the reader thread (4 s at 1 kHz); older ones are dropped
 
 
@@ -129,6 +129,7 @@ class HeadsetDevice:
         # reader thread: (arrival LSL s, raw bytes, connection) of every report read, for poll_batch to decode
         self._raw: collections.deque = collections.deque()
         self._stop = threading.Event()
+        self._io_lock = threading.Lock()   # one thread at a time on the handle (the reader, or the loop catching up)
         self._thread: threading.Thread | None = None
         if reader_thread:
             self._thread = threading.Thread(target=self._reader, name="headset-reader", daemon=True)
@@ -245,26 +246,55 @@ class HeadsetDevice:
             self.dropped_reports += 1
 
     def _reader(self) -> None:
-        """The reader thread: owns the handle (open, keep-alive, blocking reads, reconnect), so the loop never waits for the device."""
+        """The reader thread: owns the connection (open, keep-alive, reconnect) and reads the reports as they come, so
+        the loop never waits for the device; the loop only picks up what this thread could not read yet."""
         while not self._stop.is_set():
             if self._dev is None and self._clock() < self._next_attempt:
                 self._stop.wait(min(self.reconnect_interval, 0.05))
                 continue
-            try:
-                self._read_raw(self._clock(), READ_WAIT_MS, MAX_REPORTS_PER_POLL)
-            except Exception as exc:  # a driver failing in an unexpected way: drop the handle and retry later
-                self._disconnect(f"reader failed ({type(exc).__name__}: {exc})")
-                self._next_attempt = self._clock() + self.reconnect_interval
+            with self._io_lock:
+                try:
+                    self._read_raw(self._clock(), 0, MAX_REPORTS_PER_POLL)
+                except Exception as exc:  # a driver failing in an unexpected way: drop the handle and retry later
+                    self._disconnect(f"reader failed ({type(exc).__name__}: {exc})")
+                    self._next_attempt = self._clock() + self.reconnect_interval
             self._stop.wait(READER_PAUSE_S)
+
+    def _catch_up(self) -> None:
+        """In the loop thread: read (non-blocking) what the reader thread has not read yet.
+
+        A long draw call holds Python's GIL (moderngl does), and the reader thread cannot run meanwhile; without
+        this the newest IMU report would be as old as the slowest frame.  Normally there is nothing left to read.
+        Never opens the device and never waits more than CATCH_UP_LOCK_S for the reader thread.
+        """
+        if self._dev is None or not self._io_lock.acquire(timeout=CATCH_UP_LOCK_S):
+            return
+        try:
+            dev = self._dev
+            if dev is None:
+                return
+            for _ in range(4 * MAX_REPORTS_PER_POLL):
+                data = dev.read(READ_SIZE, 0)
+                if not data:
+                    break
+                self._raw.append((self._clock(), bytes(data), self.connections))
+        except OSError as exc:
+            self._disconnect(f"unplugged or not answering ({exc})")
+            self._next_attempt = self._clock() + self.reconnect_interval
+        finally:
+            self._io_lock.release()
 
     def poll_batch(self) -> list[TimedBatch]:
         """Reports that arrived since the last call, decoded together (``batch.decode_sensor_batch``), one batch per connection.
 
         With the reader thread the device is read there and this only decodes; without it the device is read here
-        (non-blocking, up to MAX_REPORTS_PER_POLL × 4 reports).
+        (non-blocking, up to MAX_REPORTS_PER_POLL × 4 reports); with it, this also reads what the reader thread
+        could not read yet (``_catch_up``).
         """
         if self._thread is None:
             self._read_raw(self._clock(), 0, 4 * MAX_REPORTS_PER_POLL)
+        else:
+            self._catch_up()
         items = []
         while self._raw:
             items.append(self._raw.popleft())
