@@ -124,3 +124,55 @@ def test_static_nodes_write_their_uniform_block_once(gl_context, monkeypatch):
     assert written and all(not name.startswith(("wall", "floor", "metal")) for name in written)
     fbo.release()
     r.release()
+
+
+@pytest.mark.requires_gl
+def test_the_vertex_shader_skins_like_the_cpu_reference(gl_context):
+    """GPU linear blend skinning (the surface shader, bones from the uniform block) against ``skin_vertices``."""
+    import moderngl
+
+    from scene.render.blocks import BONES_BINDING, FRAME_BINDING, OBJECT_BINDING, frame_block, object_block
+    from scene.render.shaders import MAX_BONES, SURFACE_VERTEX, program_source
+    from scene.skinning import skin_vertices
+    from tracking.skeleton import Joint
+
+    lab = build_default_scene()
+    avatar = lab.avatar
+    pos = avatar.rig.rest.copy()
+    elbow = int(Joint.ElbowRight)
+    for j in (int(Joint.WristRight), int(Joint.HandRight), int(Joint.HandTipRight), int(Joint.ThumbRight)):
+        d = pos[j] - pos[elbow]
+        pos[j] = pos[elbow] + np.array([-d[1], d[0], d[2]])  # forearm turned 90° about the vertical
+    pos += [0.4, -0.2, 0.05]
+    avatar.update(pos)
+    mesh = avatar.mesh
+    ctx = gl_context
+    prog = ctx.program(vertex_shader=program_source(SURFACE_VERTEX, ("SKINNED",)), varyings=["v_world"])
+    buffers = {}
+    bones = np.zeros((MAX_BONES, 4, 4), "f4")  # the block's full size (a smaller buffer makes the draw fail)
+    bones[:len(mesh.skin.matrices)] = mesh.skin.matrices.transpose(0, 2, 1)
+    for block, binding, data in (("Bones", BONES_BINDING, bones.tobytes()),
+                                 ("Frame", FRAME_BINDING, frame_block(np.eye(4), np.eye(4), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0)),
+                                 ("Object", OBJECT_BINDING, object_block(avatar.node.world_pose, mesh.material))):
+        buffers[block] = ctx.buffer(data)
+        if block in prog:
+            prog[block].binding = binding
+            buffers[block].bind_to_uniform_block(binding)
+
+    def fmt(parts):
+        return (" ".join(s if n in prog else f"{4 * int(s[:-1])}x" for n, s in parts), *[n for n, _ in parts if n in prog])
+
+    vbo = ctx.buffer(np.hstack([mesh.positions, mesh.normals, mesh.uvs]).astype("f4").tobytes())
+    skin = ctx.buffer(np.hstack([mesh.joints, mesh.weights]).astype("f4").tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, *fmt([("in_position", "3f"), ("in_normal", "3f"), ("in_uv", "2f")])),
+                                  (skin, *fmt([("in_joints", "4f"), ("in_weights", "4f")]))])
+    out = ctx.buffer(reserve=len(mesh.positions) * 12)
+    fbo = ctx.simple_framebuffer((4, 4))  # a complete framebuffer must be bound even though nothing is rasterised
+    fbo.use()
+    vao.transform(out, moderngl.POINTS, vertices=len(mesh.positions))
+    gpu = np.frombuffer(out.read(), dtype="f4").reshape(-1, 3)
+    cpu = skin_vertices(mesh.skin.matrices.astype(np.float64), mesh.positions.astype(np.float64), mesh.joints, mesh.weights)
+    assert np.abs(cpu - mesh.positions).max() > 0.2  # the pose really moves the mesh
+    np.testing.assert_allclose(gpu, cpu, atol=2e-5)
+    for obj in (vao, out, fbo, skin, vbo, prog, *buffers.values()):
+        obj.release()
