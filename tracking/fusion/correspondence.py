@@ -25,6 +25,10 @@ _LEGS = np.array([JOINT_INDEX[n + s] for s in ("Left", "Right") for n in ("Hip",
 LEG_SWAP = np.arange(len(MIRROR))
 LEG_SWAP[_LEGS] = np.roll(_LEGS, 4)
 _LEG_CROSS = np.roll(np.arange(len(_LEGS)), 4)        # the same swap within the eight leg joints
+#: (2, 25) every joint as labelled, then its mirror.
+_IDENTITY_AND_MIRROR = np.stack([np.arange(len(MIRROR)), MIRROR])
+#: (2, L) the lateral joints as labelled, then their mirrors (one gather for both labellings).
+_LATERAL_BOTH_WAYS = np.stack([_LATERAL, MIRROR[_LATERAL]])
 
 
 def _nanmean(x: np.ndarray, axis: int) -> np.ndarray:
@@ -52,11 +56,17 @@ def mirror_distances(positions: np.ndarray, reference: np.ndarray) -> tuple[np.n
     returns : (direct (...), mirrored (...)) metres; NaN where no lateral joint is present in both
     """
     pos = np.asarray(positions, dtype=np.float64)
-    ref = np.asarray(reference, dtype=np.float64)
-    direct = np.linalg.norm(pos[..., _LATERAL, :] - ref[..., _LATERAL, :], axis=-1)
-    mirrored = np.linalg.norm(pos[..., MIRROR[_LATERAL], :] - ref[..., _LATERAL, :], axis=-1)
-    both = np.isfinite(direct) & np.isfinite(mirrored)
-    return _nanmean(np.where(both, direct, np.nan), -1), _nanmean(np.where(both, mirrored, np.nan), -1)
+    ref = np.asarray(reference, dtype=np.float64)[..., _LATERAL, :]
+    # direct and mirrored labelling in one gather: (..., 2, L) distances
+    both_ways = pos[..., _LATERAL_BOTH_WAYS, :] - ref[..., None, :, :]
+    dist = np.sqrt((both_ways * both_ways).sum(axis=-1))
+    both = np.isfinite(dist).all(axis=-2)
+    # mean over the joints present in both (plain sums, as np.nanmean computes it; this runs every real-time step)
+    n = both.sum(axis=-1)
+    sums = np.where(both[..., None, :], dist, 0.0).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = sums / n[..., None]
+    return mean[..., 0], mean[..., 1]
 
 
 def is_mirrored(positions: np.ndarray, reference: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -104,9 +114,9 @@ def body_distance(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """
     pos = np.asarray(positions, dtype=np.float64)
     ref = np.asarray(reference, dtype=np.float64)
-    direct = nanmedian(np.linalg.norm(pos - ref, axis=-1), -1)
-    mirrored = nanmedian(np.linalg.norm(pos[..., MIRROR, :] - ref, axis=-1), -1)
-    best = np.fmin(direct, mirrored)
+    both_ways = pos[..., _IDENTITY_AND_MIRROR, :] - ref[..., None, :, :]       # (..., 2, 25, 3): direct, mirrored
+    median = nanmedian(np.sqrt((both_ways * both_ways).sum(axis=-1)), -1)
+    best = np.fmin(median[..., 0], median[..., 1])
     return np.where(np.isnan(best), np.inf, best)
 
 
