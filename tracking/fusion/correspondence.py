@@ -39,9 +39,11 @@ def _nanmean(x: np.ndarray, axis: int) -> np.ndarray:
 
 def nanmedian(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Median ignoring NaNs along ``axis`` (NaN where all are NaN); faster than np.nanmedian on small axes."""
-    moved = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
-    shape, n_ax = moved.shape[:-1], moved.shape[-1]
-    flat = np.sort(moved.reshape(-1, n_ax), axis=-1)  # NaNs sort last
+    x = np.asarray(x, dtype=np.float64)
+    if axis != -1 and axis != x.ndim - 1:
+        x = np.moveaxis(x, axis, -1)
+    shape, n_ax = x.shape[:-1], x.shape[-1]
+    flat = np.sort(x.reshape(-1, n_ax), axis=-1)  # NaNs sort last
     n = np.isfinite(flat).sum(axis=-1)
     rows = np.arange(flat.shape[0])
     lo = flat[rows, np.maximum((n - 1) // 2, 0)]

@@ -148,8 +148,11 @@ def _kabsch_one(source: np.ndarray, target: np.ndarray, w: np.ndarray) -> tuple[
     cs, cx = w @ source, w @ target
     h = (source - cs).T @ ((target - cx) * w[:, None])
     u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(u @ vt))
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    r = vt.T @ u.T
+    # det(V Uᵀ) is ±1; its sign from the 3×3 cofactor expansion (np.linalg.det costs as much as the SVD here)
+    (a, b, c), (e, f, g), (k, m, n) = r.tolist()
+    if a * (f * n - g * m) - b * (e * n - g * k) + c * (e * m - f * k) < 0.0:
+        r = (vt.T * np.array([1.0, 1.0, -1.0])) @ u.T                                 # R = V diag(1, 1, −1) Uᵀ
     return r, cx - r @ cs
 
 
