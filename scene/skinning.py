@@ -38,6 +38,8 @@ from functools import cached_property
 
 import numpy as np
 
+from scene.skinning_kernel import solve_kernel
+from tracking.errors import FormatError
 from tracking.skeleton import BONES, JOINT_INDEX, N_JOINTS, PARENT, ROOT, TREE_ORDER, Joint
 
 J = Joint
@@ -70,6 +72,14 @@ _BONE_OF_PRIMARY = np.array([_BONE_OF_CHILD.get(int(c), 0) for c in PRIMARY_CHIL
 _PARENT_L = PARENT.tolist()
 _PRIMARY_L = PRIMARY_CHILD.tolist()
 _EYE3 = np.eye(3)
+# the tree and the twist references as int64 arrays for the compiled kernel (−1 = none)
+_ORDER = np.array(TREE_ORDER, dtype=np.int64)
+_PARENT_A = np.ascontiguousarray(PARENT, dtype=np.int64)
+_PRIMARY_A = PRIMARY_CHILD.copy()
+_TWIST_A = np.array([TWIST[j][0] if j in TWIST else -1 for j in range(N_JOINTS)], dtype=np.int64)
+_TWIST_B = np.array([TWIST[j][1] if j in TWIST else -1 for j in range(N_JOINTS)], dtype=np.int64)
+_BONE_OF_CHILD_A = np.array([_BONE_OF_CHILD.get(j, -1) for j in range(N_JOINTS)], dtype=np.int64)
+_BONE_OF_PRIMARY_A = np.array([_BONE_OF_CHILD.get(int(c), -1) if c >= 0 else -1 for c in PRIMARY_CHILD], dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,6 +109,19 @@ class Rig:
     def rest_twist_frames(self) -> dict[int, np.ndarray]:
         """F(d₀, s₀) of each joint with a twist reference."""
         return {j: _frame(self.rest_directions[j], self.rest[b] - self.rest[a]) for j, (a, b) in TWIST.items()}
+
+    @cached_property
+    def kernel_arrays(self) -> dict[str, np.ndarray]:
+        """The rest quantities as the contiguous float64 arrays ``scene.skinning_kernel`` takes."""
+        F0 = np.zeros((N_JOINTS, 3, 3))
+        has_F0 = np.zeros(N_JOINTS, bool)
+        for j, f in self.rest_twist_frames.items():
+            if f is not None:
+                F0[j], has_F0[j] = f, True
+        return {"F0": F0, "has_F0": has_F0, "d0": np.ascontiguousarray(self.rest_directions, dtype=np.float64),
+                "rest": np.ascontiguousarray(self.rest, dtype=np.float64), "offsets": np.ascontiguousarray(self.offsets, dtype=np.float64),
+                "lengths0": np.ascontiguousarray(self.rest_lengths, dtype=np.float64), "no_lengths": np.full(len(BONES), np.nan),
+                "eye": np.tile(np.eye(3), (N_JOINTS, 1, 1))}
 
     @cached_property
     def offsets(self) -> np.ndarray:
@@ -161,7 +184,35 @@ def swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def solve_pose(rig: Rig, positions: np.ndarray, valid: np.ndarray | None = None, *, coasting: np.ndarray | None = None,
                bone_lengths: np.ndarray | None = None, previous: SkeletonPose | None = None) -> SkeletonPose:
-    """Avatar pose from one fused skeleton.
+    """Avatar pose from one fused skeleton (arguments and result as ``solve_pose_reference``).
+
+    Runs the compiled kernel of ``scene.skinning_kernel`` (≈ 20× faster than the numpy walk over the tree)
+    when numba is present, else the numpy reference.
+    """
+    if solve_kernel is None:
+        return solve_pose_reference(rig, positions, valid, coasting=coasting, bone_lengths=bone_lengths, previous=previous)
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    if pos.shape != (N_JOINTS, 3):
+        raise FormatError(f"fused positions must be ({N_JOINTS}, 3), got {pos.shape}")
+    ok = np.isfinite(pos).all(axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool)
+    firm = ok if coasting is None else ok & ~np.asarray(coasting, dtype=bool)
+    k = rig.kernel_arrays
+    lengths = k["no_lengths"] if bone_lengths is None else np.ascontiguousarray(bone_lengths, dtype=np.float64)
+    if previous is not None:
+        has_prev, prev_R, prev_root = True, np.ascontiguousarray(previous.rotations, dtype=np.float64), previous.joints[ROOT]
+    else:
+        has_prev, prev_R, prev_root = False, k["eye"], k["rest"][ROOT]
+    R, X, M, known = solve_kernel(pos, ok, firm, has_prev, prev_R, np.asarray(prev_root, dtype=np.float64), _ORDER, _PARENT_A,
+                                  _PRIMARY_A, _TWIST_A, _TWIST_B, k["F0"], k["has_F0"], k["d0"], k["rest"], k["offsets"],
+                                  _BONE_OF_CHILD_A, _BONE_OF_PRIMARY_A, lengths, k["lengths0"], MIN_TWIST_SIN)
+    return SkeletonPose(R, X, M, known)
+
+
+def solve_pose_reference(rig: Rig, positions: np.ndarray, valid: np.ndarray | None = None, *, coasting: np.ndarray | None = None,
+                         bone_lengths: np.ndarray | None = None, previous: SkeletonPose | None = None) -> SkeletonPose:
+    """Avatar pose from one fused skeleton (the numpy reference of the compiled kernel).
 
     positions : (25, 3) float — fused joint positions, world, metres (NaN = missing)
     valid : (25,) bool or None — joints to use (default: finite rows)

@@ -8,7 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from assets.models import avatar_rest, build_avatar
 from scene.avatar import as_bone_array
-from scene.skinning import PRIMARY_CHILD, Rig, skin_vertices, skin_weights, solve_pose, swing
+from scene import skinning
+from scene.skinning import PRIMARY_CHILD, Rig, skin_vertices, skin_weights, solve_pose, solve_pose_reference, swing
 from tests.tolerances import TOL
 from tracking.errors import FormatError
 from tracking.skeleton import BONES, PARENT, Joint, bone_lengths
@@ -166,3 +167,54 @@ def test_bone_array_accepts_bone_lengths_objects_and_rejects_wrong_sizes():
     with pytest.raises(FormatError):
         as_bone_array(np.ones(10))
     assert len(BONES) == 24 and PARENT[0] == -1
+
+
+def _compare(a, b) -> None:
+    for x, y in ((a.rotations, b.rotations), (a.joints, b.joints), (a.matrices, b.matrices)):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.known, b.known)
+
+
+@pytest.mark.skipif(skinning.solve_kernel is None, reason="numba not installed")
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_pose_solve_matches_the_numpy_reference(seed):
+    """Noisy, partly missing, partly coasting skeletons with calibrated lengths and held rotations, frame after frame."""
+    rng = np.random.default_rng(seed)
+    prev_fast = prev_ref = None
+    for k in range(40):
+        R = Rotation.random(random_state=rng).as_matrix()
+        pos = _rigid(RIG.rest + rng.normal(0, 0.03, RIG.rest.shape), R, rng.normal(0, 1, 3))
+        pos[rng.random(25) < 0.1] = np.nan
+        valid = rng.random(25) > 0.1 if k % 3 else None
+        coasting = rng.random(25) < 0.2 if k % 2 else None
+        lengths = None
+        if k % 4:
+            lengths = RIG.rest_lengths * rng.uniform(0.8, 1.2, len(BONES))
+            lengths[rng.integers(len(BONES))] = np.nan
+        if k == 20:
+            pos[Joint.SpineBase] = np.nan  # root from the held pose
+        fast = solve_pose(RIG, pos, valid, coasting=coasting, bone_lengths=lengths, previous=prev_fast)
+        ref = solve_pose_reference(RIG, pos, valid, coasting=coasting, bone_lengths=lengths, previous=prev_ref)
+        _compare(fast, ref)
+        prev_fast, prev_ref = fast, ref
+
+
+@pytest.mark.skipif(skinning.solve_kernel is None, reason="numba not installed")
+def test_compiled_pose_solve_matches_the_reference_on_edge_cases():
+    """A forearm folded back onto its rest direction (the half-turn swing), no root, nothing at all."""
+    J = Joint
+    folded = RIG.rest.copy()
+    for j in (J.WristLeft, J.HandLeft, J.HandTipLeft, J.ThumbLeft):
+        folded[j] = 2 * RIG.rest[J.ElbowLeft] - RIG.rest[j]
+    no_root = RIG.rest.copy()
+    no_root[J.SpineBase] = np.nan
+    for pos in (folded, no_root, np.full((25, 3), np.nan)):
+        _compare(solve_pose(RIG, pos), solve_pose_reference(RIG, pos))
+    with pytest.raises(FormatError):
+        solve_pose(RIG, np.zeros((24, 3)))
+
+
+def test_pose_solve_without_numba_runs_the_reference(monkeypatch):
+    pos = _rigid(RIG.rest, Rotation.from_euler("z", 30, degrees=True).as_matrix(), [0.5, 0, 0])
+    monkeypatch.setattr(skinning, "solve_kernel", None)
+    _compare(solve_pose(RIG, pos), solve_pose_reference(RIG, pos))
