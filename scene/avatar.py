@@ -46,6 +46,9 @@ class Avatar:
         self.bones = as_bone_array(bones)
         self.pose: SkeletonPose = rest_pose(rig)
         self._has_pose = False
+        # one solve now, so the compiled kernel is loaded (or compiled, on a fresh clone) while the scene is built,
+        # not during the first frame of a session
+        solve_pose(rig, rig.rest)
 
     def set_bone_lengths(self, bones: Any) -> None:
         """Calibrated lengths (BoneLengths or (24,) metres, NaN = keep the rig's)."""

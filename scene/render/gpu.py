@@ -66,7 +66,8 @@ class GpuResources:
         data = np.hstack([mesh.instances.transpose(0, 2, 1).reshape(n, 16), colors]).astype("f4").tobytes()
         if cached is not None and cached[1].size >= len(data) and len(data):
             buf = cached[1]
-            buf.write(data.ljust(buf.size, b"\0"))  # whole buffer (see Renderer._bind_skin); rows past n are not drawn
+            buf.orphan()  # fresh storage, whole buffer (see Renderer._bind_skin); rows past n are not drawn
+            buf.write(data.ljust(buf.size, b"\0"))
         else:
             if cached is not None:
                 cached[1].release()

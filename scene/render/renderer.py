@@ -208,9 +208,11 @@ class Renderer:
             m = mesh.skin.matrices
             if len(m) > MAX_BONES:
                 raise FormatError(f"mesh {mesh.name!r} has {len(m)} joints; the renderer supports {MAX_BONES}")
-            # the whole buffer each time: a driver can then give it fresh storage instead of waiting for (or copying
-            # around) the draws still reading the previous matrices; Mesa's threaded no-op driver crashes on partial writes
+            # orphaned, then written whole: the write gets fresh storage instead of waiting for (or copying around)
+            # the draws still reading the previous matrices (an implicit GPU sync); Mesa's no-op driver also crashes
+            # when a buffer a queued draw read is rewritten in place
             data = np.ascontiguousarray(m.transpose(0, 2, 1), dtype=_F4).tobytes()
+            self._bones.orphan()
             self._bones.write(data.ljust(self._bones.size, b"\0"))
             self._bones_owner = owner
         self._bones.bind_to_uniform_block(BONES_BINDING)
