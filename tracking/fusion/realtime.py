@@ -101,21 +101,21 @@ class _SensorState:
 
 
 def consensus_reference(positions: np.ndarray, states: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per sensor, the reference its joints are judged against: where at least ``CONSENSUS_MIN`` sensors
+    """The reference every sensor's joints are judged against: where at least ``CONSENSUS_MIN`` sensors
     track the joint, their median; elsewhere the predicted fused pose.  A joint that suddenly moves fast
     is seen moving by every sensor and must not be rejected for leaving the (lagging) prediction, while
     an outlier or a wrong limb is one sensor against the others.
 
     positions : (K, 25, 3) world m;  states : (K, 25);  reference : (25, 3)
-    returns : (references (K, 25, 3), consensus (25,) bool — joints judged against the sensors' median)
+    returns : (references (25, 3) — the same for every sensor, broadcast over K where it is used,
+    consensus (25,) bool — joints judged against the sensors' median)
     """
-    ref = np.broadcast_to(reference, positions.shape)
-    tracked = np.isfinite(positions).all(axis=-1) & (states >= TRACKED)
     if positions.shape[0] < CONSENSUS_MIN:
-        return ref, np.zeros(positions.shape[1], dtype=bool)
+        return reference, np.zeros(positions.shape[1], dtype=bool)
+    tracked = np.isfinite(positions).all(axis=-1) & (states >= TRACKED)
     median = nanmedian(np.where(tracked[..., None], positions, np.nan), axis=0)
-    usable = (tracked.sum(axis=0) >= CONSENSUS_MIN) & np.isfinite(median).all(axis=-1)
-    return np.where(usable[..., None], median[None], ref), usable
+    usable = (np.count_nonzero(tracked, axis=0) >= CONSENSUS_MIN) & np.isfinite(median).all(axis=-1)
+    return np.where(usable[..., None], median, reference), usable
 
 
 class OnlineBones:
