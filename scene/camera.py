@@ -8,6 +8,7 @@ is Z up, metres.  A ``View`` is what the renderer needs to draw one image.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -27,8 +28,9 @@ class View:
     projection: np.ndarray
     position: np.ndarray
 
-    @property
+    @cached_property
     def view_projection(self) -> np.ndarray:
+        """(4, 4) projection @ view (computed once: a View's matrices are not changed after it is made)."""
         return self.projection @ self.view
 
     @classmethod

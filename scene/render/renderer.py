@@ -51,6 +51,9 @@ class Renderer:
         self._msaa: dict[tuple, moderngl.Framebuffer] = {}
         self._bounds_cache: dict[int, tuple[np.ndarray, int, tuple]] = {}
         self._records: dict[int, tuple] = {}
+        self._depth_records: dict[int, tuple] = {}
+        self._planes: list[tuple[np.ndarray, np.ndarray]] = []  # (view-projection, its frustum planes), newest first
+        self._light_dir: tuple | None = None                     # (light node's pose, colour, intensity) → to_light, colour
         self._frames = [ctx.buffer(reserve=FRAME_BYTES, dynamic=True) for _ in range(FRAME_RING)]
         self._frame_index = 0
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
@@ -143,11 +146,31 @@ class Renderer:
             return []
         entries = [self._node_cache(n) for n in nodes]
         b = np.stack([e[0] for e in entries])                       # (N, 2, 3)
-        planes = frustum_planes(view_projection)                      # (6, 4)
+        planes = self._frustum(view_projection)                       # (6, 4)
         # positive vertex of each box along each plane normal: (N, 6, 3)
         pv = np.where(planes[None, :, :3] >= 0, b[:, None, 1, :], b[:, None, 0, :])
         outside = ((pv * planes[None, :, :3]).sum(axis=2) + planes[None, :, 3] < 0).any(axis=1)
         return [(n, e) for n, e, out in zip(nodes, entries, outside.tolist()) if not out]
+
+    def _frustum(self, view_projection: np.ndarray) -> np.ndarray:
+        """Frustum planes of a view-projection matrix, kept for the last few matrices (the light's is reused until it is
+        refitted, a View computes its matrix once); matrices are never changed in place, so identity is the key."""
+        for vp, planes in self._planes:
+            if vp is view_projection:
+                return planes
+        planes = frustum_planes(view_projection)
+        self._planes = [(view_projection, planes), *self._planes[:3]]
+        return planes
+
+    def _light(self, light: Node) -> tuple[np.ndarray, np.ndarray]:
+        """(unit (3,) direction toward the light, world; (3,) colour × intensity), recomputed when the light moved or changed."""
+        pose = light.world_pose
+        key = (tuple(light.light.color), light.light.intensity)
+        cached = self._light_dir
+        if cached is None or cached[0] is not pose or cached[1] != key:
+            to_light = pose[:3, 2] / np.linalg.norm(pose[:3, 2])
+            cached = self._light_dir = (pose, key, to_light, np.asarray(light.light.color) * light.light.intensity)
+        return cached[2], cached[3]
 
     # -- shadows ------------------------------------------------------------------------------------------
     def update_shadows(self, scene: Scene) -> None:
@@ -157,7 +180,7 @@ class Renderer:
         if not lights or self.settings.shadow_map_size <= 0:
             return
         light = lights[0]
-        to_light = light.world_pose[:3, 2] / np.linalg.norm(light.world_pose[:3, 2])
+        to_light = self._light(light)[0]
         casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
         boxes = np.stack([self._world_bounds(n) for n in casters] or [np.zeros((2, 3))])
         lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
@@ -177,11 +200,10 @@ class Renderer:
         self._frame_buffer(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
         for node, entry in self._visible([n for n in casters if n.mesh.material.casts_shadow], self._light_vp):
             mesh = node.mesh
-            key = ("depth", mesh.skinned, mesh.instances is not None)
-            prog, members = self._program(*key)
-            self._bind_skin(mesh)
+            vao, n, skinned = self._depth_record(mesh)
+            if skinned:
+                self._bind_skin(mesh)
             entry[1].bind_to_uniform_block(OBJECT_BINDING)
-            vao, n = self._vao(mesh, prog, members, key)
             if n:
                 vao.render(moderngl.TRIANGLES, instances=n)
         self._shadows_valid = True
@@ -278,9 +300,7 @@ class Renderer:
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         lights = scene.lights()
         if lights:
-            lw = lights[0].world_pose
-            to_light = lw[:3, 2] / np.linalg.norm(lw[:3, 2])
-            light_color = np.asarray(lights[0].light.color) * lights[0].light.intensity
+            to_light, light_color = self._light(lights[0])
         else:
             to_light, light_color = np.array([0.0, 0.0, 1.0]), np.zeros(3)
         shared = self._shadow_source is not None and self._light_vp is self._shadow_source._light_vp
@@ -330,6 +350,19 @@ class Renderer:
         self._records[mesh.uid] = (version, body)
         return body
 
+    def _depth_record(self, mesh) -> tuple:
+        """(VAO, instances, skinned) to draw one mesh into the shadow map, rebuilt only when the mesh changed (as ``_record``)."""
+        version = (mesh.version, mesh.instance_version, mesh.skin is not None)
+        rec = self._depth_records.get(mesh.uid)
+        if rec is not None and rec[0] == version:
+            return rec[1]
+        key = ("depth", mesh.skinned, mesh.instances is not None)
+        prog, members = self._program(*key)
+        vao, n = self._vao(mesh, prog, members, key)
+        body = (vao, n, mesh.skinned)
+        self._depth_records[mesh.uid] = (version, body)
+        return body
+
     def release(self) -> None:
         """Free this renderer's per-context objects (and the resources when it owns them)."""
         for vao in self._vaos.values():
@@ -348,6 +381,8 @@ class Renderer:
         for _, _, (_, ubo) in self._bounds_cache.values():
             ubo.release()
         self._bounds_cache.clear()
+        self._records.clear()
+        self._depth_records.clear()
         self._vaos.clear()
         self._programs.clear()
         self._msaa.clear()
