@@ -28,8 +28,9 @@ MAX_SLOTS = 3
 _DK2_SLOTS = 2
 _HEADER = np.dtype([("id", "u1"), ("command_id", "<u2"), ("num_samples", "u1"), ("sample_count", "<u2"),
                     ("temperature", "<i2"), ("timestamp", "<u4")])
-_SIGN_BIT = 1 << (pk.PACKED_BITS - 1)
-_MASK = np.uint64((1 << pk.PACKED_BITS) - 1)
+#: Left shifts that put x (bits 63..43), y (42..22), z (21..1) at the top of the 64-bit word; then the right shift.
+_TO_TOP = np.array([64 - pk.PACKED_BITS - low for low in (43, 22, 1)], dtype=np.uint64)
+_FIELD_SHIFT = np.int64(64 - pk.PACKED_BITS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,8 +110,8 @@ def unpack_triplets(words: np.ndarray) -> np.ndarray:
     (two's complement 21-bit fields).
     """
     w = np.ascontiguousarray(words).view(">u8")[..., 0].astype(np.uint64)
-    fields = np.stack([(w >> np.uint64(s)) & _MASK for s in (43, 22, 1)], axis=-1).astype(np.int64)
-    return np.where(fields & _SIGN_BIT, fields - (1 << pk.PACKED_BITS), fields)
+    # each field shifted to the top of the word, then an arithmetic right shift brings it back sign-extended
+    return (w[..., None] << _TO_TOP).view(np.int64) >> _FIELD_SHIFT
 
 
 def empty_batch() -> SensorBatch:

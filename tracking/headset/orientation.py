@@ -307,13 +307,17 @@ class ImuOrientation:
         q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
         R_eh = quat_to_matrix(q) @ DK2_TO_VQF
         R_eh.setflags(write=False)
-        gyro = batch.newest_raw[1][-1] * GYRO_SCALE_RAD_S - bias_h
+        gyro = batch.raw_gyro[-1, batch.slots[-1] - 1] * GYRO_SCALE_RAD_S - bias_h       # the newest report's newest sample
         self._latest = OrientationSample(self.clock.to_host(float(device_s[-1])), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
         return self._latest
 
     @property
     def latest(self) -> OrientationSample | None:
         return self._latest
+
+
+#: (1, MAX_SLOTS) slot numbers, compared with each report's filled-slot count.
+_SLOT_INDEX = np.arange(MAX_SLOTS)[None, :]
 
 
 def batch_samples(batch: SensorBatch, next_count: int | None,
@@ -332,6 +336,12 @@ def batch_samples(batch: SensorBatch, next_count: int | None,
     expected[0] = batch.sample_count[0] if next_count is None else next_count
     gap = (batch.sample_count - expected) % SAMPLE_COUNT_MODULUS
     gap = np.where(gap < SAMPLE_COUNT_MODULUS // 2, gap, 0)
+    if not gap.any() and (n == slots).all() and slots.min() > 0:
+        # the usual batch (no lost sample, every sample in a slot): each report's filled slots once, in order —
+        # the same stream as the general case below in a fraction of its numpy calls
+        filled = _SLOT_INDEX < slots[:, None]
+        mag = np.repeat(batch.mag, slots, axis=0) if with_mag else None
+        return (int(slots.sum()), 0), ((batch.raw_gyro * GYRO_SCALE_RAD_S)[filled], (batch.raw_accel * ACCEL_SCALE_M_S2)[filled], mag)
     bridge = np.where(gap <= MAX_BRIDGED_SAMPLES, gap, 0)
     # repeats (N, 1 + MAX_SLOTS): [bridge with the newest sample, slot 0, slot 1, slot 2]
     reps = np.zeros((len(batch), 1 + MAX_SLOTS), dtype=np.int64)
