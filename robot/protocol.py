@@ -15,11 +15,10 @@ rotation robot ← effector.  No socket code here.
 from __future__ import annotations
 
 import enum
+import math
 import struct
 import zlib
 from dataclasses import dataclass, field
-
-import numpy as np
 
 from tracking.errors import FormatError
 
@@ -74,7 +73,7 @@ class SafeReason(enum.IntEnum):
 
 def _finite(values, what: str) -> tuple[float, ...]:
     vals = tuple(float(v) for v in values)
-    if not all(np.isfinite(vals)):
+    if not all(map(math.isfinite, vals)):       # math, not numpy: a dozen floats per datagram, hundreds a second
         raise RobotPacketError(f"{what} holds a value that is not a finite number")
     return vals
 
@@ -232,9 +231,9 @@ def _decode_payload(kind: MessageType, payload: bytes) -> Message:
         _expect(payload, _STATE.size + 4 * n, "state")
         tensions = _finite(struct.unpack_from(f"<{n}f", payload, _STATE.size), "cable tensions")
         vals = _finite(vals, "effector pose")
-        quat = np.asarray(vals[3:7])
-        if abs(np.linalg.norm(quat) - 1.0) > 1e-3:
-            raise RobotPacketError(f"effector quaternion has norm {np.linalg.norm(quat):.4f}, expected 1")
+        norm = math.sqrt(math.fsum(v * v for v in vals[3:7]))
+        if abs(norm - 1.0) > 1e-3:
+            raise RobotPacketError(f"effector quaternion has norm {norm:.4f}, expected 1")
         return StateMessage(_enum(RobotState, state, "robot state"), _enum(Fault, fault, "fault code"),
                             bool(flags & FLAG_HAPTICS_ACTIVE), bool(flags & FLAG_GRASPED),
                             vals[0:3], vals[3:7], vals[7:10], tensions, ack)
