@@ -301,9 +301,9 @@ class HeadsetDevice:
         if not items:
             return []
         out: list[TimedBatch] = []
-        conns = np.fromiter((c for _, _, c in items), dtype=np.int64, count=len(items))
-        starts = np.flatnonzero(np.concatenate(([True], conns[1:] != conns[:-1])))
-        for lo, hi in zip(starts, np.append(starts[1:], len(items))):
+        # one batch per run of reports from the same connection (a replug starts a new one; usually there is one run)
+        bounds = [0] + [i for i in range(1, len(items)) if items[i][2] != items[i - 1][2]] + [len(items)]
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
             part = items[lo:hi]
             batch = decode_sensor_batch([d for _, d, _ in part])
             times = np.fromiter((t for t, _, _ in part), dtype=np.float64, count=len(part))
@@ -313,7 +313,7 @@ class HeadsetDevice:
                     log.warning("headset report dropped: %s", msg)
                 times = times[batch.kept]
             if len(batch):
-                out.append(TimedBatch(times, batch, int(conns[lo])))
+                out.append(TimedBatch(times, batch, int(items[lo][2])))
                 self.reports += len(batch)
                 self.last_report_time = float(times[-1])
         return out

@@ -145,7 +145,7 @@ class DeviceClock:
     def unwrap_batch(self, timestamp_us: np.ndarray, wrap_us: np.ndarray) -> np.ndarray:
         """(N,) device seconds of N raw counters, oldest first: ``unwrap`` for each, vectorised."""
         ts = np.asarray(timestamp_us, dtype=np.int64)
-        wrap = np.broadcast_to(np.asarray(wrap_us, dtype=np.int64), ts.shape)
+        wrap = np.asarray(wrap_us, dtype=np.int64)      # (N,) or one for all (broadcast below)
         prev = np.concatenate(([ts[0] if self._last_raw is None else self._last_raw], ts[:-1]))
         wraps = (ts < prev) & (prev - ts > wrap // 2)
         epoch = self._epoch_us + np.cumsum(np.where(wraps, wrap, 0))
