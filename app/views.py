@@ -90,6 +90,8 @@ class SceneViews:
         w, h = fbo.size
         self.lab.operator_mode(skeleton=True, raw=show_raw)
         self.renderer.render(self.lab.scene, self.operator_view(w, h), fbo, reuse_shadows=reuse_shadows)
+        # hidden again until the next operator view, so frames in between ([app] operator_every) do not rebuild them
+        self.lab.hide_overlays()
 
     def operator_view(self, width: int, height: int) -> Any:
         """The orbit camera's View for a target of ``width`` × ``height`` px (rebuilt only when the camera moved)."""

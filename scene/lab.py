@@ -193,10 +193,14 @@ class LabScene:
             self.raw_overlay.refresh()
         self.raw_overlay.group.visible = raw and not self.raw_overlay.empty
 
-    def headset_mode(self, avatar: bool = True) -> None:
-        """Hide the overlays: the patient sees the lab, the crate and their avatar."""
+    def hide_overlays(self) -> None:
+        """Hide the operator's overlays; while hidden, a new skeleton is only recorded, and ``operator_mode`` brings them up to date."""
         self.fused_overlay.group.visible = False
         self.raw_overlay.group.visible = False
+
+    def headset_mode(self, avatar: bool = True) -> None:
+        """Hide the overlays: the patient sees the lab, the crate and their avatar."""
+        self.hide_overlays()
         if self.avatar is not None:
             self.avatar.node.visible = avatar
 
