@@ -14,6 +14,7 @@ frontal one.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -316,15 +317,17 @@ class RealtimeFusion:
             dist = np.where(np.isfinite(dist), dist, np.inf)
         names: list[str] = []
         pick: list[int] = []
-        owner_arr = np.array(owners)
-        for name in dict.fromkeys(owners):
-            rows = np.flatnonzero(owner_arr == name)
-            best = rows[np.argmin(dist[rows])]
-            ok = np.isfinite(dist[best]) and (reference is None or dist[best] <= self.settings.max_body_distance)
+        rows_of: dict[str, list[int]] = {}
+        for i, name in enumerate(owners):
+            rows_of.setdefault(name, []).append(i)
+        distances = dist.tolist()   # a few bodies: plain Python (min keeps the first of equal ones, as argmin)
+        for name, rows in rows_of.items():
+            best = min(rows, key=distances.__getitem__)
+            ok = math.isfinite(distances[best]) and (reference is None or distances[best] <= self.settings.max_body_distance)
             self._sensors[name].diag.other_people += len(rows) - int(ok)
             if ok:
                 names.append(name)
-                pick.append(int(best))
+                pick.append(best)
         if not names:
             return empty
         pos, st = cands[pick], cand_states[pick]
@@ -346,13 +349,14 @@ class RealtimeFusion:
         raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
         previous = np.stack([self._sensors[n].quality for n in names])
         quality = anti_jitter(previous, raw, self.settings.quality_rise)
+        mean_quality, mirror_flags = quality.mean(axis=1).tolist(), mirrored.tolist()
         for i, name in enumerate(names):
             state = self._sensors[name]
             state.quality = quality[i]
             d = state.diag
             d.used += 1
-            d.mirror_events += int(mirrored[i])
-            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirrored[i]), ids[pick[i]], float(quality[i].mean()), frames[pick[i]].time
+            d.mirror_events += int(mirror_flags[i])
+            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), ids[pick[i]], mean_quality[i], frames[pick[i]].time
         return pos, quality, names
 
     # ------------------------------------------------------------------ filter step
