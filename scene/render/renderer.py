@@ -137,15 +137,15 @@ class Renderer:
         self._bounds_cache[id(node)] = (world, change, entry)
         return entry
 
-    def _world_bounds(self, node: Node) -> np.ndarray:
-        return self._node_cache(node)[0]
-
     def _visible(self, nodes: list[Node], view_projection: np.ndarray) -> list[tuple[Node, tuple]]:
         """Nodes whose AABB is not entirely outside the frustum (all tested in one numpy pass), with their cache entries."""
         if not nodes:
             return []
         entries = [self._node_cache(n) for n in nodes]
-        b = np.stack([e[0] for e in entries])                       # (N, 2, 3)
+        return self._cull(nodes, entries, np.stack([e[0] for e in entries]), view_projection)
+
+    def _cull(self, nodes: list[Node], entries: list[tuple], b: np.ndarray, view_projection: np.ndarray) -> list[tuple[Node, tuple]]:
+        """``_visible`` for nodes whose cache entries and (N, 2, 3) stacked world boxes are already at hand."""
         planes = self._frustum(view_projection)                       # (6, 4)
         # positive vertex of each box along each plane normal: (N, 6, 3)
         pv = np.where(planes[None, :, :3] >= 0, b[:, None, 1, :], b[:, None, 0, :])
@@ -182,7 +182,8 @@ class Renderer:
         light = lights[0]
         to_light = self._light(light)[0]
         casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
-        boxes = np.stack([self._world_bounds(n) for n in casters] or [np.zeros((2, 3))])
+        entries = [self._node_cache(n) for n in casters]
+        boxes = np.stack([e[0] for e in entries] or [np.zeros((2, 3))])
         lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
         # the light's frustum is fitted to the casters' box; it only moves when that box does (the lab's, mostly)
         fit = (lo.tobytes(), hi.tobytes(), to_light.tobytes(), light.light.shadow_extent)
@@ -198,7 +199,11 @@ class Renderer:
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
         self._frame_buffer(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
-        for node, entry in self._visible([n for n in casters if n.mesh.material.casts_shadow], self._light_vp):
+        # the casters that cast a shadow, with the entries and boxes just looked up
+        cast = [k for k, n in enumerate(casters) if n.mesh.material.casts_shadow]
+        if len(cast) < len(casters):
+            casters, entries, boxes = [casters[k] for k in cast], [entries[k] for k in cast], boxes[cast]
+        for node, entry in self._cull(casters, entries, boxes, self._light_vp) if casters else ():
             mesh = node.mesh
             vao, n, skinned = self._depth_record(mesh)
             if skinned:
