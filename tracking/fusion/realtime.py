@@ -29,7 +29,7 @@ from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
 from tracking.fusion.trunk import OnlineTrunk
-from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame, bone_lengths
+from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame
 
 log = logging.getLogger(__name__)
 
@@ -132,10 +132,12 @@ class OnlineBones:
 
     def add(self, positions: np.ndarray, good: np.ndarray) -> None:
         """positions (25, 3) world m;  good (25,) bool — joints observed this step and not coasting."""
-        lengths = bone_lengths(positions)
+        pos = np.asarray(positions, dtype=np.float64)
+        bone = pos[self._CHILDREN] - pos[self._PARENTS]
+        lengths = np.sqrt((bone * bone).sum(axis=-1))                  # = skeleton.bone_lengths, without rebuilding its indices
         ok = good[self._PARENTS] & good[self._CHILDREN] & np.isfinite(lengths)
-        self.sum[ok] += lengths[ok]
-        self.count[ok] += 1
+        self.sum += np.where(ok, lengths, 0.0)
+        self.count += ok
         self._cached = None
 
     def per_joint(self, min_count: int) -> np.ndarray:
