@@ -128,9 +128,11 @@ def decode_sensor_batch(reports: list[bytes]) -> SensorBatch:
     n = len(reports)
     if n == 0:
         return empty_batch()
-    fast = np.fromiter((len(r) == pk.DK2_SENSOR_REPORT_SIZE and r[0] == pk.DK2_SENSOR_REPORT_ID and r[3] != 0 for r in reports),
-                       dtype=bool, count=n)
-    raw = np.frombuffer(b"".join(r for r, f in zip(reports, fast) if f), dtype=np.uint8).reshape(-1, pk.DK2_SENSOR_REPORT_SIZE)
+    flags = [len(r) == pk.DK2_SENSOR_REPORT_SIZE and r[0] == pk.DK2_SENSOR_REPORT_ID and r[3] != 0 for r in reports]
+    all_fast = all(flags)
+    fast = np.array(flags, dtype=bool)
+    raw = np.frombuffer(b"".join(reports if all_fast else [r for r, f in zip(reports, flags) if f]),
+                        dtype=np.uint8).reshape(-1, pk.DK2_SENSOR_REPORT_SIZE)
     head = raw[:, :12].copy().view(_HEADER)[:, 0]
     samples = unpack_triplets(raw[:, 12:12 + 16 * _DK2_SLOTS].reshape(-1, _DK2_SLOTS, 2, 8))   # (M, 2, accel|gyro, 3)
     m = len(raw)
@@ -145,7 +147,7 @@ def decode_sensor_batch(reports: list[bytes]) -> SensorBatch:
     out = {"report_id": np.full(m, pk.DK2_SENSOR_REPORT_ID, np.int64), "num_samples": num,
            "sample_count": head["sample_count"].astype(np.int64), "timestamp_us": head["timestamp"].astype(np.int64), "slots": slots,
            "temperature_c": head["temperature"] * pk.TEMPERATURE_SCALE_C, "raw_accel": acc, "raw_gyro": gyr, "raw_mag": mag}
-    if fast.all():
+    if all_fast:
         return SensorBatch(**out)
     # the rest, one by one through the reference decoder, merged back in arrival order
     errors: list[str] = []
