@@ -147,3 +147,16 @@ def test_all_zero_sample_is_an_absent_body():
     samples[:, 0] = 1.6e12
     pos, states, ids = cmap.decode(samples)
     assert (ids == -1).all() and np.isnan(pos).all() and (states == 0).all()
+
+
+def test_finite_is_nan_to_num():
+    """The decoder's fast NaN/inf replacement gives exactly np.nan_to_num's values."""
+    from tracking.io.layout import _finite
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        x = rng.normal(size=(4, 31)) * 10.0 ** rng.integers(0, 300)
+        u = rng.random(x.shape)
+        x[u < 0.2], x[(u > 0.2) & (u < 0.3)], x[(u > 0.3) & (u < 0.35)] = np.nan, np.inf, -np.inf
+        for fill in (0.0, -1.0):
+            assert np.array_equal(_finite(x, fill), np.nan_to_num(x, nan=fill))
