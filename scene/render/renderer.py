@@ -11,6 +11,9 @@ column-major).  Poses are world W (Z up, metres); cameras use OpenGL axes.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import moderngl
 import numpy as np
 
@@ -54,6 +57,7 @@ class Renderer:
         self._depth_records: dict[int, tuple] = {}
         self._planes: list[tuple[np.ndarray, np.ndarray]] = []  # (view-projection, its frustum planes), newest first
         self._light_dir: tuple | None = None                     # (light node's pose, colour, intensity) → to_light, colour
+        self._same_scene: dict | None = None                     # inside ``same_scene``: node tuple → (entries, boxes)
         self._frames = [ctx.buffer(reserve=FRAME_BYTES, dynamic=True) for _ in range(FRAME_RING)]
         self._frame_index = 0
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
@@ -141,8 +145,26 @@ class Renderer:
         """Nodes whose AABB is not entirely outside the frustum (all tested in one numpy pass), with their cache entries."""
         if not nodes:
             return []
-        entries = [self._node_cache(n) for n in nodes]
-        return self._cull(nodes, entries, np.stack([e[0] for e in entries]), view_projection)
+        memo = self._same_scene
+        key = tuple(nodes) if memo is not None else None
+        hit = memo.get(key) if memo is not None else None
+        if hit is None:
+            entries = [self._node_cache(n) for n in nodes]
+            hit = (entries, np.stack([e[0] for e in entries]))
+            if memo is not None:
+                memo[key] = hit
+        return self._cull(nodes, hit[0], hit[1], view_projection)
+
+    @contextlib.contextmanager
+    def same_scene(self) -> Iterator[Renderer]:
+        """A block in which no scene node, mesh or skin changes (the two eyes of one frame): a pass reuses the cache
+        entries and stacked boxes an earlier pass of the block gathered for the same nodes instead of checking each node."""
+        outer = self._same_scene
+        self._same_scene = {} if outer is None else outer
+        try:
+            yield self
+        finally:
+            self._same_scene = outer
 
     def _cull(self, nodes: list[Node], entries: list[tuple], b: np.ndarray, view_projection: np.ndarray) -> list[tuple[Node, tuple]]:
         """``_visible`` for nodes whose cache entries and (N, 2, 3) stacked world boxes are already at hand."""

@@ -69,8 +69,9 @@ class StereoRenderer:
         """Draw both eye images for the head pose (4, 4 ``T_world_head``, head axes x right, y up, z back)."""
         views = eye_views(T_world_head, self.optics)
         self.last_views = views
-        for eye in (LEFT, RIGHT):
-            self.renderer.render(scene, views[eye], self.eye_fbos[eye], shadows=shadows, reuse_shadows=eye == RIGHT)
+        with self.renderer.same_scene():  # nothing moves between the eyes: the right eye reuses the left's culling inputs
+            for eye in (LEFT, RIGHT):
+                self.renderer.render(scene, views[eye], self.eye_fbos[eye], shadows=shadows, reuse_shadows=eye == RIGHT)
 
     def render_headset(self, scene: Scene, T_world_head: np.ndarray, fbo: moderngl.Framebuffer | None = None, shadows: bool = True) -> None:
         """Eyes, then the lens pass into ``fbo`` (panel-sized; default: the context's screen), left eye on the left half."""

@@ -176,3 +176,29 @@ def test_the_vertex_shader_skins_like_the_cpu_reference(gl_context):
     np.testing.assert_allclose(gpu, cpu, atol=2e-5)
     for obj in (vao, out, fbo, skin, vbo, prog, *buffers.values()):
         obj.release()
+
+
+@pytest.mark.requires_gl
+def test_a_same_scene_block_reuses_the_first_passs_node_lookups_with_the_same_image(gl_context, monkeypatch):
+    lab = build_default_scene()
+    lab.set_skeleton(lab.avatar.rig.rest)
+    lab.headset_mode()
+    r = Renderer(gl_context, RenderSettings(msaa=0, shadow_map_size=256))
+    fbo = gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
+    views = [View.from_pose(look_at((x, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50)) for x in (2.6, 2.5)]
+    r.render(lab.scene, views[0], fbo)
+    r.render(lab.scene, views[1], fbo, reuse_shadows=True)
+    plain = read_rgb(fbo)
+    lookups = []
+    original = Renderer._node_cache
+    monkeypatch.setattr(Renderer, "_node_cache", lambda self, node: lookups.append(node) or original(self, node))
+    with r.same_scene():
+        r.render(lab.scene, views[0], fbo)
+        first = len(lookups)
+        r.render(lab.scene, views[1], fbo, reuse_shadows=True)
+    assert first > 0 and len(lookups) == first  # the second pass looked up no node
+    np.testing.assert_array_equal(read_rgb(fbo), plain)
+    r.render(lab.scene, views[1], fbo, reuse_shadows=True)
+    assert len(lookups) > first  # outside the block every pass checks its nodes again
+    fbo.release()
+    r.release()
