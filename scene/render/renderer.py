@@ -364,31 +364,31 @@ class Renderer:
 
     def _record(self, mesh) -> tuple:
         """(VAO, instances, texture, cull, mode, skinned) to draw one mesh with the surface program, rebuilt only when the mesh changed."""
-        version = (mesh.version, mesh.instance_version, mesh.skin is not None)
         rec = self._records.get(mesh.uid)
-        if rec is not None and rec[0] == version:
+        if rec is not None and rec[0] == _mesh_version(mesh):
             return rec[1]
-        key = ("surface", mesh.skinned, mesh.instances is not None)
-        prog, members = self._program(*key)
-        vao, n = self._vao(mesh, prog, members, key)
+        vao, n = self._program_vao(mesh, "surface")
         mat = mesh.material
         body = (vao, n, self.resources.texture(mat), not (mat.double_sided or mesh.mode == "lines"),
                 moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, mesh.skinned)
-        self._records[mesh.uid] = (version, body)
+        self._records[mesh.uid] = (_mesh_version(mesh), body)
         return body
 
     def _depth_record(self, mesh) -> tuple:
         """(VAO, instances, skinned) to draw one mesh into the shadow map, rebuilt only when the mesh changed (as ``_record``)."""
-        version = (mesh.version, mesh.instance_version, mesh.skin is not None)
         rec = self._depth_records.get(mesh.uid)
-        if rec is not None and rec[0] == version:
+        if rec is not None and rec[0] == _mesh_version(mesh):
             return rec[1]
-        key = ("depth", mesh.skinned, mesh.instances is not None)
-        prog, members = self._program(*key)
-        vao, n = self._vao(mesh, prog, members, key)
+        vao, n = self._program_vao(mesh, "depth")
         body = (vao, n, mesh.skinned)
-        self._depth_records[mesh.uid] = (version, body)
+        self._depth_records[mesh.uid] = (_mesh_version(mesh), body)
         return body
+
+    def _program_vao(self, mesh, kind: str):
+        """(VAO, instance count) of ``mesh`` for the ``kind`` ("surface" or "depth") program of its skinning and instancing."""
+        key = (kind, mesh.skinned, mesh.instances is not None)
+        prog, members = self._program(*key)
+        return self._vao(mesh, prog, members, key)
 
     def release(self) -> None:
         """Free this renderer's per-context objects (and the resources when it owns them)."""
@@ -413,3 +413,8 @@ class Renderer:
         self._vaos.clear()
         self._programs.clear()
         self._msaa.clear()
+
+
+def _mesh_version(mesh) -> tuple:
+    """What a cached draw record of ``mesh`` depends on: its geometry, its instances, whether it is skinned."""
+    return (mesh.version, mesh.instance_version, mesh.skin is not None)
