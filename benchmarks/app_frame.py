@@ -10,7 +10,7 @@ Three phases, each a third of ``--duration``:
    end-to-end latency from a sensor's capture (the node's LSL timestamp) to the
    end of the frame that first shows it (after glFinish);
 2. **CPU only** (llvmpipe, 16 × 16 render targets: almost no rasterisation);
-3. **no-op GPU** (a child process with ``GALLIUM_NOOP=1``: Mesa validates and
+3. **no-op GPU** (a child process with ``GALLIUM_NOOP=1 GALLIUM_THREAD=0``: Mesa validates and
    submits every GL call but renders nothing — glReadPixels returns what was in
    memory, checked at start), at the deployed sizes.  On a machine without a
    GPU this is the honest "everything except the GPU's own work" figure.
@@ -207,7 +207,9 @@ def main() -> int:
     config, deployed, cpu_only = with_lab(body)
     noop = None
     if not args.no_noop:
-        env = dict(os.environ, GALLIUM_NOOP="1")
+        # GALLIUM_THREAD=0: Mesa's threaded GL front end would otherwise do part of every call on a helper thread that
+        # the loop thread's CPU clock does not see, and the submission figure would be too low
+        env = dict(os.environ, GALLIUM_NOOP="1", GALLIUM_THREAD="0")
         proc = subprocess.run([sys.executable, __file__, "--child-noop", str(third)], env=env, capture_output=True, text=True,
                               timeout=third + 180)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
@@ -233,7 +235,7 @@ def main() -> int:
         print()
         verdict = "no-op driver confirmed: the clear colour does not read back" if noop["noop_ok"] else \
             "GALLIUM_NOOP did NOT give a no-op driver here: this phase rasterised"
-        print(f"phase 3 — GALLIUM_NOOP=1 child process at the deployed sizes ({noop['noop_renderer']}; {verdict})")
+        print(f"phase 3 — GALLIUM_NOOP=1 GALLIUM_THREAD=0 child process at the deployed sizes ({noop['noop_renderer']}; {verdict})")
         frame_lines(noop)
         stage_table(noop)
         print("  -> phase 3's total is the figure for everything except the GPU's own work")
