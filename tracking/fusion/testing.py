@@ -191,6 +191,23 @@ class SimRecording:
         frames = [f for track in self.tracks for f in track.frames()]
         return sorted(frames, key=lambda f: f.time)
 
+    def run_realtime(self, *fusions, until: float | None = None, rate: float = 30.0) -> tuple[np.ndarray, list[list]]:
+        """Drive each real-time fusion with the merged frames, stepping all of them at every tick of ``rate`` Hz from
+        0.05 s to ``until`` (default: the end of the truth); returns (tick times (T,), per fusion its T outputs)."""
+        frames = self.merged_frames()
+        end = until if until is not None else self.truth_times[-1]
+        ticks = np.arange(0.05, end, 1 / rate)
+        outputs: list[list] = [[] for _ in fusions]
+        i = 0
+        for t in ticks:
+            while i < len(frames) and frames[i].time <= t:
+                for fusion in fusions:
+                    fusion.update(frames[i])
+                i += 1
+            for fusion, out in zip(fusions, outputs):
+                out.append(fusion.step(float(t)))
+        return ticks, outputs
+
 
 def _observe(truth: np.ndarray, cam: CameraCalibration, effects: Effects, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """One sensor's view of (N, 25, 3) world poses → (positions (N, 25, 3) world m, states (N, 25))."""

@@ -160,14 +160,8 @@ def test_realtime_output_is_corrected_while_the_filter_stays_in_kinect_joints(re
     s = replace(FusionSettings(), particles=128)
     plain = RealtimeFusion(rec.calibration, s, np.random.default_rng(0))
     corrected = RealtimeFusion(rec.calibration, s, np.random.default_rng(0), joint_model=model)
-    frames = rec.merged_frames()
-    i = 0
-    for t in np.arange(0.05, 1.5, 1 / 30):
-        while i < len(frames) and frames[i].time <= t:
-            plain.update(frames[i])
-            corrected.update(frames[i])
-            i += 1
-        a, b = plain.step(float(t)), corrected.step(float(t))
+    _, (plains, fixed) = rec.run_realtime(plain, corrected, until=1.5)
+    a, b = plains[-1], fixed[-1]
     np.testing.assert_allclose(b.positions, model.apply(a.positions), atol=1e-9)
     np.testing.assert_allclose(corrected._estimate, plain._estimate, atol=1e-9)
     assert np.linalg.norm(b.positions - a.positions, axis=1).max() > 0.02

@@ -25,16 +25,8 @@ def standing():
 def test_realtime_option_sweep(standing, likelihood, resampling, estimate, adaptive):
     s = replace(BASE, likelihood=likelihood, resampling=resampling, estimate=estimate, adaptive_noise=adaptive)
     fusion = RealtimeFusion(standing.calibration, s, np.random.default_rng(0))
-    frames = standing.merged_frames()
-    i = 0
-    errs = []
-    for t in np.arange(0.05, 1.5, 1 / 30):
-        while i < len(frames) and frames[i].time <= t:
-            fusion.update(frames[i])
-            i += 1
-        out = fusion.step(float(t))
-        if t > 0.6:
-            errs.append(np.linalg.norm(out.positions - standing.truth_at(np.array([t]))[0], axis=-1))
+    ticks, (outs,) = standing.run_realtime(fusion, until=1.5)
+    errs = [np.linalg.norm(out.positions - standing.truth_at(np.array([t]))[0], axis=-1) for t, out in zip(ticks, outs) if t > 0.6]
     assert np.nanmean(errs) < 0.06
 
 

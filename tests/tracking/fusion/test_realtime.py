@@ -14,15 +14,7 @@ S = replace(FusionSettings(), particles=256)
 
 
 def _run(rec, fusion, until=None, rate=30.0):
-    frames = rec.merged_frames()
-    out, i = [], 0
-    end = until if until is not None else rec.truth_times[-1]
-    for t in np.arange(0.05, end, 1 / rate):
-        while i < len(frames) and frames[i].time <= t:
-            fusion.update(frames[i])
-            i += 1
-        out.append(fusion.step(float(t)))
-    return out
+    return rec.run_realtime(fusion, until=until, rate=rate)[1][0]
 
 
 @pytest.fixture(scope="module")

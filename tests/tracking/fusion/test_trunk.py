@@ -103,13 +103,8 @@ def test_realtime_fusion_applies_the_trunk_model_to_its_output_only():
     s = replace(FusionSettings(), particles=128)
     plain = RealtimeFusion(rec.calibration, replace(s, trunk_model_realtime=False), np.random.default_rng(0))
     trunk = RealtimeFusion(rec.calibration, s, np.random.default_rng(0))
-    frames, i = rec.merged_frames(), 0
-    for t in np.arange(0.05, 4.5, 1 / 30):
-        while i < len(frames) and frames[i].time <= t:
-            plain.update(frames[i])
-            trunk.update(frames[i])
-            i += 1
-        a, b = plain.step(float(t)), trunk.step(float(t))
+    _, (plains, trunks) = rec.run_realtime(plain, trunk, until=4.5)
+    a, b = plains[-1], trunks[-1]
     other = np.setdiff1d(np.arange(25), TRUNK)
     np.testing.assert_allclose(b.positions[other], a.positions[other], atol=1e-12)
     assert np.abs(b.positions[TRUNK] - a.positions[TRUNK]).max() > 1e-5
