@@ -17,6 +17,12 @@ from tracking.skeleton import BONES
 W, H = 64, 48
 
 
+def _renderer_and_target(gl_context):
+    """A small renderer (no MSAA, 256² shadow map) and a W × H colour + depth framebuffer to draw into."""
+    r = Renderer(gl_context, RenderSettings(msaa=0, shadow_map_size=256))
+    return r, gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
+
+
 def _rest_skeletons(lab, n: int) -> dict[str, np.ndarray]:
     rest = lab.avatar.rig.rest
     return {f"kinect_{k}": rest + [0.3 * k, 0.0, 0.0] for k in range(n)}
@@ -85,8 +91,7 @@ def test_node_lists_follow_visibility_changes_through_the_cache():
 def test_operator_view_draw_count_does_not_grow_with_the_number_of_sensors(gl_context):
     lab = build_default_scene()
     lab.set_skeleton(lab.avatar.rig.rest)
-    r = Renderer(gl_context, RenderSettings(msaa=0, shadow_map_size=256))
-    fbo = gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
+    r, fbo = _renderer_and_target(gl_context)
     view = View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50))
     counts, images = [], []
     for n in (0, 1, 4):
@@ -108,8 +113,7 @@ def test_static_nodes_write_their_uniform_block_once(gl_context, monkeypatch):
     lab = build_default_scene()
     lab.set_skeleton(lab.avatar.rig.rest)
     lab.headset_mode()
-    r = Renderer(gl_context, RenderSettings(msaa=0, shadow_map_size=256))
-    fbo = gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
+    r, fbo = _renderer_and_target(gl_context)
     view = View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50))
     r.render(lab.scene, view, fbo)
     written = []
@@ -183,8 +187,7 @@ def test_a_same_scene_block_reuses_the_first_passs_node_lookups_with_the_same_im
     lab = build_default_scene()
     lab.set_skeleton(lab.avatar.rig.rest)
     lab.headset_mode()
-    r = Renderer(gl_context, RenderSettings(msaa=0, shadow_map_size=256))
-    fbo = gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
+    r, fbo = _renderer_and_target(gl_context)
     views = [View.from_pose(look_at((x, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50)) for x in (2.6, 2.5)]
     r.render(lab.scene, views[0], fbo)
     r.render(lab.scene, views[1], fbo, reuse_shadows=True)
