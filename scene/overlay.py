@@ -13,7 +13,7 @@ import numpy as np
 from scene.components import Material
 from scene.graph import Node, Scene
 from scene.primitives import cylinder, sphere, to_mesh
-from tracking.skeleton import BONES, N_JOINTS
+from tracking.skeleton import BONE_CHILDREN, BONE_PARENTS, N_JOINTS
 
 #: Colours (linear RGBA) given to raw per-sensor skeletons in order.
 SENSOR_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.25, 0.80, 0.30, 1.0), (0.25, 0.45, 0.95, 1.0), (0.95, 0.80, 0.20, 1.0),
@@ -21,8 +21,7 @@ SENSOR_COLORS = ((0.95, 0.30, 0.25, 1.0), (0.25, 0.80, 0.30, 1.0), (0.25, 0.45, 
 FUSED_COLOR = (1.0, 1.0, 1.0, 1.0)
 
 
-_PARENTS = np.array([a for a, _ in BONES])
-_CHILDREN = np.array([b for _, b in BONES])
+_PARENTS, _CHILDREN = BONE_PARENTS, BONE_CHILDREN
 
 
 def segment_matrices(starts: np.ndarray, vectors: np.ndarray, lengths: np.ndarray, radius: float) -> np.ndarray:

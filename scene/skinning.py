@@ -40,7 +40,7 @@ import numpy as np
 
 from scene.skinning_kernel import solve_kernel
 from tracking.errors import FormatError
-from tracking.skeleton import BONES, JOINT_INDEX, N_JOINTS, PARENT, ROOT, TREE_ORDER, Joint
+from tracking.skeleton import BONE_CHILDREN, BONES, JOINT_INDEX, N_JOINTS, PARENT, ROOT, TREE_ORDER, Joint
 
 J = Joint
 
@@ -67,7 +67,7 @@ TWIST: dict[int, tuple[int, int]] = {
 #: A twist reference more parallel than this to the segment (|sin| below) is ignored.
 MIN_TWIST_SIN = 0.25
 _BONE_OF_CHILD = {c: i for i, (_, c) in enumerate(BONES)}
-_BONE_CHILDREN = np.array([c for _, c in BONES])
+_BONE_CHILDREN = BONE_CHILDREN
 _BONE_OF_PRIMARY = np.array([_BONE_OF_CHILD.get(int(c), 0) for c in PRIMARY_CHILD])
 _PARENT_L = PARENT.tolist()
 _PRIMARY_L = PRIMARY_CHILD.tolist()

@@ -92,6 +92,11 @@ PARENT.setflags(write=False)
 #: Bones as (parent, child) joint-index pairs, one per non-root joint, in JointType order of the child.
 BONES: tuple[tuple[int, int], ...] = tuple((int(PARENT[c]), c) for c in range(N_JOINTS) if PARENT[c] >= 0)
 BONE_NAMES: tuple[str, ...] = tuple(f"{JOINT_NAMES[p]}-{JOINT_NAMES[c]}" for p, c in BONES)
+#: (24,) int64 — parent and child joint of each bone in ``BONES`` order, for vectorised indexing.
+BONE_PARENTS: np.ndarray = np.array([p for p, _ in BONES], dtype=np.int64)
+BONE_CHILDREN: np.ndarray = np.array([c for _, c in BONES], dtype=np.int64)
+BONE_PARENTS.setflags(write=False)
+BONE_CHILDREN.setflags(write=False)
 
 
 def _breadth_first_order() -> tuple[int, ...]:
@@ -192,6 +197,4 @@ def bone_lengths(positions: np.ndarray) -> np.ndarray:
     returns : (..., 24) float — length of each bone in ``BONES`` order, metres (NaN if a joint is missing)
     """
     pos = np.asarray(positions, dtype=np.float64)
-    parents = np.array([p for p, _ in BONES])
-    children = np.array([c for _, c in BONES])
-    return np.linalg.norm(pos[..., children, :] - pos[..., parents, :], axis=-1)
+    return np.linalg.norm(pos[..., BONE_CHILDREN, :] - pos[..., BONE_PARENTS, :], axis=-1)

@@ -29,7 +29,7 @@ from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
 from tracking.fusion.trunk import OnlineTrunk
-from tracking.skeleton import BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame
+from tracking.skeleton import BONE_CHILDREN, BONE_PARENTS, BONES, JOINT_INDEX, MIRROR, N_JOINTS, PARENT, TRACKED, SkeletonFrame, bone_lengths
 
 log = logging.getLogger(__name__)
 
@@ -122,9 +122,6 @@ def consensus_reference(positions: np.ndarray, states: np.ndarray, reference: np
 class OnlineBones:
     """Running mean of the fused bone lengths over well-observed poses (used when there is no bones.toml)."""
 
-    _PARENTS = np.array([p for p, _ in BONES])
-    _CHILDREN = np.array([c for _, c in BONES])
-
     def __init__(self) -> None:
         self.sum = np.zeros(len(BONES))
         self.count = np.zeros(len(BONES))
@@ -132,10 +129,8 @@ class OnlineBones:
 
     def add(self, positions: np.ndarray, good: np.ndarray) -> None:
         """positions (25, 3) world m;  good (25,) bool — joints observed this step and not coasting."""
-        pos = np.asarray(positions, dtype=np.float64)
-        bone = pos[self._CHILDREN] - pos[self._PARENTS]
-        lengths = np.sqrt((bone * bone).sum(axis=-1))                  # = skeleton.bone_lengths, without rebuilding its indices
-        ok = good[self._PARENTS] & good[self._CHILDREN] & np.isfinite(lengths)
+        lengths = bone_lengths(positions)
+        ok = good[BONE_PARENTS] & good[BONE_CHILDREN] & np.isfinite(lengths)
         self.sum += np.where(ok, lengths, 0.0)
         self.count += ok
         self._cached = None
@@ -148,7 +143,7 @@ class OnlineBones:
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = self.sum / self.count
         ready = self.count >= min_count
-        out[self._CHILDREN[ready]] = mean[ready]
+        out[BONE_CHILDREN[ready]] = mean[ready]
         self._cached = (min_count, out)
         return out.copy()
 
