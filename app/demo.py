@@ -49,11 +49,14 @@ def _free_udp_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def node_main(camera: Any, exercise: str, t0: float, seed: int, stop: Any) -> None:
-    """One simulated sensor node (a separate process): the simulator's view of the patient from ``camera``, live on LSL.
+def node_main(layout: Any, index: int, exercise: str, t0: float, seed: int, stop: Any) -> None:
+    """One simulated sensor node (a separate process): the simulator's view of the patient from camera ``index`` of
+    ``layout`` (the Calibration of every simulated sensor), live on LSL.
 
     Capture times run from ``t0`` on the machine's LSL clock, shared by every node, the headset and the robot,
-    so all see the same patient at the same instant.
+    so all see the same patient at the same instant.  Each node simulates only its own sensor but with the whole
+    layout, so it gets that sensor's own capture phase, drops and noise: like real Kinects, the four nodes are not
+    synchronised and their errors are independent.
     """
     from app import lslconfig
 
@@ -64,10 +67,13 @@ def node_main(camera: Any, exercise: str, t0: float, seed: int, stop: Any) -> No
     from tracking.sim.session import iter_frames
     from tracking.sources.outlet import MocapOutlet
 
+    camera = layout.cameras[index]
     outlet = MocapOutlet(camera.name, camera.source_id or camera.name, "A", extra_desc={"sensor": camera.name})
     parent = os.getppid()
+    sensors = (camera.name,)
     try:
-        for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration((camera,)), start_time=t0, loop=True):
+        for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration(layout.cameras), start_time=t0, loop=True,
+                                                   sensors=sensors):
             if stop.is_set() or os.getppid() != parent:   # stopped, or the app died without stopping us
                 break
             wait = capture - pylsl.local_clock()
@@ -166,7 +172,7 @@ class SimulatedLab:
     # -- sensor nodes ----------------------------------------------------------------------------
     def start_node(self, index: int) -> None:
         cam = self.calibration.cameras[index]
-        proc = self._mp.Process(target=node_main, args=(cam, self.exercise, self.t0, self.seed, self._stop),
+        proc = self._mp.Process(target=node_main, args=(self.calibration, index, self.exercise, self.t0, self.seed, self._stop),
                                 name=f"sensor-node-{cam.name}", daemon=True)
         proc.start()
         self.nodes[index] = proc

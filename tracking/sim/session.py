@@ -84,7 +84,8 @@ def to_mocap_track(track: SensorTrack, calibration: Calibration, rate: float) ->
 
 def simulate_session(exercise: str = "lifting", duration: float | None = None, seed: int = 0, effects: SensorEffects | None = None,
                      layout: Calibration | None = None, calibration_error: bool | tuple[float, float] = False,
-                     height: float = 1.75, motion: Motion | None = None, start_time: float = 0.0, **motion_args) -> SimulatedSession:
+                     height: float = 1.75, motion: Motion | None = None, start_time: float = 0.0, sensors: tuple[str, ...] | None = None,
+                     **motion_args) -> SimulatedSession:
     """Simulate one take.
 
     exercise : str — one of ``tracking.sim.motion.EXERCISES`` (ignored when ``motion`` is given)
@@ -95,6 +96,9 @@ def simulate_session(exercise: str = "lifting", duration: float | None = None, s
     calibration_error : bool | (rotation σ °, translation σ m) — error of ``calibration_used``
     motion : Motion | None — play this motion (e.g. ``Motion.from_bvh``) instead of an exercise
     start_time : float — LSL time of the first instant, s
+    sensors : tuple[str, ...] | None — simulate only these sensors of ``layout`` (None: all).  Each keeps the capture
+        phase, drops and noise it has in the whole take (its random stream is drawn in layout order either way), so
+        separate processes simulating one sensor each together stream the same take as one process simulating all
     """
     effects = effects or SensorEffects()
     layout = layout or default_layout()
@@ -103,8 +107,9 @@ def simulate_session(exercise: str = "lifting", duration: float | None = None, s
     walker = _passerby(truth, effects)
     sensor_tracks = []
     for cam in layout.cameras:
-        model = KinectModel(cam, effects)
-        sensor_tracks.append(model.observe(truth, np.random.default_rng(rng.integers(1 << 62)), walker, start_time))
+        sensor_seed = rng.integers(1 << 62)
+        if sensors is None or cam.name in sensors:
+            sensor_tracks.append(KinectModel(cam, effects).observe(truth, np.random.default_rng(sensor_seed), walker, start_time))
     used = layout
     if calibration_error:
         rot, trans = CALIBRATION_ERROR if calibration_error is True else calibration_error
@@ -144,7 +149,7 @@ def iter_frames(exercise: str = "lifting", duration: float | None = None, seed: 
     k = 0
     t0 = start_time
     while True:
-        s = simulate_session(exercise, duration, seed + k, effects, layout, False, height, motion, t0)
+        s = simulate_session(exercise, duration, seed + k, effects, layout, False, height, motion, t0, sensors=sensors)
         for item in session_frames(s):
             if sensors is None or item[1] in sensors:
                 yield item

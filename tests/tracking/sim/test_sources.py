@@ -218,3 +218,17 @@ def test_simulate_command_writes_a_session(tmp_path):
     assert all(t.layout == "A" and len(t) > 80 for t in rec.tracks)
     truth = read_trc(out / "truth.trc")
     assert truth.positions.shape[1:] == (25, 3) and (out / "calibration_true.toml").exists()
+
+
+def test_one_sensor_of_a_layout_streams_what_it_streams_in_the_whole_take():
+    """A demo node simulates only its own sensor: it must get that sensor's own capture phase and noise, not the first one's."""
+    whole = simulate_session("lifting", duration=2.0, seed=7)
+    phases = []
+    for k, cam in enumerate(whole.calibration.cameras):
+        alone = simulate_session("lifting", duration=2.0, seed=7, sensors=(cam.name,))
+        assert [t.name for t in alone.tracks] == [cam.name]
+        np.testing.assert_array_equal(alone.tracks[0].times, whole.tracks[k].times)
+        np.testing.assert_array_equal(alone.tracks[0].positions, whole.tracks[k].positions)
+        phases.append(alone.sensor_tracks[0].capture_times[0])
+    # unsynchronised sensors: four different capture phases within one 30 Hz period
+    assert len({round(p, 6) for p in phases}) == len(phases)
