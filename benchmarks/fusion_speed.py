@@ -3,8 +3,11 @@
 Real time: one ``RealtimeFusion.step`` for 25 joints × 4 sensors (each sensor
 with a new frame every step) at 256, 1024 and 4096 particles per joint, and
 the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
-App tick: what the application loop spends per 75 Hz display tick — ``update`` of the
-sensor frames that arrived since the previous tick (4 sensors at 30 Hz), then ``step``.
+App tick: what the application loop runs, as ``app.loop`` runs it — the app's default
+``[fusion]`` and ``[app]`` settings (rehabvr.toml), the demo's exercise, four sensors at 30 Hz
+with their own capture phases, each frame arriving after its own transport delay; at every
+loop frame (``loop_hz``, 75 Hz) ``update`` of the frames that arrived since the previous one,
+and a ``step`` when any arrived, else when ``FUSION_MAX_GAP_S`` (1/30 s) passed since the last.
 Offline: ``fuse_recording`` frames per second and × real time at 1024 and 4096
 particles: forward only, forward + RTS smoother (the default) and forward-backward
 particle passes (``smoother = "particle"``); one thread, then numba's threads with
@@ -44,6 +47,12 @@ def _session(duration: float, seed: int = 0):
     return s, [f for _, _, f in session_frames(s)]
 
 
+def _app_session(exercise: str, duration: float, seed: int = 0):
+    from tracking.sim.session import simulate_session
+
+    return simulate_session(exercise, duration=duration, seed=seed)
+
+
 def _frames_by_tick(frames, rate: float = 30.0):
     """Group the sensor frames into display ticks: [(t, [frames since the previous tick])]."""
     t_end = frames[-1].time
@@ -72,20 +81,58 @@ def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSetting
     return 1e3 * np.array(wall), 1e3 * np.array(cpu)
 
 
-def app_tick_ms(calibration, ticks, settings: FusionSettings, warmup: int = 40) -> tuple[np.ndarray, np.ndarray]:
-    """Per display tick (wall, CPU) time of what the application loop calls: ``update`` for every sensor frame
-    that arrived since the previous tick, then ``step`` (as ``app.loop``), ms."""
-    fusion = RealtimeFusion(calibration, settings, np.random.default_rng(0))
-    wall, cpu = [], []
-    for n, (t, batch) in enumerate(ticks):
-        t0, c0 = time.perf_counter(), time.process_time()
+#: Transport delay of a sensor frame from capture to the main PC's inlet (LSL over the lab's network), s: uniform in this range.
+ARRIVAL_DELAY_S = (0.002, 0.012)
+
+
+def app_arrivals(session, loop_hz: float, rng: np.random.Generator) -> list[tuple[float, list]]:
+    """The sensor frames of ``session`` as the loop sees them: [(loop frame time s, [frames arrived since the previous
+    loop frame])], frames arriving at capture time + a random transport delay (ARRIVAL_DELAY_S)."""
+    from tracking.sim.session import session_frames
+
+    items = sorted(((capture + rng.uniform(*ARRIVAL_DELAY_S), n, frame) for n, (capture, _, frame) in enumerate(session_frames(session))),
+                   key=lambda x: (x[0], x[1]))
+    period, ticks, i = 1.0 / loop_hz, [], 0
+    t = items[0][0]
+    while i < len(items):
+        t += period
+        batch = []
+        while i < len(items) and items[i][0] <= t:
+            batch.append(items[i][2])
+            i += 1
+        ticks.append((t, batch))
+    return ticks
+
+
+def app_tick_ms(calibration, ticks, settings: FusionSettings, warmup_s: float = 4.0) -> dict[str, np.ndarray | int]:
+    """The fusion stage of the application loop, frame by frame, with its step policy (``app.loop``): ``update`` for
+    every frame that arrived, then ``step`` when any arrived or ``FUSION_MAX_GAP_S`` passed since the last step.
+
+    returns : {"wall", "cpu": (S,) ms per loop frame that stepped (update + step, on this thread);
+    "frame_cpu": (F,) ms per loop frame (0 where nothing ran); "steps", "frames"} after ``warmup_s`` (start-up and the
+    first trunk-model fit, ~3 s, are left out)
+    """
+    from app.loop import FUSION_MAX_GAP_S
+
+    fusion = RealtimeFusion(calibration, settings, np.random.default_rng(settings.seed))
+    wall, cpu, frame_cpu = [], [], []
+    last_step, start = -np.inf, ticks[0][0] + warmup_s
+    for t, batch in ticks:
+        t0, c0 = time.perf_counter(), time.thread_time()
         for f in batch:
             fusion.update(f)
-        fusion.step(t)
-        if n >= warmup:
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-    return 1e3 * np.array(wall), 1e3 * np.array(cpu)
+        stepped = bool(batch) or t - last_step >= FUSION_MAX_GAP_S
+        if stepped:
+            fusion.step(t)
+            last_step = t
+        w, c = time.perf_counter() - t0, time.thread_time() - c0
+        if t >= start:
+            frame_cpu.append(c)
+            if stepped:
+                wall.append(w)
+                cpu.append(c)
+    return {"wall": 1e3 * np.array(wall), "cpu": 1e3 * np.array(cpu), "frame_cpu": 1e3 * np.array(frame_cpu),
+            "steps": len(cpu), "frames": len(frame_cpu)}
 
 
 def loop_step_ms(particles: int, steps: int, settings: FusionSettings, rng: np.random.Generator) -> np.ndarray:
@@ -146,6 +193,30 @@ def offline_rate(session, particles: int, settings: FusionSettings) -> tuple[flo
     return len(traj) / elapsed, duration / elapsed, duration / cpu
 
 
+def print_app_tick(duration: float, repeat: int = 1) -> None:
+    """Time the app tick (``app_tick_ms``) over the demo's exercise and print the figures."""
+    from app.config import load_config
+
+    config = load_config(None)
+    app_session = _app_session(config.app.demo_exercise, max(duration, 12.0))   # the trunk model is fitted after ~3 s
+    app_ticks = app_arrivals(app_session, config.app.loop_hz, np.random.default_rng(1))
+    for _ in range(repeat):
+        app = app_tick_ms(app_session.calibration_used, app_ticks, config.fusion)
+        print_app_figures(config, app)
+
+
+def print_app_figures(config, app) -> None:
+    """One app-tick run's figures."""
+    cpu = app["cpu"]
+    print(f"app tick ({config.app.demo_exercise}, app's [fusion] settings: {config.fusion.particles} particles,"
+          f" trunk model {'on' if config.fusion.trunk_model_realtime else 'off'}, joint model {config.fusion.joint_model or 'none'};"
+          f" 4 unsynchronised sensors at 30 Hz, {config.app.loop_hz:.0f} Hz loop, the loop's step policy):")
+    print(f"  per step (update + step, loop thread): median CPU {np.median(cpu):.2f} ms, 90th percentile {np.percentile(cpu, 90):.2f},"
+          f" 99th {np.percentile(cpu, 99):.2f}, max {cpu.max():.2f}; median wall {np.median(app['wall']):.2f} ms")
+    print(f"  per loop frame: mean CPU {app['frame_cpu'].mean():.2f} ms, median {np.median(app['frame_cpu']):.2f};"
+          f" {app['steps'] / app['frames']:.2f} steps per frame; target: <= 0.6 ms median per step")
+
+
 #: Offline variants timed: (label, settings changes).  The default is the forward pass with the RTS smoother.
 _DEFAULT = {"smoothing": True, "smoother": "rts"}
 _VARIANTS = (("forward only                 ", {"smoothing": False}),
@@ -157,10 +228,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a few seconds each)")
     parser.add_argument("--numpy", action="store_true", help="also time the offline numpy path (the fallback without numba)")
+    parser.add_argument("--app", action="store_true", help="only the app tick (for alternating before/after runs)")
+    parser.add_argument("--repeat", type=int, default=1, help="app tick runs (each a fresh fusion over the same arrivals)")
     args = parser.parse_args(argv)
     settings = FusionSettings()
     rng = np.random.default_rng(0)
     duration = 6.0 if args.quick else 20.0
+    if args.app:
+        print(f"load average now: {', '.join(f'{v:.2f}' for v in os.getloadavg())} (timings are inflated by other processes)")
+        offline_rate(_app_session("walking", 2.0), 64, settings)   # numba kernels compiled (or loaded) before timing
+        print_app_tick(duration, args.repeat)
+        return 0
     session, frames = _session(duration)
     ticks = _frames_by_tick(frames)
     loop_steps = 10 if args.quick else 40
@@ -175,12 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {particles:>9}  {np.median(vec):8.2f} / {np.percentile(vec, 90):7.2f}  {np.median(vec_cpu):6.2f}"
               f"  {np.median(loop):8.2f} / {np.percentile(loop, 90):7.2f}  {np.median(loop) / np.median(vec):7.1f}x")
     print("  target: <= 2 ms median at 1024 particles")
-    app_ticks = _frames_by_tick(frames, rate=75.0)
-    tick, tick_cpu = app_tick_ms(session.calibration_used, app_ticks, settings)
-    per_tick = np.mean([len(b) for _, b in app_ticks])
-    print(f"app tick: update+step median {np.median(tick):.2f} ms wall / {np.percentile(tick, 90):.2f} ms 90th percentile;"
-          f" median CPU {np.median(tick_cpu):.2f} ms, 99th percentile {np.percentile(tick_cpu, 99):.2f}, max {tick_cpu.max():.2f}"
-          f" ({settings.particles} particles, 4 sensors at 30 Hz, 75 Hz ticks, {per_tick:.1f} sensor frames per tick)")
+    print_app_tick(duration, args.repeat)
     print(f"offline fusion of a {duration:.0f} s simulated walk at 30 Hz, whole fuse_recording pipeline"
           " (x real time on the wall clock; in CPU time):")
     for particles in (1024, 4096):
