@@ -19,7 +19,11 @@ Per-stage figures are CPU time of the loop thread (``time.thread_time``):
 work other threads do — the LSL receivers, the recorder's writer, the headset
 reader thread, which also runs the simulated DK2's report synthesis (the
 headset firmware's work in a real session) — is not in them.  Target:
-everything except the GPU's own work ≤ 4 ms median per frame.  Other processes
+everything except the GPU's own work ≤ 4 ms median per frame.  So that work moved
+off the loop thread stays in sight, each phase also prints every thread's CPU
+per frame (mean, from the kernel's per-thread accounting): the loop thread, the
+headset reader, the LSL receivers, the recorder, and native threads (liblsl's;
+on llvmpipe, Mesa's rasteriser threads).  Other processes
 compete for this machine's two cores, which inflates every figure.
 
     .venv/bin/python benchmarks/app_frame.py [--duration 60] [--quick] [--json]
@@ -39,8 +43,39 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 BUDGET_MS = 1e3 / 75.0
+#: Kernel clock ticks per second (/proc/<pid>/task/<tid>/stat counts CPU time in these).
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+#: Python thread name prefixes → the group the per-thread table shows them in.
+THREAD_GROUPS = (("MainThread", "loop (main thread)"), ("headset-reader", "headset reader"), ("lsl-", "LSL receivers"),
+                 ("recorder-", "recorder writer"), ("xdf-flush-", "recorder writer"), ("frame-stall-watch", "stall watch"))
 CPU_TARGET_MS = 4.0
 TINY = (16, 16)
+
+
+def thread_cpu() -> dict[int, float]:
+    """CPU seconds (user + system) of every thread of this process so far, by native thread id (Linux /proc)."""
+    out = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:   # the thread ended meanwhile
+            continue
+        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS   # utime, stime (fields 14, 15 of stat)
+    return out
+
+
+def thread_groups(before: dict[int, float], after: dict[int, float], frames: int) -> dict[str, float]:
+    """ms of CPU per frame of each thread group between two ``thread_cpu`` snapshots; threads Python did not start
+    (liblsl's, Mesa's) are "native (liblsl, Mesa)"."""
+    import threading
+
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    groups: dict[str, float] = {}
+    for tid, cpu in after.items():
+        name = names.get(tid)
+        group = "native (liblsl, Mesa)" if name is None else next((g for prefix, g in THREAD_GROUPS if name.startswith(prefix)), "other Python")
+        groups[group] = groups.get(group, 0.0) + (cpu - before.get(tid, 0.0)) * 1e3 / max(frames, 1)
+    return groups
 
 
 def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye_size) -> dict:
@@ -74,9 +109,11 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
         nonlocal steps
         steps += bool(state.fused_new)
 
+    cpu0 = thread_cpu()
     loop.run(duration=seconds, on_frame=count)
     n = max(loop.stats.frames, 1)
     summary = loop.stats.summary()
+    summary["threads"] = thread_groups(cpu0, thread_cpu(), n)
     summary["renderer"] = gl.info.get("GL_RENDERER", "?")
     summary["reports_per_frame"] = (rig.headset.device.reports - reports0) / n
     summary["sensor_frames_per_frame"] = sum(v.frames - frames0.get(k, 0) for k, v in rig.ingest.stats().items() if v.sensor is not None) / n
@@ -172,6 +209,11 @@ def stage_table(summary: dict, indent: str = "  ") -> None:
     cpu = summary["cpu"]
     print(f"{indent}{'total':<10} {cpu['median']:>8.3f} {cpu['mean']:>8.3f} {cpu['p95']:>8.3f}   (target <= {CPU_TARGET_MS:.1f} ms median: "
           f"{'met' if cpu['median'] <= CPU_TARGET_MS else 'NOT met'})")
+    threads = summary.get("threads") or {}
+    if threads:
+        parts = ", ".join(f"{g} {v:.2f}" for g, v in sorted(threads.items(), key=lambda kv: -kv[1]))
+        print(f"{indent}every thread of the process, mean ms of CPU per frame (kernel accounting): {parts}; "
+              f"all threads {sum(threads.values()):.2f}")
 
 
 def frame_lines(summary: dict, indent: str = "  ") -> None:
