@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.files import Calibration
+from tracking.fusion import obskernels
 from tracking.fusion.align import SensorToWorld
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, legs_swapped, nanmedian, swap_legs
@@ -175,6 +176,7 @@ class RealtimeFusion:
         self.room_centre = positions.mean(axis=0)
         self.bank = ParticleBank(N_JOINTS, particles or self.settings.particles, self.rng, self.settings)
         self.v_max = max_speeds(self.settings)
+        self._obs_params = obskernels.observation_params(self.settings, CONSENSUS_MIN)
         self.skips = SkipLog()
         self.bones = bones
         self.online_bones = OnlineBones()
@@ -307,7 +309,10 @@ class RealtimeFusion:
             return empty
         cands = np.stack([f.positions for f in frames])
         cand_states = np.stack([f.states for f in frames])
-        if reference is not None:
+        if reference is not None and obskernels.HAVE_NUMBA:
+            dist = np.zeros(len(cands))
+            obskernels.body_distances(cands, reference, dist)
+        elif reference is not None:
             dist = body_distance(cands, reference)
         else:
             dist = np.linalg.norm(body_centre(cands)[:, :2] - self.room_centre[:2], axis=-1)
@@ -336,16 +341,17 @@ class RealtimeFusion:
             reference = start[1]
         else:
             slack = 3.0 * np.where(np.isfinite(self._sigma), self._sigma, 1.0)
-        mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
-        pos, st = apply_mirror(pos, st, mirrored)
-        if self.settings.leg_swap_check:
-            pos, st = swap_legs(pos, st, legs_swapped(pos, reference[None], self.settings.leg_swap_margin))
         sensor_positions = np.array([self._camera_position[n] for n in names])
-        judge, consensus = consensus_reference(pos, st, reference)
-        raw = observation_quality(pos, st, sensor_positions, judge, self.settings, np.where(consensus, 0.0, slack))
-        raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
         previous = np.stack([self._sensors[n].quality for n in names])
-        quality = anti_jitter(previous, raw, self.settings.quality_rise)
+        if obskernels.HAVE_NUMBA:   # the same arithmetic in one compiled call (obskernels), bit for bit
+            pos, st = np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(st, dtype=np.float64)
+            quality, mirrored = np.zeros((len(names), N_JOINTS)), np.zeros(len(names), dtype=bool)
+            slack = np.broadcast_to(slack, (N_JOINTS,)).astype(np.float64)
+            # (the reference is copied: at start-up it may be a row of ``pos``, which the kernel relabels in place)
+            obskernels.observe(pos, st, np.array(reference, dtype=np.float64), slack, sensor_positions, previous, self._obs_params,
+                               quality, mirrored, np.zeros((N_JOINTS, 3)))
+        else:
+            quality, mirrored, pos, st = self._judge(pos, st, reference, slack, sensor_positions, previous)
         mean_quality, mirror_flags = quality.mean(axis=1).tolist(), mirrored.tolist()
         for i, name in enumerate(names):
             state = self._sensors[name]
@@ -355,6 +361,19 @@ class RealtimeFusion:
             d.mirror_events += int(mirror_flags[i])
             d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), ids[pick[i]], mean_quality[i], frames[pick[i]].time
         return pos, quality, names
+
+    def _judge(self, pos: np.ndarray, st: np.ndarray, reference: np.ndarray, slack: np.ndarray | float, sensor_positions: np.ndarray,
+               previous: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Mirror and leg-swap tests, consensus reference, quality and anti-jitter of the K chosen skeletons with numpy
+        (``obskernels.observe`` computes the same): (quality (K, 25), mirrored (K,), positions, states relabelled)."""
+        mirrored = is_mirrored(pos, reference[None], self.settings.mirror_margin)
+        pos, st = apply_mirror(pos, st, mirrored)
+        if self.settings.leg_swap_check:
+            pos, st = swap_legs(pos, st, legs_swapped(pos, reference[None], self.settings.leg_swap_margin))
+        judge, consensus = consensus_reference(pos, st, reference)
+        raw = observation_quality(pos, st, sensor_positions, judge, self.settings, np.where(consensus, 0.0, slack))
+        raw *= np.where(mirrored, self.settings.mirrored_weight, 1.0)[:, None]
+        return anti_jitter(previous, raw, self.settings.quality_rise), mirrored, pos, st
 
     # ------------------------------------------------------------------ filter step
     def bone_lengths_per_joint(self) -> np.ndarray:

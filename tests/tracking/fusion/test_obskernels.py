@@ -1,0 +1,75 @@
+"""The compiled observation path (obskernels) against the numpy functions it replaces: the same numbers, bit for bit."""
+
+import numpy as np
+import pytest
+
+from tracking.fusion import obskernels
+from tracking.fusion.correspondence import LEG_SWAP, body_distance
+from tracking.fusion.realtime import CONSENSUS_MIN, RealtimeFusion
+from tracking.fusion.settings import FusionSettings
+from tracking.fusion.testing import TEMPLATE
+from tracking.skeleton import INFERRED, MIRROR, NOT_TRACKED, TRACKED
+
+pytestmark = pytest.mark.skipif(not obskernels.HAVE_NUMBA, reason="numba not installed (the numpy path runs)")
+
+
+def _bodies(rng, k, reference):
+    """k noisy skeletons near ``reference``: some mirrored, some with the legs swapped, joints missing or inferred."""
+    pos = reference[None] + rng.normal(0, 0.03, (k, 25, 3))
+    for i in range(k):
+        if rng.random() < 0.35:
+            pos[i] = pos[i][MIRROR]
+        if rng.random() < 0.35:
+            pos[i] = pos[i][LEG_SWAP]
+    pos[rng.random((k, 25)) < 0.15] = np.nan
+    states = rng.choice([NOT_TRACKED, INFERRED, TRACKED, TRACKED, TRACKED], (k, 25)).astype(np.float64)
+    states[np.isnan(pos).any(axis=-1)] = NOT_TRACKED
+    if rng.random() < 0.1:
+        pos[0] = np.nan
+    return pos, states
+
+
+def _fusion(settings):
+    from tracking.fusion.testing import default_calibration
+
+    return RealtimeFusion(default_calibration(), settings, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("leg_check", [True, False])
+def test_observe_matches_the_numpy_path(rng, leg_check):
+    settings = FusionSettings(leg_swap_check=leg_check)
+    fusion = _fusion(settings)
+    params = obskernels.observation_params(settings, CONSENSUS_MIN)
+    flips = 0
+    for trial in range(150):
+        k = int(rng.integers(1, 5))
+        reference = TEMPLATE + [1.5, 1.5, 0.0] + rng.normal(0, 0.01, (25, 3))
+        if trial % 10 == 0:
+            reference[rng.random(25) < 0.2] = np.nan
+        pos, st = _bodies(rng, k, reference)
+        slack = rng.uniform(0, 0.1, 25) if trial % 2 else np.zeros(25)
+        sensors = rng.uniform(-0.5, 3.5, (k, 3))
+        previous = rng.random((k, 25))
+        q_ref, m_ref, p_ref, s_ref = fusion._judge(pos.copy(), st.copy(), reference, slack, sensors, previous)
+        quality, mirrored, judge = np.zeros((k, 25)), np.zeros(k, dtype=bool), np.zeros((25, 3))
+        p, s = pos.copy(), st.copy()
+        obskernels.observe(p, s, reference, slack, sensors, previous, params, quality, mirrored, judge)
+        flips += int(mirrored.sum())
+        assert np.array_equal(mirrored, m_ref)
+        assert np.array_equal(p, p_ref, equal_nan=True) and np.array_equal(s, s_ref)
+        assert np.array_equal(quality, q_ref), np.abs(quality - q_ref).max()
+    assert flips > 20   # the mirror branch was exercised
+
+
+def test_body_distances_match_the_numpy_path(rng):
+    reference = TEMPLATE + [1.5, 1.5, 0.0]
+    for _ in range(100):
+        n = int(rng.integers(1, 7))
+        cands = reference[None] + rng.normal(0, 0.05, (n, 25, 3)) + rng.normal(0, 0.5, (n, 1, 3))
+        cands[rng.random((n, 25)) < 0.3] = np.nan
+        cands[rng.random(n) < 0.2] = np.nan
+        flip = rng.random(n) < 0.3
+        cands[flip] = cands[flip][:, MIRROR]
+        out = np.zeros(n)
+        obskernels.body_distances(cands, reference, out)
+        assert np.array_equal(out, body_distance(cands, reference))
