@@ -121,18 +121,36 @@ class Mesh:
             return np.stack([world_pose[:3, 3], world_pose[:3, 3]])
         if self.skinned:
             if self.skin.bounds is not None:  # the posed skeleton's box (node frame), set with the matrices
-                pts = box_corners(*self.skin.bounds) @ world_pose[:3, :3].T + world_pose[:3, 3]
-                return np.stack([pts.min(axis=0), pts.max(axis=0)])
-            pad = self.skin.bound_padding
-            pts = box_corners(*self.bounds) @ world_pose[:3, :3].T + world_pose[:3, 3]
-            return np.stack([pts.min(axis=0) - pad, pts.max(axis=0) + pad])
-        corners = box_corners(*self.bounds)
+                return moved_box(self.skin.bounds, world_pose)
+            return moved_box(self.bounds, world_pose, self.skin.bound_padding)
         if self.instances is None:
-            pts = corners @ world_pose[:3, :3].T + world_pose[:3, 3]
-        else:  # every instance's box at once: (K, 8, 3)
-            poses = world_pose @ self.instances.astype(np.float64)
-            pts = (corners @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]).reshape(-1, 3)
+            return moved_box(self.bounds, world_pose)
+        corners = box_corners(*self.bounds)  # every instance's box at once: (K, 8, 3)
+        poses = world_pose @ self.instances.astype(np.float64)
+        pts = (corners @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]).reshape(-1, 3)
         return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+
+def moved_box(box: np.ndarray, pose: np.ndarray, pad: float = 0.0) -> np.ndarray:
+    """(2, 3) float AABB of the box ``box`` (2, 3: min, max; node frame) moved by ``pose`` (4, 4 ``T_world_node``), grown by ``pad``.
+
+    Per world axis i: t_i + Σ_j min(R_ij·lo_j, R_ij·hi_j) (max for the top), the extreme of the eight moved
+    corners without forming them; exact for axis-aligned poses.  Plain floats: a few dozen operations cost less
+    than the numpy calls that would do them (this runs for every moving node, every frame).
+    """
+    (l0, l1, l2), (h0, h1, h2) = box.tolist()
+    lo, hi = [], []
+    for r0, r1, r2, t in pose[:3].tolist():
+        a0, b0, a1, b1, a2, b2 = r0 * l0, r0 * h0, r1 * l1, r1 * h1, r2 * l2, r2 * h2
+        if a0 > b0:
+            a0, b0 = b0, a0
+        if a1 > b1:
+            a1, b1 = b1, a1
+        if a2 > b2:
+            a2, b2 = b2, a2
+        lo.append(a0 + a1 + a2 + t - pad)
+        hi.append(b0 + b1 + b2 + t + pad)
+    return np.array((lo, hi))
 
 
 #: Which of (min, max) each of a box's 8 corners takes per axis.

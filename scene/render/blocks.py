@@ -25,8 +25,8 @@ def frame_block(view_proj: np.ndarray, light_vp: np.ndarray, to_light: np.ndarra
     """The per-pass block: (4, 4) view-projection and light view-projection, unit (3,) direction toward the light
     (world), (3,) light colour and ambient (linear RGB), (3,) camera position (world, m), shadow switch and texel size (uv)."""
     out = np.zeros(FRAME_BYTES // 4, dtype=np.float32)
-    out[0:16] = np.asarray(view_proj, dtype=np.float32).T.ravel()
-    out[16:32] = np.asarray(light_vp, dtype=np.float32).T.ravel()
+    out[0:16].reshape(4, 4)[...] = np.asarray(view_proj).T     # column-major, converted to float32 by the assignment
+    out[16:32].reshape(4, 4)[...] = np.asarray(light_vp).T
     out[32:35] = to_light
     out[36:39] = light_color
     out[40:43] = ambient
@@ -40,10 +40,11 @@ def object_block(world: np.ndarray, material: Material) -> bytes:
     rotation/scale part) and the material (base colour, emissive, shininess, metalness, unlit, texture flag)."""
     out = np.zeros(OBJECT_BYTES // 4, dtype=np.float32)
     w = np.asarray(world, dtype=np.float64)
-    out[0:16] = w.astype(np.float32).T.ravel()
-    normal = np.eye(4, dtype=np.float32)
-    normal[:3, :3] = np.linalg.inv(w[:3, :3]).T
-    out[16:32] = normal.T.ravel()
+    out[0:16].reshape(4, 4)[...] = w.T
+    # the normal matrix N = inverse transpose of the 3 × 3 part, stored column-major: the rows of inv(R), then 1
+    normal = out[16:32].reshape(4, 4)
+    normal[:3, :3] = np.linalg.inv(w[:3, :3])
+    normal[3, 3] = 1.0
     out[32:36] = material.base_color
     out[36:39] = material.emissive
     out[40:44] = (material.shininess, material.metalness, 1.0 if material.unlit else 0.0, 0.0 if material.texture is None else 1.0)

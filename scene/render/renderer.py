@@ -366,23 +366,37 @@ class Renderer:
         """(VAO, instances, texture, cull, mode, skinned) to draw one mesh with the surface program, rebuilt only when the mesh changed."""
         rec = self._records.get(mesh.uid)
         if rec is not None and rec[0] == _mesh_version(mesh):
-            return rec[1]
+            body = rec[1]
+            if mesh.instances is None:
+                return body
+            buf, n = self.resources.instances(mesh)  # new instances (cables, overlays) go into the same buffer: same VAO
+            if buf is rec[2]:
+                return body if n == body[1] else (body[0], n, *body[2:])
         vao, n = self._program_vao(mesh, "surface")
         mat = mesh.material
         body = (vao, n, self.resources.texture(mat), not (mat.double_sided or mesh.mode == "lines"),
                 moderngl.LINES if mesh.mode == "lines" else moderngl.TRIANGLES, mesh.skinned)
-        self._records[mesh.uid] = (_mesh_version(mesh), body)
+        self._records[mesh.uid] = (_mesh_version(mesh), body, self._instance_buffer(mesh))
         return body
 
     def _depth_record(self, mesh) -> tuple:
         """(VAO, instances, skinned) to draw one mesh into the shadow map, rebuilt only when the mesh changed (as ``_record``)."""
         rec = self._depth_records.get(mesh.uid)
         if rec is not None and rec[0] == _mesh_version(mesh):
-            return rec[1]
+            body = rec[1]
+            if mesh.instances is None:
+                return body
+            buf, n = self.resources.instances(mesh)
+            if buf is rec[2]:
+                return body if n == body[1] else (body[0], n, body[2])
         vao, n = self._program_vao(mesh, "depth")
         body = (vao, n, mesh.skinned)
-        self._depth_records[mesh.uid] = (_mesh_version(mesh), body)
+        self._depth_records[mesh.uid] = (_mesh_version(mesh), body, self._instance_buffer(mesh))
         return body
+
+    def _instance_buffer(self, mesh) -> moderngl.Buffer | None:
+        """The buffer holding ``mesh``'s instances (uploaded when they changed), None for a mesh drawn once."""
+        return None if mesh.instances is None else self.resources.instances(mesh)[0]
 
     def _program_vao(self, mesh, kind: str):
         """(VAO, instance count) of ``mesh`` for the ``kind`` ("surface" or "depth") program of its skinning and instancing."""
@@ -416,5 +430,6 @@ class Renderer:
 
 
 def _mesh_version(mesh) -> tuple:
-    """What a cached draw record of ``mesh`` depends on: its geometry, its instances, whether it is skinned."""
-    return (mesh.version, mesh.instance_version, mesh.skin is not None)
+    """What a cached draw record of ``mesh`` depends on: its geometry, whether it is skinned, whether it is instanced (new
+    instances only change the count and the buffer's contents; the record checks the buffer is still the same one)."""
+    return (mesh.version, mesh.skin is not None, mesh.instances is not None)
