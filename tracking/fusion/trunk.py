@@ -15,6 +15,7 @@ segment alone.  Positions are world metres, (..., 25, 3).
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,10 @@ TRUNK = np.array([J[n] for n in ("SpineBase", "SpineMid", "SpineShoulder", "Neck
 MIN_JOINTS = 5
 #: Procrustes iterations when learning the template.
 ITERATIONS = 3
+#: Poses per stage of the real-time refit: one batched Kabsch over this many poses costs ~0.2 ms here.
+REFIT_CHUNK = 64
+#: Trunk joints whose lean-dependent least squares run per stage of the real-time refit (~40 us each).
+LSTSQ_PER_STAGE = 4
 
 
 def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,12 +48,21 @@ def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple
     cx = np.einsum("nm,nmi->ni", w, x)
     h = np.einsum("nm,nmi,nmj->nij", w, source[None] - cs[:, None], x - cx[:, None])   # H = Σ w s̃ x̃ᵀ
     u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", u, vt)))
+    d = _det_sign(np.einsum("nij,njk->nik", u, vt))
     fix = np.ones((len(h), 3))
     fix[:, 2] = d
     r = np.einsum("nji,nj,nkj->nik", vt, fix, u)                                        # R = V diag(1, 1, d) Uᵀ
     t = cx - np.einsum("nij,nj->ni", r, cs)
     return r, t
+
+
+def _det_sign(m: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations or reflections → (N,) sign of det (±1), by the cofactor expansion along the first row.
+    The same signs as np.sign(np.linalg.det(m)) for these orthogonal matrices (|det| = 1), at a fifth of the cost."""
+    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    det = a * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1]) - b * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0]) \
+        + c * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0])
+    return np.sign(det)
 
 
 def kabsch_shapes(sources: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +73,7 @@ def kabsch_shapes(sources: np.ndarray, target: np.ndarray, weights: np.ndarray) 
     cx = np.einsum("nm,nmi->ni", w, x)
     h = np.einsum("nm,nmi,nmj->nij", w, sources - cs[:, None], x - cx[:, None])
     u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", u, vt)))
+    d = _det_sign(np.einsum("nij,njk->nik", u, vt))
     fix = np.ones((len(h), 3))
     fix[:, 2] = d
     r = np.einsum("nji,nj,nkj->nik", vt, fix, u)
@@ -82,6 +96,35 @@ def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None, initi
     sigma : (T, 25) m fused spread (weights 1/σ²), optional.  Poses with fewer than MIN_JOINTS trunk joints are left out.
     initial : (8, 3) starting template (e.g. the previous fit, so one iteration suffices), optional
     """
+    return run_stages(_template_stages(positions, sigma, initial, iterations, None))
+
+
+def run_stages(stages: Generator) -> object:
+    """Drive a staged computation (a generator that yields between stages) to its end; returns its result."""
+    while True:
+        try:
+            next(stages)
+        except StopIteration as done:
+            return done.value
+
+
+def _kabsch_stages(source: np.ndarray, target: np.ndarray, weights: np.ndarray, chunk: int | None) -> Generator:
+    """``kabsch`` over the poses ``chunk`` at a time (all at once for None), yielding between chunks; returns (R, t).
+    Each pose's fit is its own arithmetic, so the chunked result is the whole batch's bit for bit (tested)."""
+    size = len(target) if chunk is None else chunk
+    rs, ts = [], []
+    for start in range(0, len(target), max(size, 1)):
+        if start:
+            yield
+        r, t = kabsch(source, target[start:start + size], weights[start:start + size])
+        rs.append(r)
+        ts.append(t)
+    return (rs[0], ts[0]) if len(rs) == 1 else (np.concatenate(rs), np.concatenate(ts))
+
+
+def _template_stages(positions: np.ndarray, sigma: np.ndarray | None, initial: np.ndarray | None, iterations: int,
+                     chunk: int | None) -> Generator:
+    """``trunk_template`` as stages (see ``_kabsch_stages``); returns the (8, 3) template or None."""
     trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
     w = _weights(trunk, None if sigma is None else np.asarray(sigma)[:, TRUNK])
     good = (w > 0).sum(axis=1) >= MIN_JOINTS
@@ -93,7 +136,7 @@ def trunk_template(positions: np.ndarray, sigma: np.ndarray | None = None, initi
     first = trunk[np.flatnonzero(full)[0]] if full.any() else np.nan_to_num(trunk[0])
     template = (initial if initial is not None else first) - (initial if initial is not None else first).mean(axis=0)
     for _ in range(iterations):
-        r, t = kabsch(template, trunk, w)
+        r, t = yield from _kabsch_stages(template, trunk, w, chunk)
         # each pose brought back into the template frame: Rᵀ (x − t)
         back = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])
         template = np.nansum(back * w[..., None], axis=0) / np.maximum(w.sum(axis=0)[:, None], 1e-12)
@@ -161,20 +204,31 @@ def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None, prev
 
     previous : an earlier fit to start from (one Procrustes iteration instead of ITERATIONS)
     """
-    template = trunk_template(positions, sigma, None if previous is None else previous.mean, 1 if previous is not None else ITERATIONS)
+    return run_stages(fit_trunk_model_stages(positions, sigma, previous))
+
+
+def fit_trunk_model_stages(positions: np.ndarray, sigma: np.ndarray | None = None, previous: TrunkModel | None = None,
+                           chunk: int | None = None) -> Generator:
+    """``fit_trunk_model`` as a generator that yields between stages (Kabsch over ``chunk`` poses, one joint's least
+    squares, ...) and returns the TrunkModel or None; with ``chunk = None`` each Kabsch takes every pose at once.
+    The result does not depend on ``chunk`` (bit for bit): the real-time refit runs one stage per step."""
+    template = yield from _template_stages(positions, sigma, None if previous is None else previous.mean,
+                                           1 if previous is not None else ITERATIONS, chunk)
     if template is None:
         return None
     trunk = np.asarray(positions, dtype=np.float64)[:, TRUNK]
     w = _weights(trunk, None if sigma is None else np.asarray(sigma)[:, TRUNK])
     good = ((w > 0).sum(axis=1) >= MIN_JOINTS) & (w[:, :2] > 0).all(axis=1)
     trunk, w = trunk[good], w[good]
-    r, t = kabsch(template, trunk, w)
+    r, t = yield from _kabsch_stages(template, trunk, w, chunk)
     theta = _inclination(r, template)
     local = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])             # Rᵀ (x − t), (N, 8, 3)
     if np.ptp(theta) < np.radians(5.0):
         return TrunkModel(template, np.zeros_like(template))
     mean, slope = np.zeros_like(template), np.zeros_like(template)
     for m in range(len(TRUNK)):
+        if m % LSTSQ_PER_STAGE == 0:
+            yield
         ok = w[:, m] > 0
         a = np.column_stack([np.ones(ok.sum()), theta[ok]]) * np.sqrt(w[ok, m])[:, None]
         beta = np.linalg.lstsq(a, local[ok, m] * np.sqrt(w[ok, m])[:, None], rcond=None)[0]
@@ -217,14 +271,24 @@ class OnlineTrunk:
 
     window_s : poses kept for the fit, s;  every_s : refit period, s;  sample_s : one pose kept per this period, s
     min_poses : poses needed before the first fit (until then poses pass unchanged)
+    chunk : poses per Kabsch stage of the refit (None: the whole refit inside one ``apply``)
+
+    A refit (~2–3 ms over a 30 s window) would cost one display frame all of it, so it runs in stages, one per
+    ``apply`` (``fit_trunk_model_stages``: a batched Kabsch over ``chunk`` poses, one joint's least squares, ...),
+    on a snapshot of the poses taken when it is due; the new model replaces the old one when its last stage is done
+    (about twenty steps, well under ``every_s``).  Staged on the loop thread rather than on a worker: the fit is
+    numpy on small arrays, which holds the GIL nearly throughout, so a thread would take the same CPU from the loop
+    in unpredictable slices; staged, each step's share is bounded and the result is deterministic.
     """
 
-    def __init__(self, window_s: float = 30.0, every_s: float = 2.0, sample_s: float = 0.1, min_poses: int = 30):
-        self.window_s, self.every_s, self.sample_s, self.min_poses = window_s, every_s, sample_s, min_poses
+    def __init__(self, window_s: float = 30.0, every_s: float = 2.0, sample_s: float = 0.1, min_poses: int = 30,
+                 chunk: int | None = REFIT_CHUNK):
+        self.window_s, self.every_s, self.sample_s, self.min_poses, self.chunk = window_s, every_s, sample_s, min_poses, chunk
         self.model: TrunkModel | None = None
         self._times: list[float] = []
         self._poses: list[np.ndarray] = []
         self._last_fit = -np.inf
+        self._refit: Generator | None = None
 
     def apply(self, t: float, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
         """(25, 3) world m fused pose at time t (s) → the same with the trunk model applied (once one is learnt)."""
@@ -234,10 +298,25 @@ class OnlineTrunk:
             while self._times and t - self._times[0] > self.window_s:
                 self._times.pop(0)
                 self._poses.pop(0)
-        if len(self._poses) >= self.min_poses and t - self._last_fit >= self.every_s:
-            fitted = fit_trunk_model(np.array(self._poses), previous=self.model)
-            self.model = fitted if fitted is not None else self.model
+        if self._refit is None and len(self._poses) >= self.min_poses and t - self._last_fit >= self.every_s:
+            # (the first fit, over ``min_poses`` poses, runs whole: until then the trunk passes unmodelled)
+            self._refit = fit_trunk_model_stages(np.array(self._poses), previous=self.model,
+                                                 chunk=self.chunk if self.model is not None else None)
             self._last_fit = t
+        if self._refit is not None:
+            self._advance()
         if self.model is None:
             return pose
         return self.model.apply_one(pose, weight)
+
+    def _advance(self) -> None:
+        """Run the refit's next stage; swap the new model in when the refit is complete."""
+        try:
+            next(self._refit)
+            if self.chunk is not None and self.model is not None:
+                return
+            fitted = run_stages(self._refit)
+        except StopIteration as done:
+            fitted = done.value
+        self.model = fitted if fitted is not None else self.model
+        self._refit = None

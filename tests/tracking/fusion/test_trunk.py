@@ -109,3 +109,51 @@ def test_realtime_fusion_applies_the_trunk_model_to_its_output_only():
     np.testing.assert_allclose(b.positions[other], a.positions[other], atol=1e-12)
     assert np.abs(b.positions[TRUNK] - a.positions[TRUNK]).max() > 1e-5
     np.testing.assert_allclose(trunk._estimate, plain._estimate, atol=1e-12)
+
+
+def test_staged_refit_is_the_whole_fit_bit_for_bit():
+    from tracking.fusion.trunk import fit_trunk_model_stages, run_stages
+
+    _, noisy = _wobbly("lifting", 6)
+    noisy = noisy[::2].copy()                               # 180 poses: several Kabsch chunks per pass
+    noisy[np.random.default_rng(0).random(noisy.shape[:2]) < 0.05] = np.nan
+    whole = fit_trunk_model(noisy)
+    refit = fit_trunk_model(noisy, previous=whole)
+    for previous, expected in ((None, whole), (whole, refit)):
+        stages = fit_trunk_model_stages(noisy, previous=previous, chunk=32)
+        count = 0
+        while True:
+            try:
+                next(stages)
+                count += 1
+            except StopIteration as done:
+                staged = done.value
+                break
+        assert count >= 5
+        np.testing.assert_array_equal(staged.mean, expected.mean)
+        np.testing.assert_array_equal(staged.slope, expected.slope)
+        whole_again = run_stages(fit_trunk_model_stages(noisy, previous=previous))
+        np.testing.assert_array_equal(whole_again.mean, expected.mean)
+
+
+def test_online_refit_runs_one_stage_per_pose_and_swaps_the_model_in_when_done():
+    from tracking.fusion.trunk import OnlineTrunk
+
+    _, noisy = _wobbly("lifting", 7)
+    t = np.arange(len(noisy)) / 30.0
+    staged, whole = OnlineTrunk(chunk=16), OnlineTrunk(chunk=None)
+    swaps: dict[str, list] = {"staged": [], "whole": []}
+    for n, (ti, p) in enumerate(zip(t, noisy)):
+        models = staged.model, whole.model
+        a, b = staged.apply(float(ti), p), whole.apply(float(ti), p)
+        for name, online, old in (("staged", staged, models[0]), ("whole", whole, models[1])):
+            if online.model is not old:
+                swaps[name].append((n, online.model))
+        if len(swaps["whole"]) <= 1:         # the first fit runs whole (same poses out until the first refit is due)
+            np.testing.assert_array_equal(a, b)
+    assert len(swaps["whole"]) >= 4 and len(swaps["staged"]) >= len(swaps["whole"]) - 1
+    assert swaps["staged"][0][0] == swaps["whole"][0][0]
+    for (n_s, m_s), (n_w, m_w) in zip(swaps["staged"][1:], swaps["whole"][1:]):
+        assert n_w < n_s < n_w + 30                      # some poses later (one stage per pose), well before the next refit
+        np.testing.assert_array_equal(m_s.mean, m_w.mean)  # the same model: the same snapshot, the same arithmetic
+        np.testing.assert_array_equal(m_s.slope, m_w.slope)
