@@ -27,7 +27,8 @@ in vec2 in_uv;
 in vec4 in_col;
 out vec2 uv;
 out vec4 col;
-void main() { uv = in_uv; col = in_col; gl_Position = proj * vec4(in_pos, 0.0, 1.0); }
+// in_col holds the colour's bytes as 0-255 (moderngl binds an attribute at an offset only unnormalised)
+void main() { uv = in_uv; col = in_col * (1.0 / 255.0); gl_Position = proj * vec4(in_pos, 0.0, 1.0); }
 """
 _FS = """
 #version 330
@@ -54,6 +55,10 @@ class ImguiRenderer:
         self.vao = ctx.vertex_array(self.prog, [(self.vbo, "2f 2f 4f1", "in_pos", "in_uv", "in_col")], self.ibo,
                                     index_element_size=imgui.INDEX_SIZE)
         self.textures: dict[int, Any] = {}
+        # (attribute location, format, byte offset in an ImDrawVert) to re-point the attributes at a list's vertices
+        self._attributes = [(self.prog[name].location, fmt, at) for name, fmt, at in
+                            (("in_pos", "2f", 0), ("in_uv", "2f", 8), ("in_col", "4f1", 16))]
+        self._first_vertex: int | None = None
         io = imgui.get_io()
         io.backend_flags |= imgui.BackendFlags_.renderer_has_textures
         max_size = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 8192))
@@ -88,7 +93,13 @@ class ImguiRenderer:
 
     # -- drawing -------------------------------------------------------------------------------------
     def render(self, draw_data: Any, fb_size: tuple[int, int]) -> None:
-        """Draw ``draw_data`` into the bound framebuffer of ``fb_size`` (w, h) pixels."""
+        """Draw ``draw_data`` into the bound framebuffer of ``fb_size`` (w, h) pixels.
+
+        Every command list's vertices and indices go into one vertex and one index buffer, uploaded once per frame
+        into fresh storage (orphaned: the driver need not wait for the previous frame's draws, and Mesa's no-op
+        driver used by the benchmarks can write them at all); each list's draws then read its part, through the
+        vertex attributes bound at the list's offset (its indices count from its own first vertex).
+        """
         for tex in imgui.get_platform_io().textures:
             if tex.status != imgui.ImTextureStatus.ok:
                 self._update_texture(tex)
@@ -97,6 +108,12 @@ class ImguiRenderer:
         fb_w, fb_h = fb_size
         if dw <= 0 or dh <= 0 or draw_data.cmd_lists_count == 0:
             return
+        lists = list(draw_data.cmd_lists)
+        vs, isz = imgui.VERTEX_SIZE, imgui.INDEX_SIZE
+        counts = [(c.vtx_buffer.size(), c.idx_buffer.size()) for c in lists]
+        # fresh storage once per frame, then each list's memory written in place at its offset (no copy in Python)
+        _upload(self.vbo, [(c.vtx_buffer.data_address(), nv * vs) for c, (nv, _) in zip(lists, counts)])
+        _upload(self.ibo, [(c.idx_buffer.data_address(), ni * isz) for c, (_, ni) in zip(lists, counts)])
         sx, sy = fb_w / dw, fb_h / dh
         proj = np.array([[2.0 / dw, 0, 0, -1.0], [0, -2.0 / dh, 0, 1.0], [0, 0, -1.0, 0], [0, 0, 0, 1.0]], dtype="f4")
         self.prog["proj"].write(proj.T.tobytes())
@@ -104,29 +121,42 @@ class ImguiRenderer:
         ctx.enable_only(ctx.BLEND)
         ctx.blend_func = ctx.SRC_ALPHA, ctx.ONE_MINUS_SRC_ALPHA
         ctx.viewport = (0, 0, fb_w, fb_h)
+        textures, render, triangles = self.textures, self.vao.render, ctx.TRIANGLES
+        bound_tex = scissor = None
+        first_vertex = first_index = 0
+        self._first_vertex = None  # bound on the first draw
         try:
-            for commands in draw_data.cmd_lists:
-                vtx = ctypes.string_at(commands.vtx_buffer.data_address(), commands.vtx_buffer.size() * imgui.VERTEX_SIZE)
-                idx = ctypes.string_at(commands.idx_buffer.data_address(), commands.idx_buffer.size() * imgui.INDEX_SIZE)
-                # fresh storage for each list (orphaning): the driver need not wait for the previous draw from these
-                # buffers, and Mesa's no-op driver (GALLIUM_NOOP, benchmarks) can write them at all
-                self.vbo.orphan(max(self.vbo.size, len(vtx) * 2) if len(vtx) > self.vbo.size else self.vbo.size)
-                self.ibo.orphan(max(self.ibo.size, len(idx) * 2) if len(idx) > self.ibo.size else self.ibo.size)
-                self.vbo.write(vtx)
-                self.ibo.write(idx)
+            for commands, (nv, ni) in zip(lists, counts):
                 for cmd in commands.cmd_buffer:
-                    tex = self.textures.get(cmd.tex_ref.get_tex_id())
+                    tex = textures.get(cmd.tex_ref.get_tex_id())
                     if tex is None:
                         continue
-                    tex.use(0)
-                    x0, y0, x1, y1 = cmd.clip_rect.x * sx, cmd.clip_rect.y * sy, cmd.clip_rect.z * sx, cmd.clip_rect.w * sy
+                    clip = cmd.clip_rect
+                    x0, y0, x1, y1 = clip.x * sx, clip.y * sy, clip.z * sx, clip.w * sy
                     if x1 <= x0 or y1 <= y0:
                         continue
-                    ctx.scissor = (int(x0), int(fb_h - y1), int(x1 - x0), int(y1 - y0))
-                    self.vao.render(ctx.TRIANGLES, vertices=cmd.elem_count, first=cmd.idx_offset)
+                    self._bind_vertices(first_vertex + cmd.vtx_offset)
+                    if tex is not bound_tex:
+                        tex.use(0)
+                        bound_tex = tex
+                    rect = (int(x0), int(fb_h - y1), int(x1 - x0), int(y1 - y0))
+                    if rect != scissor:
+                        ctx.scissor = scissor = rect
+                    render(triangles, vertices=cmd.elem_count, first=first_index + cmd.idx_offset)
+                first_vertex += nv
+                first_index += ni
         finally:
             ctx.scissor = None
             ctx.disable(ctx.BLEND)
+
+    def _bind_vertices(self, first: int) -> None:
+        """Point the vertex attributes at vertex ``first`` of the vertex buffer (2f position, 2f uv, 4 bytes colour)."""
+        if first == self._first_vertex:
+            return
+        vs, offset = imgui.VERTEX_SIZE, first * imgui.VERTEX_SIZE
+        for location, fmt, at in self._attributes:
+            self.vao.bind(location, "f", self.vbo, fmt, offset=offset + at, stride=vs)
+        self._first_vertex = first
 
     def release(self) -> None:
         for tex in imgui.get_platform_io().textures:
@@ -135,3 +165,30 @@ class ImguiRenderer:
                 self._update_texture(tex)
         for obj in (self.vao, self.vbo, self.ibo, self.prog):
             obj.release()
+
+
+#: ctypes char-array types by the bit length of the size they cover (creating a type for every size costs more than a copy)
+_SPANS: dict[int, Any] = {}
+
+
+def _memory(address: int, size: int) -> memoryview:
+    """``size`` bytes at ``address`` (an ImGui vector's storage) as a buffer object, without copying them."""
+    bits = size.bit_length()
+    span = _SPANS.get(bits)
+    if span is None:
+        span = _SPANS[bits] = ctypes.c_char * (1 << bits)
+    return memoryview(span.from_address(address))[:size]   # nothing past ``size`` is ever read
+
+
+def _upload(buffer: Any, parts: list[tuple[int, int]]) -> None:
+    """Fill ``buffer`` with the (address, size) memory ``parts`` back to back, in fresh storage (grown when too small)."""
+    total = sum(size for _, size in parts)
+    if total > buffer.size:
+        buffer.orphan(2 * total)
+    else:
+        buffer.orphan()
+    offset = 0
+    for address, size in parts:
+        if size:
+            buffer.write(_memory(address, size), offset=offset)
+            offset += size

@@ -14,6 +14,7 @@ from imgui_bundle import imgui, implot
 
 from app.ui.imgui_gl import ImguiRenderer
 from app.ui.panels import draw_operator_ui
+from app.ui.plots import PlotWindow
 
 
 class UiOverlay:
@@ -33,6 +34,7 @@ class UiOverlay:
         self.frames = 0
         #: Where each tracked control was drawn last frame: key → (x0, y0, x1, y1) in ImGui units.
         self.rects: dict[str, tuple[float, float, float, float]] = {}
+        self.plots = PlotWindow()
 
     def activate(self) -> None:
         imgui.set_current_context(self.imgui_ctx)
@@ -53,7 +55,7 @@ class UiOverlay:
         imgui.new_frame()
         if before_render is not None:
             before_render(io)
-        draw_operator_ui(model, size, self.rects)
+        draw_operator_ui(model, size, self.rects, self.plots)
         imgui.render()
         self.renderer.render(imgui.get_draw_data(), fb_size or size)
         self.frames += 1

@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 from imgui_bundle import imgui, implot
 
 from app.loop import STAGES
+from app.ui.plots import PlotWindow
 from app.ui.model import CALIBRATION_LABELS, CALIBRATION_STEPS
 
 RED = imgui.ImVec4(0.75, 0.1, 0.1, 0.92)
@@ -185,23 +185,26 @@ def draw_timing(model: Any, x: float, top: float, height: float) -> None:
     imgui.end()
 
 
-def draw_plots(model: Any, width: float, height: float) -> None:
+def draw_plots(model: Any, width: float, height: float, window: PlotWindow | None = None) -> None:
+    """The leg and back angle plots; ``window`` keeps numpy copies of the model's deques between frames (None: copied whole)."""
     _place(LEFT_W + 16, height - PLOT_H - 8, max(200.0, width - LEFT_W - RIGHT_W - 32), PLOT_H)
     imgui.begin("Leg and back angles")
-    t = np.asarray(model.plot_time, dtype=np.float64)
+    t, series = (window or PlotWindow()).sync(model.plot_time, model.plots)
     if implot.begin_plot("##angles", imgui.ImVec2(-1, -1)):
         implot.setup_axes("time (s)", "angle (deg)")
         implot.setup_axes_limits(-model.plot_seconds, 0.0, -5.0, 120.0, imgui.Cond_.always)
         if t.size:
             x = t - t[-1]
             for key, label in (("knee_left", "left knee"), ("knee_right", "right knee"), ("back", "back")):
-                implot.plot_line(label, x, np.asarray(model.plots[key], dtype=np.float64))
+                implot.plot_line(label, x, series[key])
         implot.end_plot()
     imgui.end()
 
 
-def draw_operator_ui(model: Any, size: tuple[int, int], rects: dict | None = None) -> None:
+def draw_operator_ui(model: Any, size: tuple[int, int], rects: dict | None = None, plots: PlotWindow | None = None) -> None:
     """Every panel, for an operator window of ``size`` (w, h) pixels; call between new_frame and render.
+
+    plots : the overlay's PlotWindow (the angle samples copied once each instead of every frame)
 
     Left column: the session panel; right column: sensors, frame timing, calibration; bottom centre: angle plots.
     """
@@ -218,4 +221,4 @@ def draw_operator_ui(model: Any, size: tuple[int, int], rects: dict | None = Non
     draw_sensors(model, x, top, sensors_h - gap)
     draw_timing(model, x, top + sensors_h, timing_h - gap)
     draw_calibration(model, top + sensors_h + timing_h, max(120.0, avail - sensors_h - timing_h), rects, x=x)
-    draw_plots(model, w, h)
+    draw_plots(model, w, h, plots)
