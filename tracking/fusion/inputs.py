@@ -9,6 +9,7 @@ the first occurrence of each.  Positions are world coordinates, metres.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -16,8 +17,9 @@ import numpy as np
 
 from calibration.files import Calibration
 from tracking.errors import RehabvrError
+from tracking.fusion.kernels import HAVE_NUMBA, numba
 from tracking.fusion.settings import FusionSettings
-from tracking.skeleton import NOT_TRACKED
+from tracking.skeleton import N_JOINTS, NOT_TRACKED
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +104,12 @@ def clean_joints(positions: np.ndarray, states: np.ndarray, bounds: RoomBounds, 
     """
     pos = np.array(positions, dtype=np.float64)
     st = np.array(states, dtype=np.float64)
+    if HAVE_NUMBA and pos.shape == (N_JOINTS, 3) and st.shape == (N_JOINTS,):   # one frame (the real-time path)
+        counts = np.zeros(2, dtype=np.int64)
+        _clean_frame(pos, st, bounds.low, bounds.high, counts)
+        skips.skip(sensor, "non_finite", int(counts[0]))
+        skips.skip(sensor, "outside_room", int(counts[1]))
+        return pos, st
     if not np.isfinite(st).all():   # (nan_to_num is slow on one frame's 25 values: only when needed)
         st = np.nan_to_num(st, nan=NOT_TRACKED)
     elif bounds.inside(pos).all():   # the usual frame: every joint finite and in the room, nothing to drop or count
@@ -115,6 +123,33 @@ def clean_joints(positions: np.ndarray, states: np.ndarray, bounds: RoomBounds, 
     pos[drop] = np.nan
     st[drop] = NOT_TRACKED
     return pos, st
+
+
+def _clean_frame(pos, st, low, high, counts):
+    """``clean_joints`` of one frame in place, as loops for numba (the same tests per joint): pos (25, 3), st (25,)
+    float64; counts (2,) ← (non_finite, outside_room) joint samples."""
+    big = np.finfo(np.float64).max
+    for j in range(pos.shape[0]):
+        s = st[j]
+        if math.isnan(s):                      # np.nan_to_num(st, nan=NOT_TRACKED)
+            s = float(NOT_TRACKED)
+        elif math.isinf(s):
+            s = big if s > 0 else -big
+        st[j] = s
+        x, y, z = pos[j, 0], pos[j, 1], pos[j, 2]
+        finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+        if (not finite and s > NOT_TRACKED) or math.isinf(x) or math.isinf(y) or math.isinf(z):
+            counts[0] += 1
+        inside = low[0] <= x <= high[0] and low[1] <= y <= high[1] and low[2] <= z <= high[2]
+        if finite and not inside:
+            counts[1] += 1
+        if not finite or not inside:
+            pos[j, 0], pos[j, 1], pos[j, 2] = np.nan, np.nan, np.nan
+            st[j] = float(NOT_TRACKED)
+
+
+if HAVE_NUMBA:
+    _clean_frame = numba.njit(cache=True, nogil=True)(_clean_frame)
 
 
 def clean_times(times: np.ndarray, skips: SkipLog, sensor: str, clock_jump: float) -> np.ndarray:

@@ -15,11 +15,13 @@ segment alone.  Positions are world metres, (..., 25, 3).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
 
+from tracking.fusion.kernels import HAVE_NUMBA, numba
 from tracking.skeleton import JOINT_INDEX
 
 J = JOINT_INDEX
@@ -168,7 +170,15 @@ class TrunkModel:
         return self.mean[None] + np.asarray(theta)[:, None, None] * self.slope[None]
 
     def apply_one(self, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
-        """``apply_trunk_model`` for one (25, 3) pose without the batch machinery (the real-time path, same result)."""
+        """``apply_trunk_model`` for one (25, 3) pose without the batch machinery (the real-time path, same result).
+        With numba, one compiled call (``_apply_one_compiled``, the same steps; equal to float rounding)."""
+        if HAVE_NUMBA:
+            out = np.array(pose, dtype=np.float64)
+            return out if _apply_one_compiled(self.mean, self.slope, out, float(weight), TRUNK, MIN_JOINTS) else pose
+        return self.apply_one_numpy(pose, weight)
+
+    def apply_one_numpy(self, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
+        """``apply_one`` with numpy (without numba, and the reference the compiled version is tested against)."""
         x = pose[TRUNK]
         ok = np.isfinite(x).all(axis=1)
         if ok.sum() < MIN_JOINTS:
@@ -197,6 +207,71 @@ def _kabsch_one(source: np.ndarray, target: np.ndarray, w: np.ndarray) -> tuple[
     if a * (f * n - g * m) - b * (e * n - g * k) + c * (e * m - f * k) < 0.0:
         r = (vt.T * np.array([1.0, 1.0, -1.0])) @ u.T                                 # R = V diag(1, 1, −1) Uᵀ
     return r, cx - r @ cs
+
+
+def _kabsch_one_loops(source, target, w, r, t):
+    """``_kabsch_one`` written as loops for numba (same steps; sums in loop order): fills r (3, 3), t (3,)."""
+    m = source.shape[0]
+    cs, cx = np.zeros(3), np.zeros(3)
+    for i in range(m):
+        for c in range(3):
+            cs[c] += w[i] * source[i, c]
+            cx[c] += w[i] * target[i, c]
+    h = np.zeros((3, 3))
+    for i in range(m):
+        for a in range(3):
+            for b in range(3):
+                h[a, b] += (source[i, a] - cs[a]) * ((target[i, b] - cx[b]) * w[i])
+    u, _, vt = np.linalg.svd(h)
+    for a in range(3):
+        for b in range(3):
+            r[a, b] = vt[0, a] * u[b, 0] + vt[1, a] * u[b, 1] + vt[2, a] * u[b, 2]     # R = V Uᵀ
+    det = r[0, 0] * (r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]) - r[0, 1] * (r[1, 0] * r[2, 2] - r[1, 2] * r[2, 0]) \
+        + r[0, 2] * (r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0])
+    if det < 0.0:
+        for a in range(3):
+            for b in range(3):
+                r[a, b] = vt[0, a] * u[b, 0] + vt[1, a] * u[b, 1] - vt[2, a] * u[b, 2]   # R = V diag(1, 1, −1) Uᵀ
+    for a in range(3):
+        t[a] = cx[a] - (r[a, 0] * cs[0] + r[a, 1] * cs[1] + r[a, 2] * cs[2])
+
+
+def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
+    """``TrunkModel.apply_one`` on ``pose`` (25, 3) in place, as loops for numba; False (pose untouched) when fewer than
+    ``min_joints`` trunk joints are finite."""
+    m = trunk.shape[0]
+    ok = np.zeros(m, dtype=np.bool_)
+    count = 0
+    for i in range(m):
+        j = trunk[i]
+        ok[i] = math.isfinite(pose[j, 0]) and math.isfinite(pose[j, 1]) and math.isfinite(pose[j, 2])
+        count += ok[i]
+    if count < min_joints:
+        return False
+    w, x0 = np.zeros(m), np.zeros((m, 3))
+    for i in range(m):
+        w[i] = ok[i] / count
+        if ok[i]:
+            x0[i] = pose[trunk[i]]
+    r, t = np.zeros((3, 3)), np.zeros(3)
+    _kabsch_one_loops(mean, x0, w, r, t)
+    up = mean[2] - mean[0]
+    norm = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
+    cos = (r[2, 0] * up[0] + r[2, 1] * up[1] + r[2, 2] * up[2]) / norm
+    theta = math.acos(min(max(cos, -1.0), 1.0))
+    shape = mean + theta * slope
+    _kabsch_one_loops(shape, x0, w, r, t)
+    for i in range(m):
+        j = trunk[i]
+        for c in range(3):
+            fitted = r[c, 0] * shape[i, 0] + r[c, 1] * shape[i, 1] + r[c, 2] * shape[i, 2] + t[c]
+            pose[j, c] = (1.0 - weight) * x0[i, c] + weight * fitted if ok[i] else fitted
+    return True
+
+
+if HAVE_NUMBA:
+    _kabsch_one_loops = numba.njit(cache=True, nogil=True)(_kabsch_one_loops)
+    _apply_one_compiled = numba.njit(cache=True, nogil=True)(_apply_one_compiled)
 
 
 def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None, previous: TrunkModel | None = None) -> TrunkModel | None:

@@ -1,4 +1,4 @@
-"""The compiled observation path (obskernels) against the numpy functions it replaces: the same numbers, bit for bit."""
+"""The compiled real-time paths (obskernels, the one-frame clean) against the numpy functions they replace: the same numbers, bit for bit."""
 
 import numpy as np
 import pytest
@@ -73,3 +73,27 @@ def test_body_distances_match_the_numpy_path(rng):
         out = np.zeros(n)
         obskernels.body_distances(cands, reference, out)
         assert np.array_equal(out, body_distance(cands, reference))
+
+
+def test_one_frame_clean_matches_the_batch_path(rng):
+    from tracking.fusion import inputs
+    from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
+
+    bounds = RoomBounds(np.array([-1.5, -1.5, -0.3]), np.array([4.5, 4.5, 2.6]))
+    for trial in range(200):
+        pos = rng.uniform(-2.5, 5.0, (25, 3))
+        pos[rng.random((25, 3)) < 0.05] = np.nan
+        pos[rng.random((25, 3)) < 0.02] = np.inf * rng.choice([-1, 1])
+        if trial % 3 == 0:
+            pos = rng.uniform(0.0, 2.0, (25, 3))          # the usual frame: everything finite and inside
+        states = rng.choice([NOT_TRACKED, INFERRED, TRACKED], 25).astype(np.float64)
+        states[rng.random(25) < 0.05] = rng.choice([np.nan, np.inf, -np.inf])
+        log_a, log_b = SkipLog(), SkipLog()
+        a = clean_joints(pos, states, bounds, log_a, "k")
+        inputs.HAVE_NUMBA = False
+        try:
+            b = clean_joints(pos, states, bounds, log_b, "k")
+        finally:
+            inputs.HAVE_NUMBA = True
+        assert np.array_equal(a[0], b[0], equal_nan=True) and np.array_equal(a[1], b[1])
+        assert log_a.counts == log_b.counts

@@ -6,6 +6,7 @@ from tracking.analysis.angles import back_angle
 from tracking.fusion.trunk import TRUNK, apply_trunk_model, fit_trunk_model, kabsch, trunk_template
 from tracking.sim.kinect import gauss_markov
 from tracking.sim.motion import make_motion
+from tests.tolerances import TOL
 from tracking.skeleton import JOINT_INDEX
 
 J = JOINT_INDEX
@@ -157,3 +158,22 @@ def test_online_refit_runs_one_stage_per_pose_and_swaps_the_model_in_when_done()
         assert n_w < n_s < n_w + 30                      # some poses later (one stage per pose), well before the next refit
         np.testing.assert_array_equal(m_s.mean, m_w.mean)  # the same model: the same snapshot, the same arithmetic
         np.testing.assert_array_equal(m_s.slope, m_w.slope)
+
+
+def test_compiled_apply_one_is_the_numpy_one_to_rounding():
+    from tracking.fusion import kernels
+
+    if not kernels.HAVE_NUMBA:
+        return
+    truth, noisy = _wobbly("lifting", 8)
+    model = fit_trunk_model(noisy)
+    rng = np.random.default_rng(1)
+    assert np.abs(model.slope).max() > 0
+    for k in range(0, len(noisy), 3):
+        p = noisy[k].copy()
+        p[TRUNK[rng.random(8) < 0.3]] = np.nan                # some trunk joints missing, sometimes too many
+        weight = float(rng.uniform(0.2, 1.0))
+        a, b = model.apply_one(p, weight), model.apply_one_numpy(p, weight)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a, b, atol=TOL.exact, rtol=0)
+        assert np.array_equal(a[~np.isin(np.arange(25), TRUNK)], p[~np.isin(np.arange(25), TRUNK)], equal_nan=True)
