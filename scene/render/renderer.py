@@ -26,6 +26,8 @@ from scene.settings import RenderSettings
 from tracking.errors import FormatError
 
 _F4 = "f4"
+#: The light's frustum is refitted when a side of the casters' box moved more than this fraction of its half-size.
+LIGHT_FIT_SLACK = 0.02
 #: Frame-block buffers used in turn, one per pass (shadow, eyes, operator view), so a pass never overwrites
 #: the block a queued pass of the same frame still reads.
 FRAME_RING = 8
@@ -150,7 +152,7 @@ class Renderer:
         hit = memo.get(key) if memo is not None else None
         if hit is None:
             entries = [self._node_cache(n) for n in nodes]
-            hit = (entries, np.stack([e[0] for e in entries]))
+            hit = (entries, np.array([e[0] for e in entries]))
             if memo is not None:
                 memo[key] = hit
         return self._cull(nodes, hit[0], hit[1], view_projection)
@@ -195,6 +197,20 @@ class Renderer:
         return cached[2], cached[3]
 
     # -- shadows ------------------------------------------------------------------------------------------
+    def _refit_light(self, lo: np.ndarray, hi: np.ndarray, to_light: np.ndarray, extent: float) -> bool:
+        """Whether the light's frustum must be fitted again to the casters' box (lo, hi (3,) world m).
+
+        It is kept while the light is unchanged and every side of the box stays within ``LIGHT_FIT_SLACK`` × the
+        frustum's half-size of the box it was fitted to: the avatar's box moves every frame (its padding reaches
+        below the floor, so it sets the bottom of the casters' box), and refitting for a few centimetres would
+        redo the projection, its culling planes and the shadow map's texel grid (static shadow edges would
+        shimmer) for nothing.  The first fit of a scene is the exact fit, as it always was.
+        """
+        fit = self._light_fit
+        if fit is None or fit[0] != to_light.tobytes() or fit[1] != extent:
+            return True
+        return bool((np.abs(lo - fit[2]) > fit[4]).any() or (np.abs(hi - fit[3]) > fit[4]).any())
+
     def update_shadows(self, scene: Scene) -> None:
         """Render the shadow map of the scene's first shadow-casting light (call once per frame)."""
         lights = [n for n in scene.lights() if n.light.cast_shadows]
@@ -205,17 +221,15 @@ class Renderer:
         to_light = self._light(light)[0]
         casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
         entries = [self._node_cache(n) for n in casters]
-        boxes = np.stack([e[0] for e in entries] or [np.zeros((2, 3))])
+        boxes = np.array([e[0] for e in entries] or [np.zeros((2, 3))])
         lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
-        # the light's frustum is fitted to the casters' box; it only moves when that box does (the lab's, mostly)
-        fit = (lo.tobytes(), hi.tobytes(), to_light.tobytes(), light.light.shadow_extent)
-        if fit != self._light_fit:
+        if self._refit_light(lo, hi, to_light, light.light.shadow_extent):
             centre = (lo + hi) / 2
             radius = light.light.shadow_extent or max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
             up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
             T_world_light = look_at(centre + to_light * radius * 2, centre, up)
             self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
-            self._light_fit = fit
+            self._light_fit = (to_light.tobytes(), light.light.shadow_extent, lo, hi, radius * LIGHT_FIT_SLACK)
         self._shadow_fbo.use()
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)

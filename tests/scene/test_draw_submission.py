@@ -205,3 +205,25 @@ def test_a_same_scene_block_reuses_the_first_passs_node_lookups_with_the_same_im
     assert len(lookups) > first  # outside the block every pass checks its nodes again
     fbo.release()
     r.release()
+
+
+@pytest.mark.requires_gl
+def test_the_light_frustum_follows_the_casters_only_when_their_box_moves_beyond_the_slack(gl_context):
+    lab = build_default_scene()
+    rest = lab.avatar.rig.rest
+    lab.set_skeleton(rest)
+    lab.headset_mode()
+    r, _ = _renderer_and_target(gl_context)
+    r.update_shadows(lab.scene)
+    first = r._light_vp
+    lab.set_skeleton(rest + [0.0, 0.0, -0.03])   # the avatar's padded box sets the casters' bottom: 3 cm lower
+    r.update_shadows(lab.scene)
+    assert r._light_vp is first                   # within the slack (2 % of the 4.5 m half-size): the same projection
+    lab.set_skeleton(rest + [0.0, 0.0, -0.5])
+    r.update_shadows(lab.scene)
+    assert r._light_vp is not first
+    fresh, _ = _renderer_and_target(gl_context)   # a refit is the exact fit a new renderer makes of the same scene
+    fresh.update_shadows(lab.scene)
+    np.testing.assert_array_equal(r._light_vp, fresh._light_vp)
+    r.release()
+    fresh.release()
