@@ -103,6 +103,7 @@ class Mesh:
         self.instances: np.ndarray | None = None
         self.instance_colors: np.ndarray | None = None
         self.bounds = np.stack([pos.min(axis=0), pos.max(axis=0)]).astype(np.float64) if len(pos) else np.zeros((2, 3))
+        self._corners: np.ndarray | None = None  # the 8 corners of ``bounds``, for instanced boxes
 
     @property
     def skinned(self) -> bool:
@@ -125,10 +126,14 @@ class Mesh:
             return moved_box(self.bounds, world_pose, self.skin.bound_padding)
         if self.instances is None:
             return moved_box(self.bounds, world_pose)
-        corners = box_corners(*self.bounds)  # every instance's box at once: (K, 8, 3)
-        poses = world_pose @ self.instances.astype(np.float64)
-        pts = (corners @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]).reshape(-1, 3)
-        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+        if self._corners is None:
+            self._corners = box_corners(*self.bounds)
+        # every instance's box at once: (K, 8, 3); a node at the origin (cables, overlays) needs no product
+        poses = self.instances.astype(np.float64)
+        if world_pose.tobytes() != _IDENTITY_BYTES:
+            poses = world_pose @ poses
+        pts = (self._corners @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]).reshape(-1, 3)
+        return np.array((pts.min(axis=0), pts.max(axis=0)))
 
 
 def moved_box(box: np.ndarray, pose: np.ndarray, pad: float = 0.0) -> np.ndarray:
@@ -152,6 +157,8 @@ def moved_box(box: np.ndarray, pose: np.ndarray, pad: float = 0.0) -> np.ndarray
         hi.append(b0 + b1 + b2 + t + pad)
     return np.array((lo, hi))
 
+
+_IDENTITY_BYTES = np.eye(4).tobytes()
 
 #: Which of (min, max) each of a box's 8 corners takes per axis.
 _CORNER_MAX = np.array([[x, y, z] for x in (False, True) for y in (False, True) for z in (False, True)])

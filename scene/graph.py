@@ -107,8 +107,7 @@ class Node:
     def world_pose(self) -> np.ndarray:
         """(4, 4) float — ``T_world_node``, metres (cached until a pose above changes)."""
         if self._world is None:
-            w = self._pose if self._parent is None else self._parent.world_pose @ self._pose
-            w = np.array(w)
+            w = np.array(self._pose) if self._parent is None else self._parent.world_pose @ self._pose  # a new array either way
             w.setflags(write=False)
             self._world = w
         return self._world

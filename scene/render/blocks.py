@@ -8,6 +8,8 @@ world W (Z up, metres).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from scene.components import Material
@@ -43,9 +45,23 @@ def object_block(world: np.ndarray, material: Material) -> bytes:
     out[0:16].reshape(4, 4)[...] = w.T
     # the normal matrix N = inverse transpose of the 3 × 3 part, stored column-major: the rows of inv(R), then 1
     normal = out[16:32].reshape(4, 4)
-    normal[:3, :3] = np.linalg.inv(w[:3, :3])
+    inverse = _inverse3(w[:3, :3].tolist())
+    normal[:3, :3] = np.linalg.inv(w[:3, :3]) if inverse is None else inverse  # LAPACK's error for a singular part
     normal[3, 3] = 1.0
     out[32:36] = material.base_color
     out[36:39] = material.emissive
     out[40:44] = (material.shininess, material.metalness, 1.0 if material.unlit else 0.0, 0.0 if material.texture is None else 1.0)
     return out.tobytes()
+
+
+def _inverse3(m: list[list[float]]) -> list[list[float]] | None:
+    """Inverse of a 3 × 3 matrix (nested lists) by cofactors over the determinant, in plain floats (numpy's inverse
+    costs more than all the rest of a block for a 3 × 3); None when the determinant is zero or not finite."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c01 + c * c02
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    return [[c00 / det, (c * h - b * i) / det, (b * f - c * e) / det],
+            [c01 / det, (a * i - c * g) / det, (c * d - a * f) / det],
+            [c02 / det, (b * g - a * h) / det, (a * e - b * d) / det]]
