@@ -104,20 +104,29 @@ def app_arrivals(session, loop_hz: float, rng: np.random.Generator) -> list[tupl
     return ticks
 
 
-def app_tick_ms(calibration, ticks, settings: FusionSettings, warmup_s: float = 4.0) -> dict[str, np.ndarray | int]:
+#: Bytes written between loop frames in the "cold" app-tick run: the rest of an app frame (rendering, the views'
+#: readback, the UI) passes more memory than the caches hold, so each fusion step starts with its particles evicted.
+COLD_BYTES = 16_000_000
+
+
+def app_tick_ms(calibration, ticks, settings: FusionSettings, warmup_s: float = 4.0, cold: bool = False) -> dict[str, np.ndarray | int]:
     """The fusion stage of the application loop, frame by frame, with its step policy (``app.loop``): ``update`` for
     every frame that arrived, then ``step`` when any arrived or ``FUSION_MAX_GAP_S`` passed since the last step.
 
     returns : {"wall", "cpu": (S,) ms per loop frame that stepped (update + step, on this thread);
     "frame_cpu": (F,) ms per loop frame (0 where nothing ran); "steps", "frames"} after ``warmup_s`` (start-up and the
-    first trunk-model fit, ~3 s, are left out)
+    first trunk-model fit, ~3 s, are left out).  ``cold``: COLD_BYTES written between loop frames (untimed), as the rest
+    of an app frame does, so the step runs on evicted caches as in the app
     """
     from app.loop import FUSION_MAX_GAP_S
 
     fusion = RealtimeFusion(calibration, settings, np.random.default_rng(settings.seed))
     wall, cpu, frame_cpu = [], [], []
     last_step, start = -np.inf, ticks[0][0] + warmup_s
+    scratch = np.zeros(COLD_BYTES // 8) if cold else None
     for t, batch in ticks:
+        if scratch is not None:
+            scratch += 1.0   # (not timed) the rest of the frame evicting the caches
         t0, c0 = time.perf_counter(), time.thread_time()
         for f in batch:
             fusion.update(f)
@@ -201,16 +210,18 @@ def print_app_tick(duration: float, repeat: int = 1) -> None:
     app_session = _app_session(config.app.demo_exercise, max(duration, 12.0))   # the trunk model is fitted after ~3 s
     app_ticks = app_arrivals(app_session, config.app.loop_hz, np.random.default_rng(1))
     for _ in range(repeat):
-        app = app_tick_ms(app_session.calibration_used, app_ticks, config.fusion)
-        print_app_figures(config, app)
+        for cold in (False, True):
+            app = app_tick_ms(app_session.calibration_used, app_ticks, config.fusion, cold=cold)
+            print_app_figures(config, app, cold)
 
 
-def print_app_figures(config, app) -> None:
+def print_app_figures(config, app, cold: bool = False) -> None:
     """One app-tick run's figures."""
     cpu = app["cpu"]
     print(f"app tick ({config.app.demo_exercise}, app's [fusion] settings: {config.fusion.particles} particles,"
           f" trunk model {'on' if config.fusion.trunk_model_realtime else 'off'}, joint model {config.fusion.joint_model or 'none'};"
-          f" 4 unsynchronised sensors at 30 Hz, {config.app.loop_hz:.0f} Hz loop, the loop's step policy):")
+          f" 4 unsynchronised sensors at 30 Hz, {config.app.loop_hz:.0f} Hz loop, the loop's step policy;"
+          f" {f'cold caches: {COLD_BYTES // 1_000_000} MB written between frames' if cold else 'warm caches'}):")
     print(f"  per step (update + step, loop thread): median CPU {np.median(cpu):.2f} ms, 90th percentile {np.percentile(cpu, 90):.2f},"
           f" 99th {np.percentile(cpu, 99):.2f}, max {cpu.max():.2f}; median wall {np.median(app['wall']):.2f} ms")
     print(f"  per loop frame: mean CPU {app['frame_cpu'].mean():.2f} ms, median {np.median(app['frame_cpu']):.2f};"
