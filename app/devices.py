@@ -1,9 +1,11 @@
 """The loop's device ports over the real drivers: the headset (HID IMU + head pose) and the robot link.
 
-``HeadTracker`` reads a ``tracking.headset.device.HeadsetDevice`` (a real DK2
-or the simulated one — same bytes, same decoder) without blocking, feeds its
-reports to ``tracking.headset.headpose.HeadPoseEstimator`` and answers the
-loop's two questions: the IMU orientation now (None while the headset is
+``HeadTracker`` attaches a ``tracking.headset.headpose.HeadPoseEstimator`` to a
+``tracking.headset.device.HeadsetDevice`` (a real DK2 or the simulated one —
+same bytes, same decoder), so the IMU reports are decoded and fused as they are
+read — on the headset's reader thread, as an HMD runtime runs its sensor fusion
+at the IMU's rate on its own thread — and answers the loop's two questions: the
+IMU orientation predicted to the display time (None while the headset is
 unplugged or silent) and the eye pose for this display frame.
 ``RobotPort`` adapts ``robot.link.RobotLink`` (effector pose in world through
 ``T_world_robot``, stale flag, haptic settings, go-safe).
@@ -23,14 +25,17 @@ log = logging.getLogger(__name__)
 class HeadTracker:
     """Headset port (``orientation``, ``status``) and head-pose port (``update``) of the rig.
 
-    device : HeadsetDevice — non-blocking ``poll_batch()`` of timed IMU reports, reconnects by itself
-        (with its reader thread on, the device is read, kept alive and reopened there: the loop only decodes)
-    estimator : HeadPoseEstimator
+    device : HeadsetDevice — reads timed IMU reports without blocking, reconnects by itself; with its reader thread on,
+        the device is read, kept alive, reopened and its reports fused there: the frame reads the newest orientation
+    estimator : HeadPoseEstimator — attached to the device (``HeadsetDevice.attach``): its filter is fed by the
+        device, one thread at a time; the loop thread only reads its newest ``OrientationSample`` (an immutable
+        object swapped in whole) and owns the head-position part
     """
 
     def __init__(self, device: Any, estimator: Any) -> None:
         self.device, self.estimator = device, estimator
         self.last_pose: Any = None
+        device.attach(estimator)
 
     @property
     def status(self) -> str:
@@ -40,10 +45,10 @@ class HeadTracker:
 
     def orientation(self, t: float) -> np.ndarray | None:
         """R_world_head (3, 3) at display time ``t`` (LSL s), or None while the IMU is unplugged or stale."""
-        # every report since the last frame, decoded and filtered in one batch (a new connection — a replugged
-        # headset — restarts the estimator's clock mapping: its µs counter restarted)
-        for part in self.device.poll_batch():
-            self.estimator.add_batch(part.batch, part.host_times, part.connection)
+        # the reports the reader thread could not read and fuse yet (a long draw call holding the GIL), or every
+        # report since the last frame without a reader thread, fused now (a new connection — a replugged headset —
+        # restarts the estimator's clock mapping: its µs counter restarted)
+        self.device.pump()
         rotation, _imu_time, _predicted, ok = self.estimator.rotation(t)
         return rotation if ok and self.device.connected else None
 

@@ -1,9 +1,13 @@
 """Head-pose latency and jitter on the simulated DK2 (rehabvr issue 8).
 
 Runs the simulated headset in real time through the real driver loop at the
-display rate — as the app does by default: the device read on its own thread,
-every report of a frame decoded together (``batch``) and fed to VQF by
-``updateBatch``; ``--per-report`` runs the device in the loop and decodes and
+display rate — as the app does by default: the device read on its own reader
+thread, which also decodes and fuses each report as it comes
+(``HeadsetDevice.attach``; the frame only reads the newest orientation and
+predicts it to display time, catching up itself only when the reader thread is
+behind); ``--loop-batch`` the previous path (reader thread reads, the loop
+decodes every report of a frame together and feeds them to VQF by
+``updateBatch``); ``--per-report`` runs the device in the loop and decodes and
 fuses report by report (``packet`` decoder → ``ImuOrientation.update``) — and prints:
 
 - IMU-sample-to-head-pose latency: for every display frame, the age of the
@@ -12,7 +16,8 @@ fuses report by report (``packet`` decoder → ``ImuOrientation.update``) — an
 - orientation error against the simulator's truth, with and without the
   gyro prediction to display time;
 - the loop thread's CPU time per frame for poll + decode + fuse + pose (``time.thread_time``: the reader
-  thread's reads and the simulated firmware's report synthesis are not in it);
+  thread's reads and the simulated firmware's report synthesis are not in it), and the reader thread's
+  CPU time per frame (its reads, the simulated firmware's synthesis and, by default, the fusion);
 - head-position jitter: a standing patient's Head joint with Kinect-like noise
   (30 Hz frames, held between the 75 Hz loop steps) before and after the moving
   average, and the smoothing's lag.
@@ -49,6 +54,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--per-report", action="store_true", help="the old path: device read in the loop, one decode + filter call per report")
+    ap.add_argument("--loop-batch", action="store_true", help="the previous path: reader thread reads, the loop decodes and fuses a frame's reports")
     args = ap.parse_args()
     seconds = args.seconds or (5.0 if args.quick else 20.0)
     settings = HeadsetSettings()
@@ -62,10 +68,31 @@ def main() -> None:
     est = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), settings)
     no_pred = HeadPoseEstimator(HeadsetCalibration(yaw_offset=sim.true_yaw_offset), HeadsetSettings(predict=False),
                                 orientation=est.orientation)
+    report_cpu: list[float] = []
+    attached = not (args.per_report or args.loop_batch)
+    if attached:
+        # the consumer's CPU time per report, on whichever thread feeds it (the reader thread, or the loop catching up)
+        add_report, add_batch = est.add_report, est.add_batch
 
-    ages, report_cpu, frame_cpu, err_pred, err_raw = [], [], [], [], []
+        def timed_report(report, host_time, connection=None, publish=True):
+            c0 = time.thread_time()
+            add_report(report, host_time, connection, publish)
+            report_cpu.append(time.thread_time() - c0)
+
+        def timed_batch(batch, host_times, connection=None):
+            c0 = time.thread_time()
+            add_batch(batch, host_times, connection)
+            report_cpu.append((time.thread_time() - c0) / max(len(batch), 1))
+
+        est.add_report, est.add_batch = timed_report, timed_batch
+        dev.attach(est)
+
+    ages, frame_cpu, err_pred, err_raw = [], [], [], []
     pos_raw, pos_smooth, pos_true, times = [], [], [], []
     next_kinect, held, calibrated = 0.0, None, False
+    reader = dev._thread
+    reader_clock = time.pthread_getcpuclockid(reader.ident) if reader is not None else None
+    reader_cpu0 = time.clock_gettime(reader_clock) if reader_clock is not None else 0.0
     t_start = clock()
     next_frame = t_start
     while clock() - t_start < seconds:
@@ -78,6 +105,8 @@ def main() -> None:
                 c0 = time.thread_time()
                 est.add_report(r.report, r.host_time, r.connection)
                 report_cpu.append(time.thread_time() - c0)
+        elif attached:
+            dev.pump()
         else:
             for part in dev.poll_batch():
                 c0 = time.thread_time()
@@ -108,6 +137,8 @@ def main() -> None:
         pos_true.append(traj.position(tt + frame))
         times.append(now)
 
+    n_frames = max(len(frame_cpu), 1)
+    reader_ms = 1e3 * (time.clock_gettime(reader_clock) - reader_cpu0) / n_frames if reader_clock is not None else 0.0
     pos_raw, pos_smooth, pos_true = map(np.asarray, (pos_raw, pos_smooth, pos_true))
 
     def jitter(p):
@@ -117,13 +148,17 @@ def main() -> None:
     def rms_err(p):
         return 1e3 * float(np.sqrt(np.mean(np.sum((p - pos_true) ** 2, axis=1))))
 
-    print(f"path: {'per report, device read in the loop' if args.per_report else 'batch decode + VQF updateBatch, reader thread'}")
+    path = ("per report, device read in the loop" if args.per_report else
+            "reader thread reads, loop batch-decodes + VQF updateBatch" if args.loop_batch else
+            "reader thread reads, decodes and fuses as reports come; the frame reads the newest orientation")
+    print(f"path: {path}")
     print(f"simulated DK2, {seconds:.0f} s real time, {dev.reports} reports ({dev.reports / seconds:.0f}/s), "
           f"display {settings.refresh_hz:.0f} Hz, {len(ages)} frames measured")
     print(f"IMU sample age at pose time    : median {1e3 * pct(ages, 50):.2f} ms, p95 {1e3 * pct(ages, 95):.2f} ms, "
           f"max {1e3 * max(ages):.2f} ms")
     print(f"decode+fuse per report (CPU)   : median {1e6 * pct(report_cpu, 50):.0f} µs, p99 {1e6 * pct(report_cpu, 99):.0f} µs")
-    print(f"loop thread per frame: poll+decode+fuse+pose (CPU): median {1e3 * pct(frame_cpu, 50):.2f} ms, p99 {1e3 * pct(frame_cpu, 99):.2f} ms")
+    print(f"loop thread per frame: poll+decode+fuse+pose (CPU): median {1e3 * pct(frame_cpu, 50):.2f} ms, p99 {1e3 * pct(frame_cpu, 99):.2f} ms; "
+          f"reader thread (reads, simulated firmware{', fusion' if attached else ''}) mean {reader_ms:.2f} ms per frame")
     print(f"orientation error at display time (+{1e3 * frame:.1f} ms): predicted median {pct(err_pred, 50):.2f}°, p95 {pct(err_pred, 95):.2f}°; "
           f"unpredicted median {pct(err_raw, 50):.2f}°, p95 {pct(err_raw, 95):.2f}°")
     print(f"head position jitter (Δ/frame) : raw {jitter(pos_raw):.2f} mm, smoothed {jitter(pos_smooth):.2f} mm "

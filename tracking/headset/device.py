@@ -33,6 +33,22 @@ SILENT_AFTER_S = 0.25            # a connected headset with no report for this l
 READER_PAUSE_S = 0.001           # the reader thread drains what is there, then sleeps this long (one report at 1 kHz)
 CATCH_UP_LOCK_S = 0.002          # the loop waits at most this long for the reader thread before catching up itself
 MAX_QUEUED_REPORTS = 4096        # reports held for the loop by the reader thread (4 s at 1 kHz); older ones are dropped
+#: Up to this many pending reports are decoded and fused one by one (``packet`` decoder → ``add_report``, ~25 µs each);
+#: more (after the GIL or the device held the reader back) go through the batch decoder and ``add_batch`` (~100 µs a call).
+PER_REPORT_UP_TO = 8
+#: ``pump`` catches up (reads and fuses in the calling thread) only when the newest report fed is older than this, s:
+#: two IMU samples — the reader thread is then behind (starved of the GIL by the loop), not just between two reports.
+CATCH_UP_AFTER_S = 0.002
+#: How long ``pump`` waits for a reader thread that holds the device: it is then reading and fusing the very reports the
+#: frame needs (its pass is bounded: MAX_REPORTS_PER_POLL non-blocking reads), so waiting costs the loop no CPU, s.
+PUMP_LOCK_S = 0.05
+
+
+class ReportConsumer(Protocol):
+    """What ``HeadsetDevice.attach`` feeds: ``headpose.HeadPoseEstimator`` (its IMU filter) is one."""
+
+    def add_report(self, report: pk.SensorReport, host_time: float, connection: int | None = None, publish: bool = True) -> Any: ...
+    def add_batch(self, batch: SensorBatch, host_times: np.ndarray, connection: int | None = None) -> Any: ...
 
 
 class HidLike(Protocol):
@@ -99,6 +115,12 @@ class HeadsetDevice:
     opener every ``reconnect_interval`` seconds, and re-sends the keep-alive as
     soon as it is back.  The keep-alive is re-sent ``keepalive_margin`` before
     the firmware's interval expires.
+
+    With a consumer ``attach``-ed (the IMU filter), the reports are decoded and fed to it as they are read: on the
+    reader thread when there is one (as an HMD runtime runs its sensor fusion at the IMU's rate on its own thread),
+    and in ``pump()`` for what that thread could not read yet or when there is no reader thread.  One lock
+    (``_io_lock``) covers the handle, the report queue and the consumer: the consumer is fed by one thread at a
+    time, in arrival order, and never while another thread reads the device.
     """
 
     def __init__(self, opener: Callable[[], HidLike], clock: Callable[[], float], *, keepalive_ms: int = pk.DEFAULT_KEEPALIVE_MS,
@@ -131,6 +153,9 @@ class HeadsetDevice:
         self._stop = threading.Event()
         self._io_lock = threading.Lock()   # one thread at a time on the handle (the reader, or the loop catching up)
         self._thread: threading.Thread | None = None
+        self._consumer: ReportConsumer | None = None
+        #: Reports the attached consumer raised on (they are dropped; the first few are logged).
+        self.consumer_errors = 0
         if reader_thread:
             self._thread = threading.Thread(target=self._reader, name="headset-reader", daemon=True)
             self._thread.start()
@@ -258,6 +283,8 @@ class HeadsetDevice:
                 except Exception as exc:  # a driver failing in an unexpected way: drop the handle and retry later
                     self._disconnect(f"reader failed ({type(exc).__name__}: {exc})")
                     self._next_attempt = self._clock() + self.reconnect_interval
+                if self._consumer is not None:
+                    self._deliver()
             self._stop.wait(READER_PAUSE_S)
 
     def _catch_up(self) -> None:
@@ -270,9 +297,15 @@ class HeadsetDevice:
         if self._dev is None or not self._io_lock.acquire(timeout=CATCH_UP_LOCK_S):
             return
         try:
-            dev = self._dev
-            if dev is None:
-                return
+            self._catch_up_locked()
+        finally:
+            self._io_lock.release()
+
+    def _catch_up_locked(self) -> None:
+        dev = self._dev
+        if dev is None:
+            return
+        try:
             for _ in range(4 * MAX_REPORTS_PER_POLL):
                 data = dev.read(READ_SIZE, 0)
                 if not data:
@@ -281,8 +314,6 @@ class HeadsetDevice:
         except OSError as exc:
             self._disconnect(f"unplugged or not answering ({exc})")
             self._next_attempt = self._clock() + self.reconnect_interval
-        finally:
-            self._io_lock.release()
 
     def poll_batch(self) -> list[TimedBatch]:
         """Reports that arrived since the last call, decoded together (``batch.decode_sensor_batch``), one batch per connection.
@@ -295,9 +326,18 @@ class HeadsetDevice:
             self._read_raw(self._clock(), 0, 4 * MAX_REPORTS_PER_POLL)
         else:
             self._catch_up()
+        return self._take_batches()
+
+    def _take(self) -> list[tuple[float, bytes, int]]:
+        """Every queued (arrival LSL s, raw bytes, connection), oldest first; the queue is left empty."""
         items = []
         while self._raw:
             items.append(self._raw.popleft())
+        return items
+
+    def _take_batches(self, items: list[tuple[float, bytes, int]] | None = None) -> list[TimedBatch]:
+        """The queued reports (or ``items``) decoded together, one batch per connection."""
+        items = self._take() if items is None else items
         if not items:
             return []
         out: list[TimedBatch] = []
@@ -317,6 +357,72 @@ class HeadsetDevice:
                 self.reports += len(batch)
                 self.last_report_time = float(times[-1])
         return out
+
+    # --- fusion as the reports come (an attached consumer) ---------------------------------------
+    def attach(self, consumer: ReportConsumer) -> None:
+        """Feed every report read from now on to ``consumer`` (``add_report`` for a few, ``add_batch`` for many), with
+        its arrival time and connection; reports queued before this are fed first.  ``poll``/``poll_batch`` are then
+        not to be used (the consumer gets the reports); call ``pump()`` where the fused result is needed."""
+        with self._io_lock:
+            self._consumer = consumer
+
+    def pump(self, catch_up_after_s: float = CATCH_UP_AFTER_S) -> int:
+        """Feed what is pending to the attached consumer now; returns how many reports were fed.
+
+        Without a reader thread: read everything there is and feed it.  With one: only when the newest report fed
+        is older than ``catch_up_after_s`` (0: always) — the reader thread is behind, starved of the GIL by a long
+        draw call — read what it could not read yet and feed it here.  Waits at most PUMP_LOCK_S for a reader thread
+        in the middle of a pass (it is then feeding the consumer itself), and with a reader thread never opens the device
+        (``pump`` does nothing while it is disconnected: the reader thread reconnects).
+        """
+        if self._consumer is None:
+            raise DeviceError("HeadsetDevice.pump needs a consumer: attach() one first")
+        if self._thread is None:
+            with self._io_lock:
+                self._read_raw(self._clock(), 0, 4 * MAX_REPORTS_PER_POLL)
+                return self._deliver()
+        if self._dev is None or self._clock() - self.last_report_time <= catch_up_after_s:
+            return 0
+        if not self._io_lock.acquire(timeout=PUMP_LOCK_S):
+            return 0
+        try:
+            self._catch_up_locked()
+            return self._deliver()
+        finally:
+            self._io_lock.release()
+
+    def _deliver(self) -> int:
+        """With ``_io_lock`` held: decode the queued reports and feed them to the consumer; returns how many were fed."""
+        if not self._raw:
+            return 0
+        items = self._take()
+        consumer = self._consumer
+        fed = 0
+        try:
+            if len(items) > PER_REPORT_UP_TO:
+                for part in self._take_batches(items):
+                    consumer.add_batch(part.batch, part.host_times, part.connection)
+                    fed += len(part.batch)
+                return fed
+            decoded = []
+            for arrived, data, connection in items:
+                try:
+                    decoded.append((pk.decode_input_report(data), arrived, connection))
+                except pk.HeadsetPacketError as exc:
+                    self.bad_reports += 1
+                    if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
+                        log.warning("headset report dropped: %s", exc)
+            last = len(decoded) - 1
+            for i, (report, arrived, connection) in enumerate(decoded):
+                consumer.add_report(report, arrived, connection, publish=i == last)   # the newest orientation: once
+                self.reports += 1
+                self.last_report_time = arrived
+                fed += 1
+        except Exception as exc:  # a filter failing must not kill the reader thread or drop the connection
+            self.consumer_errors += 1
+            if self.consumer_errors <= MAX_BAD_REPORTS_LOGGED:
+                log.warning("headset reports not fused (%s: %s)", type(exc).__name__, exc)
+        return fed
 
     def status(self) -> HeadsetStatus:
         if self.connected:

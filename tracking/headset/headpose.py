@@ -106,13 +106,18 @@ class HeadPoseEstimator:
         self.needs_yaw_calibration = False
 
     # --- inputs -----------------------------------------------------------------------------
-    def add_report(self, report: SensorReport, host_time: float, connection: int | None = None) -> OrientationSample:
-        """One decoded IMU report received at LSL ``host_time``; a new ``connection`` (after a replug) restarts the clock mapping."""
+    def add_report(self, report: SensorReport, host_time: float, connection: int | None = None,
+                   publish: bool = True) -> OrientationSample | None:
+        """One decoded IMU report received at LSL ``host_time``; a new ``connection`` (after a replug) restarts the clock mapping.
+
+        publish : False for a report followed at once by another (``ImuOrientation.update``: the newest orientation
+            is then only computed for the last one)
+        """
         if connection is not None and connection != self._connection:
             if self._connection is not None:
                 self.restart_stream()
             self._connection = connection
-        return self.orientation.update(report, host_time)
+        return self.orientation.update(report, host_time, publish)
 
     def add_batch(self, batch: SensorBatch, host_times: np.ndarray, connection: int | None = None) -> OrientationSample | None:
         """N decoded IMU reports (``batch.SensorBatch``) received at LSL times (N,), fed to the filter together."""

@@ -229,10 +229,11 @@ class ImuOrientation:
         self._fast_until = self.samples + int(FAST_TILT_S * self.rate_hz)
 
     def _feed(self, gyr_h: np.ndarray, acc_h: np.ndarray, repeat: int, mag_h: np.ndarray | None = None) -> None:
-        g = np.ascontiguousarray(DK2_TO_VQF @ gyr_h)
-        a = np.ascontiguousarray(DK2_TO_VQF @ acc_h)
+        # v_S = DK2_TO_VQF @ v_H written as the axis permutation it is: (−z, −x, y)
+        g = np.array((-gyr_h[2], -gyr_h[0], gyr_h[1]))
+        a = np.array((-acc_h[2], -acc_h[0], acc_h[1]))
         if self.use_magnetometer and mag_h is not None:
-            m = np.ascontiguousarray(DK2_TO_VQF @ mag_h)
+            m = np.array((-mag_h[2], -mag_h[0], mag_h[1]))
             for _ in range(repeat):
                 self._filter.update(g, a, m)
         else:
@@ -243,36 +244,40 @@ class ImuOrientation:
             self._filter.setTauAcc(self._params["tauAcc"])
             self._fast_until = None
 
-    def update(self, report: SensorReport, host_time: float) -> OrientationSample:
-        """Fuse one report received at LSL time ``host_time``; returns the newest orientation."""
+    def update(self, report: SensorReport, host_time: float, publish: bool = True) -> OrientationSample | None:
+        """Fuse one report received at LSL time ``host_time``; returns the newest orientation.
+
+        publish : False feeds the filter and the clock mapping but leaves ``latest`` as it was (returns None) — for
+            the reports of a run but its last, whose orientation nobody reads
+        """
         n = max(report.num_samples, report.slots)
+        gyro, accel = report.gyro, report.accel
         if self._next_count is not None:
             # sample_count counts the samples taken before this report
             gap = (report.sample_count - self._next_count) % SAMPLE_COUNT_MODULUS
             if gap < SAMPLE_COUNT_MODULUS // 2:
                 if 0 < gap <= MAX_BRIDGED_SAMPLES:
-                    self._feed(report.gyro[-1], report.accel[-1], gap)
+                    self._feed(gyro[-1], accel[-1], gap)
                 self.lost_samples += gap
         self._next_count = (report.sample_count + n) % SAMPLE_COUNT_MODULUS
-        mag = report.mag
+        mag = report.mag if self.use_magnetometer else None
         if report.slots == 1:
-            self._feed(report.gyro[0], report.accel[0], 1, mag)
+            self._feed(gyro[0], accel[0], 1, mag)
         elif n > report.slots:
-            self._feed(report.gyro[0], report.accel[0], n - 1, mag)
-            self._feed(report.gyro[-1], report.accel[-1], 1, mag)
+            self._feed(gyro[0], accel[0], n - 1, mag)
+            self._feed(gyro[-1], accel[-1], 1, mag)
         else:
             for i in range(report.slots):
-                self._feed(report.gyro[i], report.accel[i], 1, mag)
+                self._feed(gyro[i], accel[i], 1, mag)
         device_s = self.clock.unwrap(report.timestamp_us, report.timestamp_wrap_us)
         self.clock.observe(device_s, host_time)
-        bias_s = np.asarray(self._filter.getBiasEstimate()[0])
-        bias_h = DK2_TO_VQF.T @ bias_s
+        if not publish:
+            return None
+        bias_h = DK2_TO_VQF.T @ np.asarray(self._filter.getBiasEstimate()[0])
         q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
-        R_es = quat_to_matrix(q)
-        R_eh = R_es @ DK2_TO_VQF
+        R_eh = quat_to_matrix(q) @ DK2_TO_VQF
         R_eh.setflags(write=False)
-        gyro = report.gyro[-1] - bias_h
-        self._latest = OrientationSample(self.clock.to_host(device_s), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
+        self._latest = OrientationSample(self.clock.to_host(device_s), R_eh, gyro[-1] - bias_h, bias_h, bool(self._filter.getRestDetected()))
         return self._latest
 
     def update_batch(self, batch: SensorBatch, host_times: np.ndarray) -> OrientationSample | None:
