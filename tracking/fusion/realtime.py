@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.files import Calibration
-from tracking.fusion import obskernels
+from tracking.fusion import kernels, obskernels, stepkernels
 from tracking.fusion.align import SensorToWorld
 from tracking.fusion.bones import BoneLengths
 from tracking.fusion.correspondence import apply_mirror, body_distance, frontal_score, is_mirrored, legs_swapped, nanmedian, swap_legs
@@ -177,6 +177,11 @@ class RealtimeFusion:
         self.bank = ParticleBank(N_JOINTS, particles or self.settings.particles, self.rng, self.settings)
         self.v_max = max_speeds(self.settings)
         self._obs_params = obskernels.observation_params(self.settings, CONSENSUS_MIN)
+        st = self.settings
+        #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood with fixed transition noise.
+        self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and not st.adaptive_noise and st.resampling == "systematic")
+        self._step_params = np.array([st.coast_after, st.velocity_drift, st.observation_sigma, st.bone_sigma], dtype=np.float64)
+        self._parent_of = np.asarray(PARENT, dtype=np.int64)
         self.skips = SkipLog()
         self.bones = bones
         self.online_bones = OnlineBones()
@@ -389,6 +394,27 @@ class RealtimeFusion:
         s = self.settings
         dt = 1.0 / 30.0 if self._last_step is None else max(t - self._last_step, 1e-4)
         obs, q, _ = self._observations(t)
+        if self._compiled:
+            est, sigma, coasting, observed, quality = self._advance_compiled(t, dt, obs, q)
+        else:
+            est, sigma, coasting, observed, quality = self._advance(t, dt, obs, q)
+        if self.bones is None and s.online_bones:
+            self.online_bones.add(est, observed & ~coasting)
+        self._estimate, self._sigma, self._last_step = est, sigma, t
+        out = est.copy()
+        if self.trunk is not None:
+            out = self.trunk.apply(t, out, s.trunk_weight)
+        if self.joint_model is not None:
+            out = self.joint_model.apply(out)
+            shift = out[HEAD] - est[HEAD]
+            self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
+        self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)
+        return self.last
+
+    def _advance(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The filter step with numpy: (estimate (25, 3), sigma (25,), coasting (25,), observed (25,), quality (25,));
+        updates the particles, the coasting clock and the velocities."""
+        s = self.settings
         q = np.where(q >= s.min_quality, q, 0.0)
         if len(obs):
             mean, total = combine_observations(obs, q)
@@ -424,19 +450,39 @@ class RealtimeFusion:
             ok = np.isfinite(v).all(axis=1)
             self._velocity[ok] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * self._velocity[ok]
         self._velocity[coasting] *= 0.5
-        if self.bones is None and s.online_bones:
-            self.online_bones.add(est, observed & ~coasting)
-        self._estimate, self._sigma, self._last_step = est, sigma, t
         quality = combined_quality(q) if len(q) else np.zeros(N_JOINTS)
-        out = est.copy()
-        if self.trunk is not None:
-            out = self.trunk.apply(t, out, s.trunk_weight)
-        if self.joint_model is not None:
-            out = self.joint_model.apply(out)
-            shift = out[HEAD] - est[HEAD]
-            self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
-        self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)
-        return self.last
+        return est, sigma, coasting, observed, quality
+
+    def _advance_compiled(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``_advance`` (Gaussian likelihood, fixed transition noise, systematic resampling) with its book-keeping in
+        three compiled calls around the particle kernel (``stepkernels``); the same numbers, the same random draws."""
+        s, bank = self.settings, self.bank
+        if len(obs):
+            k = len(obs)
+            mean, total, quality = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+            stepkernels.combine(np.ascontiguousarray(obs, dtype=np.float64), np.ascontiguousarray(q, dtype=np.float64),
+                                s.min_quality, np.zeros((k, N_JOINTS)), mean, total, quality)
+            if not bank.initialised.all():
+                bank.initialise(total >= s.init_quality, mean, s.init_spread)
+        else:
+            mean, total, quality = np.full((N_JOINTS, 3), np.nan), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+        lengths = np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64)
+        use_parent = bool(s.bone_constraint and np.isfinite(lengths).any())
+        sig, a, lng, b = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+        drift, kmean, par = np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3))
+        live = np.zeros(N_JOINTS, dtype=bool)
+        stepkernels.prepare(self._estimate, self._velocity, self._last_observed, bank.initialised, lengths, mean, total,
+                            self._parent_of, self.v_max, t, dt, use_parent, self._step_params, sig, drift, kmean, a, par, lng, b, live)
+        pool, offsets, uniforms = bank.kernel_draws()
+        bank._resampled[:] = False
+        kernels.step_for_threads(bank.threads)(bank.x, bank.logw, pool, offsets, sig, drift, kmean, a, par, lng, b, live,
+                                               s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight",
+                                               bank._est, bank._spread, bank._resampled)
+        bank.kernel_stepped(bool(bank._resampled.any()))
+        est, sigma, coasting = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool)
+        stepkernels.finish(bank._est, bank._spread, live, self._estimate, total, bank.initialised, t, dt, self._last_step is not None,
+                           s.coast_after, VELOCITY_SMOOTHING, self._last_observed, self._velocity, est, sigma, coasting)
+        return est, sigma, coasting, total > 0, quality
 
     # ------------------------------------------------------------------ outputs
     def head_at(self, t: float) -> tuple[np.ndarray, float]:

@@ -97,3 +97,24 @@ def test_one_frame_clean_matches_the_batch_path(rng):
             inputs.HAVE_NUMBA = True
         assert np.array_equal(a[0], b[0], equal_nan=True) and np.array_equal(a[1], b[1])
         assert log_a.counts == log_b.counts
+
+
+@pytest.mark.parametrize("changes", [{}, {"estimate": "max_weight", "ess_threshold": 0.6}, {"bone_constraint": False, "online_bones": False}])
+def test_compiled_step_is_the_numpy_step_bit_for_bit(changes):
+    from dataclasses import replace
+
+    from tracking.fusion.testing import Effects, simulate
+
+    rec = simulate("marching", duration=4.0, seed=3, effects=Effects(drop_rate=0.2, other_person=True))
+    settings = replace(FusionSettings(), particles=128, online_bones_after=10, **changes)
+    numpy_step = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0))
+    compiled = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0))
+    assert compiled._compiled
+    numpy_step._compiled = False
+    _, (a, b) = rec.run_realtime(numpy_step, compiled, rate=45.0)
+    for x, y in zip(a, b):
+        for field in ("positions", "sigma", "coasting", "quality"):
+            assert np.array_equal(getattr(x, field), getattr(y, field), equal_nan=True), field
+    assert np.array_equal(numpy_step._velocity, compiled._velocity) and np.array_equal(numpy_step._last_observed, compiled._last_observed)
+    assert numpy_step.bank.resample_count == compiled.bank.resample_count > 0
+    assert np.isfinite(b[-1].positions).all()

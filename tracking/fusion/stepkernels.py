@@ -1,0 +1,125 @@
+"""The real-time step's book-keeping around the particle kernel, in three compiled calls (thesis §2.3.4).
+
+``RealtimeFusion.step`` combines the sensors' observations (quality-weighted mean, eq. 2.10), builds the
+transition (σ by the three-sigma rule, velocity drift), the bone constraint's parent positions, the
+kernel's inputs, and after the particle step updates the coasting clock and the joint velocities.  On
+25 joints that is about fifty numpy calls on arrays of 25–75 values, costlier in dispatch than in
+arithmetic, so the same arithmetic is written here as numba loops (numba is the library made for
+compiling such loops).  Each value is computed with the operations numpy performs, in the same order —
+sums over sensors in sensor order, products as written left to right — so the results are the numpy
+path's bit for bit (tested over seeded sessions).  World metres, seconds.  Without numba the caller
+keeps its numpy code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tracking.fusion.kernels import HAVE_NUMBA, numba
+
+
+def combine(obs, q_raw, min_quality, q, mean, total, quality):
+    """``combine_observations`` and ``combined_quality`` of K observations after the ``min_quality`` cut.
+
+    obs (K, J, 3) world m (NaN missing);  q_raw (K, J) qualities.  Outputs: q (K, J) cut qualities;
+    mean (J, 3) quality-weighted mean (NaN where the total is 0);  total (J,) summed quality of finite observations;
+    quality (J,) 1 − Π_k (1 − clip(q_k, 0, 1)).
+    """
+    n_k, n_j = q_raw.shape
+    for j in range(n_j):
+        tot, m0, m1, m2, keep = 0.0, 0.0, 0.0, 0.0, 1.0
+        for k in range(n_k):
+            qk = q_raw[k, j] if q_raw[k, j] >= min_quality else 0.0
+            q[k, j] = qk
+            x, y, z = obs[k, j, 0], obs[k, j, 1], obs[k, j, 2]
+            qc = qk if (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) else 0.0
+            tot += qc
+            m0 += qc * (x if math.isfinite(x) else 0.0)
+            m1 += qc * (y if math.isfinite(y) else 0.0)
+            m2 += qc * (z if math.isfinite(z) else 0.0)
+            keep *= 1.0 - min(max(qk, 0.0), 1.0)
+        total[j] = tot
+        if tot > 0:
+            mean[j, 0], mean[j, 1], mean[j, 2] = m0 / tot, m1 / tot, m2 / tot
+        else:
+            mean[j, 0], mean[j, 1], mean[j, 2] = np.nan, np.nan, np.nan
+        quality[j] = 1.0 - keep
+
+
+def prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, t, dt, use_parent, params,
+            sig, drift, kmean, a, par, lng, b, live):
+    """The particle kernel's inputs, as ``RealtimeFusion.step`` and ``ParticleBank.fused_step`` build them (Gaussian
+    likelihood, fixed transition noise).
+
+    estimate, velocity (J, 3) previous fused pose (world m) and velocity (m/s);  last_observed (J,) s;
+    initialised (J,) bool;  lengths (J,) m bone lengths (NaN unknown);  mean (J, 3), total (J,) from ``combine``;
+    parent_of (J,) int parent joint (−1 none);  v_max (J,) m/s;  t, dt s;  use_parent: the bone constraint is on;
+    params (4,): coast_after s, velocity_drift, observation σ m, bone σ m.
+    Outputs (J, ...) as the kernel's arguments: sig, drift, kmean, a, par, lng, b, live.
+    """
+    coast_after, velocity_drift, obs_sigma, bone_sigma = params[0], params[1], params[2], params[3]
+    a_scale = 2.0 * obs_sigma * obs_sigma
+    b_value = 1.0 / (2.0 * bone_sigma * bone_sigma)
+    step = max(dt, 1e-4)
+    big = np.finfo(np.float64).max
+    for j in range(estimate.shape[0]):
+        live[j] = initialised[j]
+        sig[j] = v_max[j] * step / 3.0
+        coasting = (t - last_observed[j]) > coast_after
+        for c in range(3):
+            d = 0.0 if coasting else velocity_drift * velocity[j, c] * dt
+            drift[j, c] = d if math.isfinite(d) else 0.0
+        tj = total[j]
+        if math.isnan(tj):
+            tj = 0.0
+        elif math.isinf(tj):
+            tj = big if tj > 0 else -big
+        finite_mean = math.isfinite(mean[j, 0]) and math.isfinite(mean[j, 1]) and math.isfinite(mean[j, 2])
+        tot = tj if (live[j] and finite_mean) else 0.0
+        a[j] = tot / a_scale
+        for c in range(3):
+            kmean[j, c] = mean[j, c] if tot > 0 else 0.0
+        active = False
+        p0, p1, p2 = np.nan, np.nan, np.nan
+        if use_parent and parent_of[j] >= 0:
+            i = parent_of[j]
+            p0, p1, p2 = estimate[i, 0] + velocity[i, 0] * dt, estimate[i, 1] + velocity[i, 1] * dt, estimate[i, 2] + velocity[i, 2] * dt
+            active = live[j] and math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2) and math.isfinite(lengths[j])
+        par[j, 0], par[j, 1], par[j, 2] = (p0, p1, p2) if active else (0.0, 0.0, 0.0)
+        lng[j] = lengths[j] if active else 0.0
+        b[j] = b_value if active else 0.0
+
+
+def finish(est_kernel, spread_kernel, live, previous, total, initialised, t, dt, has_previous_step, coast_after, smoothing,
+           last_observed, velocity, estimate, spread, coasting):
+    """After the particle kernel: the step's estimate and spread, the coasting clock and the velocity update.
+
+    est_kernel (J, 3), spread_kernel (J,) the kernel's outputs;  live, initialised (J,) bool;  previous (J, 3) the
+    previous estimate;  total (J,) observed quality.  Updated in place: last_observed (J,) s, velocity (J, 3) m/s.
+    Outputs: estimate (J, 3) (NaN not live), spread (J,) (inf not live), coasting (J,) bool.
+    """
+    for j in range(est_kernel.shape[0]):
+        for c in range(3):
+            estimate[j, c] = est_kernel[j, c] if live[j] else np.nan
+        spread[j] = spread_kernel[j] if live[j] else np.inf
+        if total[j] > 0 and initialised[j]:
+            last_observed[j] = t
+        coasting[j] = ((t - last_observed[j]) > coast_after) or not initialised[j]
+        if has_previous_step:
+            v0, v1, v2 = (estimate[j, 0] - previous[j, 0]) / dt, (estimate[j, 1] - previous[j, 1]) / dt, (estimate[j, 2] - previous[j, 2]) / dt
+            if math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2):
+                velocity[j, 0] = smoothing * v0 + (1 - smoothing) * velocity[j, 0]
+                velocity[j, 1] = smoothing * v1 + (1 - smoothing) * velocity[j, 1]
+                velocity[j, 2] = smoothing * v2 + (1 - smoothing) * velocity[j, 2]
+        if coasting[j]:
+            velocity[j, 0] *= 0.5
+            velocity[j, 1] *= 0.5
+            velocity[j, 2] *= 0.5
+
+
+if HAVE_NUMBA:
+    combine = numba.njit(cache=True, nogil=True)(combine)
+    prepare = numba.njit(cache=True, nogil=True)(prepare)
+    finish = numba.njit(cache=True, nogil=True)(finish)
