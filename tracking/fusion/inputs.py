@@ -149,7 +149,13 @@ def _clean_frame(pos, st, low, high, counts):
 
 
 if HAVE_NUMBA:
-    _clean_frame = numba.njit(cache=True, nogil=True)(_clean_frame)
+    _clean_frame = numba.njit(cache=True, nogil=True, error_model="numpy")(_clean_frame)
+
+
+def warm_up() -> None:
+    """Load (or compile) the one-frame clean once with the real call's types (before the first frame)."""
+    if HAVE_NUMBA:
+        _clean_frame(np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(3), np.ones(3), np.zeros(2, dtype=np.int64))
 
 
 def clean_times(times: np.ndarray, skips: SkipLog, sensor: str, clock_jump: float) -> np.ndarray:

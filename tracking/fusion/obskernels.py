@@ -224,9 +224,19 @@ def observe(pos, st, reference, slack, sensor_pos, previous, params, quality, mi
 
 
 if HAVE_NUMBA:
-    _pairwise_sum = numba.njit(cache=True, nogil=True)(_pairwise_sum)
-    _median = numba.njit(cache=True, nogil=True)(_median)
-    _band = numba.njit(cache=True, nogil=True)(_band)
-    _distance = numba.njit(cache=True, nogil=True)(_distance)
-    body_distances = numba.njit(cache=True, nogil=True)(body_distances)
-    observe = numba.njit(cache=True, nogil=True)(observe)
+    _pairwise_sum = numba.njit(cache=True, nogil=True, error_model="numpy")(_pairwise_sum)
+    _median = numba.njit(cache=True, nogil=True, error_model="numpy")(_median)
+    _band = numba.njit(cache=True, nogil=True, error_model="numpy")(_band)
+    _distance = numba.njit(cache=True, nogil=True, error_model="numpy")(_distance)
+    body_distances = numba.njit(cache=True, nogil=True, error_model="numpy")(body_distances)
+    observe = numba.njit(cache=True, nogil=True, error_model="numpy")(observe)
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels once with the real call's types, so the first real-time step does not pay it."""
+    if not HAVE_NUMBA:
+        return
+    n = len(MIRROR)
+    body_distances(np.zeros((1, n, 3)), np.zeros((n, 3)), np.zeros(1))
+    observe(np.zeros((1, n, 3)), np.zeros((1, n)), np.zeros((n, 3)), np.zeros(n), np.zeros((1, 3)), np.zeros((1, n)),
+            np.ones(N_PARAMS), np.zeros((1, n)), np.zeros(1, dtype=bool), np.zeros((n, 3)))

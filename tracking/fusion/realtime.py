@@ -149,6 +149,24 @@ class OnlineBones:
         return out.copy()
 
 
+_WARM = False
+
+
+def warm_up_kernels() -> None:
+    """Load (or, on a fresh install, compile) every compiled kernel of the real-time path, once per process: done when
+    the first RealtimeFusion is built, so that the application's first frames do not pay it (~0.5 s from numba's cache)."""
+    global _WARM
+    if _WARM or not kernels.HAVE_NUMBA:
+        return
+    from tracking.fusion import inputs, trunk
+
+    obskernels.warm_up()
+    stepkernels.warm_up(N_JOINTS)
+    trunk.warm_up()
+    inputs.warm_up()
+    _WARM = True
+
+
 class RealtimeFusion:
     """Per-joint particle filters for all 25 joints, stepped at the display rate.
 
@@ -182,6 +200,7 @@ class RealtimeFusion:
         self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and not st.adaptive_noise and st.resampling == "systematic")
         self._step_params = np.array([st.coast_after, st.velocity_drift, st.observation_sigma, st.bone_sigma], dtype=np.float64)
         self._parent_of = np.asarray(PARENT, dtype=np.int64)
+        warm_up_kernels()
         self.skips = SkipLog()
         self.bones = bones
         self.online_bones = OnlineBones()

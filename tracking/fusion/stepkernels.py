@@ -120,6 +120,24 @@ def finish(est_kernel, spread_kernel, live, previous, total, initialised, t, dt,
 
 
 if HAVE_NUMBA:
-    combine = numba.njit(cache=True, nogil=True)(combine)
-    prepare = numba.njit(cache=True, nogil=True)(prepare)
-    finish = numba.njit(cache=True, nogil=True)(finish)
+    combine = numba.njit(cache=True, nogil=True, error_model="numpy")(combine)
+    prepare = numba.njit(cache=True, nogil=True, error_model="numpy")(prepare)
+    finish = numba.njit(cache=True, nogil=True, error_model="numpy")(finish)
+
+
+def warm_up(n_joints: int) -> None:
+    """Load (or compile) the kernels, and the particle kernel, once with the real call's types (before the first step)."""
+    if not HAVE_NUMBA:
+        return
+    from tracking.fusion import kernels
+
+    j = n_joints
+    z1, z3, live = np.zeros(j), np.zeros((j, 3)), np.zeros(j, dtype=bool)
+    combine(np.zeros((1, j, 3)), np.zeros((1, j)), 0.0, np.zeros((1, j)), np.zeros((j, 3)), np.zeros(j), np.zeros(j))
+    prepare(z3, z3.copy(), z1, live, z1.copy(), z3.copy(), z1.copy(), np.full(j, -1, dtype=np.int64), z1.copy(), 0.0, 0.1, False,
+            np.ones(4), z1.copy(), z3.copy(), z3.copy(), z1.copy(), z3.copy(), z1.copy(), z1.copy(), live.copy())
+    kernels.fused_step(np.zeros((3, j, 4), dtype=np.float32), np.zeros((j, 4), dtype=np.float32), np.zeros(64, dtype=np.float32),
+                       np.zeros(j, dtype=np.int64), z1.copy(), z3.copy(), z3.copy(), z1.copy(), z3.copy(), z1.copy(), z1.copy(),
+                       live.copy(), 1.0, z1.copy(), False, z3.copy(), z1.copy(), live.copy())
+    finish(z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), 0.0, 0.1, False, 0.2, 0.5, z1.copy(), z3.copy(),
+           z3.copy(), z1.copy(), live.copy())

@@ -270,8 +270,15 @@ def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
 
 
 if HAVE_NUMBA:
-    _kabsch_one_loops = numba.njit(cache=True, nogil=True)(_kabsch_one_loops)
-    _apply_one_compiled = numba.njit(cache=True, nogil=True)(_apply_one_compiled)
+    _kabsch_one_loops = numba.njit(cache=True, nogil=True, error_model="numpy")(_kabsch_one_loops)
+    _apply_one_compiled = numba.njit(cache=True, nogil=True, error_model="numpy")(_apply_one_compiled)
+
+
+def warm_up() -> None:
+    """Load (or compile) the real-time apply once with the real call's types (before the first step)."""
+    if HAVE_NUMBA:
+        template = np.eye(len(TRUNK), 3)
+        _apply_one_compiled(template, np.zeros_like(template), np.zeros((25, 3)), 1.0, TRUNK, MIN_JOINTS)
 
 
 def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None, previous: TrunkModel | None = None) -> TrunkModel | None:
