@@ -149,7 +149,7 @@ def _clean_frame(pos, st, low, high, counts):
 
 
 if HAVE_NUMBA:
-    _clean_frame = numba.njit(cache=True, nogil=True, error_model="numpy")(_clean_frame)
+    _clean_frame = numba.njit(cache=True, error_model="numpy")(_clean_frame)
 
 
 def warm_up() -> None:

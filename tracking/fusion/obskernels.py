@@ -224,12 +224,12 @@ def observe(pos, st, reference, slack, sensor_pos, previous, params, quality, mi
 
 
 if HAVE_NUMBA:
-    _pairwise_sum = numba.njit(cache=True, nogil=True, error_model="numpy")(_pairwise_sum)
-    _median = numba.njit(cache=True, nogil=True, error_model="numpy")(_median)
-    _band = numba.njit(cache=True, nogil=True, error_model="numpy")(_band)
-    _distance = numba.njit(cache=True, nogil=True, error_model="numpy")(_distance)
-    body_distances = numba.njit(cache=True, nogil=True, error_model="numpy")(body_distances)
-    observe = numba.njit(cache=True, nogil=True, error_model="numpy")(observe)
+    _pairwise_sum = numba.njit(cache=True, error_model="numpy")(_pairwise_sum)
+    _median = numba.njit(cache=True, error_model="numpy")(_median)
+    _band = numba.njit(cache=True, error_model="numpy")(_band)
+    _distance = numba.njit(cache=True, error_model="numpy")(_distance)
+    body_distances = numba.njit(cache=True, error_model="numpy")(body_distances)
+    observe = numba.njit(cache=True, error_model="numpy")(observe)
 
 
 def warm_up() -> None:

@@ -120,9 +120,9 @@ def finish(est_kernel, spread_kernel, live, previous, total, initialised, t, dt,
 
 
 if HAVE_NUMBA:
-    combine = numba.njit(cache=True, nogil=True, error_model="numpy")(combine)
-    prepare = numba.njit(cache=True, nogil=True, error_model="numpy")(prepare)
-    finish = numba.njit(cache=True, nogil=True, error_model="numpy")(finish)
+    combine = numba.njit(cache=True, error_model="numpy")(combine)
+    prepare = numba.njit(cache=True, error_model="numpy")(prepare)
+    finish = numba.njit(cache=True, error_model="numpy")(finish)
 
 
 def warm_up(n_joints: int) -> None:

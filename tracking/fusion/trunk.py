@@ -270,8 +270,8 @@ def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
 
 
 if HAVE_NUMBA:
-    _kabsch_one_loops = numba.njit(cache=True, nogil=True, error_model="numpy")(_kabsch_one_loops)
-    _apply_one_compiled = numba.njit(cache=True, nogil=True, error_model="numpy")(_apply_one_compiled)
+    _kabsch_one_loops = numba.njit(cache=True, error_model="numpy")(_kabsch_one_loops)
+    _apply_one_compiled = numba.njit(cache=True, error_model="numpy")(_apply_one_compiled)
 
 
 def warm_up() -> None:
