@@ -53,6 +53,9 @@ SENSOR_COLOURS = tuple(tuple(c[:3]) for c in _SCENE_SENSOR_COLORS)
 STILL_SECONDS = 2.5
 #: Period of the frame-timing panel's refresh, s.
 SUMMARY_EVERY_S = 0.5
+#: The live angle plots take the fusion steps of this long at once (one vectorised angle pass per batch instead of
+#: three angle calls per step; the plots lag by at most this), s.
+PLOTS_EVERY_S = 0.1
 #: A joint moving more than this (std over the still window) rejects the still pose, metres.
 STILL_MOTION_M = 0.03
 
@@ -127,6 +130,8 @@ class OperatorModel:
         self.plot_time: collections.deque = collections.deque(maxlen=n)
         self.plots: dict[str, collections.deque] = {k: collections.deque(maxlen=n) for k in ("knee_left", "knee_right", "back")}
         self._fused_history: collections.deque = collections.deque(maxlen=int(10 * 80))
+        self._plot_pending: list[tuple[float, np.ndarray]] = []   # (time, positions (25, 3)) not plotted yet
+        self._plots_time = -math.inf
         self._lock = threading.Lock()
         self._last_head_time = -math.inf
         self._now = 0.0
@@ -268,9 +273,12 @@ class OperatorModel:
         if fused is not None and np.isfinite(fused.positions[JOINT_INDEX["Head"]]).all() and not bool(fused.coasting[JOINT_INDEX["Head"]]):
             self._last_head_time = state.time
         if fused is not None and np.isfinite(fused.positions).any():
+            positions = fused.positions.copy()
             with self._lock:
-                self._fused_history.append((state.time, fused.positions.copy()))
-            self._update_plots(state.time, fused.positions)
+                self._fused_history.append((state.time, positions))
+            self._plot_pending.append((state.time, positions))
+        if self._plot_pending and state.time - self._plots_time >= PLOTS_EVERY_S:
+            self._update_plots(state.time)
         if not self.raw_world:  # calibration order, so the 3-D view gives each sensor the colour of its panel row
             for cam in rig.calibration.cameras:
                 self.raw_world[cam.name] = np.full((N_JOINTS, 3), np.nan)
@@ -295,14 +303,17 @@ class OperatorModel:
             self._summary_time = state.time
         self.banner = self._degraded(state, rig, loop)
 
-    def _update_plots(self, t: float, positions: np.ndarray) -> None:
+    def _update_plots(self, now: float) -> None:
+        """Add the pending fusion steps to the plots: times, then each angle series, all of them at once."""
         from tracking.analysis.angles import back_angle, knee_flexion
 
-        self.plot_time.append(t)
+        pending, self._plot_pending, self._plots_time = self._plot_pending, [], now
+        poses = np.stack([p for _, p in pending])   # (K, 25, 3) world m
+        self.plot_time.extend(t for t, _ in pending)
         # knee flexion (0° = straight) and back angle above the floor (90° = upright), thesis §3.5
-        self.plots["knee_left"].append(float(knee_flexion(positions, "Left")))
-        self.plots["knee_right"].append(float(knee_flexion(positions, "Right")))
-        self.plots["back"].append(float(back_angle(positions)))
+        self.plots["knee_left"].extend(knee_flexion(poses, "Left").tolist())
+        self.plots["knee_right"].extend(knee_flexion(poses, "Right").tolist())
+        self.plots["back"].extend(back_angle(poses).tolist())
 
     def _camera_to_world(self, rig: Any, sensor: str) -> tuple[np.ndarray, np.ndarray] | None:
         """(A (3, 3), b (3,)) with world = A · p_kinect + b for a sensor, from its calibration (computed once).

@@ -206,3 +206,22 @@ def test_a_stalled_frame_is_counted_and_its_stacks_logged(session, caplog):
     assert loop.stats.stalls == 1 and loop.stats.summary()["stalls"] == 1
     text = "\n".join(r.getMessage() for r in caplog.records)
     assert "frame stalled" in text and "in poll" in text   # the blocked call is named in the stacks
+
+
+def test_angle_plots_take_the_fusion_steps_in_batches_with_the_per_step_values(session):
+    from app.ui.model import PLOTS_EVERY_S
+    from tracking.analysis.angles import back_angle, knee_flexion
+
+    rig, _, model, loop = session
+    rig.clock.step = 1.0 / 75.0
+    for _ in range(40):
+        state = loop.step()
+    history = list(model._fused_history)
+    n = len(model.plot_time)
+    assert 0 < n < len(history) and history[-1][0] - model.plot_time[-1] < PLOTS_EVERY_S + 1e-9   # plotted: a prefix, lagging < 0.1 s
+    assert list(model.plot_time) == [t for t, _ in history[:n]]
+    for k, (_, pose) in enumerate(history[:n]):   # the batched angles are the per-step ones, bit for bit
+        assert model.plots["knee_left"][k] == float(knee_flexion(pose, "Left"))
+        assert model.plots["knee_right"][k] == float(knee_flexion(pose, "Right"))
+        assert model.plots["back"][k] == float(back_angle(pose))
+    assert all(len(v) == n for v in model.plots.values()) and state.time - model._plots_time < PLOTS_EVERY_S

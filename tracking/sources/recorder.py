@@ -38,7 +38,7 @@ import numpy as np
 from tracking.io.layout import MAX_BODIES, MOCAP_STREAM_TYPE, ChannelMap, mocap_channels
 from tracking.errors import RehabvrError
 from tracking.io.xdf import XdfWriter, add_mocap_stream
-from tracking.skeleton import JOINT_NAMES, SkeletonFrame
+from tracking.skeleton import JOINT_NAMES, N_JOINTS, SkeletonFrame
 from tracking.sources.settings import RecordingSettings
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,8 @@ def quaternion_wxyz(r: np.ndarray) -> np.ndarray:
 #: The writer thread takes the queued operations this often, s: a hand-off per operation would wake it (and
 #: pass the GIL over) several hundred times a second; the file is still flushed and fsynced every flush interval.
 HANDOFF_S = 0.05
+#: Channels of the fused stream (layout A: X, Y, Z, Conf of each joint).
+FUSED_CHANNELS = 4 * N_JOINTS
 
 
 class _QueuedWriter:
@@ -117,8 +119,12 @@ class _QueuedWriter:
             self._ops.append(("add", handle, args, kwargs))
         return handle
 
-    def append(self, handle: int, timestamps, samples) -> None:
-        data = np.array(samples, copy=True) if isinstance(samples, np.ndarray) else [list(row) for row in samples]
+    def append(self, handle: int, timestamps, samples, owned: bool = False) -> None:
+        """Queue samples; ``owned``: ``samples`` is a new array nobody else holds (not copied again)."""
+        if owned and isinstance(samples, np.ndarray):
+            data = samples
+        else:
+            data = np.array(samples, copy=True) if isinstance(samples, np.ndarray) else [list(row) for row in samples]
         self._put(("append", handle, (np.array(timestamps, dtype=np.float64, copy=True), data), {}))
 
     def clock_offset(self, handle: int, collection_time: float, offset: float) -> None:
@@ -260,9 +266,9 @@ class SessionRecorder:
     # -- fused skeleton, headset, robot, markers -------------------------------------------------
     def record_fused(self, fused) -> None:
         """A FusedSkeleton (time, positions (25, 3) world m, sigma (25,) m, coasting (25,), quality (25,))."""
-        chans = mocap_channels("A")
 
         def create_fused() -> int:
+            chans = mocap_channels("A")
             return self._writer.add_stream(FUSED_STREAM, MOCAP_STREAM_TYPE, len(chans), 0.0, "float32", FUSED_STREAM, chans,
                                            {"layout": "A", "role": "fused", "frame": "world",
                                             "synchronization": {"can_drop_samples": "true"}})
@@ -273,16 +279,16 @@ class SessionRecorder:
             return self._writer.add_stream(FUSED_SIGMA_STREAM, "Quality", len(labels), 0.0, "float32", FUSED_SIGMA_STREAM, labels,
                                            {"role": "fused-sigma"})
 
-        pos = np.asarray(fused.positions, dtype=np.float64)
-        quality = np.clip(np.nan_to_num(np.asarray(getattr(fused, "quality", np.ones(25)), dtype=np.float64)), 0.0, 1.0)
-        sample = np.zeros(len(chans))
-        sample[0::4], sample[1::4], sample[2::4] = pos[:, 0], pos[:, 1], pos[:, 2]
-        sample[3::4] = quality
-        sample = np.where(np.isfinite(sample), sample, 0.0)
+        quality = getattr(fused, "quality", None)
+        quality = np.ones(N_JOINTS) if quality is None else np.asarray(quality, dtype=np.float64)
+        # layout A channel order: X, Y, Z, Conf per joint; Conf = quality in [0, 1] (±inf → 1/0); NaN or inf → 0
+        sample = np.concatenate((np.asarray(fused.positions, dtype=np.float64).reshape(N_JOINTS, 3),
+                                 np.clip(quality, 0.0, 1.0).reshape(N_JOINTS, 1)), axis=1).reshape(1, FUSED_CHANNELS)
+        sample[~np.isfinite(sample)] = 0.0
         t = float(fused.time)
-        self._writer.append(self._stream(FUSED_STREAM, create_fused), [t], sample[None])
+        self._writer.append(self._stream(FUSED_STREAM, create_fused), [t], sample, owned=True)
         sigma = np.concatenate([np.asarray(fused.sigma, dtype=np.float64), np.asarray(fused.coasting, dtype=np.float64)])
-        self._writer.append(self._stream(FUSED_SIGMA_STREAM, create_sigma), [t], sigma[None])
+        self._writer.append(self._stream(FUSED_SIGMA_STREAM, create_sigma), [t], sigma[None], owned=True)
         self.samples_written += 1
 
     def record_headset(self, t: float, quat: np.ndarray, position: np.ndarray | None = None) -> None:

@@ -71,6 +71,25 @@ def test_everything_recorded_reads_back(tmp_path):
     assert [m[0] for m in markers.values] == ["calibration: sphere 1", "exercise stop"]
 
 
+def test_fused_sample_non_finite_values_and_quality_range(tmp_path):
+    import pyxdf
+
+    pos = np.linspace(-1.0, 1.0, 75).reshape(25, 3)
+    pos[2, 1], pos[4, 0], pos[5, 2] = np.nan, np.inf, -np.inf
+    quality = np.linspace(-0.5, 1.5, 25)
+    quality[[1, 7, 9]] = [np.nan, np.inf, -np.inf]
+    path = tmp_path / "fused.xdf"
+    with SessionRecorder(path) as rec:
+        rec.record_fused(Fused(T0, pos, np.full(25, 0.02), np.zeros(25), quality))
+        rec.record_fused(Fused(T0 + 0.01, pos, np.full(25, 0.02), np.ones(25), None))   # no quality: every joint 1
+    streams, _ = pyxdf.load_xdf(str(path))
+    got = np.asarray(next(s for s in streams if s["info"]["name"][0] == FUSED_STREAM)["time_series"], dtype=np.float64)
+    want = np.column_stack([np.where(np.isfinite(pos), pos, 0.0), np.clip(np.nan_to_num(quality), 0.0, 1.0)]).reshape(-1)
+    np.testing.assert_allclose(got[0], want, atol=TOL.float32)          # X, Y, Z, Conf per joint; NaN/inf → 0; Conf in [0, 1]
+    assert got[0][4 * 7 + 3] == 1.0 and got[0][4 * 9 + 3] == 0.0 and got[0][4 * 1 + 3] == 0.0
+    np.testing.assert_allclose(got[1][3::4], 1.0)
+
+
 def test_sigkill_keeps_all_but_the_last_second(tmp_path):
     path = tmp_path / "killed.xdf"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
