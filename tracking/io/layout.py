@@ -123,6 +123,11 @@ def _finite(values: np.ndarray, fill: float) -> np.ndarray:
 _FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
+def _unchanged(values: np.ndarray, fill: float) -> np.ndarray:
+    """``_finite`` of values known to be finite."""
+    return values
+
+
 @dataclass(frozen=True, eq=False)
 class ChannelMap:
     """Where each joint coordinate sits in a stream's samples.
@@ -271,22 +276,25 @@ class ChannelMap:
         except (TypeError, ValueError):
             raise FormatError(f"stream {self.stream_name!r}: samples are not numeric") from None
 
-    def decode(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def decode(self, samples: np.ndarray, all_finite: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Samples (N, C) → positions (N, B, 25, 3) float64, states (N, B, 25) float64, body_ids (N, B) int64.
 
         positions are in the stream's space (Kinect camera space metres, or u/v px + depth m); a joint sent
         as exact zeros and every joint of an absent body slot is NaN; absent slots have body id -1 and state 0.
+        all_finite : the caller has checked that every value of ``samples`` is finite (the live ingest does, per
+            sample): the NaN/inf replacement is then skipped — it would change nothing
         """
         data = self._check_samples(samples)
         positions = data[:, self.pos_index]
-        states = _finite(data[:, self.conf_index], 0.0)
+        finite = _unchanged if all_finite else _finite
+        states = finite(data[:, self.conf_index], 0.0)
         if self.layout == "B":
-            flags = _finite(data[:, self.flags_index], 0.0).astype(np.int64)
+            flags = finite(data[:, self.flags_index], 0.0).astype(np.int64)
             present = (flags & FLAG_TRACKED) != 0
-            raw_ids = _finite(data[:, self.id_index], -1.0)
+            raw_ids = finite(data[:, self.id_index], -1.0)
             body_ids = np.where(present, np.rint(raw_ids), -1).astype(np.int64)
         else:
-            nonzero = np.any(np.nan_to_num(positions, nan=0.0) != 0.0, axis=(2, 3))
+            nonzero = np.any((positions if all_finite else np.nan_to_num(positions, nan=0.0)) != 0.0, axis=(2, 3))
             present = nonzero | np.any(states > 0.0, axis=2)
             body_ids = np.where(present, 0, -1).astype(np.int64)
         zeros = np.all(positions == 0.0, axis=-1)

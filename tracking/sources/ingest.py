@@ -355,9 +355,11 @@ class LiveIngest:
             return []
         try:
             data = np.asarray(chunk.samples, dtype=np.float64)
-            bad = ~np.isfinite(data).all(axis=1)
-            positions, states, body_ids = conn.channel_map.decode(data)
-            if bad.any():
+            finite_rows = np.isfinite(data).all(axis=1)
+            all_finite = bool(finite_rows.all())
+            positions, states, body_ids = conn.channel_map.decode(data, all_finite=all_finite)
+            if not all_finite:
+                bad = ~finite_rows
                 conn.bad_samples += int(bad.sum())
                 conn.problems["samples with NaN/Inf values (those joints dropped)"] = time.monotonic()
                 broken = ~np.isfinite(positions).all(axis=-1) | ~np.isfinite(states)

@@ -129,9 +129,14 @@ class StreamClock:
             return sent
         threshold = self.settings.retime_threshold
         newest_lag = arrival - float(sent[-1])
-        steps = np.diff(np.concatenate(([self._last_sent], sent)))
-        if np.isfinite(self._last_sent) and (steps < -BACKWARD_TOLERANCE).any():
+        if sent.size == 1:   # the usual chunk: one sample (what the diff below gives, in plain floats)
+            step = float(sent[0]) - self._last_sent
+            backward, jump = step < -BACKWARD_TOLERANCE, -step
+        else:
+            steps = np.diff(np.concatenate(([self._last_sent], sent)))
+            backward = bool((steps < -BACKWARD_TOLERANCE).any())
             jump = float(-steps.min())
+        if math.isfinite(self._last_sent) and backward:
             self.backward_jumps += 1
             self._event(f"clock jumped backwards by {jump:.3f} s")
             if not self.retimed:

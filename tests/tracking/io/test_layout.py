@@ -160,3 +160,19 @@ def test_finite_is_nan_to_num():
         x[u < 0.2], x[(u > 0.2) & (u < 0.3)], x[(u > 0.3) & (u < 0.35)] = np.nan, np.inf, -np.inf
         for fill in (0.0, -1.0):
             assert np.array_equal(_finite(x, fill), np.nan_to_num(x, nan=fill))
+
+
+@pytest.mark.parametrize("layout,bodies,timestamp", [("A", 1, False), ("A", 1, True), ("B", 6, False), ("B", 2, True)])
+def test_decode_of_finite_samples_skips_nothing_that_matters(rng, layout, bodies, timestamp):
+    """decode(all_finite=True), the live ingest's path for checked samples, gives what decode() gives."""
+    cmap = ChannelMap.for_layout(layout, bodies, timestamp)
+    for n in (1, 5):
+        pos = rng.normal(1.0, 0.5, size=(n, cmap.bodies, 25, 3))
+        pos[rng.random(pos.shape[:-1]) < 0.1] = 0.0             # joints sent as zeros
+        states = rng.choice([0.0, 0.5, 1.0, 1.7], size=(n, cmap.bodies, 25))
+        ids = rng.integers(-1, 1000, size=(n, cmap.bodies)) if layout == "B" else rng.integers(-1, 1, size=(n, 1))
+        samples = cmap.encode(pos, states, ids).astype(np.float64)
+        assert np.isfinite(samples).all()
+        for a, b in zip(cmap.decode(samples), cmap.decode(samples, all_finite=True)):
+            np.testing.assert_array_equal(a, b)
+            assert a.dtype == b.dtype
