@@ -38,6 +38,8 @@ def _track(rects: dict | None, key: str) -> None:
 
 
 _LAYOUT = {"key": None}
+#: Texts formatted once per change of what they show (``_timing_lines``, ``_row_cells``).
+_TEXT: dict[str, Any] = {"summary": None, "timing": [], "rows": {}}
 
 
 def _place(x: float, y: float, w: float, h: float) -> None:
@@ -147,12 +149,11 @@ def draw_sensors(model: Any, x: float, top: float, height: float) -> None:
         imgui.table_headers_row()
         for row in model.sensors.values():
             imgui.table_next_row()
-            cells = (row.name, _fmt(row.rate), _fmt(row.latency_ms), _fmt(row.clock_offset_ms, ".2f"), str(row.tracked_joints),
-                     _fmt(row.quality, ".2f"), str(row.mirror_events))
+            colour, cells = _row_cells(row)
             for i, cell in enumerate(cells):
                 imgui.table_set_column_index(i)
                 if i == 0:
-                    imgui.text_colored(imgui.ImVec4(*row.colour, 1.0), cell)
+                    imgui.text_colored(colour, cell)
                 else:
                     imgui.text(cell)
             imgui.table_set_column_index(7)
@@ -173,16 +174,43 @@ def draw_sensors(model: Any, x: float, top: float, height: float) -> None:
 def draw_timing(model: Any, x: float, top: float, height: float) -> None:
     _place(x, top, RIGHT_W, height)
     imgui.begin("Frame timing")
-    s = model.frame_summary
+    for line in _timing_lines(model.frame_summary):
+        imgui.text(line)
+    imgui.end()
+
+
+def _timing_lines(s: dict) -> list[str]:
+    """The frame-timing panel's lines for one statistics summary (the model replaces the dict at each update, twice a
+    second, so the lines are formatted once per summary, not on every operator frame)."""
+    if _TEXT.get("summary") is s:
+        return _TEXT["timing"]
+    lines = []
     if s:
-        imgui.text(f"frames {s['frames']}   missed {s['missed']}   within budget {_fmt(100 * s['within_budget'], '.0f')} %"
-                   f"   stalls > 1 s: {s.get('stalls', 0)}")
-        imgui.text(f"CPU per frame: median {_fmt(s['cpu']['median'], '.2f')} ms, p95 {_fmt(s['cpu']['p95'], '.2f')} ms")
-        imgui.text(f"capture-to-display latency: median {_fmt(s['latency']['median'])} ms")
+        lines.append(f"frames {s['frames']}   missed {s['missed']}   within budget {_fmt(100 * s['within_budget'], '.0f')} %"
+                     f"   stalls > 1 s: {s.get('stalls', 0)}")
+        lines.append(f"CPU per frame: median {_fmt(s['cpu']['median'], '.2f')} ms, p95 {_fmt(s['cpu']['p95'], '.2f')} ms")
+        lines.append(f"capture-to-display latency: median {_fmt(s['latency']['median'])} ms")
         for stage in STAGES:
             v = s["stages"][stage]
-            imgui.text(f"  {stage:<10} {_fmt(v['median'], '.2f'):>6} ms  (p95 {_fmt(v['p95'], '.2f')})")
-    imgui.end()
+            lines.append(f"  {stage:<10} {_fmt(v['median'], '.2f'):>6} ms  (p95 {_fmt(v['p95'], '.2f')})")
+    _TEXT["summary"], _TEXT["timing"] = s, lines
+    return lines
+
+
+def _row_cells(row: Any) -> tuple[Any, tuple[str, ...]]:
+    """(name colour, the row's cell texts) of one sensor row, formatted again only when its values changed (they
+    change with the sensor statistics, ten times a second)."""
+    key = (row.name, row.rate, row.latency_ms, row.clock_offset_ms, row.tracked_joints, row.quality, row.mirror_events, tuple(row.colour))
+    cached = _TEXT["rows"].get(row.name)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    cells = (row.name, _fmt(row.rate), _fmt(row.latency_ms), _fmt(row.clock_offset_ms, ".2f"), str(row.tracked_joints),
+             _fmt(row.quality, ".2f"), str(row.mirror_events))
+    entry = (imgui.ImVec4(*row.colour, 1.0), cells)
+    if len(_TEXT["rows"]) > 64:  # sensors come and go by name; keep the cache small
+        _TEXT["rows"].clear()
+    _TEXT["rows"][row.name] = (key, entry)
+    return entry
 
 
 def draw_plots(model: Any, width: float, height: float, window: PlotWindow | None = None) -> None:
