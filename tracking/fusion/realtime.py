@@ -199,7 +199,7 @@ class RealtimeFusion:
         #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood with fixed transition noise.
         self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and not st.adaptive_noise and st.resampling == "systematic")
         self._step_params = np.array([st.coast_after, st.velocity_drift, st.observation_sigma, st.bone_sigma], dtype=np.float64)
-        self._parent_of = np.asarray(PARENT, dtype=np.int64)
+        self._parent_of = np.array(PARENT, dtype=np.int64)   # (a writable copy: numba types read-only arrays apart)
         warm_up_kernels()
         self.skips = SkipLog()
         self.bones = bones
@@ -476,6 +476,19 @@ class RealtimeFusion:
         """``_advance`` (Gaussian likelihood, fixed transition noise, systematic resampling) with its book-keeping in
         three compiled calls around the particle kernel (``stepkernels``); the same numbers, the same random draws."""
         s, bank = self.settings, self.bank
+        if bank.initialised.all() and bank.threads == 1:   # the usual step: one compiled call (nothing to initialise)
+            k = len(obs)
+            pool, offsets, uniforms = bank.kernel_draws()
+            est, sigma, coasting, quality = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool), np.zeros(N_JOINTS)
+            observed, any_resampled = stepkernels.steady_step(
+                np.ascontiguousarray(obs, dtype=np.float64).reshape(k, N_JOINTS, 3), np.ascontiguousarray(q, dtype=np.float64).reshape(k, N_JOINTS),
+                s.min_quality, self._estimate, self._velocity, self._last_observed, bank.initialised,
+                np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64), s.bone_constraint, self._parent_of, self.v_max, t, dt,
+                self._last_step is not None, self._step_params, VELOCITY_SMOOTHING, bank.x, bank.logw, pool, offsets,
+                s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight", bank._est, bank._spread, bank._resampled,
+                est, sigma, coasting, quality)
+            bank.kernel_stepped(any_resampled)
+            return est, sigma, coasting, observed, quality
         if len(obs):
             k = len(obs)
             mean, total, quality = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS)

@@ -119,10 +119,45 @@ def finish(est_kernel, spread_kernel, live, previous, total, initialised, t, dt,
             velocity[j, 2] *= 0.5
 
 
+def steady_step(obs, q_raw, min_quality, estimate, velocity, last_observed, initialised, lengths, bone_constraint, parent_of, v_max,
+                t, dt, has_previous_step, params, smoothing, x, logw, pool, offsets, ess_min, uniforms, use_max, k_est, k_spread,
+                resampled, est, spread, coasting, quality):
+    """``combine``, ``prepare``, the particle kernel and ``finish`` in one call, for a step with every joint initialised
+    (nothing to place: the usual step).  Arguments as those four functions' (params (4,) as ``prepare``'s; the
+    particle kernel's random inputs drawn by the caller, as ``ParticleBank.kernel_draws``); returns (J,) bool observed
+    and whether any joint resampled."""
+    n_j = estimate.shape[0]
+    mean, total = np.zeros((n_j, 3)), np.zeros(n_j)
+    combine(obs, q_raw, min_quality, np.zeros(q_raw.shape), mean, total, quality)
+    use_parent = False
+    if bone_constraint:
+        for j in range(n_j):
+            if math.isfinite(lengths[j]):
+                use_parent = True
+    sig, a, lng, b = np.zeros(n_j), np.zeros(n_j), np.zeros(n_j), np.zeros(n_j)
+    drift, kmean, par = np.zeros((n_j, 3)), np.zeros((n_j, 3)), np.zeros((n_j, 3))
+    live = np.zeros(n_j, dtype=np.bool_)
+    prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, t, dt, use_parent, params,
+            sig, drift, kmean, a, par, lng, b, live)
+    for j in range(n_j):
+        resampled[j] = False
+    _particle_step(x, logw, pool, offsets, sig, drift, kmean, a, par, lng, b, live, ess_min, uniforms, use_max, k_est, k_spread, resampled)
+    finish(k_est, k_spread, live, estimate, total, initialised, t, dt, has_previous_step, params[0], smoothing, last_observed, velocity,
+           est, spread, coasting)
+    any_resampled = False
+    for j in range(n_j):
+        any_resampled = any_resampled or resampled[j]
+    return total > 0, any_resampled
+
+
+_particle_step = None
 if HAVE_NUMBA:
+    from tracking.fusion.kernels import fused_step as _particle_step
+
     combine = numba.njit(cache=True, error_model="numpy")(combine)
     prepare = numba.njit(cache=True, error_model="numpy")(prepare)
     finish = numba.njit(cache=True, error_model="numpy")(finish)
+    steady_step = numba.njit(cache=True, error_model="numpy")(steady_step)
 
 
 def warm_up(n_joints: int) -> None:
@@ -141,3 +176,7 @@ def warm_up(n_joints: int) -> None:
                        live.copy(), 1.0, z1.copy(), False, z3.copy(), z1.copy(), live.copy())
     finish(z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), 0.0, 0.1, False, 0.2, 0.5, z1.copy(), z3.copy(),
            z3.copy(), z1.copy(), live.copy())
+    steady_step(np.zeros((1, j, 3)), np.zeros((1, j)), 0.0, z3.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy(), True,
+                np.full(j, -1, dtype=np.int64), z1.copy(), 0.0, 0.1, False, np.ones(4), 0.5, np.zeros((3, j, 4), dtype=np.float32),
+                np.zeros((j, 4), dtype=np.float32), np.zeros(64, dtype=np.float32), np.zeros(j, dtype=np.int64), 1.0, z1.copy(), False,
+                z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy())
