@@ -209,11 +209,18 @@ def _encode_payload(msg: Message) -> bytes:
     raise RobotPacketError(f"cannot encode {type(msg).__name__}")
 
 
+#: enum class → {value: member}: a dict lookup instead of the enum constructor for the few fields of every datagram.
+_MEMBERS: dict[type, dict[int, enum.IntEnum]] = {}
+
+
 def _enum(cls: type[enum.IntEnum], value: int, what: str):
-    try:
-        return cls(value)
-    except ValueError:
-        raise RobotPacketError(f"{what} {value} is not a known {cls.__name__}") from None
+    members = _MEMBERS.get(cls)
+    if members is None:
+        members = _MEMBERS[cls] = {int(m): m for m in cls}
+    member = members.get(value)
+    if member is None:
+        raise RobotPacketError(f"{what} {value} is not a known {cls.__name__}")
+    return member
 
 
 def _expect(payload: bytes, size: int, what: str) -> None:

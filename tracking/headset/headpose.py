@@ -23,7 +23,7 @@ import numpy as np
 
 from calibration.files import HeadsetCalibration
 from tracking.headset.batch import SensorBatch
-from tracking.headset.orientation import ImuOrientation, OrientationSample, earth_to_world, estimate_yaw_offset, predict_rotation
+from tracking.headset.orientation import ImuOrientation, OrientationSample, estimate_yaw_offset, predict_rotation, yaw_rotation
 from tracking.headset.packet import SensorReport
 from tracking.headset.settings import HeadsetSettings
 
@@ -101,6 +101,7 @@ class HeadPoseEstimator:
         self._position = MovingAverage3(self.settings.position_window_s)
         self._last_rotation = np.eye(3)
         self._rotation_cache: tuple | None = None
+        self._yaw_matrix: tuple[float, np.ndarray] = (math.nan, np.eye(3))
         self._connection: int | None = None
         #: True after a reconnection until ``calibrate_yaw`` runs again (the operator window shows it).
         self.needs_yaw_calibration = False
@@ -157,11 +158,13 @@ class HeadPoseEstimator:
         cache = self._rotation_cache   # asked twice a frame (orientation, then pose): same sample, same time, same answer
         if cache is not None and cache[0] == display_time and cache[1] is latest and cache[2] == self.yaw_offset:
             return cache[3]
-        R = earth_to_world(latest.rotation, self.yaw_offset)
+        if self._yaw_matrix[0] != self.yaw_offset:   # Rz(−θ0), rebuilt only when θ0 changes
+            self._yaw_matrix = (self.yaw_offset, yaw_rotation(-self.yaw_offset))
+        R = self._yaw_matrix[1] @ latest.rotation   # earth_to_world
         dt = 0.0
         ok = display_time is None or display_time - latest.time <= IMU_STALE_S
         if display_time is not None and self.settings.predict and ok:
-            dt = float(np.clip(display_time - latest.time, 0.0, self.settings.max_prediction_s))
+            dt = min(max(display_time - latest.time, 0.0), self.settings.max_prediction_s)
             if dt > 0:
                 R = predict_rotation(R, latest.gyro, dt)
         self._last_rotation = R
