@@ -12,6 +12,7 @@ import numpy as np
 
 from scene.components import Material
 from scene.graph import Node, Scene
+from scene.overlay_kernel import segments_kernel, skeleton_kernel
 from scene.primitives import cylinder, sphere, to_mesh
 from tracking.skeleton import BONE_CHILDREN, BONE_PARENTS, N_JOINTS
 
@@ -22,10 +23,23 @@ FUSED_COLOR = (1.0, 1.0, 1.0, 1.0)
 
 
 _PARENTS, _CHILDREN = BONE_PARENTS, BONE_CHILDREN
+_PARENTS_I, _CHILDREN_I = np.ascontiguousarray(BONE_PARENTS, dtype=np.int64), np.ascontiguousarray(BONE_CHILDREN, dtype=np.int64)
 
 
 def segment_matrices(starts: np.ndarray, vectors: np.ndarray, lengths: np.ndarray, radius: float) -> np.ndarray:
-    """(K, 4, 4) instance matrices mapping the unit cylinder (z from 0 to 1, radius 1) onto segments."""
+    """(K, 4, 4) instance matrices mapping the unit cylinder (z from 0 to 1, radius 1) onto segments.
+
+    starts, vectors : (K, 3) world m; lengths : (K,) m (the vectors' norms); radius : m.  The compiled kernel of
+    ``scene.overlay_kernel`` when numba is present (same arithmetic), else ``segment_matrices_reference``.
+    """
+    if segments_kernel is None:  # pragma: no cover
+        return segment_matrices_reference(starts, vectors, lengths, radius)
+    return segments_kernel(np.ascontiguousarray(starts, dtype=np.float64), np.ascontiguousarray(vectors, dtype=np.float64),
+                           np.ascontiguousarray(lengths, dtype=np.float64), float(radius))
+
+
+def segment_matrices_reference(starts: np.ndarray, vectors: np.ndarray, lengths: np.ndarray, radius: float) -> np.ndarray:
+    """``segment_matrices`` in numpy (the reference the compiled kernel is tested against)."""
     z = vectors / np.maximum(lengths, 1e-12)[:, None]
     helper = np.where((np.abs(z[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     x = _cross_rows(helper, z)
@@ -50,8 +64,19 @@ def skeleton_matrices(positions: np.ndarray, valid: np.ndarray | None, joint_rad
     """Instance matrices of one skeleton: (J, 4, 4) joint spheres and (K, 4, 4) bone cylinders.
 
     positions : (25, 3) world m (NaN rows and rows with ``valid`` False are left out, with the bones touching them)
-    joint_radius, bone_radius : metres
+    joint_radius, bone_radius : metres.  Compiled (``scene.overlay_kernel``) when numba is present, else
+    ``skeleton_matrices_reference``; the two agree exactly (tests).
     """
+    if skeleton_kernel is None:  # pragma: no cover
+        return skeleton_matrices_reference(positions, valid, joint_radius, bone_radius)
+    p = np.ascontiguousarray(positions, dtype=np.float64)
+    ok = np.ones(len(p), bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
+    return skeleton_kernel(p, ok, _PARENTS_I, _CHILDREN_I, float(joint_radius), float(bone_radius))
+
+
+def skeleton_matrices_reference(positions: np.ndarray, valid: np.ndarray | None, joint_radius: float,
+                                bone_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """``skeleton_matrices`` in numpy (the reference the compiled kernel is tested against)."""
     p = np.asarray(positions, dtype=np.float64)
     ok = np.isfinite(p).all(axis=1) if valid is None else (np.asarray(valid, bool) & np.isfinite(p).all(axis=1))
     j = np.flatnonzero(ok)
@@ -62,7 +87,7 @@ def skeleton_matrices(positions: np.ndarray, valid: np.ndarray | None, joint_rad
     seg = p[b] - p[a]
     length = np.linalg.norm(seg, axis=1)
     keep = ok[a] & ok[b] & (length > 1e-6)
-    return m, segment_matrices(p[a][keep], seg[keep], length[keep], bone_radius)
+    return m, segment_matrices_reference(p[a][keep], seg[keep], length[keep], bone_radius)
 
 
 def _overlay_nodes(name: str, color) -> tuple[Node, Node, Node]:
