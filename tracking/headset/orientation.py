@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
 
 import numpy as np
 import vqf
@@ -181,20 +180,65 @@ class DeviceClock:
         return device_s + a + b * (device_s - d_ref)
 
 
-@dataclass(frozen=True)
 class OrientationSample:
-    """The newest fused orientation.
+    """The newest fused orientation; immutable (``ImuOrientation.latest`` swaps a new one in whole).
 
-    time : LSL seconds of the newest IMU sample; rotation : (3, 3) R_earth_head;
+    time : LSL seconds of the newest IMU sample; rotation : (3, 3) R_earth_head (read-only);
     gyro : (3,) bias-corrected angular rate, rad/s, head frame; bias : (3,) rad/s, head frame;
     at_rest : VQF's rest detector.
+
+    ``from_filter`` keeps VQF's quaternion and bias as they were and computes ``rotation``, ``gyro`` and ``bias``
+    on first use: the filter publishes a sample per report read (up to 1000 a second, on the headset's reader
+    thread) and the frame reads one of them.  Any thread may read a sample; two computing it at once write the
+    same values.
     """
 
-    time: float
-    rotation: np.ndarray
-    gyro: np.ndarray
-    bias: np.ndarray
-    at_rest: bool
+    __slots__ = ("time", "at_rest", "_rotation", "_gyro", "_bias", "_pending")
+
+    def __init__(self, time: float, rotation: np.ndarray | None, gyro: np.ndarray | None, bias: np.ndarray | None, at_rest: bool):
+        for name, value in (("time", time), ("at_rest", at_rest), ("_rotation", rotation), ("_gyro", gyro), ("_bias", bias),
+                            ("_pending", None)):
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def from_filter(cls, time: float, quat_es: np.ndarray, gyro_h: np.ndarray, bias_s: np.ndarray, at_rest: bool) -> OrientationSample:
+        """A sample from VQF's (4,) quaternion (w, x, y, z; S → E), the newest raw gyro (3,) rad/s head frame and
+        VQF's (3,) bias estimate, rad/s, VQF sensor frame (arrays nobody changes afterwards)."""
+        sample = cls(time, None, None, None, at_rest)
+        object.__setattr__(sample, "_pending", (quat_es, gyro_h, bias_s))
+        return sample
+
+    def __setattr__(self, name: str, value) -> None:
+        raise AttributeError("OrientationSample is immutable")
+
+    def _resolve(self) -> None:
+        pending = self._pending
+        if pending is None:
+            return
+        q, gyro_h, bias_s = pending
+        bias_h = DK2_TO_VQF.T @ np.asarray(bias_s)
+        R_eh = quat_to_matrix(q) @ DK2_TO_VQF
+        R_eh.setflags(write=False)
+        for name, value in (("_rotation", R_eh), ("_gyro", gyro_h - bias_h), ("_bias", bias_h), ("_pending", None)):
+            object.__setattr__(self, name, value)   # ``_pending`` last: a reader that sees None sees the values
+
+    @property
+    def rotation(self) -> np.ndarray:
+        self._resolve()
+        return self._rotation
+
+    @property
+    def gyro(self) -> np.ndarray:
+        self._resolve()
+        return self._gyro
+
+    @property
+    def bias(self) -> np.ndarray:
+        self._resolve()
+        return self._bias
+
+    def __repr__(self) -> str:
+        return f"OrientationSample(time={self.time!r}, at_rest={self.at_rest!r}, rotation={self.rotation.tolist()!r})"
 
 
 class ImuOrientation:
@@ -273,11 +317,9 @@ class ImuOrientation:
         self.clock.observe(device_s, host_time)
         if not publish:
             return None
-        bias_h = DK2_TO_VQF.T @ np.asarray(self._filter.getBiasEstimate()[0])
         q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
-        R_eh = quat_to_matrix(q) @ DK2_TO_VQF
-        R_eh.setflags(write=False)
-        self._latest = OrientationSample(self.clock.to_host(device_s), R_eh, gyro[-1] - bias_h, bias_h, bool(self._filter.getRestDetected()))
+        self._latest = OrientationSample.from_filter(self.clock.to_host(device_s), q, gyro[-1], self._filter.getBiasEstimate()[0],
+                                                     bool(self._filter.getRestDetected()))
         return self._latest
 
     def update_batch(self, batch: SensorBatch, host_times: np.ndarray) -> OrientationSample | None:
@@ -308,12 +350,10 @@ class ImuOrientation:
         self.samples += total
         device_s = self.clock.unwrap_batch(batch.timestamp_us, batch.timestamp_wrap_us)
         self.clock.observe_batch(device_s, host_times)
-        bias_h = DK2_TO_VQF.T @ np.asarray(self._filter.getBiasEstimate()[0])
         q = self._filter.getQuat9D() if self.use_magnetometer else self._filter.getQuat6D()   # (w, x, y, z), S → E
-        R_eh = quat_to_matrix(q) @ DK2_TO_VQF
-        R_eh.setflags(write=False)
-        gyro = batch.raw_gyro[-1, batch.slots[-1] - 1] * GYRO_SCALE_RAD_S - bias_h       # the newest report's newest sample
-        self._latest = OrientationSample(self.clock.to_host(float(device_s[-1])), R_eh, gyro, bias_h, bool(self._filter.getRestDetected()))
+        gyro = batch.raw_gyro[-1, batch.slots[-1] - 1] * GYRO_SCALE_RAD_S       # the newest report's newest sample
+        self._latest = OrientationSample.from_filter(self.clock.to_host(float(device_s[-1])), q, gyro, self._filter.getBiasEstimate()[0],
+                                                     bool(self._filter.getRestDetected()))
         return self._latest
 
     @property

@@ -116,3 +116,16 @@ def test_reader_thread_fuses_without_the_loop_and_follows_a_replug():
     finally:
         dev.close()
     assert not dev.connected
+
+
+def test_filter_sample_is_immutable_and_computed_once():
+    from tracking.headset.orientation import DK2_TO_VQF, OrientationSample, quat_to_matrix
+
+    q, g, b = np.array([0.9, 0.1, -0.3, 0.2]), np.array([0.1, -0.2, 0.3]), np.array([0.01, 0.02, -0.03])
+    q /= np.linalg.norm(q)
+    s = OrientationSample.from_filter(12.5, q, g, b, True)
+    assert np.array_equal(s.rotation, quat_to_matrix(q) @ DK2_TO_VQF) and not s.rotation.flags.writeable
+    assert np.array_equal(s.bias, DK2_TO_VQF.T @ b) and np.array_equal(s.gyro, g - DK2_TO_VQF.T @ b)
+    assert s.rotation is s.rotation and s.time == 12.5 and s.at_rest
+    with pytest.raises(AttributeError):
+        s.time = 0.0
