@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import math
+
 import numpy as np
 
 from scene.components import Camera
@@ -99,10 +101,19 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def frustum_planes(view_projection: np.ndarray) -> np.ndarray:
-    """(6, 4) float — planes (a, b, c, d) with a·x + b·y + c·z + d ≥ 0 inside (Gribb–Hartmann), world frame."""
-    m = np.asarray(view_projection, dtype=np.float64)
-    planes = np.stack([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
-    return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
+    """(6, 4) float — planes (a, b, c, d) with a·x + b·y + c·z + d ≥ 0 inside (Gribb–Hartmann), world frame.
+
+    Rows m3 ± m0, m3 ± m1, m3 ± m2 of the matrix, each divided by the norm of its normal; in plain floats (a few
+    dozen operations: cheaper than the numpy calls, computed for each new eye view, twice a frame).
+    """
+    r0, r1, r2, r3 = np.asarray(view_projection, dtype=np.float64).tolist()
+    planes = []
+    for row in (r0, r1, r2):
+        for plane in ([w + v for w, v in zip(r3, row)], [w - v for w, v in zip(r3, row)]):
+            a, b, c, d = plane
+            n = math.sqrt(a * a + b * b + c * c)
+            planes.append((a / n, b / n, c / n, d / n))
+    return np.array(planes)
 
 
 def aabb_outside(planes: np.ndarray, bounds: np.ndarray) -> bool:

@@ -28,6 +28,10 @@ from tracking.errors import FormatError
 _F4 = "f4"
 #: The light's frustum is refitted when a side of the casters' box moved more than this fraction of its half-size.
 LIGHT_FIT_SLACK = 0.02
+#: Key of the view-projection matrices a ``same_scene`` block announced (in the block's memo).
+_AHEAD = "view_projections ahead"
+#: View-projection matrices whose frustum planes are kept: two new eyes a frame must not push out the light's and the operator's.
+PLANE_CACHE = 6
 #: Frame-block buffers used in turn, one per pass (shadow, eyes, operator view), so a pass never overwrites
 #: the block a queued pass of the same frame still reads.
 FRAME_RING = 8
@@ -155,26 +159,43 @@ class Renderer:
             hit = (entries, np.array([e[0] for e in entries]))
             if memo is not None:
                 memo[key] = hit
-        return self._cull(nodes, hit[0], hit[1], view_projection)
+        if memo is None or not any(vp is view_projection for vp in memo.get(_AHEAD, ())):
+            return self._cull(nodes, hit[0], hit[1], view_projection)
+        # a view the block announced: every announced view is culled now, in one pass, and kept for its own draw
+        culled = memo.get((_AHEAD, key, id(view_projection)))
+        if culled is None:
+            ahead = memo[_AHEAD]
+            for vp, visible in zip(ahead, self._cull(nodes, hit[0], hit[1], *ahead, many=True)):
+                memo[(_AHEAD, key, id(vp))] = visible
+            culled = memo[(_AHEAD, key, id(view_projection))]
+        return culled
 
     @contextlib.contextmanager
-    def same_scene(self) -> Iterator[Renderer]:
+    def same_scene(self, view_projections: tuple[np.ndarray, ...] = ()) -> Iterator[Renderer]:
         """A block in which no scene node, mesh or skin changes (the two eyes of one frame): a pass reuses the cache
-        entries and stacked boxes an earlier pass of the block gathered for the same nodes instead of checking each node."""
+        entries and stacked boxes an earlier pass of the block gathered for the same nodes instead of checking each node.
+
+        view_projections : (4, 4) matrices of views the block will draw (both eyes): the first of their passes culls
+        the nodes for all of them in one numpy pass (the same per-plane tests, so the same nodes are drawn)
+        """
         outer = self._same_scene
         self._same_scene = {} if outer is None else outer
+        if view_projections and outer is None:
+            self._same_scene[_AHEAD] = tuple(view_projections)
         try:
             yield self
         finally:
             self._same_scene = outer
 
-    def _cull(self, nodes: list[Node], entries: list[tuple], b: np.ndarray, view_projection: np.ndarray) -> list[tuple[Node, tuple]]:
-        """``_visible`` for nodes whose cache entries and (N, 2, 3) stacked world boxes are already at hand."""
-        planes = self._frustum(view_projection)                       # (6, 4)
-        # positive vertex of each box along each plane normal: (N, 6, 3)
+    def _cull(self, nodes: list[Node], entries: list[tuple], b: np.ndarray, *view_projections: np.ndarray, many: bool = False) -> list:
+        """``_visible`` for nodes whose cache entries and (N, 2, 3) stacked world boxes are already at hand; with
+        ``many``, one visible list per view-projection matrix (all tested together)."""
+        planes = np.concatenate([self._frustum(vp) for vp in view_projections]) if many else self._frustum(view_projections[0])
+        # positive vertex of each box along each plane normal: (N, 6 V, 3); a box is out when outside one plane of a view
         pv = np.where(planes[None, :, :3] >= 0, b[:, None, 1, :], b[:, None, 0, :])
-        outside = ((pv * planes[None, :, :3]).sum(axis=2) + planes[None, :, 3] < 0).any(axis=1)
-        return [(n, e) for n, e, out in zip(nodes, entries, outside.tolist()) if not out]
+        outside = ((pv * planes[None, :, :3]).sum(axis=2) + planes[None, :, 3] < 0).reshape(len(nodes), -1, 6).any(axis=2)
+        lists = [[(n, e) for n, e, out in zip(nodes, entries, column) if not out] for column in outside.T.tolist()]
+        return lists if many else lists[0]
 
     def _frustum(self, view_projection: np.ndarray) -> np.ndarray:
         """Frustum planes of a view-projection matrix, kept for the last few matrices (the light's is reused until it is
@@ -183,7 +204,7 @@ class Renderer:
             if vp is view_projection:
                 return planes
         planes = frustum_planes(view_projection)
-        self._planes = [(view_projection, planes), *self._planes[:3]]
+        self._planes = [(view_projection, planes), *self._planes[:PLANE_CACHE - 1]]
         return planes
 
     def _light(self, light: Node) -> tuple[np.ndarray, np.ndarray]:

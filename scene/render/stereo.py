@@ -69,7 +69,8 @@ class StereoRenderer:
         """Draw both eye images for the head pose (4, 4 ``T_world_head``, head axes x right, y up, z back)."""
         views = eye_views(T_world_head, self.optics)
         self.last_views = views
-        with self.renderer.same_scene():  # nothing moves between the eyes: the right eye reuses the left's culling inputs
+        # nothing moves between the eyes: the right eye reuses the left's culling inputs, and both are culled at once
+        with self.renderer.same_scene(tuple(v.view_projection for v in views)):
             for eye in (LEFT, RIGHT):
                 self.renderer.render(scene, views[eye], self.eye_fbos[eye], shadows=shadows, reuse_shadows=eye == RIGHT)
 

@@ -227,3 +227,32 @@ def test_the_light_frustum_follows_the_casters_only_when_their_box_moves_beyond_
     np.testing.assert_array_equal(r._light_vp, fresh._light_vp)
     r.release()
     fresh.release()
+
+
+@pytest.mark.requires_gl
+def test_views_announced_to_a_same_scene_block_are_culled_together_with_the_same_draws_and_image(gl_context, monkeypatch):
+    lab = build_default_scene()
+    lab.set_skeleton(lab.avatar.rig.rest)
+    lab.headset_mode()
+    r, fbo = _renderer_and_target(gl_context)
+    # a wide and a narrow view: the narrow one culls more of the room
+    views = [View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(fov), W / H, 0.05, 50)) for fov in (55, 12)]
+    alone = []
+    for view in views:
+        r.render(lab.scene, view, fbo)
+        alone.append((r.last_draw_count, r.last_culled, read_rgb(fbo)))
+    assert alone[1][1] > alone[0][1]
+    calls = []
+    original = Renderer._cull
+    monkeypatch.setattr(Renderer, "_cull", lambda self, *a, **k: calls.append(k.get("many", False)) or original(self, *a, **k))
+    with r.same_scene(tuple(v.view_projection for v in views)):
+        together = []
+        for view in views:
+            r.render(lab.scene, view, fbo, reuse_shadows=True)
+            together.append((r.last_draw_count, r.last_culled, read_rgb(fbo)))
+    assert calls == [True]  # one culling pass for both views
+    for (d0, c0, img0), (d1, c1, img1) in zip(alone, together):
+        assert (d0, c0) == (d1, c1)
+        np.testing.assert_array_equal(img0, img1)
+    fbo.release()
+    r.release()
