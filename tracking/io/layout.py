@@ -297,9 +297,10 @@ class ChannelMap:
             nonzero = np.any((positions if all_finite else np.nan_to_num(positions, nan=0.0)) != 0.0, axis=(2, 3))
             present = nonzero | np.any(states > 0.0, axis=2)
             body_ids = np.where(present, 0, -1).astype(np.int64)
-        zeros = np.all(positions == 0.0, axis=-1)
-        positions[zeros | ~present[:, :, None]] = np.nan
-        states[~present] = 0.0
+        eq = positions == 0.0
+        zeros = eq[..., 0] & eq[..., 1] & eq[..., 2]   # a joint sent as exact zeros (np.all over the last axis costs 4x)
+        positions = np.where((zeros | ~present[:, :, None])[..., None], np.nan, positions)
+        states = np.where(present[:, :, None], states, 0.0)
         return positions, states, body_ids
 
     def body_flags(self, samples: np.ndarray) -> np.ndarray:
