@@ -67,6 +67,7 @@ class Renderer:
         self._frames = [ctx.buffer(reserve=FRAME_BYTES, dynamic=True) for _ in range(FRAME_RING)]
         self._frame_index = 0
         self._bones = ctx.buffer(reserve=MAX_BONES * 64, dynamic=True)
+        self._shadow_frame = ctx.buffer(reserve=FRAME_BYTES, dynamic=True)  # the shadow pass's Frame block
         self._bones_owner: tuple[int, int] | None = None
         size = max(self.settings.shadow_map_size, 1)
         self._shadow_tex = ctx.depth_texture((size, size))
@@ -200,8 +201,10 @@ class Renderer:
     def _frustum(self, view_projection: np.ndarray) -> np.ndarray:
         """Frustum planes of a view-projection matrix, kept for the last few matrices (the light's is reused until it is
         refitted, a View computes its matrix once); matrices are never changed in place, so identity is the key."""
-        for vp, planes in self._planes:
+        for k, (vp, planes) in enumerate(self._planes):
             if vp is view_projection:
+                if k:  # most recently used first: the light's and the operator's stay while the eyes come and go
+                    self._planes.insert(0, self._planes.pop(k))
                 return planes
         planes = frustum_planes(view_projection)
         self._planes = [(view_projection, planes), *self._planes[:PLANE_CACHE - 1]]
@@ -251,11 +254,13 @@ class Renderer:
             T_world_light = look_at(centre + to_light * radius * 2, centre, up)
             self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
             self._light_fit = (to_light.tobytes(), light.light.shadow_extent, lo, hi, radius * LIGHT_FIT_SLACK)
+            self._shadow_frame.orphan()
+            self._shadow_frame.write(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
         self._shadow_fbo.use()
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)
-        self._frame_buffer(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
+        self._shadow_frame.bind_to_uniform_block(FRAME_BINDING)  # the light's block, written when the light was fitted
         # the casters that cast a shadow, with the entries and boxes just looked up
         cast = [k for k, n in enumerate(casters) if n.mesh.material.casts_shadow]
         if len(cast) < len(casters):
@@ -452,6 +457,7 @@ class Renderer:
         self._shadow_fbo.release()
         self._shadow_tex.release()
         self._bones.release()
+        self._shadow_frame.release()
         for ubo in self._frames:
             ubo.release()
         for _, _, (_, ubo) in self._bounds_cache.values():
