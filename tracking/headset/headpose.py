@@ -81,7 +81,14 @@ class MovingAverage3:
     def value(self) -> np.ndarray | None:
         if not self._buf:
             return None
-        return np.mean([v for _, v in self._buf], axis=0)
+        if len(self._buf) == 1:
+            return self._buf[0][1].copy()
+        # the mean in plain floats, summed in the order np.mean(axis=0) sums the rows (a few samples a window)
+        sx = sy = sz = 0.0
+        for _, (x, y, z) in self._buf:
+            sx, sy, sz = sx + x, sy + y, sz + z
+        n = len(self._buf)
+        return np.array((sx / n, sy / n, sz / n))
 
 
 class HeadPoseEstimator:

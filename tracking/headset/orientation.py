@@ -423,12 +423,18 @@ def quat_to_matrix(q) -> np.ndarray:
 def predict_rotation(rotation: np.ndarray, gyro_head: np.ndarray, dt: float) -> np.ndarray:
     """Constant-rate prediction: R(t + dt) = R(t) · exp([ω_H]× dt), ω in the head frame, rad/s.
 
-    exp([v]×) = I + sin θ/θ [v]× + (1 − cos θ)/θ² [v]×², θ = |v| (Rodrigues' formula; written out because it
-    runs twice a frame and scipy's ``Rotation.from_rotvec`` costs ten times more; the tests compare them).
+    exp([v]×) = I + sin θ/θ [v]× + (1 − cos θ)/θ² [v]×², θ = |v| (Rodrigues' formula; written out in plain floats
+    because it runs every frame and scipy's ``Rotation.from_rotvec`` costs ten times more; the tests compare them).
+    [v]×² = v vᵀ − θ² I, its terms summed as a 3 × 3 matrix product would (the same floats).
     """
-    v = np.asarray(gyro_head, dtype=np.float64) * dt
-    theta = math.sqrt(float(v @ v))
+    vx, vy, vz = (float(c) * dt for c in gyro_head)
+    theta = math.sqrt(vx * vx + vy * vy + vz * vz)
     if theta < 1e-12:
         return np.array(rotation, dtype=np.float64)
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return rotation @ (np.eye(3) + (math.sin(theta) / theta) * k + ((1.0 - math.cos(theta)) / theta**2) * (k @ k))
+    a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta**2
+    xx, yy, zz = vx * vx, vy * vy, vz * vz
+    xy, xz, yz = vy * vx, vz * vx, vz * vy
+    exp = np.array([[1.0 + b * (-zz - yy), a * -vz + b * xy, a * vy + b * xz],
+                    [a * vz + b * xy, 1.0 + b * (-zz - xx), a * -vx + b * yz],
+                    [a * -vy + b * xz, a * vx + b * yz, 1.0 + b * (-yy - xx)]])
+    return np.asarray(rotation, dtype=np.float64) @ exp
