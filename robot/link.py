@@ -117,6 +117,7 @@ class RobotLink:
         self._old_streak = 0
         self.state: rp.StateMessage | None = None
         self.state_time = math.nan          # LSL arrival time of the newest accepted state
+        self._world_pose: tuple | None = None   # (state, T_world_robot bytes, (4, 4) pose) of the last effector_pose_world
         self._start = clock()
         self._last_heartbeat = -math.inf
         self.lost = False
@@ -255,8 +256,16 @@ class RobotLink:
         return pose
 
     def effector_pose_world(self) -> np.ndarray:
-        """(4, 4) T_world_effector = T_world_robot · T_robot_effector, metres; check ``stale`` before trusting it."""
-        return self.T_world_robot @ self.effector_pose_robot()
+        """(4, 4) T_world_effector = T_world_robot · T_robot_effector, metres (a new array); check ``stale`` before trusting it.
+
+        Asked every frame while the pose changes at the robot's rate: computed once per state datagram and
+        ``T_world_robot`` (compared by value), copied out.
+        """
+        state, frame = self.state, self.T_world_robot.tobytes()
+        cache = self._world_pose
+        if cache is None or cache[0] is not state or cache[1] != frame:
+            cache = self._world_pose = (state, frame, self.T_world_robot @ self.effector_pose_robot())
+        return cache[2].copy()
 
     def status(self) -> RobotLinkStatus:
         st = self.state

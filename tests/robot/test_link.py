@@ -82,6 +82,22 @@ def test_pose_goes_to_world_through_T_world_robot(fake_robot):
     link.close()
 
 
+def test_world_pose_follows_each_state_and_the_robot_frame(fake_robot):
+    clock = ManualClock()
+    link = make_link(fake_robot, clock)
+    deliver(link, fake_robot, [rp.encode(state((0.1, 0.2, 0.3)), 1)])
+    first = link.effector_pose_world()
+    first[0, 3] = 99.0                                   # the caller's copy: the link's answer does not change
+    assert link.effector_pose_world()[0, 3] == pytest.approx(0.1, abs=TOL.float32)
+    deliver(link, fake_robot, [rp.encode(state((0.4, 0.2, 0.3)), 2)])
+    assert link.effector_pose_world()[0, 3] == pytest.approx(0.4, abs=TOL.float32)
+    link.T_world_robot[:3, 3] = [1.0, 0.0, 0.0]          # changed in place (a new robot calibration)
+    assert link.effector_pose_world()[0, 3] == pytest.approx(1.4, abs=TOL.float32)
+    link.T_world_robot = np.eye(4)
+    np.testing.assert_array_equal(link.effector_pose_world(), link.T_world_robot @ link.effector_pose_robot())
+    link.close()
+
+
 def test_bad_crc_wrong_version_duplicates_and_out_of_order_are_dropped(fake_robot):
     clock = ManualClock()
     link = make_link(fake_robot, clock)
