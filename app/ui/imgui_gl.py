@@ -59,6 +59,7 @@ class ImguiRenderer:
         self._attributes = [(self.prog[name].location, fmt, at) for name, fmt, at in
                             (("in_pos", "2f", 0), ("in_uv", "2f", 8), ("in_col", "4f1", 16))]
         self._first_vertex: int | None = None
+        self._proj_size: tuple[float, float] | None = None
         io = imgui.get_io()
         io.backend_flags |= imgui.BackendFlags_.renderer_has_textures
         max_size = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 8192))
@@ -115,8 +116,10 @@ class ImguiRenderer:
         _upload(self.vbo, [(c.vtx_buffer.data_address(), nv * vs) for c, (nv, _) in zip(lists, counts)])
         _upload(self.ibo, [(c.idx_buffer.data_address(), ni * isz) for c, (_, ni) in zip(lists, counts)])
         sx, sy = fb_w / dw, fb_h / dh
-        proj = np.array([[2.0 / dw, 0, 0, -1.0], [0, -2.0 / dh, 0, 1.0], [0, 0, -1.0, 0], [0, 0, 0, 1.0]], dtype="f4")
-        self.prog["proj"].write(proj.T.tobytes())
+        if self._proj_size != (dw, dh):  # the program keeps its uniform: written when the display size changes
+            proj = np.array([[2.0 / dw, 0, 0, -1.0], [0, -2.0 / dh, 0, 1.0], [0, 0, -1.0, 0], [0, 0, 0, 1.0]], dtype="f4")
+            self.prog["proj"].write(proj.T.tobytes())
+            self._proj_size = (dw, dh)
         ctx = self.ctx
         ctx.enable_only(ctx.BLEND)
         ctx.blend_func = ctx.SRC_ALPHA, ctx.ONE_MINUS_SRC_ALPHA
