@@ -76,7 +76,7 @@ class Renderer:
         self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
         self._shadow_fbo = ctx.framebuffer(depth_attachment=self._shadow_tex)
         self._light_vp = np.eye(4)
-        self._light_fit: tuple | None = None
+        self._light_fit: tuple | None = None  # (light direction bytes, shadow extent, fitted box as 6 floats, slack m)
         self._shadows_valid = False
         self._shadow_source: Renderer | None = None   # a renderer of a sharing context whose shadow map this one samples
         self._shadow_view: moderngl.Texture | None = None
@@ -233,7 +233,8 @@ class Renderer:
         fit = self._light_fit
         if fit is None or fit[0] != to_light.tobytes() or fit[1] != extent:
             return True
-        return bool((np.abs(lo - fit[2]) > fit[4]).any() or (np.abs(hi - fit[3]) > fit[4]).any())
+        slack = fit[3]
+        return any(abs(a - b) > slack for a, b in zip(lo.tolist() + hi.tolist(), fit[2]))
 
     def update_shadows(self, scene: Scene) -> None:
         """Render the shadow map of the scene's first shadow-casting light (call once per frame)."""
@@ -253,7 +254,7 @@ class Renderer:
             up = (0.0, 1.0, 0.0) if abs(to_light[2]) > 0.99 else (0.0, 0.0, 1.0)
             T_world_light = look_at(centre + to_light * radius * 2, centre, up)
             self._light_vp = orthographic(radius, radius, radius * 0.5, radius * 3.5) @ np.linalg.inv(T_world_light)
-            self._light_fit = (to_light.tobytes(), light.light.shadow_extent, lo, hi, radius * LIGHT_FIT_SLACK)
+            self._light_fit = (to_light.tobytes(), light.light.shadow_extent, lo.tolist() + hi.tolist(), radius * LIGHT_FIT_SLACK)
             self._shadow_frame.orphan()
             self._shadow_frame.write(frame_block(self._light_vp, self._light_vp, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), False, 0.0))
         self._shadow_fbo.use()
