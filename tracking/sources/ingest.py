@@ -88,6 +88,38 @@ class _Chunk:
     samples: np.ndarray  # (N, C) float32
     arrival: float
     offset: float  # clock offset applied (0 when unknown)
+    #: ``_Decoded`` of the samples, made where the chunk was pulled (the stream's receiver thread); None: not yet
+    decoded: _Decoded | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class _Decoded:
+    """A chunk's samples decoded (``ChannelMap.decode``, stateless): positions (N, B, 25, 3), states (N, B, 25) in
+    [0, 1], body_ids (N, B); bad : rows holding NaN/inf (those joints dropped); error : the FormatError's message."""
+
+    positions: np.ndarray | None = None
+    states: np.ndarray | None = None
+    body_ids: np.ndarray | None = None
+    bad: int = 0
+    error: str | None = None
+
+
+def _decode_samples(channel_map: ChannelMap, samples: np.ndarray) -> _Decoded:
+    """Decode one chunk's (N, C) samples; a NaN/inf value drops its joint (state 0), a bad chunk is an error."""
+    try:
+        data = np.asarray(samples, dtype=np.float64)
+        finite_rows = np.isfinite(data).all(axis=1)
+        all_finite = bool(finite_rows.all())
+        positions, states, body_ids = channel_map.decode(data, all_finite=all_finite)
+        bad = 0
+        if not all_finite:
+            bad = int((~finite_rows).sum())
+            broken = ~np.isfinite(positions).all(axis=-1) | ~np.isfinite(states)
+            positions[broken] = np.nan
+            states[broken] = 0.0
+        return _Decoded(positions, np.clip(states, 0.0, 1.0), body_ids, bad)
+    except FormatError as exc:
+        return _Decoded(error=str(exc))
 
 
 @dataclass
@@ -261,6 +293,10 @@ class LiveIngest:
             recorder, sid = self.recorder, conn.recorder_id
             if recorder is not None and sid is not None:
                 recorder.append_raw(sid, chunk.times, chunk.samples)
+            if conn.channel_map is not None:
+                # decoding is stateless: the stream's receiver thread does it as the chunk arrives, as a network
+                # receiver parses its messages; the frame only time-stamps and hands out (``_frames``)
+                chunk.decoded = _decode_samples(conn.channel_map, chunk.samples)
             conn.queue.append(chunk)
 
     def _receive(self, conn: StreamConnection) -> None:
@@ -342,6 +378,10 @@ class LiveIngest:
             return []
         merged = _Chunk(np.concatenate([c.times for c in chunks]), np.concatenate([np.asarray(c.samples) for c in chunks]),
                         chunks[-1].arrival, chunks[-1].offset)
+        parts = [c.decoded for c in chunks]
+        if all(d is not None and d.error is None for d in parts):   # decoded where pulled: joined, not decoded again
+            merged.decoded = _Decoded(np.concatenate([d.positions for d in parts]), np.concatenate([d.states for d in parts]),
+                                      np.concatenate([d.body_ids for d in parts]), sum(d.bad for d in parts))
         arrivals = np.concatenate([np.full(len(c.times), c.arrival) for c in chunks])
         return self._frames(conn, merged, np.concatenate(stamped), arrivals)
 
@@ -353,22 +393,14 @@ class LiveIngest:
             times = conn.clock.stamp(chunk.times + chunk.offset, chunk.arrival)
         if conn.channel_map is None:
             return []
-        try:
-            data = np.asarray(chunk.samples, dtype=np.float64)
-            finite_rows = np.isfinite(data).all(axis=1)
-            all_finite = bool(finite_rows.all())
-            positions, states, body_ids = conn.channel_map.decode(data, all_finite=all_finite)
-            if not all_finite:
-                bad = ~finite_rows
-                conn.bad_samples += int(bad.sum())
-                conn.problems["samples with NaN/Inf values (those joints dropped)"] = time.monotonic()
-                broken = ~np.isfinite(positions).all(axis=-1) | ~np.isfinite(states)
-                positions[broken] = np.nan
-                states[broken] = 0.0
-            states = np.clip(states, 0.0, 1.0)
-        except FormatError as exc:
-            conn.problems[str(exc)] = time.monotonic()
+        decoded = chunk.decoded if chunk.decoded is not None else _decode_samples(conn.channel_map, chunk.samples)
+        if decoded.error is not None:
+            conn.problems[decoded.error] = time.monotonic()
             return []
+        if decoded.bad:
+            conn.bad_samples += decoded.bad
+            conn.problems["samples with NaN/Inf values (those joints dropped)"] = time.monotonic()
+        positions, states, body_ids = decoded.positions, decoded.states, decoded.body_ids
         if conn.sensor is None:
             return []
         if conn.clock.suspect:
