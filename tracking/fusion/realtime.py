@@ -200,6 +200,8 @@ class RealtimeFusion:
         self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and not st.adaptive_noise and st.resampling == "systematic")
         self._step_params = np.array([st.coast_after, st.velocity_drift, st.observation_sigma, st.bone_sigma], dtype=np.float64)
         self._parent_of = np.array(PARENT, dtype=np.int64)   # (a writable copy: numba types read-only arrays apart)
+        self._bone_parents, self._bone_children = np.array(BONE_PARENTS, dtype=np.int64), np.array(BONE_CHILDREN, dtype=np.int64)
+        self._no_lengths = np.full(N_JOINTS, np.nan)
         warm_up_kernels()
         self.skips = SkipLog()
         self.bones = bones
@@ -414,10 +416,10 @@ class RealtimeFusion:
         dt = 1.0 / 30.0 if self._last_step is None else max(t - self._last_step, 1e-4)
         obs, q, _ = self._observations(t)
         if self._compiled:
-            est, sigma, coasting, observed, quality = self._advance_compiled(t, dt, obs, q)
+            est, sigma, coasting, observed, quality, bones_added = self._advance_compiled(t, dt, obs, q)
         else:
-            est, sigma, coasting, observed, quality = self._advance(t, dt, obs, q)
-        if self.bones is None and s.online_bones:
+            est, sigma, coasting, observed, quality, bones_added = self._advance(t, dt, obs, q)
+        if self.bones is None and s.online_bones and not bones_added:
             self.online_bones.add(est, observed & ~coasting)
         self._estimate, self._sigma, self._last_step = est, sigma, t
         out = est.copy()
@@ -431,8 +433,8 @@ class RealtimeFusion:
         return self.last
 
     def _advance(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The filter step with numpy: (estimate (25, 3), sigma (25,), coasting (25,), observed (25,), quality (25,));
-        updates the particles, the coasting clock and the velocities."""
+        """The filter step with numpy: (estimate (25, 3), sigma (25,), coasting (25,), observed (25,), quality (25,), False —
+        the online bone lengths not yet updated); updates the particles, the coasting clock and the velocities."""
         s = self.settings
         q = np.where(q >= s.min_quality, q, 0.0)
         if len(obs):
@@ -470,25 +472,32 @@ class RealtimeFusion:
             self._velocity[ok] = VELOCITY_SMOOTHING * v[ok] + (1 - VELOCITY_SMOOTHING) * self._velocity[ok]
         self._velocity[coasting] *= 0.5
         quality = combined_quality(q) if len(q) else np.zeros(N_JOINTS)
-        return est, sigma, coasting, observed, quality
+        return est, sigma, coasting, observed, quality, False
 
     def _advance_compiled(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """``_advance`` (Gaussian likelihood, fixed transition noise, systematic resampling) with its book-keeping in
-        three compiled calls around the particle kernel (``stepkernels``); the same numbers, the same random draws."""
+        three compiled calls around the particle kernel (``stepkernels``), or, once every joint is initialised, all of it
+        and the online bone lengths' update in one (the last value returned is then True); the same numbers, the same
+        random draws."""
         s, bank = self.settings, self.bank
         if bank.initialised.all() and bank.threads == 1:   # the usual step: one compiled call (nothing to initialise)
             k = len(obs)
+            online = self.bones is None and s.online_bones        # bone lengths learnt (and updated) inside the call
+            bones = self.online_bones
             pool, offsets, uniforms = bank.kernel_draws()
             est, sigma, coasting, quality = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool), np.zeros(N_JOINTS)
             observed, any_resampled = stepkernels.steady_step(
                 np.ascontiguousarray(obs, dtype=np.float64).reshape(k, N_JOINTS, 3), np.ascontiguousarray(q, dtype=np.float64).reshape(k, N_JOINTS),
                 s.min_quality, self._estimate, self._velocity, self._last_observed, bank.initialised,
-                np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64), s.bone_constraint, self._parent_of, self.v_max, t, dt,
-                self._last_step is not None, self._step_params, VELOCITY_SMOOTHING, bank.x, bank.logw, pool, offsets,
-                s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight", bank._est, bank._spread, bank._resampled,
-                est, sigma, coasting, quality)
+                self._no_lengths if online else np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64), s.bone_constraint,
+                self._parent_of, self.v_max, t, dt, self._last_step is not None, self._step_params, VELOCITY_SMOOTHING, bank.x, bank.logw,
+                pool, offsets, s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight", bank._est, bank._spread,
+                bank._resampled, est, sigma, coasting, quality, online, bones.sum, bones.count, s.online_bones_after,
+                self._bone_parents, self._bone_children)
             bank.kernel_stepped(any_resampled)
-            return est, sigma, coasting, observed, quality
+            if online:
+                bones._cached = None
+            return est, sigma, coasting, observed, quality, online
         if len(obs):
             k = len(obs)
             mean, total, quality = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
@@ -514,7 +523,7 @@ class RealtimeFusion:
         est, sigma, coasting = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool)
         stepkernels.finish(bank._est, bank._spread, live, self._estimate, total, bank.initialised, t, dt, self._last_step is not None,
                            s.coast_after, VELOCITY_SMOOTHING, self._last_observed, self._velocity, est, sigma, coasting)
-        return est, sigma, coasting, total > 0, quality
+        return est, sigma, coasting, total > 0, quality, False
 
     # ------------------------------------------------------------------ outputs
     def head_at(self, t: float) -> tuple[np.ndarray, float]:

@@ -119,14 +119,38 @@ def finish(est_kernel, spread_kernel, live, previous, total, initialised, t, dt,
             velocity[j, 2] *= 0.5
 
 
+def online_lengths(sums, counts, min_count, children, n_joints):
+    """``OnlineBones.per_joint``: (J,) learnt length of the bone ending at each joint, NaN until ``min_count`` poses."""
+    out = np.full(n_joints, np.nan)
+    for i in range(sums.shape[0]):
+        if counts[i] >= min_count:
+            out[children[i]] = sums[i] / counts[i]
+    return out
+
+
+def add_bones(est, good, parents, children, sums, counts):
+    """``OnlineBones.add``: the bone lengths of ``est`` (J, 3) whose two joints are ``good`` added to the running sums."""
+    for i in range(sums.shape[0]):
+        p, c = parents[i], children[i]
+        dx, dy, dz = est[c, 0] - est[p, 0], est[c, 1] - est[p, 1], est[c, 2] - est[p, 2]
+        length = math.sqrt((dx * dx + dy * dy) + dz * dz)
+        if good[p] and good[c] and math.isfinite(length):
+            sums[i] += length
+            counts[i] += 1.0
+
+
 def steady_step(obs, q_raw, min_quality, estimate, velocity, last_observed, initialised, lengths, bone_constraint, parent_of, v_max,
                 t, dt, has_previous_step, params, smoothing, x, logw, pool, offsets, ess_min, uniforms, use_max, k_est, k_spread,
-                resampled, est, spread, coasting, quality):
+                resampled, est, spread, coasting, quality, online, bone_sums, bone_counts, min_count, bone_parents, bone_children):
     """``combine``, ``prepare``, the particle kernel and ``finish`` in one call, for a step with every joint initialised
     (nothing to place: the usual step).  Arguments as those four functions' (params (4,) as ``prepare``'s; the
-    particle kernel's random inputs drawn by the caller, as ``ParticleBank.kernel_draws``); returns (J,) bool observed
-    and whether any joint resampled."""
+    particle kernel's random inputs drawn by the caller, as ``ParticleBank.kernel_draws``).  ``online``: the bone
+    lengths are the running means ``bone_sums / bone_counts`` (``lengths`` is then ignored), and this step's
+    well-observed bones are added to them after the step (``OnlineBones``).  Returns (J,) bool observed and whether
+    any joint resampled."""
     n_j = estimate.shape[0]
+    if online:
+        lengths = online_lengths(bone_sums, bone_counts, min_count, bone_children, n_j)
     mean, total = np.zeros((n_j, 3)), np.zeros(n_j)
     combine(obs, q_raw, min_quality, np.zeros(q_raw.shape), mean, total, quality)
     use_parent = False
@@ -147,7 +171,10 @@ def steady_step(obs, q_raw, min_quality, estimate, velocity, last_observed, init
     any_resampled = False
     for j in range(n_j):
         any_resampled = any_resampled or resampled[j]
-    return total > 0, any_resampled
+    observed = total > 0
+    if online:
+        add_bones(est, observed & ~coasting, bone_parents, bone_children, bone_sums, bone_counts)
+    return observed, any_resampled
 
 
 _particle_step = None
@@ -157,6 +184,8 @@ if HAVE_NUMBA:
     combine = numba.njit(cache=True, error_model="numpy")(combine)
     prepare = numba.njit(cache=True, error_model="numpy")(prepare)
     finish = numba.njit(cache=True, error_model="numpy")(finish)
+    online_lengths = numba.njit(cache=True, error_model="numpy")(online_lengths)
+    add_bones = numba.njit(cache=True, error_model="numpy")(add_bones)
     steady_step = numba.njit(cache=True, error_model="numpy")(steady_step)
 
 
@@ -179,4 +208,5 @@ def warm_up(n_joints: int) -> None:
     steady_step(np.zeros((1, j, 3)), np.zeros((1, j)), 0.0, z3.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy(), True,
                 np.full(j, -1, dtype=np.int64), z1.copy(), 0.0, 0.1, False, np.ones(4), 0.5, np.zeros((3, j, 4), dtype=np.float32),
                 np.zeros((j, 4), dtype=np.float32), np.zeros(64, dtype=np.float32), np.zeros(j, dtype=np.int64), 1.0, z1.copy(), False,
-                z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy())
+                z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy(), True, np.zeros(j - 1), np.zeros(j - 1), 1,
+                np.zeros(j - 1, dtype=np.int64), np.ones(j - 1, dtype=np.int64))

@@ -99,16 +99,21 @@ def test_one_frame_clean_matches_the_batch_path(rng):
         assert log_a.counts == log_b.counts
 
 
-@pytest.mark.parametrize("changes", [{}, {"estimate": "max_weight", "ess_threshold": 0.6}, {"bone_constraint": False, "online_bones": False}])
+@pytest.mark.parametrize("changes", [{}, {"estimate": "max_weight", "ess_threshold": 0.6}, {"bone_constraint": False, "online_bones": False},
+                                     {"calibrated_bones": True}])
 def test_compiled_step_is_the_numpy_step_bit_for_bit(changes):
     from dataclasses import replace
 
-    from tracking.fusion.testing import Effects, simulate
+    from tracking.fusion.bones import BoneLengths
+    from tracking.fusion.testing import TEMPLATE, Effects, simulate
+    from tracking.skeleton import bone_lengths
 
+    changes = dict(changes)
+    bones = BoneLengths(bone_lengths(TEMPLATE)) if changes.pop("calibrated_bones", False) else None
     rec = simulate("marching", duration=4.0, seed=3, effects=Effects(drop_rate=0.2, other_person=True))
     settings = replace(FusionSettings(), particles=128, online_bones_after=10, **changes)
-    numpy_step = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0))
-    compiled = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0))
+    numpy_step = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0), bones=bones)
+    compiled = RealtimeFusion(rec.calibration, settings, np.random.default_rng(0), bones=bones)
     assert compiled._compiled
     numpy_step._compiled = False
     _, (a, b) = rec.run_realtime(numpy_step, compiled, rate=45.0)
@@ -117,4 +122,7 @@ def test_compiled_step_is_the_numpy_step_bit_for_bit(changes):
             assert np.array_equal(getattr(x, field), getattr(y, field), equal_nan=True), field
     assert np.array_equal(numpy_step._velocity, compiled._velocity) and np.array_equal(numpy_step._last_observed, compiled._last_observed)
     assert numpy_step.bank.resample_count == compiled.bank.resample_count > 0
+    assert np.array_equal(numpy_step.online_bones.sum, compiled.online_bones.sum)
+    assert np.array_equal(numpy_step.online_bones.count, compiled.online_bones.count)
+    assert (compiled.online_bones.count.max() > 10) == (settings.online_bones and bones is None)
     assert np.isfinite(b[-1].positions).all()
