@@ -35,6 +35,7 @@ class GpuResources:
         self._meshes: dict[int, GpuMesh] = {}
         self._textures: dict[int, moderngl.Texture] = {}
         self._instances: dict[int, tuple[int, moderngl.Buffer, int]] = {}
+        self._staging: dict[int, np.ndarray] = {}  # per instanced mesh: float32 rows the instance data is packed into
         self.white = ctx.texture((1, 1), 4, bytes([255, 255, 255, 255]))
 
     def mesh(self, mesh: Mesh) -> GpuMesh:
@@ -61,9 +62,14 @@ class GpuResources:
         n = len(mesh.instances)
         if cached is not None and cached[0] == mesh.instance_version:
             return cached[1], cached[2]
-        colors = mesh.instance_colors if mesh.instance_colors is not None else np.tile(np.asarray(mesh.material.base_color, "f4"), (n, 1))
-        # GLSL mat4 attributes are column-major: write each matrix transposed
-        data = np.hstack([mesh.instances.transpose(0, 2, 1).reshape(n, 16), colors]).astype("f4").tobytes()
+        # one float32 row per instance, packed into a staging array kept per mesh (grown when needed); GLSL mat4
+        # attributes are column-major: each matrix is written transposed
+        rows = self._staging.get(mesh.uid)
+        if rows is None or len(rows) < n:
+            rows = self._staging[mesh.uid] = np.zeros((max(n, 8), 20), dtype="f4")
+        rows[:n, :16].reshape(n, 4, 4)[...] = mesh.instances.transpose(0, 2, 1)
+        rows[:n, 16:] = mesh.instance_colors if mesh.instance_colors is not None else mesh.material.base_color
+        data = rows[:n].tobytes()
         if cached is not None and cached[1].size >= len(data) and len(data):
             buf = cached[1]
             buf.orphan()  # fresh storage, whole buffer (see Renderer._bind_skin); rows past n are not drawn
@@ -101,4 +107,5 @@ class GpuResources:
         self.white.release()
         self._meshes.clear()
         self._instances.clear()
+        self._staging.clear()
         self._textures.clear()
