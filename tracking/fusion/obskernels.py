@@ -223,6 +223,49 @@ def observe(pos, st, reference, slack, sensor_pos, previous, params, quality, mi
             quality[k, j] = raw if raw < prev else prev + params[P_QUALITY_RISE] * (raw - prev)
 
 
+def observe_all(cands, cand_states, owner, reference, max_distance, sigma, sensor_pos, previous, params,
+                pick, others, pos_out, st_out, quality, mirrored, mean_quality):
+    """Body choice, then ``observe`` of the chosen skeletons, in one call (the usual step, with a reference).
+
+    cands (N, 25, 3) world m, cand_states (N, 25): every new body of every sensor;  owner (N,) int: its sensor, 0..S−1;
+    reference (25, 3);  max_distance m;  sigma (25,) m fused spread (reference slack 3σ, 1 m where not finite);
+    sensor_pos (S, 3), previous (S, 25) per sensor;  params as ``observe``.
+    Outputs per sensor s: pick[s] the chosen row (the first of the nearest, −1 when none is within ``max_distance``),
+    others[s] the sensor's other bodies;  and for the K chosen skeletons, in sensor order, pos_out[:K], st_out[:K]
+    (relabelled), quality[:K], mirrored[:K], mean_quality[:K] (mean over the joints).  Returns K.
+    """
+    n, n_s, n_j = cands.shape[0], sensor_pos.shape[0], cands.shape[1]
+    dist = np.zeros(n)
+    body_distances(cands, reference, dist)
+    k = 0
+    spos, prev = np.zeros((n_s, 3)), np.zeros((n_s, n_j))
+    for s in range(n_s):
+        best, rows = -1, 0
+        for i in range(n):
+            if owner[i] == s:
+                rows += 1
+                if best < 0 or dist[i] < dist[best]:
+                    best = i
+        ok = best >= 0 and math.isfinite(dist[best]) and dist[best] <= max_distance
+        others[s] = rows - (1 if ok else 0)
+        pick[s] = best if ok else -1
+        if ok:
+            pos_out[k] = cands[best]
+            st_out[k] = cand_states[best]
+            spos[k] = sensor_pos[s]
+            prev[k] = previous[s]
+            k += 1
+    if k == 0:
+        return 0
+    slack = np.zeros(n_j)
+    for j in range(n_j):
+        slack[j] = 3.0 * (sigma[j] if math.isfinite(sigma[j]) else 1.0)
+    observe(pos_out[:k], st_out[:k], reference, slack, spos[:k], prev[:k], params, quality[:k], mirrored[:k], np.zeros((n_j, 3)))
+    for i in range(k):
+        mean_quality[i] = _pairwise_sum(quality[i], n_j) / n_j
+    return k
+
+
 if HAVE_NUMBA:
     _pairwise_sum = numba.njit(cache=True, error_model="numpy")(_pairwise_sum)
     _median = numba.njit(cache=True, error_model="numpy")(_median)
@@ -230,6 +273,7 @@ if HAVE_NUMBA:
     _distance = numba.njit(cache=True, error_model="numpy")(_distance)
     body_distances = numba.njit(cache=True, error_model="numpy")(body_distances)
     observe = numba.njit(cache=True, error_model="numpy")(observe)
+    observe_all = numba.njit(cache=True, error_model="numpy")(observe_all)
 
 
 def warm_up() -> None:
@@ -240,3 +284,6 @@ def warm_up() -> None:
     body_distances(np.zeros((1, n, 3)), np.zeros((n, 3)), np.zeros(1))
     observe(np.zeros((1, n, 3)), np.zeros((1, n)), np.zeros((n, 3)), np.zeros(n), np.zeros((1, 3)), np.zeros((1, n)),
             np.ones(N_PARAMS), np.zeros((1, n)), np.zeros(1, dtype=bool), np.zeros((n, 3)))
+    observe_all(np.zeros((1, n, 3)), np.zeros((1, n)), np.zeros(1, dtype=np.int64), np.zeros((n, 3)), 0.5, np.zeros(n), np.zeros((1, 3)),
+                np.zeros((1, n)), np.ones(N_PARAMS), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, n, 3)),
+                np.zeros((1, n)), np.zeros((1, n)), np.zeros(1, dtype=bool), np.zeros(1))

@@ -321,6 +321,8 @@ class RealtimeFusion:
         if not any(state.pending for state in self._sensors.values()):   # no new frame since the last step
             return np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), []
         reference = self._reference(t)
+        if reference is not None and obskernels.HAVE_NUMBA:
+            return self._observations_compiled(reference)
         if reference is None and self._waiting_for_sensors(t):
             return np.zeros((0, N_JOINTS, 3)), np.zeros((0, N_JOINTS)), []
         owners, ids, frames = [], [], []
@@ -387,6 +389,46 @@ class RealtimeFusion:
             d.mirror_events += int(mirror_flags[i])
             d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), ids[pick[i]], mean_quality[i], frames[pick[i]].time
         return pos, quality, names
+
+    def _observations_compiled(self, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """``_observations`` once there is a reference, with the body choice and the judging in one compiled call
+        (``obskernels.observe_all``, the same arithmetic): (K, 25, 3), (K, 25), names."""
+        sensors, owner, frames = [], [], []
+        for name, state in self._sensors.items():
+            if state.pending:
+                for fr in state.pending.values():
+                    owner.append(len(sensors))
+                    frames.append(fr)
+                sensors.append(name)
+                state.pending = {}
+        n_s = len(sensors)
+        cands = np.stack([f.positions for f in frames])
+        cand_states = np.stack([f.states for f in frames])
+        pick, others = np.zeros(n_s, dtype=np.int64), np.zeros(n_s, dtype=np.int64)
+        pos, st, quality = np.zeros((n_s, N_JOINTS, 3)), np.zeros((n_s, N_JOINTS)), np.zeros((n_s, N_JOINTS))
+        mirrored, mean_quality = np.zeros(n_s, dtype=bool), np.zeros(n_s)
+        k = obskernels.observe_all(np.ascontiguousarray(cands, dtype=np.float64), np.ascontiguousarray(cand_states, dtype=np.float64),
+                                   np.array(owner, dtype=np.int64), reference, self.settings.max_body_distance, self._sigma,
+                                   np.array([self._camera_position[n] for n in sensors]),
+                                   np.stack([self._sensors[n].quality for n in sensors]), self._obs_params,
+                                   pick, others, pos, st, quality, mirrored, mean_quality)
+        names: list[str] = []
+        rows = pick.tolist()
+        for name, row, extra in zip(sensors, rows, others.tolist()):
+            self._sensors[name].diag.other_people += extra
+            if row >= 0:
+                names.append(name)
+        chosen = [row for row in rows if row >= 0]
+        mean_q, mirror_flags = mean_quality[:k].tolist(), mirrored[:k].tolist()
+        for i, name in enumerate(names):
+            state = self._sensors[name]
+            state.quality = quality[i]
+            d = state.diag
+            d.used += 1
+            d.mirror_events += int(mirror_flags[i])
+            fr = frames[chosen[i]]
+            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), fr.body_id, mean_q[i], fr.time
+        return pos[:k], quality[:k], names
 
     def _judge(self, pos: np.ndarray, st: np.ndarray, reference: np.ndarray, slack: np.ndarray | float, sensor_positions: np.ndarray,
                previous: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
