@@ -4,8 +4,9 @@ Real time: one ``RealtimeFusion.step`` for 25 joints × 4 sensors (each sensor
 with a new frame every step) at 256, 1024 and 4096 particles per joint, and
 the same filter written as a per-joint loop (``tracking.fusion.loopfilter``).
 App tick: what the application loop runs, as ``app.loop`` runs it — the app's default
-``[fusion]`` and ``[app]`` settings (rehabvr.toml), the demo's exercise, four sensors at 30 Hz
-with their own capture phases, each frame arriving after its own transport delay; at every
+``[fusion]`` and ``[app]`` settings (rehabvr.toml), the demo's exercise and its four sensor
+nodes' frames (``app.demo.node_main``: each sensor with its own capture phase, drops and noise),
+each frame arriving after its own transport delay; at every
 loop frame (``loop_hz``, 75 Hz) ``update`` of the frames that arrived since the previous one,
 and a ``step`` when any arrived, else when ``FUSION_MAX_GAP_S`` (1/30 s) passed since the last.
 Offline: ``fuse_recording`` frames per second and × real time at 1024 and 4096
@@ -85,12 +86,29 @@ def realtime_step_ms(calibration, ticks, particles: int, settings: FusionSetting
 ARRIVAL_DELAY_S = (0.002, 0.012)
 
 
-def app_arrivals(session, loop_hz: float, rng: np.random.Generator) -> list[tuple[float, list]]:
-    """The sensor frames of ``session`` as the loop sees them: [(loop frame time s, [frames arrived since the previous
-    loop frame])], frames arriving at capture time + a random transport delay (ARRIVAL_DELAY_S)."""
-    from tracking.sim.session import session_frames
+def demo_frames(exercise: str, duration: float, seed: int = 0):
+    """(calibration, [(capture time s, SkeletonFrame)]) as the demo's four sensor nodes stream them (``app.demo.node_main``:
+    ``iter_frames`` of the thesis layout, each sensor with its own capture phase, drops and noise), the first
+    ``duration`` seconds; the calibration the demo's fusion uses."""
+    from calibration.files import Calibration
+    from tracking.sim.layout import default_layout
+    from tracking.sim.motion import make_motion
+    from tracking.sim.session import iter_frames
 
-    items = sorted(((capture + rng.uniform(*ARRIVAL_DELAY_S), n, frame) for n, (capture, _, frame) in enumerate(session_frames(session))),
+    layout = default_layout()
+    frames = []
+    for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration(layout.cameras), loop=True,
+                                               motion=make_motion(exercise, seed=seed)):
+        if capture > duration:
+            break
+        frames.append((capture, frame))
+    return layout, frames
+
+
+def app_arrivals(frames, loop_hz: float, rng: np.random.Generator) -> list[tuple[float, list]]:
+    """Sensor frames [(capture time s, SkeletonFrame)] as the loop sees them: [(loop frame time s, [frames arrived since the
+    previous loop frame])], frames arriving at capture time + a random transport delay (ARRIVAL_DELAY_S)."""
+    items = sorted(((capture + rng.uniform(*ARRIVAL_DELAY_S), n, frame) for n, (capture, frame) in enumerate(frames)),
                    key=lambda x: (x[0], x[1]))
     period, ticks, i = 1.0 / loop_hz, [], 0
     t = items[0][0]
@@ -207,11 +225,11 @@ def print_app_tick(duration: float, repeat: int = 1) -> None:
     from app.config import load_config
 
     config = load_config(None)
-    app_session = _app_session(config.app.demo_exercise, max(duration, 12.0))   # the trunk model is fitted after ~3 s
-    app_ticks = app_arrivals(app_session, config.app.loop_hz, np.random.default_rng(1))
+    calibration, frames = demo_frames(config.app.demo_exercise, max(duration, 12.0))   # the trunk model is fitted after ~3 s
+    app_ticks = app_arrivals(frames, config.app.loop_hz, np.random.default_rng(1))
     for _ in range(repeat):
         for cold in (False, True):
-            app = app_tick_ms(app_session.calibration_used, app_ticks, config.fusion, cold=cold)
+            app = app_tick_ms(calibration, app_ticks, config.fusion, cold=cold)
             print_app_figures(config, app, cold)
 
 
