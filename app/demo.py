@@ -67,13 +67,17 @@ def node_main(layout: Any, index: int, exercise: str, t0: float, seed: int, stop
     from tracking.sim.session import iter_frames
     from tracking.sources.outlet import MocapOutlet
 
+    from tracking.sim.motion import make_motion
+
     camera = layout.cameras[index]
+    # every lap replays the same movement (as the simulated headset and robot do), with fresh sensor noise
+    motion = make_motion(exercise, seed=seed)
     outlet = MocapOutlet(camera.name, camera.source_id or camera.name, "A", extra_desc={"sensor": camera.name})
     parent = os.getppid()
     sensors = (camera.name,)
     try:
         for capture, _sensor, frame in iter_frames(exercise, seed=seed, layout=Calibration(layout.cameras), start_time=t0, loop=True,
-                                                   sensors=sensors):
+                                                   sensors=sensors, motion=motion):
             if stop.is_set() or os.getppid() != parent:   # stopped, or the app died without stopping us
                 break
             wait = capture - pylsl.local_clock()

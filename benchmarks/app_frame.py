@@ -50,6 +50,10 @@ THREAD_GROUPS = (("MainThread", "loop (main thread)"), ("headset-reader", "heads
                  ("recorder-", "recorder writer"), ("xdf-flush-", "recorder writer"), ("frame-stall-watch", "stall watch"))
 CPU_TARGET_MS = 4.0
 TINY = (16, 16)
+#: Seed of the simulated lab.  Its first take's four capture phases are spread over the 33 ms sensor period
+#: (4.5, 10.0, 14.3, 19.9 ms), so new sensor data reaches most loop frames and the fusion steps on them — the
+#: harder case; the demo's seed 0 has them within 5 ms of each other (the fusion then steps on about half the frames).
+DEFAULT_SEED = 3
 
 
 def thread_cpu() -> dict[int, float]:
@@ -76,6 +80,31 @@ def thread_groups(before: dict[int, float], after: dict[int, float], frames: int
         group = "native (liblsl, Mesa)" if name is None else next((g for prefix, g in THREAD_GROUPS if name.startswith(prefix)), "other Python")
         groups[group] = groups.get(group, 0.0) + (cpu - before.get(tid, 0.0)) * 1e3 / max(frames, 1)
     return groups
+
+
+#: CPU seconds the simulated DK2 spent synthesising its reports (its firmware's work in a real session), all threads.
+SIMULATOR_CPU = [0.0]
+
+
+def count_simulator_cpu() -> None:
+    """Time every simulated DK2 report's synthesis (``SimulatedHeadset._next_report``) with the calling thread's clock."""
+    import time
+
+    from tracking.headset.sim import SimulatedHeadset
+
+    plain = SimulatedHeadset._next_report
+    if getattr(plain, "counted", False):
+        return
+
+    def timed(self):
+        t0 = time.thread_time()
+        try:
+            return plain(self)
+        finally:
+            SIMULATOR_CPU[0] += time.thread_time() - t0
+
+    timed.counted = True
+    SimulatedHeadset._next_report = timed
 
 
 def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye_size) -> dict:
@@ -109,11 +138,13 @@ def run_phase(config, lab, rig, seconds: float, headset_size, operator_size, eye
         nonlocal steps
         steps += bool(state.fused_new)
 
-    cpu0 = thread_cpu()
+    count_simulator_cpu()
+    cpu0, sim0 = thread_cpu(), SIMULATOR_CPU[0]
     loop.run(duration=seconds, on_frame=count)
     n = max(loop.stats.frames, 1)
     summary = loop.stats.summary()
     summary["threads"] = thread_groups(cpu0, thread_cpu(), n)
+    summary["simulated_dk2_ms"] = (SIMULATOR_CPU[0] - sim0) * 1e3 / n
     summary["renderer"] = gl.info.get("GL_RENDERER", "?")
     summary["reports_per_frame"] = (rig.headset.device.reports - reports0) / n
     summary["sensor_frames_per_frame"] = sum(v.frames - frames0.get(k, 0) for k, v in rig.ingest.stats().items() if v.sensor is not None) / n
@@ -146,8 +177,8 @@ def noop_works() -> tuple[bool, str]:
     return (not rendered and "noop" in renderer.lower()), renderer
 
 
-def with_lab(body):
-    """Start the simulated lab and its rig, run ``body(config, lab, rig)``, stop everything."""
+def with_lab(body, seed: int = DEFAULT_SEED):
+    """Start the simulated lab (seeded with ``seed``) and its rig, run ``body(config, lab, rig)``, stop everything."""
     from app import lslconfig
 
     lslconfig.use_loopback()
@@ -156,7 +187,7 @@ def with_lab(body):
     from tracking.sim.layout import default_layout
 
     config = parse_config({})
-    lab = SimulatedLab(config.app.demo_exercise, default_layout(), config.robot, config.headset, slow_frames=True)
+    lab = SimulatedLab(config.app.demo_exercise, default_layout(), config.robot, config.headset, seed=seed, slow_frames=True)
     lab.start()
     rig = build_rig(lab, config)
     try:
@@ -186,7 +217,7 @@ def orphan_before_write() -> None:
     moderngl.Buffer.write = write
 
 
-def child_noop(seconds: float) -> int:
+def child_noop(seconds: float, seed: int) -> int:
     """Phase 3 inside the GALLIUM_NOOP child: print its summary as JSON on the last line."""
     ok, renderer = noop_works()
     orphan_before_write()
@@ -196,7 +227,7 @@ def child_noop(seconds: float) -> int:
         hw, hh = a.headless_headset_size
         return run_phase(config, lab, rig, seconds, a.headless_headset_size, a.headless_operator_size, (hw // 2, hh))
 
-    summary = with_lab(body)
+    summary = with_lab(body, seed)
     summary["noop_ok"], summary["noop_renderer"] = ok, renderer
     print(json.dumps(summary))
     return 0
@@ -214,6 +245,8 @@ def stage_table(summary: dict, indent: str = "  ") -> None:
         parts = ", ".join(f"{g} {v:.2f}" for g, v in sorted(threads.items(), key=lambda kv: -kv[1]))
         print(f"{indent}every thread of the process, mean ms of CPU per frame (kernel accounting): {parts}; "
               f"all threads {sum(threads.values()):.2f}")
+        print(f"{indent}  of which the simulated DK2's report synthesis (its firmware's work in a real session, mostly on the headset "
+              f"reader): {summary.get('simulated_dk2_ms', float('nan')):.2f}")
 
 
 def frame_lines(summary: dict, indent: str = "  ") -> None:
@@ -231,28 +264,30 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of loop in total (three phases), default 60")
     parser.add_argument("--quick", action="store_true", help="15 s in total")
     parser.add_argument("--no-noop", action="store_true", help="skip the GALLIUM_NOOP phase")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                        help=f"seed of the simulated lab (its sensors' capture phases, noise), default {DEFAULT_SEED}")
     parser.add_argument("--child-noop", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child_noop is not None:
-        return child_noop(args.child_noop)
+        return child_noop(args.child_noop, args.seed)
     total = 15.0 if args.quick else args.duration
     third = total / 3.0
 
     def body(config, lab, rig, n):
         a = config.app
-        print(f"{n} simulated sensors streaming; exercise {a.demo_exercise}; {total:.0f} s of loop in three phases")
+        print(f"{n} simulated sensors streaming (lab seed {args.seed}); exercise {a.demo_exercise}; {total:.0f} s of loop in three phases")
         hw, hh = a.headless_headset_size
         deployed = run_phase(config, lab, rig, third, a.headless_headset_size, a.headless_operator_size, (hw // 2, hh))
         cpu_only = run_phase(config, lab, rig, third, TINY, TINY, (8, 16))
         return config, deployed, cpu_only
 
-    config, deployed, cpu_only = with_lab(body)
+    config, deployed, cpu_only = with_lab(body, args.seed)
     noop = None
     if not args.no_noop:
         # GALLIUM_THREAD=0: Mesa's threaded GL front end would otherwise do part of every call on a helper thread that
         # the loop thread's CPU clock does not see, and the submission figure would be too low
         env = dict(os.environ, GALLIUM_NOOP="1", GALLIUM_THREAD="0")
-        proc = subprocess.run([sys.executable, __file__, "--child-noop", str(third)], env=env, capture_output=True, text=True,
+        proc = subprocess.run([sys.executable, __file__, "--child-noop", str(third), "--seed", str(args.seed)], env=env, capture_output=True, text=True,
                               timeout=third + 180)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
         noop = json.loads(lines[-1]) if proc.returncode == 0 and lines else None

@@ -136,9 +136,10 @@ def iter_frames(exercise: str = "lifting", duration: float | None = None, seed: 
     """Frames for live streaming: (capture_time s, sensor name, SkeletonFrame in Kinect space), in capture order.
 
     Times run from ``start_time`` (e.g. ``pylsl.local_clock()`` at start); the caller paces output by
-    ``capture_time``.  ``loop`` repeats the take forever with fresh noise; ``sensors`` restricts to some sensors
-    of ``layout`` (one sensor node streams only its own: pass its calibration as ``layout``); ``rate`` overrides
-    the sensors' frame rate, Hz.  Frames with no body (dropouts, out of view) are skipped.
+    ``capture_time``.  ``loop`` repeats the take forever with fresh noise and capture phases (and, without
+    ``motion``, a fresh variation of the exercise); ``sensors`` restricts to some sensors of ``layout``, each with
+    the phase and noise it has in the whole take (a sensor node streaming only its own passes the whole layout and
+    its name); ``rate`` overrides the sensors' frame rate, Hz.  Frames with no body (dropouts, out of view) are skipped.
     """
     layout = layout or default_layout()
     if sensors is not None and not set(sensors) & {c.name for c in layout.cameras}:
