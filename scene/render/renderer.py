@@ -385,9 +385,14 @@ class Renderer:
         culling = False
         bound = None  # the texture on unit 0 (other passes use that unit too, so tracked per pass)
         ctx.disable(moderngl.CULL_FACE)
+        records = self._records
         for node, entry in visible:
             mesh = node.mesh
-            vao, n, texture, cull, mode, skinned = self._record(mesh)
+            rec = records.get(mesh.uid)
+            if rec is not None and mesh.instances is None and rec[0] == (mesh.version, mesh.skin is not None, False):
+                vao, n, texture, cull, mode, skinned = rec[1]  # ``_record``'s cache hit for a mesh drawn once, inline
+            else:
+                vao, n, texture, cull, mode, skinned = self._record(mesh)
             if skinned:
                 self._bind_skin(mesh)
             entry[1].bind_to_uniform_block(OBJECT_BINDING)
