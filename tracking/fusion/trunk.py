@@ -209,8 +209,55 @@ def _kabsch_one(source: np.ndarray, target: np.ndarray, w: np.ndarray) -> tuple[
     return r, cx - r @ cs
 
 
+def _rotation_horn(h, r):
+    """The proper rotation R maximising tr(R H) — Kabsch's V diag(1, 1, det) Uᵀ for H = U S Vᵀ — by Horn's unit
+    quaternion (J. Opt. Soc. Am. A 4, 1987): the eigenvector of the largest eigenvalue of the symmetric 4 × 4 matrix
+    built from H, found by cyclic Jacobi rotations.  Hand-written because LAPACK's SVD, called once per real-time
+    step, costs tens of microseconds of cold code in the app's loop; equal to it to rounding (tested).  Fills r (3, 3)."""
+    sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = h[0, 0], h[0, 1], h[0, 2], h[1, 0], h[1, 1], h[1, 2], h[2, 0], h[2, 1], h[2, 2]
+    n = np.array([[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                  [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                  [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                  [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]])
+    v = np.eye(4)
+    for _ in range(30):                                   # cyclic Jacobi sweeps (converges in ~5)
+        off = 0.0
+        for p in range(3):
+            for q in range(p + 1, 4):
+                off += n[p, q] * n[p, q]
+        if off < 1e-300:
+            break
+        for p in range(3):
+            for q in range(p + 1, 4):
+                if n[p, q] == 0.0:
+                    continue
+                theta = (n[q, q] - n[p, p]) / (2.0 * n[p, q])
+                tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(tt * tt + 1.0)
+                sn = tt * c
+                for k in range(4):                        # N ← Jᵀ N J, V ← V J
+                    nkp, nkq = n[k, p], n[k, q]
+                    n[k, p], n[k, q] = c * nkp - sn * nkq, sn * nkp + c * nkq
+                for k in range(4):
+                    npk, nqk = n[p, k], n[q, k]
+                    n[p, k], n[q, k] = c * npk - sn * nqk, sn * npk + c * nqk
+                for k in range(4):
+                    vkp, vkq = v[k, p], v[k, q]
+                    v[k, p], v[k, q] = c * vkp - sn * vkq, sn * vkp + c * vkq
+    best = 0
+    for k in range(1, 4):
+        if n[k, k] > n[best, best]:
+            best = k
+    q0, qx, qy, qz = v[0, best], v[1, best], v[2, best], v[3, best]
+    norm = math.sqrt(q0 * q0 + qx * qx + qy * qy + qz * qz)
+    q0, qx, qy, qz = q0 / norm, qx / norm, qy / norm, qz / norm
+    r[0, 0], r[0, 1], r[0, 2] = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - q0 * qz), 2.0 * (qx * qz + q0 * qy)
+    r[1, 0], r[1, 1], r[1, 2] = 2.0 * (qx * qy + q0 * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - q0 * qx)
+    r[2, 0], r[2, 1], r[2, 2] = 2.0 * (qx * qz - q0 * qy), 2.0 * (qy * qz + q0 * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
 def _kabsch_one_loops(source, target, w, r, t):
-    """``_kabsch_one`` written as loops for numba (same steps; sums in loop order): fills r (3, 3), t (3,)."""
+    """``_kabsch_one`` written as loops for numba (sums in loop order, the rotation by ``_rotation_horn``): fills r (3, 3), t (3,)."""
     m = source.shape[0]
     cs, cx = np.zeros(3), np.zeros(3)
     for i in range(m):
@@ -222,16 +269,7 @@ def _kabsch_one_loops(source, target, w, r, t):
         for a in range(3):
             for b in range(3):
                 h[a, b] += (source[i, a] - cs[a]) * ((target[i, b] - cx[b]) * w[i])
-    u, _, vt = np.linalg.svd(h)
-    for a in range(3):
-        for b in range(3):
-            r[a, b] = vt[0, a] * u[b, 0] + vt[1, a] * u[b, 1] + vt[2, a] * u[b, 2]     # R = V Uᵀ
-    det = r[0, 0] * (r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]) - r[0, 1] * (r[1, 0] * r[2, 2] - r[1, 2] * r[2, 0]) \
-        + r[0, 2] * (r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0])
-    if det < 0.0:
-        for a in range(3):
-            for b in range(3):
-                r[a, b] = vt[0, a] * u[b, 0] + vt[1, a] * u[b, 1] - vt[2, a] * u[b, 2]   # R = V diag(1, 1, −1) Uᵀ
+    _rotation_horn(h, r)
     for a in range(3):
         t[a] = cx[a] - (r[a, 0] * cs[0] + r[a, 1] * cs[1] + r[a, 2] * cs[2])
 
@@ -270,6 +308,7 @@ def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
 
 
 if HAVE_NUMBA:
+    _rotation_horn = numba.njit(cache=True, error_model="numpy")(_rotation_horn)
     _kabsch_one_loops = numba.njit(cache=True, error_model="numpy")(_kabsch_one_loops)
     _apply_one_compiled = numba.njit(cache=True, error_model="numpy")(_apply_one_compiled)
 
@@ -374,7 +413,9 @@ class OnlineTrunk:
 
     def apply(self, t: float, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
         """(25, 3) world m fused pose at time t (s) → the same with the trunk model applied (once one is learnt)."""
-        if np.isfinite(pose[TRUNK]).all(axis=1).sum() >= MIN_JOINTS and (not self._times or t - self._times[-1] >= self.sample_s):
+        # (the trunk's finite joints counted in plain Python: 24 values, cheaper than four numpy calls every step)
+        finite = sum(1 for x, y, z in pose[TRUNK].tolist() if math.isfinite(x) and math.isfinite(y) and math.isfinite(z))
+        if finite >= MIN_JOINTS and (not self._times or t - self._times[-1] >= self.sample_s):
             self._times.append(t)
             self._poses.append(pose.copy())
             while self._times and t - self._times[0] > self.window_s:

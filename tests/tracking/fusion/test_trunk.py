@@ -177,3 +177,32 @@ def test_compiled_apply_one_is_the_numpy_one_to_rounding():
         assert np.array_equal(np.isnan(a), np.isnan(b))
         np.testing.assert_allclose(a, b, atol=TOL.exact, rtol=0)
         assert np.array_equal(a[~np.isin(np.arange(25), TRUNK)], p[~np.isin(np.arange(25), TRUNK)], equal_nan=True)
+
+
+def test_horn_rotation_is_kabsch_to_rounding_incl_reflected_and_noisy_targets():
+    from tracking.fusion import kernels
+    from tracking.fusion.trunk import _kabsch_one, _kabsch_one_loops
+
+    if not kernels.HAVE_NUMBA:
+        return
+    rng = np.random.default_rng(4)
+    for i in range(300):
+        src = rng.normal(0, 0.2, (8, 3))
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w0, x, y, z = q
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w0 * z), 2 * (x * z + w0 * y)],
+                        [2 * (x * y + w0 * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w0 * x)],
+                        [2 * (x * z - w0 * y), 2 * (y * z + w0 * x), 1 - 2 * (x * x + y * y)]])
+        target = src @ rot.T + rng.normal(0, 0.3 if i % 3 == 0 else 0.01, (8, 3)) + rng.normal(0, 1, 3)
+        if i % 7 == 0:
+            target = -target                                  # a reflection: the best proper rotation is still found
+        w = rng.random(8)
+        w /= w.sum()
+        r_ref, t_ref = _kabsch_one(src, target, w)
+        r, t = np.zeros((3, 3)), np.zeros(3)
+        _kabsch_one_loops(src, target, w, r, t)
+        np.testing.assert_allclose(r, r_ref, atol=TOL.exact, rtol=0)
+        np.testing.assert_allclose(t, t_ref, atol=TOL.exact, rtol=0)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=TOL.exact)
+        assert np.linalg.det(r) > 0
