@@ -57,21 +57,20 @@ def quaternion_wxyz(r: np.ndarray) -> np.ndarray:
     Shepperd's method written out (it runs every frame; scipy's ``Rotation.from_matrix`` gives the same
     quaternion up to sign at several times the cost — the tests compare them).
     """
-    m = np.asarray(r, dtype=np.float64)
-    m00, m11, m22 = m[0, 0], m[1, 1], m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(r, dtype=np.float64)[:3, :3].tolist()
     trace = m00 + m11 + m22
     if trace > max(m00, m11, m22):
         w = 0.5 * math.sqrt(1.0 + trace)
-        q = (w, (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w))
+        q = (w, (m21 - m12) / (4 * w), (m02 - m20) / (4 * w), (m10 - m01) / (4 * w))
     elif m00 >= m11 and m00 >= m22:
         x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = ((m[2, 1] - m[1, 2]) / (4 * x), x, (m[0, 1] + m[1, 0]) / (4 * x), (m[0, 2] + m[2, 0]) / (4 * x))
+        q = ((m21 - m12) / (4 * x), x, (m01 + m10) / (4 * x), (m02 + m20) / (4 * x))
     elif m11 >= m22:
         y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
-        q = ((m[0, 2] - m[2, 0]) / (4 * y), (m[0, 1] + m[1, 0]) / (4 * y), y, (m[1, 2] + m[2, 1]) / (4 * y))
+        q = ((m02 - m20) / (4 * y), (m01 + m10) / (4 * y), y, (m12 + m21) / (4 * y))
     else:
         z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
-        q = ((m[1, 0] - m[0, 1]) / (4 * z), (m[0, 2] + m[2, 0]) / (4 * z), (m[1, 2] + m[2, 1]) / (4 * z), z)
+        q = ((m10 - m01) / (4 * z), (m02 + m20) / (4 * z), (m12 + m21) / (4 * z), z)
     out = np.array(q)
     out /= np.linalg.norm(out)
     return -out if out[0] < 0 else out
@@ -303,7 +302,7 @@ class SessionRecorder:
 
         pos = np.full(3, np.nan) if position is None else np.asarray(position, dtype=np.float64).reshape(3)
         sample = np.concatenate([np.asarray(quat, dtype=np.float64).reshape(4), pos])
-        self._writer.append(self._stream(HEADSET_STREAM, create), [float(t)], sample[None])
+        self._writer.append(self._stream(HEADSET_STREAM, create), [float(t)], sample[None], owned=True)
 
     def record_robot(self, t: float, pose: np.ndarray, state: dict | None = None, stale: bool = False) -> None:
         """Effector pose (4, 4) T_world_effector (metres) and the haptic settings ``state`` (written when they change)."""
@@ -317,7 +316,7 @@ class SessionRecorder:
 
         pose = np.asarray(pose, dtype=np.float64)
         sample = np.concatenate([pose[:3, 3], quaternion_wxyz(pose[:3, :3]), [1.0 if stale else 0.0]])
-        self._writer.append(self._stream(ROBOT_STREAM, create_pose), [float(t)], sample[None])
+        self._writer.append(self._stream(ROBOT_STREAM, create_pose), [float(t)], sample[None], owned=True)
         if state is not None:
             text = json.dumps(state, sort_keys=True, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
             with self._lock:
