@@ -220,7 +220,10 @@ class RealtimeFusion:
 
     # ------------------------------------------------------------------ input
     def _state(self, sensor: str) -> _SensorState:
-        return self._sensors.setdefault(sensor, _SensorState())
+        state = self._sensors.get(sensor)   # (not setdefault: that would build a new _SensorState for every frame)
+        if state is None:
+            state = self._sensors[sensor] = _SensorState()
+        return state
 
     def update(self, frame: SkeletonFrame) -> bool:
         """File one sensor skeleton; returns False when it was skipped (the reason is counted)."""
