@@ -191,12 +191,13 @@ class Renderer:
     def _cull(self, nodes: list[Node], entries: list[tuple], b: np.ndarray, *view_projections: np.ndarray, many: bool = False) -> list:
         """``_visible`` for nodes whose cache entries and (N, 2, 3) stacked world boxes are already at hand; with
         ``many``, one visible list per view-projection matrix (all tested together)."""
-        planes = np.concatenate([self._frustum(vp) for vp in view_projections]) if many else self._frustum(view_projections[0])
+        if not many:  # one view (the shadow pass, the operator view): a dozen boxes cost less in plain floats
+            return _cull_few(nodes, entries, b, self._frustum(view_projections[0]))
+        planes = np.concatenate([self._frustum(vp) for vp in view_projections])
         # positive vertex of each box along each plane normal: (N, 6 V, 3); a box is out when outside one plane of a view
         pv = np.where(planes[None, :, :3] >= 0, b[:, None, 1, :], b[:, None, 0, :])
         outside = ((pv * planes[None, :, :3]).sum(axis=2) + planes[None, :, 3] < 0).reshape(len(nodes), -1, 6).any(axis=2)
-        lists = [[(n, e) for n, e, out in zip(nodes, entries, column) if not out] for column in outside.T.tolist()]
-        return lists if many else lists[0]
+        return [[(n, e) for n, e, out in zip(nodes, entries, column) if not out] for column in outside.T.tolist()]
 
     def _frustum(self, view_projection: np.ndarray) -> np.ndarray:
         """Frustum planes of a view-projection matrix, kept for the last few matrices (the light's is reused until it is
@@ -480,3 +481,17 @@ def _mesh_version(mesh) -> tuple:
     """What a cached draw record of ``mesh`` depends on: its geometry, whether it is skinned, whether it is instanced (new
     instances only change the count and the buffer's contents; the record checks the buffer is still the same one)."""
     return (mesh.version, mesh.skin is not None, mesh.instances is not None)
+
+
+def _cull_few(nodes: list, entries: list, boxes: np.ndarray, planes: np.ndarray) -> list:
+    """``Renderer._cull`` for one view in plain floats, the same per-plane sums in the same order (positive vertex · normal
+    + d < 0 for some plane: outside): for a dozen boxes this costs less than the numpy calls."""
+    out = []
+    planes = planes.tolist()
+    for node, entry, ((lx, ly, lz), (hx, hy, hz)) in zip(nodes, entries, boxes.tolist()):
+        for a, b, c, d in planes:
+            if (a * (hx if a >= 0 else lx) + b * (hy if b >= 0 else ly)) + c * (hz if c >= 0 else lz) + d < 0:
+                break
+        else:
+            out.append((node, entry))
+    return out

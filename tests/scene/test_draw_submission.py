@@ -256,3 +256,22 @@ def test_views_announced_to_a_same_scene_block_are_culled_together_with_the_same
         np.testing.assert_array_equal(img0, img1)
     fbo.release()
     r.release()
+
+
+def test_the_plain_float_cull_keeps_exactly_the_nodes_the_numpy_cull_keeps(rng):
+    from scene.camera import frustum_planes
+    from scene.render.renderer import _cull_few
+
+    r = Renderer.__new__(Renderer)  # only the culling helpers: no GL objects
+    r._planes = []
+    kept = 0
+    for _ in range(200):
+        lo = rng.normal(0.0, 3.0, (15, 3))
+        boxes = np.stack([lo, lo + rng.uniform(0.0, 2.0, (15, 3))], axis=1)
+        view = View.from_pose(look_at(rng.normal(0.0, 2.0, 3), rng.normal(0.0, 1.0, 3)), perspective(np.radians(rng.uniform(20, 90)), 1.3, 0.05, 20.0))
+        nodes, entries = list(range(15)), [(b, None) for b in boxes]
+        (numpy_kept,) = r._cull(nodes, entries, boxes, view.view_projection, many=True)
+        assert _cull_few(nodes, entries, boxes, frustum_planes(view.view_projection)) == numpy_kept
+        assert r._cull(nodes, entries, boxes, view.view_projection) == numpy_kept
+        kept += len(numpy_kept)
+    assert 0 < kept < 200 * 15  # some boxes in view, some out
