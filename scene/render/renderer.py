@@ -28,8 +28,8 @@ from tracking.errors import FormatError
 _F4 = "f4"
 #: The light's frustum is refitted when a side of the casters' box moved more than this fraction of its half-size.
 LIGHT_FIT_SLACK = 0.02
-#: Key of the view-projection matrices a ``same_scene`` block announced (in the block's memo).
-_AHEAD = "view_projections ahead"
+#: Keys in a ``same_scene`` block's memo: the view-projection matrices it announced, the shadow pass's node entries.
+_AHEAD, _ENTRIES = "view_projections ahead", "shadow pass entries"
 #: View-projection matrices whose frustum planes are kept: two new eyes a frame must not push out the light's and the operator's.
 PLANE_CACHE = 6
 #: Frame-block buffers used in turn, one per pass (shadow, eyes, operator view), so a pass never overwrites
@@ -156,7 +156,8 @@ class Renderer:
         key = tuple(nodes) if memo is not None else None
         hit = memo.get(key) if memo is not None else None
         if hit is None:
-            entries = [self._node_cache(n) for n in nodes]
+            known = memo.get(_ENTRIES) if memo is not None else None   # nodes the block's shadow pass looked up
+            entries = [self._node_cache(n) for n in nodes] if not known else [known.get(n) or self._node_cache(n) for n in nodes]
             hit = (entries, np.array([e[0] for e in entries]))
             if memo is not None:
                 memo[key] = hit
@@ -247,6 +248,8 @@ class Renderer:
         to_light = self._light(light)[0]
         casters = [n for n in scene.mesh_nodes() if n.mesh.mode == "triangles" and not n.mesh.material.unlit]
         entries = [self._node_cache(n) for n in casters]
+        if self._same_scene is not None:  # the block's eye passes take these instead of looking the nodes up again
+            self._same_scene[_ENTRIES] = dict(zip(casters, entries))
         boxes = np.array([e[0] for e in entries] or [np.zeros((2, 3))])
         lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
         if self._refit_light(lo, hi, to_light, light.light.shadow_extent):
