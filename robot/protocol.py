@@ -72,7 +72,7 @@ class SafeReason(enum.IntEnum):
 
 
 def _finite(values, what: str) -> tuple[float, ...]:
-    vals = tuple(float(v) for v in values)
+    vals = tuple(values)   # struct.unpack's floats (every caller): no float() per value needed
     if not all(map(math.isfinite, vals)):       # math, not numpy: a dozen floats per datagram, hundreds a second
         raise RobotPacketError(f"{what} holds a value that is not a finite number")
     return vals
