@@ -34,6 +34,9 @@ DK2_TO_VQF.setflags(write=False)
 
 #: A device/host disagreement larger than this means the device clock restarted, s.
 CLOCK_JUMP_S = 1.0
+#: Per-bin offset minima more than this above the lowest (then above the fitted line) are late deliveries, not the
+#: clock: left out of the fit, s.  Oscillator drift moves the envelope by ~1 ms over the 30 s window (40 ppm).
+ENVELOPE_S = 0.01
 
 #: Tilt-correction time constant used right after a reconnection, and for how long, s.
 FAST_TAU_ACC_S = 0.2
@@ -158,9 +161,18 @@ class DeviceClock:
         if len(pts) < 4:
             return float(pts[:, 1].min()), 0.0, d_ref
         pts = pts[:-1]   # the newest bin is still filling: its minimum is not yet a good one
-        # offset(d) = a + b (d − d_ref): least squares through the per-bin minima
-        A = np.column_stack([np.ones(len(pts)), pts[:, 0] - d_ref])
-        (a, b), *_ = np.linalg.lstsq(A, pts[:, 1], rcond=None)
+        x, y = pts[:, 0] - d_ref, pts[:, 1]
+        # Bins whose every report came late (a reader held back: a backlog read in a burst) sit far above the lower
+        # envelope and would tilt the line: the fit uses the bins near the envelope only (all of them, normally).
+        keep = y <= y.min() + ENVELOPE_S
+        for _ in range(3):
+            # offset(d) = a + b (d − d_ref): least squares through the per-bin minima kept
+            A = np.column_stack([np.ones(int(keep.sum())), x[keep]])
+            (a, b), *_ = np.linalg.lstsq(A, y[keep], rcond=None)
+            again = y <= a + b * x + ENVELOPE_S
+            if again.sum() < 2 or (again == keep).all():
+                break
+            keep = again
         return float(a), float(b), d_ref
 
     @property

@@ -28,9 +28,6 @@ from tracking.headset import packet as pk
 from tracking.headset.orientation import yaw_rotation
 
 GRAVITY_M_S2 = 9.80665
-#: Input reports the host side holds for a reader that falls behind (Linux hidraw's ring of 64 reports; hidapi's
-#: libusb backend keeps 30): older ones are lost, as from a real headset, and show as a sample-count gap.
-HOST_BUFFER_REPORTS = 64
 SIM_CHUNK_S = 0.25           # IMU samples are synthesised in chunks of this length (short: the reader thread holds the GIL meanwhile)
 
 
@@ -232,11 +229,6 @@ class SimulatedHeadset:
             # not streaming: skip the samples that were never sent
             self._next_sample = int((now - self._power_time) * pk.IMU_RATE_HZ)
             return None
-        sent = int((now - self._power_time) * pk.IMU_RATE_HZ) // n - self._next_sample // n   # reports due, not read yet
-        if sent > HOST_BUFFER_REPORTS:
-            # the reader fell behind: the host's report buffer kept only the newest HOST_BUFFER_REPORTS
-            self._next_sample += (sent - HOST_BUFFER_REPORTS) * n
-            due = self._power_time + (self._next_sample + n) / pk.IMU_RATE_HZ
         first = self._next_sample
         acc, gyr = self._samples(first, n)
         self._next_sample += n

@@ -135,3 +135,16 @@ def test_quaternion_to_matrix_matches_scipy():
         q /= np.linalg.norm(q)
         expected = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
         np.testing.assert_allclose(quat_to_matrix(q), expected, atol=1e-12)
+
+
+def test_device_clock_ignores_a_backlog_read_late_at_start(rng):
+    """Reports of the first seconds read late in bursts (the reader held back while shaders compiled) must not tilt
+    the offset fit: the mapping stays on the lower envelope and maps the newest report to its true time."""
+    clock = DeviceClock()
+    d = np.arange(0.0, 30.0, 0.001)
+    late = np.clip(1.8 - 0.6 * d, 0.0, None) + rng.exponential(0.0005, len(d))   # a 1.8 s backlog draining over 3 s
+    host = 500.0 + d * (1.0 + 40e-6) + late
+    for lo in range(0, len(d), 13):
+        clock.observe_batch(d[lo:lo + 13], host[lo:lo + 13])
+    assert abs(clock.to_host(d[-1]) - (500.0 + d[-1] * (1.0 + 40e-6))) < 2e-3
+    assert abs(clock.drift - 40e-6) < 2e-5
