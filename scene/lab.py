@@ -122,6 +122,8 @@ class LabScene:
         if self.cables is not None:
             self.cables.visible = True
         self.effector.visible = True
+        if np.array_equal(T_world_effector, self.effector.pose):
+            return  # the crate rests (or the robot sent no new state): its nodes keep their boxes, blocks and cables
         self.effector.set_pose(T_world_effector)
         self._update_cables()
 
