@@ -123,17 +123,15 @@ def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
     return pose
 
 
-#: GL_RENDERER names of software rasterisers, on which a multisample resolve costs more than the whole frame.
-SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software rasterizer")
-
-
 def settings_for_context(ctx: Any, settings: Any) -> Any:
-    """``[render]`` settings for this context: MSAA off on a software rasteriser (its resolve blit dominates the frame)."""
+    """``[render]`` settings for this context: MSAA off on a software rasteriser (its resolve blit dominates the frame;
+    anisotropic filtering is turned off there by the renderer itself, ``scene.render.gpu.texture_anisotropy``)."""
     import dataclasses
 
-    name = str(ctx.info.get("GL_RENDERER", "")).lower()
-    if settings.msaa > 0 and any(soft in name for soft in SOFTWARE_RENDERERS):
-        log.info("software OpenGL (%s): multisampling off for speed", name)
+    from scene.render.gpu import is_software
+
+    if settings.msaa > 0 and is_software(ctx):
+        log.info("software OpenGL (%s): multisampling off for speed", ctx.info.get("GL_RENDERER", "?"))
         return dataclasses.replace(settings, msaa=0)
     return settings
 

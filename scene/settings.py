@@ -13,6 +13,9 @@ class RenderSettings:
     scene: str = "default"
     #: Multisample anti-aliasing samples (0 to disable).
     msaa: int = 4
+    #: Anisotropic texture filtering, most samples per lookup (1 disables).  A software renderer (llvmpipe) always uses 1:
+    #: its anisotropic sampling of a textured surface seen edge-on right next to the eye can take seconds for one triangle.
+    anisotropy: float = 8.0
     #: Side of the square shadow map, texels (0 disables shadows).
     shadow_map_size: int = 2048
     #: Width of one eye's render target, pixels (960 for a DK2, one half of its panel).

@@ -27,11 +27,35 @@ class GpuMesh:
     version: int
 
 
-class GpuResources:
-    """Buffers and textures of scene attachments for one context (or a share group of contexts)."""
+#: GL_RENDERER names of software rasterisers (lower case), on which some GPU features cost far more than they give.
+SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software rasterizer")
 
-    def __init__(self, ctx: moderngl.Context) -> None:
+
+def is_software(ctx: moderngl.Context) -> bool:
+    """Is ``ctx`` drawn by a software rasteriser (Mesa llvmpipe, softpipe…)?"""
+    name = str(ctx.info.get("GL_RENDERER", "")).lower()
+    return any(soft in name for soft in SOFTWARE_RENDERERS)
+
+
+def texture_anisotropy(ctx: moderngl.Context, wanted: float) -> float:
+    """The anisotropy textures of ``ctx`` get: ``wanted``, but 1 (off) on a software rasteriser.
+
+    llvmpipe's anisotropic filter takes more samples the more a surface is foreshortened; a triangle of a lab wall
+    that passes a few centimetres from the eye (the patient bending close to a table) took 2.6 s to draw with
+    anisotropy 8 and 3 ms without (Mesa 22.3, LLVM 15), freezing the headset view.
+    """
+    return 1.0 if is_software(ctx) else max(1.0, float(wanted))
+
+
+class GpuResources:
+    """Buffers and textures of scene attachments for one context (or a share group of contexts).
+
+    anisotropy : most samples per texture lookup (``texture_anisotropy`` decides it from the settings and the context)
+    """
+
+    def __init__(self, ctx: moderngl.Context, anisotropy: float = 1.0) -> None:
         self.ctx = ctx
+        self.anisotropy = float(anisotropy)
         self._meshes: dict[int, GpuMesh] = {}
         self._textures: dict[int, moderngl.Texture] = {}
         self._instances: dict[int, tuple[int, moderngl.Buffer, int]] = {}
@@ -91,7 +115,7 @@ class GpuResources:
             tex = self.ctx.texture((img.shape[1], img.shape[0]), img.shape[2], img.tobytes())
             tex.build_mipmaps()
             tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-            tex.anisotropy = 8.0
+            tex.anisotropy = self.anisotropy
             self._textures[material.uid] = tex
         return tex
 

@@ -20,7 +20,7 @@ import numpy as np
 from scene.camera import View, camera_projection, frustum_planes, look_at, orthographic
 from scene.graph import Node, Scene
 from scene.render.blocks import BONES_BINDING, FRAME_BINDING, FRAME_BYTES, OBJECT_BINDING, OBJECT_BYTES, frame_block, object_block
-from scene.render.gpu import GpuResources
+from scene.render.gpu import GpuResources, texture_anisotropy
 from scene.render.shaders import DEPTH_FRAGMENT, MAX_BONES, SURFACE_FRAGMENT, SURFACE_VERTEX, program_source
 from scene.settings import RenderSettings
 from tracking.errors import FormatError
@@ -53,7 +53,7 @@ class Renderer:
     def __init__(self, ctx: moderngl.Context, settings: RenderSettings | None = None, resources: GpuResources | None = None) -> None:
         self.ctx = ctx
         self.settings = settings or RenderSettings()
-        self.resources = resources or GpuResources(ctx)
+        self.resources = resources or GpuResources(ctx, texture_anisotropy(ctx, self.settings.anisotropy))
         self._programs: dict[tuple, moderngl.Program] = {}
         self._members: dict[tuple, set[str]] = {}
         self._vaos: dict[tuple, moderngl.VertexArray] = {}
