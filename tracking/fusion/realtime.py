@@ -383,15 +383,20 @@ class RealtimeFusion:
                                quality, mirrored, np.zeros((N_JOINTS, 3)))
         else:
             quality, mirrored, pos, st = self._judge(pos, st, reference, slack, sensor_positions, previous)
-        mean_quality, mirror_flags = quality.mean(axis=1).tolist(), mirrored.tolist()
+        self._note_used(names, quality, mirrored.tolist(), quality.mean(axis=1).tolist(), [ids[p] for p in pick], [frames[p].time for p in pick])
+        return pos, quality, names
+
+    def _note_used(self, names: list[str], quality: np.ndarray, mirror_flags: list, mean_quality: list, body_ids: list,
+                   times: list) -> None:
+        """Per-sensor state and diagnostics after a step used one frame of each of ``names``: (K, 25) qualities, mirror
+        flags, mean qualities, the chosen bodies' ids and the frames' times, in the same order."""
         for i, name in enumerate(names):
             state = self._sensors[name]
             state.quality = quality[i]
             d = state.diag
             d.used += 1
             d.mirror_events += int(mirror_flags[i])
-            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), ids[pick[i]], mean_quality[i], frames[pick[i]].time
-        return pos, quality, names
+            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), body_ids[i], mean_quality[i], times[i]
 
     def _observations_compiled(self, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
         """``_observations`` once there is a reference, with the body choice and the judging in one compiled call
@@ -421,16 +426,8 @@ class RealtimeFusion:
             self._sensors[name].diag.other_people += extra
             if row >= 0:
                 names.append(name)
-        chosen = [row for row in rows if row >= 0]
-        mean_q, mirror_flags = mean_quality[:k].tolist(), mirrored[:k].tolist()
-        for i, name in enumerate(names):
-            state = self._sensors[name]
-            state.quality = quality[i]
-            d = state.diag
-            d.used += 1
-            d.mirror_events += int(mirror_flags[i])
-            fr = frames[chosen[i]]
-            d.mirrored, d.body_id, d.quality, d.last_time = bool(mirror_flags[i]), fr.body_id, mean_q[i], fr.time
+        chosen = [frames[row] for row in rows if row >= 0]
+        self._note_used(names, quality, mirrored[:k].tolist(), mean_quality[:k].tolist(), [f.body_id for f in chosen], [f.time for f in chosen])
         return pos[:k], quality[:k], names
 
     def _judge(self, pos: np.ndarray, st: np.ndarray, reference: np.ndarray, slack: np.ndarray | float, sensor_positions: np.ndarray,
