@@ -23,6 +23,20 @@ def _renderer_and_target(gl_context):
     return r, gl_context.framebuffer([gl_context.texture((W, H), 4)], gl_context.depth_renderbuffer((W, H)))
 
 
+def _operator_view(fov_deg: float = 55.0) -> View:
+    """The operator camera's view of the lab for a W × H target."""
+    return View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(fov_deg), W / H, 0.05, 50))
+
+
+def _standing_lab(headset: bool = True):
+    """The default lab with the avatar in its rest pose (headset mode: no operator overlays)."""
+    lab = build_default_scene()
+    lab.set_skeleton(lab.avatar.rig.rest)
+    if headset:
+        lab.headset_mode()
+    return lab
+
+
 def _rest_skeletons(lab, n: int) -> dict[str, np.ndarray]:
     rest = lab.avatar.rig.rest
     return {f"kinect_{k}": rest + [0.3 * k, 0.0, 0.0] for k in range(n)}
@@ -89,10 +103,9 @@ def test_node_lists_follow_visibility_changes_through_the_cache():
 
 @pytest.mark.requires_gl
 def test_operator_view_draw_count_does_not_grow_with_the_number_of_sensors(gl_context):
-    lab = build_default_scene()
-    lab.set_skeleton(lab.avatar.rig.rest)
+    lab = _standing_lab(headset=False)
     r, fbo = _renderer_and_target(gl_context)
-    view = View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50))
+    view = _operator_view()
     counts, images = [], []
     for n in (0, 1, 4):
         lab.set_raw_skeletons(_rest_skeletons(lab, n))
@@ -110,11 +123,9 @@ def test_operator_view_draw_count_does_not_grow_with_the_number_of_sensors(gl_co
 def test_static_nodes_write_their_uniform_block_once(gl_context, monkeypatch):
     import scene.render.renderer as renderer_module
 
-    lab = build_default_scene()
-    lab.set_skeleton(lab.avatar.rig.rest)
-    lab.headset_mode()
+    lab = _standing_lab()
     r, fbo = _renderer_and_target(gl_context)
-    view = View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50))
+    view = _operator_view()
     r.render(lab.scene, view, fbo)
     written = []
     original = renderer_module.object_block
@@ -184,9 +195,7 @@ def test_the_vertex_shader_skins_like_the_cpu_reference(gl_context):
 
 @pytest.mark.requires_gl
 def test_a_same_scene_block_reuses_the_first_passs_node_lookups_with_the_same_image(gl_context, monkeypatch):
-    lab = build_default_scene()
-    lab.set_skeleton(lab.avatar.rig.rest)
-    lab.headset_mode()
+    lab = _standing_lab()
     r, fbo = _renderer_and_target(gl_context)
     views = [View.from_pose(look_at((x, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(55), W / H, 0.05, 50)) for x in (2.6, 2.5)]
     r.render(lab.scene, views[0], fbo)
@@ -231,12 +240,10 @@ def test_the_light_frustum_follows_the_casters_only_when_their_box_moves_beyond_
 
 @pytest.mark.requires_gl
 def test_views_announced_to_a_same_scene_block_are_culled_together_with_the_same_draws_and_image(gl_context, monkeypatch):
-    lab = build_default_scene()
-    lab.set_skeleton(lab.avatar.rig.rest)
-    lab.headset_mode()
+    lab = _standing_lab()
     r, fbo = _renderer_and_target(gl_context)
     # a wide and a narrow view: the narrow one culls more of the room
-    views = [View.from_pose(look_at((2.6, -2.9, 2.1), (0.0, 0.2, 0.9)), perspective(np.radians(fov), W / H, 0.05, 50)) for fov in (55, 12)]
+    views = [_operator_view(fov) for fov in (55, 12)]
     alone = []
     for view in views:
         r.render(lab.scene, view, fbo)
