@@ -68,7 +68,10 @@ def lift_phases(times: np.ndarray, positions: np.ndarray) -> np.ndarray:
     if ok.sum() >= 2:
         flex = np.interp(t, t[ok], flex[ok])
     rate = np.gradient(flex, t) if t.size > 1 else np.zeros_like(flex)
-    wrists = np.nanmean(positions[:, [J.WristLeft, J.WristRight], 2], axis=1)
+    hands = positions[:, [J.WristLeft, J.WristRight], 2]
+    seen = np.isfinite(hands).sum(axis=1)
+    # mean height of the wrists seen (NaN when neither is: such a sample is never "reaching up")
+    wrists = np.where(seen > 0, np.where(np.isfinite(hands), hands, 0.0).sum(axis=1) / np.maximum(seen, 1), np.nan)
     shoulders = positions[:, J.SpineShoulder, 2]
     out = np.zeros(t.size, dtype=np.int64)
     mid = (flex >= BENDING_DEG) & (flex < BENT_DEG)
