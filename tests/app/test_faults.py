@@ -36,8 +36,10 @@ def _run_until(loop, predicate, timeout):
 
 
 def _faults(model) -> list[str]:
-    """Banner lines about this session's devices (other tests' LSL streams on the machine show as unknown streams)."""
-    return [b for b in model.banner if not b.startswith("unmatched streams")]
+    """Banner lines about this session's devices (other tests' LSL streams on the machine show as unknown streams;
+    "head position not tracked" is about the fusion, not a device: with the one sensor of this test, a bending
+    patient's head can drop out of its view for a moment)."""
+    return [b for b in model.banner if not b.startswith(("unmatched streams", "head position not tracked"))]
 
 
 def test_faults_are_named_recorded_through_and_recovered(tmp_path):
