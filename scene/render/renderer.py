@@ -414,14 +414,9 @@ class Renderer:
 
     def _record(self, mesh) -> tuple:
         """(VAO, instances, texture, cull, mode, skinned) to draw one mesh with the surface program, rebuilt only when the mesh changed."""
-        rec = self._records.get(mesh.uid)
-        if rec is not None and rec[0] == _mesh_version(mesh):
-            body = rec[1]
-            if mesh.instances is None:
-                return body
-            buf, n = self.resources.instances(mesh)  # new instances (cables, overlays) go into the same buffer: same VAO
-            if buf is rec[2]:
-                return body if n == body[1] else (body[0], n, *body[2:])
+        body = self._cached(self._records, mesh)
+        if body is not None:
+            return body
         vao, n = self._program_vao(mesh, "surface")
         mat = mesh.material
         body = (vao, n, self.resources.texture(mat), not (mat.double_sided or mesh.mode == "lines"),
@@ -431,18 +426,28 @@ class Renderer:
 
     def _depth_record(self, mesh) -> tuple:
         """(VAO, instances, skinned) to draw one mesh into the shadow map, rebuilt only when the mesh changed (as ``_record``)."""
-        rec = self._depth_records.get(mesh.uid)
-        if rec is not None and rec[0] == _mesh_version(mesh):
-            body = rec[1]
-            if mesh.instances is None:
-                return body
-            buf, n = self.resources.instances(mesh)
-            if buf is rec[2]:
-                return body if n == body[1] else (body[0], n, body[2])
+        body = self._cached(self._depth_records, mesh)
+        if body is not None:
+            return body
         vao, n = self._program_vao(mesh, "depth")
         body = (vao, n, mesh.skinned)
         self._depth_records[mesh.uid] = (_mesh_version(mesh), body, self._instance_buffer(mesh))
         return body
+
+    def _cached(self, records: dict, mesh) -> tuple | None:
+        """``mesh``'s draw record body from ``records`` (``_records`` or ``_depth_records``: (VAO, instances, …)) while
+        it is still valid, else None.  New instances (cables, overlays) go into the same buffer, so the VAO stays: only
+        the instance count is brought up to date."""
+        rec = records.get(mesh.uid)
+        if rec is None or rec[0] != _mesh_version(mesh):
+            return None
+        body = rec[1]
+        if mesh.instances is None:
+            return body
+        buf, n = self.resources.instances(mesh)
+        if buf is not rec[2]:
+            return None
+        return body if n == body[1] else (body[0], n, *body[2:])
 
     def _instance_buffer(self, mesh) -> moderngl.Buffer | None:
         """The buffer holding ``mesh``'s instances (uploaded when they changed), None for a mesh drawn once."""
