@@ -219,6 +219,16 @@ class HeadsetDevice:
         self._dev.send_feature_report(pk.encode_keepalive(pk.KeepAlive(self._command_id, self.keepalive_ms, dk1=self.dk1)))
         self._last_keepalive = now
 
+    def _decode(self, data: bytes) -> pk.SensorReport | None:
+        """One input report decoded; a malformed one is counted, logged (the first few) and None."""
+        try:
+            return pk.decode_input_report(data)
+        except pk.HeadsetPacketError as exc:
+            self.bad_reports += 1
+            if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
+                log.warning("headset report dropped: %s", exc)
+            return None
+
     # --- the loop --------------------------------------------------------------------------
     def poll(self) -> list[TimedReport]:
         """Reports that arrived since the last call, oldest first (empty while disconnected)."""
@@ -233,14 +243,9 @@ class HeadsetDevice:
                 if not data:
                     break
                 arrived = self._clock()
-                try:
-                    report = pk.decode_input_report(bytes(data))
-                except pk.HeadsetPacketError as exc:
-                    self.bad_reports += 1
-                    if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
-                        log.warning("headset report dropped: %s", exc)
-                    continue
-                out.append(TimedReport(arrived, report, self.connections))
+                report = self._decode(bytes(data))
+                if report is not None:
+                    out.append(TimedReport(arrived, report, self.connections))
         except OSError as exc:
             self._disconnect(f"unplugged or not answering ({exc})")
             self._next_attempt = now + self.reconnect_interval
@@ -404,14 +409,8 @@ class HeadsetDevice:
                     consumer.add_batch(part.batch, part.host_times, part.connection)
                     fed += len(part.batch)
                 return fed
-            decoded = []
-            for arrived, data, connection in items:
-                try:
-                    decoded.append((pk.decode_input_report(data), arrived, connection))
-                except pk.HeadsetPacketError as exc:
-                    self.bad_reports += 1
-                    if self.bad_reports <= MAX_BAD_REPORTS_LOGGED:
-                        log.warning("headset report dropped: %s", exc)
+            decoded = [(report, arrived, connection) for arrived, data, connection in items
+                       if (report := self._decode(data)) is not None]
             last = len(decoded) - 1
             for i, (report, arrived, connection) in enumerate(decoded):
                 consumer.add_report(report, arrived, connection, publish=i == last)   # the newest orientation: once
