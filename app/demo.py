@@ -64,10 +64,9 @@ def node_main(layout: Any, index: int, exercise: str, t0: float, seed: int, stop
     import pylsl
 
     from calibration.files import Calibration
+    from tracking.sim.motion import make_motion
     from tracking.sim.session import iter_frames
     from tracking.sources.outlet import MocapOutlet
-
-    from tracking.sim.motion import make_motion
 
     camera = layout.cameras[index]
     # every lap replays the same movement (as the simulated headset and robot do), with fresh sensor noise
