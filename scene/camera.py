@@ -7,10 +7,9 @@ is Z up, metres.  A ``View`` is what the renderer needs to draw one image.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
-
-import math
 
 import numpy as np
 
