@@ -22,6 +22,7 @@ from app.loop import PANEL_FRAMES
 from app.session import check_subject
 from scene.overlay import SENSOR_COLORS as _SCENE_SENSOR_COLORS
 from tracking.skeleton import JOINT_INDEX, N_JOINTS, bone_lengths
+from tracking.sources.recorder import quaternion_wxyz
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +198,7 @@ class OperatorModel:
             rec.record_fused(state.fused)
         if state.head_rotation is not None:
             position = state.head.position if state.head is not None else None
-            rec.record_headset(state.time, rotation_to_quaternion(state.head_rotation), position)
+            rec.record_headset(state.time, quaternion_wxyz(state.head_rotation), position)
         if state.effector_pose is not None:
             rec.record_robot(state.time, state.effector_pose, None, bool(state.effector_stale))
 
@@ -394,12 +395,6 @@ class OperatorModel:
         except Exception as exc:  # the robot may already be gone
             log.warning("robot go-safe failed: %s", exc)
 
-
-def rotation_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation → (4,) unit quaternion (w, x, y, z), w ≥ 0 (``tracking.sources.recorder.quaternion_wxyz``)."""
-    from tracking.sources.recorder import quaternion_wxyz
-
-    return quaternion_wxyz(r)
 
 
 def still_bone_lengths(positions: np.ndarray) -> tuple[np.ndarray, float]:

@@ -172,17 +172,17 @@ def test_fusion_steps_only_with_new_data_or_every_thirtieth_of_a_second(session)
     assert loop.state.fused is not None     # frames between steps keep showing the last skeleton
 
 
-def test_rotation_to_quaternion_matches_scipy():
+def test_quaternion_of_the_recorded_head_rotation_matches_scipy():
     from scipy.spatial.transform import Rotation
 
-    from app.ui.model import rotation_to_quaternion
+    from tracking.sources.recorder import quaternion_wxyz
 
     rots = Rotation.random(300, random_state=2)
     mats = np.concatenate([rots.as_matrix(), np.stack([np.diag(d) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])])])
     for m in mats:
         x, y, z, w = Rotation.from_matrix(m).as_quat()
         ref = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
-        got = rotation_to_quaternion(m)
+        got = quaternion_wxyz(m)
         assert got[0] >= 0 and (np.allclose(got, ref, atol=1e-9) or (abs(w) < 1e-9 and np.allclose(got, -ref, atol=1e-9)))
 
 
