@@ -26,7 +26,7 @@ headset reader, the LSL receivers, the recorder, and native threads (liblsl's;
 on llvmpipe, Mesa's rasteriser threads).  Other processes
 compete for this machine's two cores, which inflates every figure.
 
-    .venv/bin/python benchmarks/app_frame.py [--duration 60] [--quick] [--json]
+    .venv/bin/python benchmarks/app_frame.py [--duration 60] [--quick] [--no-noop] [--seed N]
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,8 +73,6 @@ def thread_cpu() -> dict[int, float]:
 def thread_groups(before: dict[int, float], after: dict[int, float], frames: int) -> dict[str, float]:
     """ms of CPU per frame of each thread group between two ``thread_cpu`` snapshots; threads Python did not start
     (liblsl's, Mesa's) are "native (liblsl, Mesa)"."""
-    import threading
-
     names = {t.native_id: t.name for t in threading.enumerate()}
     groups: dict[str, float] = {}
     for tid, cpu in after.items():
@@ -88,8 +88,6 @@ SIMULATOR_CPU = [0.0]
 
 def count_simulator_cpu() -> None:
     """Time every simulated DK2 report's synthesis (``SimulatedHeadset._next_report``) with the calling thread's clock."""
-    import time
-
     from tracking.headset.sim import SimulatedHeadset
 
     plain = SimulatedHeadset._next_report
