@@ -151,9 +151,7 @@ def iter_frames(exercise: str = "lifting", duration: float | None = None, seed: 
     t0 = start_time
     while True:
         s = simulate_session(exercise, duration, seed + k, effects, layout, False, height, motion, t0, sensors=sensors)
-        for item in session_frames(s):
-            if sensors is None or item[1] in sensors:
-                yield item
+        yield from session_frames(s)   # only the ``sensors`` were simulated
         if not loop:
             return
         k += 1
