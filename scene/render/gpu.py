@@ -40,8 +40,8 @@ def is_software(ctx: moderngl.Context) -> bool:
 def texture_anisotropy(ctx: moderngl.Context, wanted: float) -> float:
     """The anisotropy textures of ``ctx`` get: ``wanted``, but 1 (off) on a software rasteriser.
 
-    llvmpipe's anisotropic filter takes more samples the more a surface is foreshortened; a triangle of a lab wall
-    that passes a few centimetres from the eye (the patient bending close to a table) took 2.6 s to draw with
+    llvmpipe's anisotropic filter takes more samples the more a surface is foreshortened; one triangle of a lab table's
+    side, passing a few centimetres from the eye (the patient bending over the crate), took 2.6 s to draw with
     anisotropy 8 and 3 ms without (Mesa 22.3, LLVM 15), freezing the headset view.
     """
     return 1.0 if is_software(ctx) else max(1.0, float(wanted))
