@@ -340,10 +340,7 @@ class RealtimeFusion:
             return empty
         cands = np.stack([f.positions for f in frames])
         cand_states = np.stack([f.states for f in frames])
-        if reference is not None and obskernels.HAVE_NUMBA:
-            dist = np.zeros(len(cands))
-            obskernels.body_distances(cands, reference, dist)
-        elif reference is not None:
+        if reference is not None:   # (with numba, a step with a reference took _observations_compiled above)
             dist = body_distance(cands, reference)
         else:
             dist = np.linalg.norm(body_centre(cands)[:, :2] - self.room_centre[:2], axis=-1)
