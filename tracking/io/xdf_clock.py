@@ -37,7 +37,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 #: Two consecutive offsets differing by more than this mean the sender's clock was reset or stepped, seconds.
 RESET_OFFSET_JUMP_S = 1.0
@@ -99,6 +98,8 @@ def fit_offset(times: np.ndarray, values: np.ndarray) -> tuple[float, float]:
     t0 = float(np.mean(times))
     x = times - t0
     slope0, icpt0 = np.polyfit(x, values, 1)
+
+    from scipy.optimize import least_squares   # (here: ~0.5 s CPU of imports on every XDF read otherwise; needed only with clock offsets)
 
     def residual(p: np.ndarray) -> np.ndarray:
         return p[0] + p[1] * x - values
