@@ -10,6 +10,11 @@ as ((dx² + dy²) + dz²), medians by the same sorted-index rule as ``correspond
 than seven values in numpy's pairwise order — so the results are the numpy path's bit for bit (tested
 against ``correspondence``, ``quality`` and ``realtime.consensus_reference``).  Positions are world
 coordinates, metres.  Without numba the caller keeps the numpy functions.
+
+The offline resampling's cubic spline (``not_a_knot_spline``) is here too: scipy's ``CubicSpline`` gives the
+same curve, but importing ``scipy.interpolate`` (which pulls scipy.special, scipy.optimize and scipy.linalg)
+costs ~0.75 s CPU of every ``rehabvr fuse``'s start-up, more than the splines themselves; tested against
+``CubicSpline`` (``test_obskernels``).
 """
 
 from __future__ import annotations
@@ -278,7 +283,62 @@ def anti_jitter_series(raw, rise, out):
             out[t, m] = prev
 
 
+def not_a_knot_spline(x: np.ndarray, y: np.ndarray, xq: np.ndarray, out: np.ndarray) -> None:
+    """The not-a-knot cubic spline through (x, y) at ``xq``, written into ``out`` — scipy's ``CubicSpline(x, y,
+    axis=0)(xq)``, the same equations (written by hand only to avoid importing scipy.interpolate; see the module).
+
+    x : (N,) strictly increasing, N ≥ 4;  y : (N, M) float64 columns;  xq : (Q,);  out : (Q, M).  Outside [x0, x_N−1]
+    the end pieces extrapolate, as CubicSpline does.
+    """
+    n, n_m = y.shape
+    dx = np.zeros(n - 1)
+    slope = np.zeros((n - 1, n_m))
+    for i in range(n - 1):
+        dx[i] = x[i + 1] - x[i]
+        for k in range(n_m):
+            slope[i, k] = (y[i + 1, k] - y[i, k]) / dx[i]
+    # the slopes s at the knots: tridiagonal system (de Boor, "A Practical Guide to Splines", ch. IV), rows
+    #   dx_i s_{i-1} + 2 (dx_{i-1} + dx_i) s_i + dx_{i-1} s_{i+1} = 3 (dx_i m_{i-1} + dx_{i-1} m_i)   (m: chord slopes)
+    # and the not-a-knot ends (third derivative continuous at x_1 and x_{N-2}) as its first and last rows
+    sub, diag, sup = np.zeros(n), np.zeros(n), np.zeros(n)
+    rhs = np.zeros((n, n_m))
+    d = x[2] - x[0]
+    diag[0], sup[0] = dx[1], d
+    for k in range(n_m):
+        rhs[0, k] = ((dx[0] + 2.0 * d) * dx[1] * slope[0, k] + dx[0] * dx[0] * slope[1, k]) / d
+    for i in range(1, n - 1):
+        sub[i], diag[i], sup[i] = dx[i], 2.0 * (dx[i - 1] + dx[i]), dx[i - 1]
+        for k in range(n_m):
+            rhs[i, k] = 3.0 * (dx[i] * slope[i - 1, k] + dx[i - 1] * slope[i, k])
+    d = x[n - 1] - x[n - 3]
+    sub[n - 1], diag[n - 1] = d, dx[n - 3]
+    for k in range(n_m):
+        rhs[n - 1, k] = (dx[n - 2] * dx[n - 2] * slope[n - 3, k] + (2.0 * d + dx[n - 2]) * dx[n - 3] * slope[n - 2, k]) / d
+    # Thomas elimination (no pivoting: after the first row every pivot is ≥ dx_0 + dx_1 > 0)
+    for i in range(1, n):
+        w = sub[i] / diag[i - 1]
+        diag[i] -= w * sup[i - 1]
+        for k in range(n_m):
+            rhs[i, k] -= w * rhs[i - 1, k]
+    s = rhs
+    for k in range(n_m):
+        s[n - 1, k] = rhs[n - 1, k] / diag[n - 1]
+    for i in range(n - 2, -1, -1):
+        for k in range(n_m):
+            s[i, k] = (rhs[i, k] - sup[i] * s[i + 1, k]) / diag[i]
+    # each piece as a cubic in (xq − x_i): y_i + s_i u + c2 u² + c3 u³, the Hermite form through both knots' values and slopes
+    for q in range(len(xq)):
+        i = min(max(np.searchsorted(x, xq[q], side="right") - 1, 0), n - 2)
+        u, h = xq[q] - x[i], dx[i]
+        for k in range(n_m):
+            t = (s[i, k] + s[i + 1, k] - 2.0 * slope[i, k]) / h
+            c3 = t / h
+            c2 = (slope[i, k] - s[i, k]) / h - t
+            out[q, k] = ((c3 * u + c2) * u + s[i, k]) * u + y[i, k]
+
+
 if HAVE_NUMBA:
+    not_a_knot_spline = numba.njit(cache=True, error_model="numpy")(not_a_knot_spline)
     anti_jitter_series = numba.njit(cache=True, error_model="numpy")(anti_jitter_series)
     _pairwise_sum = numba.njit(cache=True, error_model="numpy")(_pairwise_sum)
     _median = numba.njit(cache=True, error_model="numpy")(_median)

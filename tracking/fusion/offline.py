@@ -18,7 +18,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from calibration.files import Calibration
 from tracking.fusion import kernels, obskernels
@@ -254,7 +253,7 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
         pick = np.ix_(np.flatnonzero(ok), joints)   # (only the group's joints are copied, not every joint per group)
         columns = np.concatenate([positions[pick], quality[pick][..., None]], axis=-1).reshape(len(t), -1)
         if len(t) >= 4:
-            values = CubicSpline(t, columns, axis=0)(grid[usable])
+            values = _cubic_spline(t, columns, grid[usable])
         else:
             values = np.column_stack([np.interp(grid[usable], t, c) for c in columns.T])
         values = values.reshape(-1, len(joints), 4)
@@ -262,6 +261,20 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
         out_p[rows[:, None], joints] = values[..., :3]
         out_q[rows[:, None], joints] = np.clip(values[..., 3], 0.0, 1.0)
     return out_p, out_q
+
+
+def _cubic_spline(t: np.ndarray, columns: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The not-a-knot cubic spline of (N, M) ``columns`` over (N,) ``t`` (N ≥ 4) at (Q,) ``at``: (Q, M).
+
+    Compiled (``obskernels.not_a_knot_spline``, scipy's curve without importing scipy.interpolate) when numba is there."""
+    if not obskernels.HAVE_NUMBA:
+        from scipy.interpolate import CubicSpline
+
+        return CubicSpline(t, columns, axis=0)(at)
+    out = np.zeros((len(at), columns.shape[1]))
+    obskernels.not_a_knot_spline(np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(columns, dtype=np.float64),
+                                 np.ascontiguousarray(at, dtype=np.float64), out)
+    return out
 
 
 def _depths() -> np.ndarray:

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from tests.tolerances import TOL
 from tests.tracking.fusion.simple_sim import TEMPLATE
 from tracking.fusion import obskernels
 from tracking.fusion.correspondence import LEG_SWAP, body_distance
@@ -126,3 +127,37 @@ def test_compiled_step_is_the_numpy_step_bit_for_bit(changes):
     assert np.array_equal(numpy_step.online_bones.count, compiled.online_bones.count)
     assert (compiled.online_bones.count.max() > 10) == (settings.online_bones and bones is None)
     assert np.isfinite(b[-1].positions).all()
+
+
+def test_not_a_knot_spline_is_scipys_cubic_spline(rng):
+    """The offline resampling's compiled spline against scipy's CubicSpline (the curve it stands in for), on uneven
+    sampling with long gaps, 4 to 300 knots, several columns, evaluated inside and just outside the knots."""
+    from scipy.interpolate import CubicSpline
+
+    for _ in range(60):
+        n = int(rng.integers(4, 300))
+        step = rng.uniform(0.01, 0.05, n) * np.where(rng.random(n) < 0.05, 40.0, 1.0)   # dropped frames and gaps
+        x = 1000.0 + np.cumsum(step)
+        y = rng.normal(0, 1.0, (n, int(rng.integers(1, 20))))
+        xq = np.sort(rng.uniform(x[0] - 0.05, x[-1] + 0.05, 200))
+        out = np.zeros((len(xq), y.shape[1]))
+        obskernels.not_a_knot_spline(x, y, xq, out)
+        np.testing.assert_allclose(out, CubicSpline(x, y, axis=0)(xq), rtol=0, atol=TOL.exact)
+
+
+def test_spline_resample_is_the_same_with_and_without_the_kernel(rng, monkeypatch):
+    """offline.spline_resample through the kernel and through scipy (the path without numba): the same grid values."""
+    from tracking.fusion import offline
+
+    times = np.cumsum(rng.uniform(0.025, 0.04, 400))
+    times[200:] += 0.5                                              # a gap longer than max_gap
+    pos = np.cumsum(rng.normal(0, 0.01, (400, 25, 3)), axis=0)
+    quality = rng.uniform(0.0, 1.0, (400, 25))
+    pos[rng.random((400, 25)) < 0.05] = np.nan
+    grid = np.arange(times[0], times[-1], 1 / 30)
+    compiled = offline.spline_resample(times, pos, quality, grid, 0.3, 0.2)
+    monkeypatch.setattr(obskernels, "HAVE_NUMBA", False)
+    reference = offline.spline_resample(times, pos, quality, grid, 0.3, 0.2)
+    for a, b in zip(compiled, reference):
+        np.testing.assert_allclose(a, b, rtol=0, atol=TOL.exact)
+    assert np.isnan(compiled[0]).any() and np.isfinite(compiled[0]).mean() > 0.5
