@@ -245,8 +245,8 @@ def _joint_normal(y: np.ndarray, w: np.ndarray, u: np.ndarray, g: np.ndarray) ->
     k = w.shape[0]
     m[:, np.arange(k), np.arange(k)] += w.T
     gt = np.ascontiguousarray(g.transpose(1, 0, 2))                            # (T, K, P)
-    h_rows = np.einsum("tmn,tnp->tmp", m, gt)                                  # (T, K, P)
-    normal = np.einsum("tkp,tkq->pq", gt, h_rows)
+    h_rows = np.einsum("tmn,tnp->tmp", m, gt, optimize=True)                   # (T, K, P)
+    normal = np.tensordot(gt, h_rows, axes=([0, 1], [0, 1]))                   # Σ_tk g g·h: BLAS, ~8x einsum's loop
     proj = np.einsum("kta,kta->kt", u, y0 - y_bar[None])
     return normal, np.einsum("kt,ktp->p", w * proj, g), w, y_bar
 
