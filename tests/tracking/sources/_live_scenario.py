@@ -132,12 +132,15 @@ def run(out_dir: Path) -> Scenario:
     start = pylsl.local_clock()
     for i in range(TICKS):
         target = start + i / RATE
-        while pylsl.local_clock() < target:
+        # polled at least once every tick, as the app's loop does: on a loaded machine the ticks fall behind
+        # their schedule, and a loop that polled only while ahead of it would never poll at all
+        while True:
             sc.frames.extend(ingest.poll())
             sc.polled.extend(polled.poll())
-            pylsl_sleep = max(0.0, min(0.005, target - pylsl.local_clock()))
-            if pylsl_sleep:
-                time.sleep(pylsl_sleep)
+            pylsl_sleep = min(0.005, target - pylsl.local_clock())
+            if pylsl_sleep <= 0:
+                break
+            time.sleep(pylsl_sleep)
         now = pylsl.local_clock()
         sc.truth.setdefault("now", []).append(now)
         push("good", frame(i), now)

@@ -50,7 +50,10 @@ def test_good_stream_arrives_whole_and_on_time(scenario):
     assert [round(f.positions[0, 0] * 1e3) for f in got] == list(range(TICKS))
     s = scenario.end_stats[f"good-{U}"]
     assert s.state == "ok" and s.reasons == (), s.reasons
-    assert abs(s.rate_hz - RATE) < 10 and s.latency_ms < 100 and abs(s.clock_offset_ms) < 1.0
+    # the rate measured from the stamps is the rate the test pushed at (30 Hz, or less on a loaded machine)
+    now = np.asarray(scenario.truth["now"])
+    assert s.rate_hz == pytest.approx((len(now) - 1) / (now[-1] - now[0]), rel=0.02)
+    assert s.latency_ms < 100 and abs(s.clock_offset_ms) < 1.0
     assert scenario.stats[f"good-{U}"].state == "lost"  # once the test stopped sending
     gaps = np.diff(scenario.truth["now"]) * RATE  # the test's own pushing may slip under load: count those gaps
     assert s.dropped == sum(int(round(g)) - 1 for g in gaps if g > 1.5) and s.retimed_ms is None
@@ -76,7 +79,9 @@ def test_lsl_kinectv2_clients_sharing_a_name_are_told_apart_and_retimed(scenario
         truth = np.array(scenario.truth["now"])
         idx = [round(f.positions[0, 0] * 1e3) for f in got]
         err = np.abs(np.array([f.time for f in got]) - truth[idx])
-        assert np.median(err) < 0.05  # the arrival delay (tens of ms on a loaded machine), not the >100 s of the raw stamps
+        # the arrival delay, not the >100 s of the raw stamps: tens of ms, plus up to one of the scenario's poll
+        # intervals (a tick: 33 ms, longer when a loaded machine slows the scenario's loop)
+        assert np.median(err) < 0.05 + np.median(np.diff(truth))
     fourth = [u for u in scenario.unknown if f"{U}-kv2-4" in u]
     assert fourth and "matches no calibrated sensor" in fourth[0]
 
