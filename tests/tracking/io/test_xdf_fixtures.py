@@ -18,7 +18,6 @@ from tracking.errors import FormatError
 from tracking.io.xdf import load_xdf_streams, read_mocap_xdf
 
 FIXTURES = Path(__file__).resolve().parents[2] / "outside" / "xdf"   # the repository's copy (tests/outside/README.md)
-needs_fixtures = pytest.mark.skipif(not FIXTURES.is_dir(), reason=f"the shared XDF fixtures are not at {FIXTURES}")
 NAMES = ("minimal", "clock_resets", "empty_streams")
 
 
@@ -28,7 +27,6 @@ def _pyxdf(path: Path) -> dict[str, np.ndarray]:
     return {s["info"]["name"][0]: np.asarray(s["time_stamps"]) for s in streams}
 
 
-@needs_fixtures
 @pytest.mark.parametrize("name", NAMES)
 def test_clock_correction_agrees_with_pyxdf(name):
     path = FIXTURES / f"{name}.xdf"
@@ -43,7 +41,6 @@ def test_clock_correction_agrees_with_pyxdf(name):
             np.testing.assert_allclose(times, theirs[label], rtol=0, atol=1e-4, err_msg=label)
 
 
-@needs_fixtures
 def test_clock_reset_splits_each_stream_where_the_sender_rebooted():
     ours, _, _ = load_xdf_streams(FIXTURES / "clock_resets.xdf")
     by_name = {s["info"]["name"][0]: s for s in ours}
@@ -61,7 +58,6 @@ def test_clock_reset_splits_each_stream_where_the_sender_rebooted():
     assert len(markers["pieces"]) == 2
 
 
-@needs_fixtures
 def test_minimal_stream_without_offsets_stays_where_the_others_are():
     """minimal.xdf's string stream has no clock offsets and a created_at far above its stamps: it is not a
     relative-stamping sender, because its raw stamps already overlap the other stream's recorder times."""
@@ -73,7 +69,6 @@ def test_minimal_stream_without_offsets_stays_where_the_others_are():
     assert [row[0] for row in text.values[1:5]] == ["Hello", "World", "from", "LSL"]
 
 
-@needs_fixtures
 def test_empty_streams_are_kept_and_named():
     rec = read_mocap_xdf(FIXTURES / "empty_streams.xdf")
     sizes = {s.name: len(s) for s in rec.streams}
@@ -82,7 +77,6 @@ def test_empty_streams_are_kept_and_named():
     assert rec.tracks == [] and rec.problems == ()
 
 
-@needs_fixtures
 def test_truncated_copy_says_what_was_recovered(tmp_path):
     """A half-length copy (the fixtures stay read-only): the reader says where the file ends and how much it kept."""
     src = FIXTURES / "clock_resets.xdf"
@@ -108,7 +102,6 @@ def test_a_folder_or_text_file_is_one_sentence(tmp_path):
         read_mocap_xdf(tmp_path / "x.xdf")
 
 
-@needs_fixtures
 @pytest.mark.parametrize("name", NAMES)
 def test_commands_on_a_file_without_skeletons_say_so_in_one_sentence(name, tmp_path, capsys):
     """fuse, render and report on LabRecorder's files (no MoCap stream): one sentence each, exit 1, no pyxdf chatter."""
@@ -132,3 +125,13 @@ def test_commands_on_a_file_without_skeletons_say_so_in_one_sentence(name, tmp_p
         assert str(path) in err
         assert err.strip().splitlines()[-1].startswith(f"rehabvr {command}: "), (command, err)
     assert not (tmp_path / "fused.trc").exists()
+
+
+def test_repository_copies_are_the_shared_fixtures_unchanged():
+    """The copies under tests/outside/xdf are byte for byte the shared LabRecorder files, when those are present."""
+    shared = Path(__file__).resolve().parents[4] / "shared" / "fixtures" / "xdf"
+    if not shared.is_dir():
+        pytest.skip(f"the shared fixtures folder {shared} is not on this machine (a clean CI checkout has only the copies)")
+    for name in (*NAMES, "LICENSE"):
+        suffix = "" if name == "LICENSE" else ".xdf"
+        assert (FIXTURES / f"{name}{suffix}").read_bytes() == (shared / f"{name}{suffix}").read_bytes(), name
