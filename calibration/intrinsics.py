@@ -31,7 +31,7 @@ import numpy as np
 
 from calibration.backproject import UNDISTORT_CRITERIA, depth_to_metres, pixel_rays
 from calibration.camera import CameraCalibration
-from calibration.plate import PlateDetection, PlateGeometry, centre_bias, detect_plate
+from calibration.plate import PlateDetection, PlateGeometry, centre_bias, detect_plate, plate_surface
 from calibration.platefit import PlateFit, fit_plate, sample_plate_pixels
 from calibration.uncertainty import COVERAGE
 from tracking.errors import CalibrationError
@@ -237,7 +237,7 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
         if len(keep) < min_views:
             raise CalibrationError(f"{where}: only {len(keep)} views left after rejecting inconsistent ones, need {min_views}")
     images = [depth_images[views[k]] for k in keep]
-    masks = [detections[k].plate_mask for k in keep]
+    masks = [plate_surface(detections[k]) for k in keep]
     zhang = replace(camera, matrix=k_mat, distortions=dist.ravel()[:5], depth_offset=0.0)
     offs, ranges = _offsets(zhang, images, masks, rvecs, tvecs, plate.thickness)
     has = np.isfinite(offs)

@@ -36,6 +36,8 @@ GRID_TOLERANCE = 0.3
 HOLE_AREA_RANGE = (0.3, 3.0)
 #: Labelling rounds (homography refits).
 LABEL_ROUNDS = 12
+#: The plate surface used for depth runs this many hole spacings beyond the outer holes seen (the plate's margin is larger).
+SURFACE_PAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -235,6 +237,28 @@ def detect_plate(depth_image: np.ndarray, plate: PlateGeometry, min_holes: int =
             indices, which = labelled
             best = PlateDetection(centres[which], indices, mask, len(centres))
     return best
+
+
+def plate_surface(detection: PlateDetection, pad: float = SURFACE_PAD) -> np.ndarray:
+    """(H, W) bool: the detection's plate pixels inside the outline of its labelled holes grown by ``pad`` hole spacings.
+
+    The depth band's connected surface holds the plate and whatever touches it in the image at a similar depth
+    (its stand, a table edge, the floor at a grazing tilt); those are not on the plate's plane and bias every
+    depth measured on "the plate".  The labelled holes give the lattice: a homography grid → image (a few tenths
+    of a pixel of lens distortion over half a spacing) maps the block of holes seen, grown by ``pad``, to an image
+    quadrilateral that lies on the plate whatever its margin, and pixels outside it are dropped.
+    """
+    idx = detection.indices.astype(np.float64)
+    mask = detection.plate_mask
+    h_mat, _ = cv2.findHomography(idx, detection.centres.astype(np.float64), 0)
+    if h_mat is None:
+        return mask.copy()
+    lo, hi = idx.min(axis=0) - pad, idx.max(axis=0) + pad
+    quad = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], dtype=np.float64)
+    poly = cv2.perspectiveTransform(quad.reshape(-1, 1, 2), h_mat).reshape(-1, 2)
+    inside = np.zeros(mask.shape, dtype=np.uint8)
+    cv2.fillConvexPoly(inside, np.round(poly * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
+    return mask & inside.astype(bool)
 
 
 def centre_bias(camera_matrix: np.ndarray, dist: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, plate: PlateGeometry,

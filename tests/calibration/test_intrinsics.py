@@ -7,7 +7,7 @@ from scipy.optimize._numdiff import approx_derivative
 
 from calibration import platefit, synth
 from calibration.intrinsics import calibrate_intrinsics, corner_ray_error_px, offset_from_views
-from calibration.plate import PlateGeometry, centre_bias, detect_plate, label_holes
+from calibration.plate import PlateGeometry, centre_bias, detect_plate, label_holes, plate_surface
 from tracking.errors import CalibrationError
 
 PLATE = PlateGeometry(7, 5, 0.1, 0.025, 0.006)
@@ -158,3 +158,21 @@ def test_the_plate_is_found_beside_a_larger_board_at_its_depth(views):
     det = detect_plate(image, PLATE, 12)
     assert det is not None and len(det.centres) >= 30
     assert largest.sum() > det.plate_mask.sum() and not (largest & det.plate_mask).any()  # the board is the larger surface
+
+
+def test_plate_surface_keeps_the_plate_and_drops_a_stand_touching_it(views):
+    """The depth band's surface holds what touches the plate at its depth (a stand); the lattice outline does not."""
+    _, images, _ = views
+    det = detect_plate(images[0], PLATE)
+    img = images[0].copy()
+    vs, us = np.nonzero(det.plate_mask)
+    # a 12 px wide pole from the plate's lowest row down to the image bottom, 3 cm nearer than the plate there
+    u0 = int(np.median(us[vs == vs.max()]))
+    pole = np.zeros(img.shape, dtype=bool)
+    pole[vs.max() - 2:, u0 - 6:u0 + 6] = True
+    img[pole] = int(np.median(img[det.plate_mask])) - 30
+    det2 = detect_plate(img, PLATE)
+    surface = plate_surface(det2)
+    assert (det2.plate_mask & pole).sum() > 100  # the pole is part of the depth band's surface
+    assert not (surface & pole & ~det.plate_mask).any()  # but not of the plate's
+    assert surface.sum() > 0.6 * det.plate_mask.sum()
