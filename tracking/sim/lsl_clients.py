@@ -2,11 +2,14 @@
 
 Every sensor PC has its own LSL clock (seconds since it booted, running
 ``drift_ppm`` fast or slow against the recorder's), and its sender stamps each
-frame in one of two ways:
+frame in one of three ways:
 
 - ``"lsl"`` — a sender that stamps capture time on its LSL clock (``rehabvr
   sensor-node`` with an SDK): the stamp is the sensor's own timestamp, read on
   the PC's clock;
+- ``"lsl-push"`` — a sender that lets liblsl stamp at ``push_sample`` (pylsl's
+  default ``local_clock()``), in a frame handler that runs ``handler_delay``
+  after the sensor's own stamp: on the PC's LSL clock, but as late as the client;
 - ``"client"`` — the public LSL-KinectV2 Windows client, exactly: on start it
   reads ``t_start = local_clock()``, builds the ``EuroMov-Mocap-Kinect`` stream
   description (101 float32 channels, Timestamp first, nominal 15 Hz,
@@ -52,6 +55,8 @@ OFFSET_INTERVAL_S = 5.0
 PULL_INTERVAL_S = 0.5
 #: Network + queueing delay of a sample from the sender to the recorder, s.
 TRANSPORT_S = 0.002
+#: How a sender stamps its frames (module docstring).
+STAMPINGS = ("lsl", "lsl-push", "client")
 
 
 @dataclass(frozen=True)
@@ -79,7 +84,8 @@ class SenderTiming:
 
     clock : the PC's clock;  started : when the sender created its outlet (client: just after reading t_start)
     creation_delay : created_at − t_start, s (the client builds its 101-channel description in between)
-    handler_delay, handler_jitter : the client's push comes this long (mean, σ) after the sensor's own stamp, s
+    handler_delay, handler_jitter : the frame handler pushes this long (mean, σ) after the sensor's own stamp, s (the
+        PC's: the same for every take it sends; a client and an ``lsl-push`` sender stamp at that push)
     reboot : (down, up) — the PC went down and came back (a new clock ``rebooted``, the sender restarted at ``up``);
         frames in between are lost, LabRecorder's inlet re-attaches to the same stream
     """
@@ -123,8 +129,8 @@ def stamps_of(track: MocapTrack, sender: SenderTiming, stamping: str, rng: np.ra
     """(stamps as the sender writes them, recorder time each sample is sent, which frames were sent (N,) bool)
     for a simulated track (times from 0); a rebooting PC loses the frames of its downtime."""
     sensed = recorder_start + track.times   # the sensor's own stamp of each frame, recorder clock
-    if stamping not in ("lsl", "client"):
-        raise ValueError(f"stamping must be 'lsl' or 'client', not {stamping!r}")
+    if stamping not in STAMPINGS:
+        raise ValueError(f"stamping must be one of {', '.join(STAMPINGS)}, not {stamping!r}")
     if stamping == "lsl":
         push = sensed
     else:
@@ -148,7 +154,7 @@ def write_lab_recording(path: str | os.PathLike, tracks: list[MocapTrack], sende
                         header_created_at: bool = True, overwrite: bool = False) -> Path:
     """Write ``tracks`` (simulated, times from the take's start, Kinect space) as LabRecorder would have recorded them.
 
-    stamping : "lsl" or "client" (module docstring);  header_created_at : False writes created_at = 0, as a reader
+    stamping : one of ``STAMPINGS`` (module docstring);  header_created_at : False writes created_at = 0, as a reader
     that ignores it sees the file (the benchmark's "before" case)
     """
     events: list[tuple[float, int, str, object]] = []   # (recorder time, order, kind, payload)

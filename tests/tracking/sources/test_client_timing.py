@@ -145,3 +145,58 @@ def test_fusing_a_half_length_recording_says_what_was_recovered(take, tmp_path, 
     err = " ".join(capsys.readouterr().err.split())
     assert f"ends at byte {len(data) // 2} without the footers" in err and "recovered" in err, err
     assert "s of data ending at" in err and out.exists()
+
+
+def test_latency_calibration_of_client_stamped_streams(tmp_path, capsys):
+    """``fuse --fit-view-bias --latency-reference`` on LSL-KinectV2 streams (relative stamps placed by ``created_at``)
+    against a reference on the recorder clock: each sender's latency is what an LSL sender stamping at the same push
+    measures (its sensor's own latency plus its PC's frame-handler delay) plus the outlet's creation delay — what the
+    lab calibrates once and takes off the stamps of later takes.  (The estimate itself scatters by ~20 ms on a 12 s
+    walk, the same for both; a stream the bounded correlation moved keeps that move in its latency.)"""
+    from app.cli import main
+    from calibration.files import save_calibration
+    from tracking.analysis.reference import sensor_trajectories
+    from tracking.fusion.viewbias import CENTRE_JOINTS, estimate_lag, load_view_bias
+    from tracking.io.trc import write_trc
+    from tracking.skeleton import JOINT_NAMES
+
+    s = simulate_session("walking", duration=12.0, seed=6, bias_seed=9)
+    senders = draw_senders(4, np.random.default_rng(12), handler_delay=(0.03, 0.06), handler_jitter=0.004)
+    xdf = write_lab_recording(tmp_path / "clients.xdf", s.tracks, senders, "client", np.random.default_rng(13))
+    calib = save_calibration(s.calibration, tmp_path / "calibration.toml")
+    # the reference keeps the recorder clock as its time origin (a marker system synchronised to the recorder)
+    truth = write_trc(tmp_path / "truth.trc", s.truth.times, s.truth.positions, JOINT_NAMES, time_origin=RECORDER_START)
+    out = tmp_path / "vb.toml"
+    assert main(["fuse", str(xdf), "--calibration", str(calib), "--particles", "64", "--rate", "15", "--seed", "1",
+                 "--output", str(tmp_path / "a.trc"), "--fit-view-bias", str(out), "--latency-reference", str(truth)]) == 0
+    assert "view bias of 4 sensors" in capsys.readouterr().out
+    model = load_view_bias(out)
+    push = write_lab_recording(tmp_path / "push.xdf", s.tracks, senders, "lsl-push", np.random.default_rng(13))
+    at_push = {t.name: estimate_lag(t.times, t.positions, RECORDER_START + s.truth.times, s.truth.positions, joints=CENTRE_JOINTS)
+               for t in sensor_trajectories(read_mocap_xdf(push, s.calibration), s.calibration)}
+    placements = {t.sensor: t.info["placement"] for t in read_mocap_xdf(xdf, s.calibration).tracks}
+    header_placed = 0
+    for track, sender in zip(s.tracks, senders):
+        got = model.latency_of(track.sensor)
+        assert 0.05 < got < 0.3, (track.sensor, got)
+        if placements[track.sensor].refinement == 0.0:
+            header_placed += 1
+            assert abs(got - at_push[track.sensor] - sender.creation_delay) < 0.004, (track.sensor, got, at_push[track.sensor])
+        else:
+            assert "correlation" in placements[track.sensor].source
+    assert header_placed >= 3
+
+
+def test_an_lsl_sender_stamping_at_push_is_on_its_clock_but_late(take, tmp_path):
+    """``lsl-push``: stamps on the PC's LSL clock (placed by the clock offsets alone), each its handler delay late."""
+    from dataclasses import replace
+
+    senders = [replace(s, handler_delay=0.04) for s in draw_senders(4, np.random.default_rng(11))]
+    path = write_lab_recording(tmp_path / "push.xdf", take.tracks, senders, "lsl-push", np.random.default_rng(1))
+    rec = read_mocap_xdf(path, take.calibration)
+    assert sorted(t.info["placement"].source for t in rec.tracks) == ["clock offsets"] * 4
+    for t in rec.tracks:
+        late = t.times - _truth(take, t.sensor)[: len(t.times)]
+        assert abs(np.median(late) - 0.04) < 0.002
+    with pytest.raises(ValueError, match="stamping must be one of"):
+        write_lab_recording(tmp_path / "x.xdf", take.tracks, senders, "push", np.random.default_rng(1))
