@@ -7,16 +7,29 @@ waits (optionally with a timeout) and returns the result, or raises the exceptio
 that dies without answering (a signal, an exit, a timeout) is ``ChildCallError``, which says how it ended.  Inside a
 child of the same ``purpose`` a call runs in place, so nested calls do not start grandchildren.  The function must be
 importable by module and name, and its arguments and result must pickle.
+
+``call_in_server(purpose, func, *args)`` is the same call made in a child kept alive for the next ones (``ChildServer``,
+one per purpose and process): a study worker pays the child's start (Python, numpy, ``import opensim``: ~0.7 s of CPU)
+once instead of once per session.  The child reads pickled calls from a pipe and answers on another; what the called
+code prints (Python or C++) goes to a log file, not into the answers.  A server child that dies or times out is
+``ChildCallError`` as above, and the next call starts a fresh one; the child ends when its parent closes it, exits
+(``atexit``) or dies (the request pipe reaches its end).
 """
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
 import pickle
+import resource
+import select
+import struct
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -54,8 +67,7 @@ def run_in_child(purpose: str, func: Callable[..., Any], *args: Any, timeout: fl
     with tempfile.TemporaryDirectory(prefix=f"rehabvr-{purpose}-") as tmp:
         request, result = Path(tmp) / "call.pkl", Path(tmp) / "result.pkl"
         request.write_bytes(pickle.dumps((func.__module__, func.__qualname__, args, kwargs)))
-        env = dict(os.environ, **{CHILD_ENV: purpose})
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH", "")) if p)
+        env = _child_env(purpose)
         what = f"the {purpose} process for {func.__qualname__}"
         try:
             proc = subprocess.run([sys.executable, "-m", "tracking.childcall", str(request), str(result)],
@@ -76,6 +88,180 @@ def run_in_child(purpose: str, func: Callable[..., Any], *args: Any, timeout: fl
     raise value
 
 
+def _child_env(purpose: str) -> dict[str, str]:
+    env = dict(os.environ, **{CHILD_ENV: purpose})
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH", "")) if p)
+    return env
+
+
+#: A server message: its length (big-endian unsigned 64-bit), then that many bytes of pickle.
+_HEADER = struct.Struct(">Q")
+
+
+def _write_message(fd: int, data: bytes) -> None:
+    view = memoryview(_HEADER.pack(len(data)) + data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _read_exact(fd: int, n: int, deadline: float | None) -> bytes | None:
+    chunks, got = [], 0
+    while got < n:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise TimeoutError
+        chunk = os.read(fd, min(n - got, 1 << 20))
+        if not chunk:
+            return None
+        chunks.append(chunk)
+        got += len(chunk)
+    return b"".join(chunks)
+
+
+def _read_message(fd: int, deadline: float | None = None) -> bytes | None:
+    """One message's bytes; None when the other end closed (before or inside a message).  TimeoutError past deadline."""
+    header = _read_exact(fd, _HEADER.size, deadline)
+    return None if header is None else _read_exact(fd, _HEADER.unpack(header)[0], deadline)
+
+
+class ChildServer:
+    """A child Python kept alive to answer one call after another (the calls of one ``purpose`` in this process).
+
+    preload : modules the child imports as soon as it starts, before it reads the first call
+    cpu_s : the live child's CPU seconds (user+sys, its own children included) as of its last answer
+    starts, calls : how many children were started and how many calls answered, over this server's life
+    """
+
+    def __init__(self, purpose: str, preload: tuple[str, ...] = ()) -> None:
+        self.purpose, self.preload = purpose, tuple(preload)
+        self._proc: subprocess.Popen | None = None
+        self._log = None
+        self._lock = threading.Lock()
+        self._owner = os.getpid()
+        self.cpu_s, self.starts, self.calls = 0.0, 0, 0
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None and self._owner == os.getpid()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self.alive else None
+
+    def start(self) -> None:
+        """Start the child unless it runs; returns at once (the child imports ``preload`` meanwhile)."""
+        if self._owner != os.getpid():  # a forked copy of this process: the child belongs to the original
+            self._proc, self._log, self._owner = None, None, os.getpid()
+        if self.alive:
+            return
+        self._reap()
+        self._log = tempfile.TemporaryFile(prefix=f"rehabvr-{self.purpose}-server-")
+        self._proc = subprocess.Popen([sys.executable, "-m", "tracking.childcall", "--serve", *self.preload],
+                                      env=_child_env(self.purpose), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=self._log)
+        self.starts += 1
+        self.cpu_s = 0.0
+
+    def call(self, func: Callable[..., Any], *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:
+        """``func(*args, **kwargs)`` in the child: its result, or the exception it raised; ChildCallError if it died."""
+        request = pickle.dumps((func.__module__, func.__qualname__, args, kwargs))
+        what = f"the {self.purpose} process for {func.__qualname__}"
+        with self._lock:
+            self.start()
+            proc = self._proc
+            try:
+                _write_message(proc.stdin.fileno(), request)
+                reply = _read_message(proc.stdout.fileno(), None if timeout is None else time.monotonic() + timeout)
+            except BrokenPipeError:
+                reply = None
+            except TimeoutError:
+                self._reap(kill=True)
+                raise ChildCallError(f"{what} did not finish in {timeout:g} s", f"timed out after {timeout:g} s",
+                                     timed_out=True) from None
+            except BaseException:  # Ctrl-C while it works: its state is unknown, so it ends; the next call starts anew
+                self._reap(kill=True)
+                raise
+            if reply is None:
+                code, tail = self._reap(kill=False)
+                signal = -code if code < 0 else None
+                how = f"killed by signal {signal}" if signal else f"exited with code {code}{': ' + ' | '.join(tail) if tail else ''}"
+                raise ChildCallError(f"{what} ended without a result ({how})", how, signal)
+            self.cpu_s, answer = pickle.loads(reply)
+            self.calls += 1
+        try:
+            ok, value = pickle.loads(answer)
+        except Exception as exc:  # noqa: BLE001
+            raise ChildCallError(f"{what}: its answer could not be read ({exc})", "answer unreadable") from None
+        if ok:
+            return value
+        raise value
+
+    def close(self, timeout: float = 10.0) -> None:
+        """End the child: it sees its request pipe close and exits (killed if it has not after ``timeout`` s)."""
+        with self._lock:
+            if self.alive:
+                self._proc.stdin.close()
+                try:
+                    self._proc.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    pass
+            self._reap(kill=True)
+
+    def _reap(self, kill: bool = False) -> tuple[int, list[str]]:
+        """Wait for the child (killing it first if asked); (its exit code, the last lines it logged)."""
+        proc, log, self._proc, self._log = self._proc, self._log, None, None
+        self.cpu_s = 0.0  # once waited for, its CPU is counted in this process's RUSAGE_CHILDREN
+        code, tail = 0, []
+        if proc is not None and self._owner == os.getpid():
+            if kill and proc.poll() is None:
+                proc.kill()
+            code = proc.wait()
+            for pipe in (proc.stdin, proc.stdout):
+                if pipe is not None and not pipe.closed:
+                    try:
+                        pipe.close()
+                    except OSError:  # a broken pipe's unflushed bytes
+                        pass
+        if log is not None:
+            log.seek(max(0, log.seek(0, os.SEEK_END) - 4096))
+            tail = log.read().decode("utf-8", "replace").strip().splitlines()[-3:]
+            log.close()
+        return code, tail
+
+
+_SERVERS: dict[str, ChildServer] = {}
+
+
+def server(purpose: str, preload: tuple[str, ...] = ()) -> ChildServer:
+    """This process's server child of ``purpose`` (made on first use, with ``preload``; started on its first call)."""
+    if purpose not in _SERVERS:
+        _SERVERS[purpose] = ChildServer(purpose, preload)
+    return _SERVERS[purpose]
+
+
+def call_in_server(purpose: str, func: Callable[..., Any], *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:
+    """``run_in_child``'s call, made in this process's long-lived child of ``purpose`` (in place inside that child)."""
+    if in_child(purpose):
+        return func(*args, **kwargs)
+    return server(purpose).call(func, *args, timeout=timeout, **kwargs)
+
+
+def close_servers() -> None:
+    """End every server child of this process (also run at exit)."""
+    for s in list(_SERVERS.values()):
+        s.close()
+
+
+atexit.register(close_servers)
+
+
+def children_cpu() -> float:
+    """User+sys CPU seconds of this process's children: those waited for, and the live server children's so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime + sum(s.cpu_s for s in _SERVERS.values() if s.alive)
+
+
 def _resolve(module: str, qualname: str) -> Callable[..., Any]:
     obj: Any = importlib.import_module(module)
     for part in qualname.split("."):
@@ -83,19 +269,51 @@ def _resolve(module: str, qualname: str) -> Callable[..., Any]:
     return obj
 
 
+def _answer(value: tuple[bool, Any], qualname: str) -> bytes:
+    """The pickled (ok, value) of a call; an exception that does not pickle is described instead."""
+    try:
+        return pickle.dumps(value)
+    except Exception as exc:  # noqa: BLE001
+        return pickle.dumps((False, ChildCallError(f"{qualname} failed in the child process: {value[1]!r} ({exc})", "unpicklable")))
+
+
+def _call(module: str, qualname: str, args: tuple, kwargs: dict) -> tuple[bool, Any]:
+    try:
+        return True, _resolve(module, qualname)(*args, **kwargs)
+    except BaseException as exc:  # noqa: BLE001 — every exception goes back to the parent, which raises it
+        return False, exc
+
+
 def _main(request: str, result: str) -> int:
     module, qualname, args, kwargs = pickle.loads(Path(request).read_bytes())
-    try:
-        value = (True, _resolve(module, qualname)(*args, **kwargs))
-    except BaseException as exc:  # noqa: BLE001 — every exception goes back to the parent, which raises it
-        value = (False, exc)
-    try:
-        data = pickle.dumps(value)
-    except Exception as exc:  # noqa: BLE001 — an exception that does not pickle is described instead
-        data = pickle.dumps((False, ChildCallError(f"{qualname} failed in the child process: {value[1]!r} ({exc})", "unpicklable")))
-    Path(result).write_bytes(data)
+    Path(result).write_bytes(_answer(_call(module, qualname, args, kwargs), qualname))
+    return 0
+
+
+def _serve(preload: list[str]) -> int:
+    """A server child's loop: answer each pickled call on the request pipe (fd 0) on the answer pipe (fd 1)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it ends this child if it must
+    requests, answers = os.dup(0), os.dup(1)
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.close(devnull)
+    os.dup2(2, 1)  # what the called code prints (Python or C++) goes to the log, not into the answers
+    for name in preload:  # the slow imports, done while the parent is still busy with something else
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 — the call that needs it raises it with its own sentence
+            pass
+    while (message := _read_message(requests)) is not None:
+        module, qualname, args, kwargs = pickle.loads(message)
+        answer = _answer(_call(module, qualname, args, kwargs), qualname)
+        me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        _write_message(answers, pickle.dumps((me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, answer)))
     return 0
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--serve"]:
+        sys.exit(_serve(sys.argv[2:]))
     sys.exit(_main(*sys.argv[1:3]))
