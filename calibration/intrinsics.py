@@ -45,6 +45,9 @@ MIN_RANGE_SPREAD = 0.15
 BIAS_ROUNDS = 2
 #: Pixels of plate kept away from plate and hole edges for the depth-offset estimate.
 OFFSET_ERODE = 3
+#: A view's depth offset this many robust σ, and at least ODD_OFFSET_M, from the views' median is not the plate's depth.
+ODD_OFFSET_MAD = 6.0
+ODD_OFFSET_M = 0.03
 #: The joint hole-and-depth fit is kept only when its hole RMS is at most this many times Zhang's (+ 0.05 px).
 JOINT_MAX_WORSENING = 1.25
 #: Image corners are tested this far inside the border, pixels.
@@ -185,6 +188,17 @@ def _offsets(camera: CameraCalibration, images: list[np.ndarray], masks: list[np
     return np.asarray(offs), np.asarray(ranges)
 
 
+def _odd_offsets(offsets: np.ndarray) -> np.ndarray:
+    """(V,) bool: per-view offsets that are missing or farther than ODD_OFFSET_MAD robust σ (and ODD_OFFSET_M) from their median."""
+    finite = np.isfinite(offsets)
+    if finite.sum() < 3:
+        return ~finite
+    med = float(np.median(offsets[finite]))
+    sigma = 1.4826 * float(np.median(np.abs(offsets[finite] - med)))
+    with np.errstate(invalid="ignore"):
+        return ~finite | (np.abs(offsets - med) > max(ODD_OFFSET_MAD * sigma, ODD_OFFSET_M))
+
+
 def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarray], plate: PlateGeometry, min_views: int = 8,
                          view_max_px: float = 0.6, min_holes: int = 12, samples: int = 400,
                          rng: np.random.Generator | None = None) -> IntrinsicsResult:
@@ -240,6 +254,18 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
     masks = [plate_surface(detections[k]) for k in keep]
     zhang = replace(camera, matrix=k_mat, distortions=dist.ravel()[:5], depth_offset=0.0)
     offs, ranges = _offsets(zhang, images, masks, rvecs, tvecs, plate.thickness)
+    # A view whose plate depth disagrees with its holes far beyond the others (sunlight washing the plate out, something
+    # in front of it, a depth dropout) is dropped with its reason, not allowed to carry the offset or the lens.
+    odd = _odd_offsets(offs)
+    if odd.any() and (~odd).sum() >= min_views:
+        med = float(np.median(offs[~odd]))
+        for j in np.nonzero(odd)[0]:
+            what = "no plate depth" if not np.isfinite(offs[j]) else f"plate depth {1000 * (offs[j] - med):+.0f} mm off the other views'"
+            rejected[views[keep[j]]] = f"{what} (sunlight or something in front of the plate?)"
+        good = np.nonzero(~odd)[0]
+        keep, images, masks = [keep[j] for j in good], [images[j] for j in good], [masks[j] for j in good]
+        rvecs, tvecs, offs, ranges = [rvecs[j] for j in good], [tvecs[j] for j in good], offs[good], ranges[good]
+        per_view = per_view[good]
     has = np.isfinite(offs)
     offset0, slope = offset_from_views(offs[has], ranges[has])
     # Zhang's solution refined jointly on the holes and the plate's measured depth (calibration.platefit), twice:

@@ -176,3 +176,16 @@ def test_plate_surface_keeps_the_plate_and_drops_a_stand_touching_it(views):
     assert (det2.plate_mask & pole).sum() > 100  # the pole is part of the depth band's surface
     assert not (surface & pole & ~det.plate_mask).any()  # but not of the plate's
     assert surface.sum() > 0.6 * det.plate_mask.sum()
+
+
+def test_a_view_whose_plate_depth_disagrees_with_its_holes_is_dropped_with_its_reason(views):
+    """Sunlight or an occluder can shift a view's plate depth by decimetres (the hard scene: an offset of -424 mm):
+    that view goes, with a reason, and the offset comes from the others."""
+    truth, images, _ = views
+    bad = [im.copy() for im in images]
+    det = detect_plate(bad[2], PLATE)
+    plate_px = det.plate_mask & (bad[2] > 0)
+    bad[2][plate_px] = bad[2][plate_px] - 400  # 40 cm nearer than its holes say
+    res = calibrate_intrinsics(truth, bad, PLATE, min_views=8)
+    assert 2 in res.rejected and "plate depth" in res.rejected[2] and 2 not in res.used
+    assert abs(res.camera.depth_offset - truth.depth_offset) < 0.002
