@@ -1,4 +1,4 @@
-"""C3D marker files through ezc3d: export fused trajectories, read reference (Vicon-like) captures.
+"""C3D marker files: export fused trajectories (ezc3d), read reference (Vicon-like) captures (py-c3d, streamed).
 
 C3D is Z up like the lab world W, so points are written as world coordinates
 (in mm by default, the C3D habit) and read back into world metres honouring
@@ -16,22 +16,26 @@ centres with a mapping file (TOML)::
     KneeLeft = ["LKNE", "LKNM"]
     Head = ["LFHD", "RFHD", "LBHD", "RBHD"]
 
-ezc3d can hang on a cut-off file and segfaults on some corrupted parameter
-sections (found by fuzzing), which would take the whole application down.
-So the 512-byte header is first checked against the file size, and then the
-file is parsed by ezc3d in a short-lived child process (``tracking.childcall``,
-with a timeout), which hands back only what is read from it (labels, rate,
-points in metres with unseen markers NaN, the time origin).  ezc3d holds
-about 13 × the file in memory while it parses (489 MB for a 10-minute,
-44-marker take at 100 Hz); that peak stays in the child, and the file is parsed
-once.  Reading C3D is rare (reference captures, offline validation), so the
-~0.5 s of the child's start is acceptable.
+Writing goes through ezc3d.  Reading goes through py-c3d (the ``c3d`` package), which
+streams the point block one frame at a time into one preallocated array: ezc3d
+materialises the whole file (every point, residual, camera mask and analog
+channel, ~13 × the file: 489 MB for a 10-minute, 44-marker take at 100 Hz),
+where this holds the positions only (T × M × 3 float64, 63 MB for that take).
+py-c3d is pure Python, so a corrupted file cannot crash the process (ezc3d
+segfaults on some corrupted parameter sections, found by fuzzing) and every
+loop is bounded by the file's size; before a frame is read, the size the
+header and parameters promise is checked against the file, so a cut-off or
+lying file is one ``FormatError`` sentence, never a hang, a huge allocation or
+a half-read take (the fuzzing cases that crashed ezc3d are tests).  So the file
+is read in this process; ``read_c3d(..., isolate=True)`` can still run the
+reader in a child process with a timeout (``tracking.childcall``).
 """
 
 from __future__ import annotations
 
 import os
 import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,7 +53,7 @@ DEFAULT_RATE_HZ = 30.0
 C3D_BLOCK = 512
 C3D_KEY = 0x50
 PROCESSOR_INTEL = 84
-#: Seconds the isolated ezc3d probe may take before the file is declared unreadable.
+#: Seconds a reader in a child process (``isolate=True``) may take before the file is declared unreadable.
 PROBE_TIMEOUT_S = 120.0
 #: Parameter group and name of the clock time of the first frame (seconds, as a string).
 TIME_ORIGIN_GROUP = "REHABVR"
@@ -115,7 +119,7 @@ def write_c3d(path: str | os.PathLike, times: np.ndarray, positions: np.ndarray,
 
 
 def _check_header(path: Path) -> None:
-    """Refuse a file whose header promises more data than it holds (ezc3d would hang or misread)."""
+    """Refuse a file whose header promises more data than it holds, before any parser sees it."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(C3D_BLOCK)
@@ -132,7 +136,7 @@ def _check_header(path: Path) -> None:
     if (param_block - 1 + n_param_blocks) * C3D_BLOCK > size:
         raise FormatError(f"{path} is truncated inside its parameter section")
     if processor != PROCESSOR_INTEL:
-        return  # DEC/MIPS number formats: leave the data-size check to ezc3d
+        return  # DEC/MIPS number formats: ``_stream_points`` checks the data size with the reader's decoded header
     n_points, n_analog, first, last = struct.unpack_from("<4H", head, 2)
     scale = struct.unpack_from("<f", head, 12)[0]
     data_block = struct.unpack_from("<H", head, 16)[0]
@@ -145,43 +149,77 @@ def _check_header(path: Path) -> None:
 
 
 def _read_isolated(path: Path) -> dict:
-    """The arrays of ``_extract``, read by ezc3d in a child process (``tracking.childcall``): a crash or hang there
-    cannot take this process down, and ezc3d's own memory is freed with it."""
+    """The arrays of ``_read_file``, read in a child process (``tracking.childcall``, with a timeout)."""
     from tracking.childcall import ChildCallError, run_in_child
 
     try:
         return run_in_child("c3d", _read_file, str(path), timeout=PROBE_TIMEOUT_S)
     except ChildCallError as exc:
         if exc.timed_out:
-            raise FormatError(f"{path} is not a readable C3D file (ezc3d did not finish parsing it in {PROBE_TIMEOUT_S:.0f} s)") from None
+            raise FormatError(f"{path} is not a readable C3D file (its reader did not finish in {PROBE_TIMEOUT_S:.0f} s)") from None
         how = f"crashed with signal {exc.signal}" if exc.signal else exc.how
-        raise FormatError(f"{path} is not a readable C3D file (ezc3d {how})") from None
+        raise FormatError(f"{path} is not a readable C3D file (its reader {how})") from None
 
 
 def _read_file(path: str) -> dict:
-    """``_extract`` of the file at ``path``, parsed by ezc3d here."""
+    """Labels, rate (Hz), positions (T, M, 3) world metres with NaN for unseen markers, and the time origin of the
+    file at ``path``, streamed frame by frame by py-c3d.  Any failure of the parser is one FormatError sentence."""
+    import c3d
+
     try:
-        return _extract(ezc3d.c3d(path), Path(path))
-    except (RuntimeError, OSError, ValueError) as exc:
-        raise FormatError(f"{path} is not a readable C3D file ({exc})") from None
+        with open(path, "rb") as f, warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # py-c3d warns about what it tolerates; what matters is checked here
+            return _stream_points(c3d.Reader(f), Path(path))
+    except FormatError:
+        raise
+    except OSError as exc:
+        raise FormatError(f"cannot read C3D file {path} ({exc.strerror or exc})") from None
+    except Exception as exc:  # noqa: BLE001 — a corrupted file can make a pure-Python parser raise anything
+        raise FormatError(f"{path} is not a readable C3D file ({type(exc).__name__}: {exc})") from None
 
 
-def _extract(c3d, path: Path) -> dict:
-    """Labels, rate (Hz), positions (T, M, 3) world metres with NaN for unseen markers, and the time origin of a parsed file."""
-    point = c3d["parameters"]["POINT"]
-    labels = tuple(str(s).strip() for s in point["LABELS"]["value"])
-    units = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point and point["UNITS"]["value"] else "mm"
+def _param_text(reader, key: str) -> str | None:
+    """First string of parameter ``GROUP:NAME``, stripped, or None when absent or empty."""
+    param = reader.get(key)
+    if param is None:
+        return None
+    values = [str(v).strip() for v in np.ravel(param.string_array)]
+    return values[0] if values else None
+
+
+def _stream_points(reader, path: Path) -> dict:
+    """``_read_file`` of an open py-c3d ``Reader``: its frames are read one at a time into one (T, M, 3) array."""
+    n_points = int(reader.point_used)
+    labels_param = reader.get("POINT:LABELS")
+    labels = tuple(str(s).strip() for s in np.ravel(labels_param.string_array)) if labels_param is not None else ()
+    if n_points and len(labels) < n_points:
+        raise FormatError(f"{path}: {n_points} points but {len(labels)} labels")
+    labels = labels[:n_points]
+    units = (_param_text(reader, "POINT:UNITS") or "mm").lower()
     if units not in UNIT_SCALE_M:
         raise FormatError(f"{path}: POINT:UNITS {units!r} is not mm, cm or m")
-    rate = float(point["RATE"]["value"][0])
-    pts = np.asarray(c3d["data"]["points"], dtype=np.float64)
-    if pts.ndim != 3 or pts.shape[1] != len(labels):
-        raise FormatError(f"{path}: {pts.shape[1] if pts.ndim == 3 else 0} points but {len(labels)} labels")
-    positions = np.transpose(pts[:3], (2, 1, 0)) * UNIT_SCALE_M[units]
-    residuals = c3d["data"]["meta_points"]["residuals"] if "meta_points" in c3d["data"] else None
-    if residuals is not None and np.shape(residuals) == (1,) + pts.shape[1:]:
-        positions[np.asarray(residuals)[0].T < 0] = np.nan  # residual −1 marks an unseen marker (C3D convention)
-    return {"labels": labels, "rate": rate, "positions": positions, "origin": _time_origin(c3d, path)}
+    rate = float(reader.point_rate)
+    frames = max(0, int(reader.last_frame) - int(reader.first_frame) + 1)
+    # bytes each frame takes in the data section: 4 words per point, the analog samples, 4-byte floats or 2-byte ints
+    word = 4 if reader.point_scale < 0 else 2
+    frame_bytes = (4 * n_points + int(reader.analog_used) * int(reader.analog_per_frame)) * word
+    start = (max(int(reader.header.data_block), 1) - 1) * C3D_BLOCK
+    size = path.stat().st_size
+    if start + frames * frame_bytes > size:
+        raise FormatError(f"{path} is truncated: its header promises {frames} frames ({start + frames * frame_bytes} bytes) "
+                          f"but the file has {size} bytes")
+    positions = np.full((frames if frame_bytes else 0, n_points, 3), np.nan)
+    scale = UNIT_SCALE_M[units]
+    read = 0
+    if frame_bytes and n_points:
+        # points (M, 5): x, y, z in POINT:UNITS, residual (−1: not seen, C3D convention), camera byte
+        for i, (_, points, _) in enumerate(reader.read_frames(copy=False, analog_transform=False)):
+            seen = points[:, 3] >= 0
+            positions[i, seen] = points[seen, :3].astype(np.float64) * scale
+            read = i + 1
+        if read < frames:
+            raise FormatError(f"{path} is truncated: {read} of the {frames} frames its header promises could be read")
+    return {"labels": labels, "rate": rate, "positions": positions, "origin": _time_origin(_param_text(reader, f"{TIME_ORIGIN_GROUP}:{TIME_ORIGIN_PARAMETER}"), path)}
 
 
 def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
@@ -204,13 +242,13 @@ def _load_mapping(mapping: str | os.PathLike | dict) -> dict[str, list[str]]:
     return out
 
 
-def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None = None, isolate: bool = True) -> C3dData:
+def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None = None, isolate: bool = False) -> C3dData:
     """Read a C3D file's points into world metres.
 
     mapping : optional TOML file (or dict) ``[joints] Joint = ["MARKER", ...]``; when given the result has the
         25 Kinect joints in ``JointType`` order (each the mean of its markers, NaN when unmapped or unseen)
-    isolate : probe the file with ezc3d in a child process first (see the module docstring); False only for
-        files this program just wrote
+    isolate : read the file in a child process with a timeout (``PROBE_TIMEOUT_S``); the streaming reader needs it
+        for neither crashes nor memory (module docstring), so the default reads in this process
     Raises FormatError naming the file for a missing/truncated/non-C3D file or a mapping naming absent markers.
     """
     path = Path(path)
@@ -243,16 +281,14 @@ def read_c3d(path: str | os.PathLike, mapping: str | os.PathLike | dict | None =
     return C3dData(times, out, JOINT_NAMES, rate, origin)
 
 
-def _time_origin(c3d, path: Path) -> float | None:
-    """``REHABVR:TIME_ORIGIN`` in seconds, or None when the file has none."""
-    group = c3d["parameters"].get(TIME_ORIGIN_GROUP, {})
-    value = group.get(TIME_ORIGIN_PARAMETER, {}).get("value") if isinstance(group, dict) else None
-    if value is None or len(value) == 0:
+def _time_origin(value: str | None, path: Path) -> float | None:
+    """``REHABVR:TIME_ORIGIN`` (its text, or None when the file has none) in seconds."""
+    if value is None or value == "":
         return None
     try:
-        origin = float(str(value[0]).strip())
+        origin = float(value)
     except ValueError:
         origin = float("nan")
     if not np.isfinite(origin):
-        raise FormatError(f"{path}: {TIME_ORIGIN_GROUP}:{TIME_ORIGIN_PARAMETER} {value[0]!r} is not a finite number of seconds")
+        raise FormatError(f"{path}: {TIME_ORIGIN_GROUP}:{TIME_ORIGIN_PARAMETER} {value!r} is not a finite number of seconds")
     return origin

@@ -1,4 +1,4 @@
-"""C3D through ezc3d: round trip, units, truncated files, marker→joint mapping."""
+"""C3D written by ezc3d, read back by the streaming reader: round trip, units, truncated files, marker→joint mapping."""
 
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ def test_not_a_c3d(tmp_path):
 
 
 def test_corrupted_parameter_section_never_crashes(tmp_path, rng):
-    """ezc3d segfaults on some corrupted parameter bytes (found by fuzzing); the isolated probe turns that into FormatError."""
+    """ezc3d segfaults on some corrupted parameter bytes (found by fuzzing); the reader, in this process, gives FormatError
+    on them (the first case is one that killed an in-process ezc3d with SIGSEGV), also when isolated in a child."""
     path = write_c3d(tmp_path / "a.c3d", np.arange(10) / 100.0, rng.normal(size=(10, 3, 3)), ["a", "b", "c"])
     data = path.read_bytes()
     cases = [[(604, 245), (1574, 229)]] + [[(int(p), int(v))] for p, v in zip(rng.integers(512, 1536, 5), rng.integers(0, 256, 5))]
@@ -67,8 +68,9 @@ def test_corrupted_parameter_section_never_crashes(tmp_path, rng):
             buf[pos] = value
         (tmp_path / "m.c3d").write_bytes(bytes(buf))
         if k == 0:  # this one kills an in-process ezc3d with SIGSEGV
-            with pytest.raises(FormatError, match="m.c3d"):
-                read_c3d(tmp_path / "m.c3d")
+            for isolate in (False, True):
+                with pytest.raises(FormatError, match="m.c3d"):
+                    read_c3d(tmp_path / "m.c3d", isolate=isolate)
             continue
         try:
             read_c3d(tmp_path / "m.c3d")
