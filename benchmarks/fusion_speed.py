@@ -291,9 +291,30 @@ def one_core_env(cache_dir: Path | None = None) -> dict:
     return env
 
 
+#: The ``-v`` log lines of ``rehabvr fuse`` that mark its stages: (key, text in the line, what has been done by then).
+STAGES = (("start", "tracks to fuse", "start-up, imports, XDF read"),
+          ("reference", "reference pass done", "real-time reference pass"),
+          ("grid", "grid observations done", "correspondence, splines, consensus"),
+          ("view", "view bias done", "view-bias fit"),
+          ("filter", "fusion: filtering", "bones, consistency weights"),
+          ("first", "first grid frame fused", "first forward-filtered frame"),
+          ("filtered", "particle filter done", "the whole filter"))
+
+
+def _child_cpu(pid: int) -> float:
+    """User + system CPU time of a running process so far, s (from /proc; NaN where there is none)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def fuse_process(xdf: Path, calibration: Path, particles: int, env: dict, output: Path) -> dict[str, float]:
-    """Run ``rehabvr -v fuse`` as a child pinned to core 0; returns {"wall", "cpu" (user + sys), "start" (process start →
-    fusion start: imports, settings and the XDF read done), "first" (→ first fused grid frame)} in seconds."""
+    """Run ``rehabvr -v fuse`` as a child pinned to core 0; returns {"wall", "cpu" (user + sys)} in seconds and, for each
+    of STAGES, the wall time from the process start to its log line (key) and the child's CPU time by then
+    ("cpu_" + key): "start" = fusion start (imports, settings and the XDF read done), "first" = first forward-filtered
+    grid frame (every joint of the first grid time through the filter; all whole-take passes come before it)."""
     pin = ["taskset", "-c", "0"] if shutil.which("taskset") else []
     cmd = pin + [sys.executable, "-m", "app.cli", "-v", "fuse", str(xdf), "--calibration", str(calibration), "--output", str(output),
                  "--particles", str(particles)]
@@ -303,16 +324,29 @@ def fuse_process(xdf: Path, calibration: Path, particles: int, env: dict, output
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     for line in proc.stderr:   # (a child's stderr is line-buffered: each line arrives when it is logged)
         now = time.perf_counter() - start
-        if "tracks to fuse" in line:
-            marks.setdefault("start", now)
-        elif "first grid frame fused" in line:
-            marks.setdefault("first", now)
+        for key, text, _ in STAGES:
+            if text in line and key not in marks:
+                marks[key], marks["cpu_" + key] = now, _child_cpu(proc.pid)
     if proc.wait() != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed")
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall": wall, "cpu": cpu, "start": marks.get("start", float("nan")), "first": marks.get("first", float("nan"))}
+    nan = float("nan")
+    return {"wall": wall, "cpu": cpu} | {k: marks.get(k, nan) for key, _, _ in STAGES for k in (key, "cpu_" + key)}
+
+
+def print_stages(runs: list[dict[str, float]]) -> None:
+    """Where a whole-process run's time goes: for each stage the child's CPU (and wall) time spent since the previous
+    mark, median over the runs, then the rest (smoother, trunk model, joint model, writing the output, exit)."""
+    parts, prev_cpu, prev_wall = [], 0.0, 0.0
+    for key, _, what in STAGES:
+        cpu, wall = float(np.median([r["cpu_" + key] for r in runs])), float(np.median([r[key] for r in runs]))
+        parts.append(f"{what} {cpu - prev_cpu:.2f} s ({wall - prev_wall:.2f})")
+        prev_cpu, prev_wall = cpu, wall
+    cpu, wall = float(np.median([r["cpu"] for r in runs])), float(np.median([r["wall"] for r in runs]))
+    parts.append(f"smoother, output and exit {cpu - prev_cpu:.2f} s ({wall - prev_wall:.2f})")
+    print("      stages, CPU s (wall s), median: " + "; ".join(parts))
 
 
 def in_process_rate(xdf: Path, calibration: Path, particles: int, repeat: int) -> list[tuple[float, float]]:
@@ -379,7 +413,9 @@ def print_end_to_end(xdf: Path | None, calibration: Path | None, repeat: int, co
                 print(f"  {particles:>5} particles ({label}), numba cache {kind} ({len(rs)} run{'s' if len(rs) > 1 else ''}):"
                       f" wall {_span([r['wall'] for r in rs])} s = {_span([duration / r['wall'] for r in rs], '.1f')}x real time;"
                       f" CPU (user+sys) {_span([r['cpu'] for r in rs])} s = {_span([duration / r['cpu'] for r in rs], '.1f')}x;"
-                      f" fusion starts at {_span([r['start'] for r in rs])} s, first fused frame at {_span([r['first'] for r in rs])} s (wall)")
+                      f" fusion starts at {_span([r['start'] for r in rs])} s, first fused frame at {_span([r['first'] for r in rs])} s wall"
+                      f" = {_span([r['cpu_first'] for r in rs])} s CPU after the process start")
+                print_stages(rs)
             inproc = in_process_rate(xdf, calibration, particles, max(repeat, 1))
             print(f"  {particles:>5} particles, in-process fuse_recording (recording already read, kernels loaded):"
                   f" {_span([w for w, _ in inproc], '.1f')}x real time wall, {_span([c for _, c in inproc], '.1f')}x CPU")

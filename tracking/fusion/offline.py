@@ -523,11 +523,14 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
     t1 = max(t.times[-1] for t in tracks)
     grid = t0 + np.arange(int(np.floor((t1 - t0) * rate + 1e-9)) + 1) / rate
     ref_t, ref_p, ref_s = reference_pass(tracks, calibration, s, rng, bones, t0, t1)
+    log.info("fusion: reference pass done (%d steps)", len(ref_t))   # (benchmarks/fusion_speed.py times the stages by these lines)
     obs_a, qual_a = grid_observations(tracks, ref_t, ref_p, ref_s, grid, s)
+    log.info("fusion: grid observations done (%d sensors x %d grid frames)", obs_a.shape[0], len(grid))
     # each sensor's pull along its line of sight, seen in the disagreement between the sensors (viewbias.py)
     obs_a, view = remove_from_take([t.sensor for t in tracks], np.array([t.position for t in tracks]), obs_a,
                                    np.where(qual_a >= s.min_quality, qual_a, 0.0), _interp_rows(grid, ref_t, ref_p), view,
                                    s.view_bias_self)
+    log.info("fusion: view bias done")
     if bones is None:
         with np.errstate(invalid="ignore"):
             ref_lengths = bone_lengths(ref_p)
@@ -559,6 +562,7 @@ def fuse_recording(recording, calibration: Calibration, settings: FusionSettings
             q_list.append(q[:, ::-1])
     passes = sequential_filter(grids, means, totals, lengths, replace(s, estimate=s.offline_estimate), n_particles, rng,
                                obs_list, q_list, progress)
+    log.info("fusion: particle filter done")
     fwd_p, fwd_s, observed = passes[0]
     coasting = _coasting(grid, observed, s.coast_after, both_sides=s.smoothing)
     if particle_backward:
