@@ -93,14 +93,22 @@ def test_fuse_imports_only_its_own_command_module():
     assert out[-1].split() == ["app.commands", "app.commands.fuse"]
 
 
-def test_fuse_logs_the_start_and_the_first_fused_frame(session, caplog):
-    """The two -v lines benchmarks/fusion_speed.py --end-to-end times the start-up and the first fused frame by."""
+def test_fuse_logs_each_stage_once_in_pipeline_order(session, caplog):
+    """The -v lines benchmarks/fusion_speed.py --end-to-end times a whole run's stages by (start-up, each whole-take
+    pass, the first fused frame, the filter's end): each logged once, in pipeline order."""
     import logging
+    import sys
+    from pathlib import Path
 
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
+    try:
+        from fusion_speed import STAGES
+    finally:
+        sys.path.pop(0)
     folder, xdf, calib, _ = session
     with caplog.at_level(logging.INFO, logger="tracking.fusion.offline"):
         assert main(["fuse", str(xdf), "--calibration", str(calib), "--output", str(folder / "logged.trc"), "--particles", "32"]) == 0
     messages = [r.getMessage() for r in caplog.records if r.name == "tracking.fusion.offline"]
-    start = next(i for i, m in enumerate(messages) if m.endswith("tracks to fuse"))
-    first = next(i for i, m in enumerate(messages) if m == "fusion: first grid frame fused")
-    assert start < first
+    where = [[i for i, m in enumerate(messages) if text in m] for _, text, _ in STAGES]
+    assert all(len(w) == 1 for w in where), list(zip([k for k, _, _ in STAGES], where))
+    assert [w[0] for w in where] == sorted(w[0] for w in where)
