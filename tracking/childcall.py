@@ -30,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -130,6 +131,7 @@ class ChildServer:
 
     preload : modules the child imports as soon as it starts, before it reads the first call
     cpu_s : the live child's CPU seconds (user+sys, its own children included) as of its last answer
+    peak_rss_mib : the peak resident memory of the child that gave the last answer, MiB
     starts, calls : how many children were started and how many calls answered, over this server's life
     """
 
@@ -140,6 +142,8 @@ class ChildServer:
         self._lock = threading.Lock()
         self._owner = os.getpid()
         self.cpu_s, self.starts, self.calls = 0.0, 0, 0
+        self.peak_rss_mib = 0.0
+        _ALL.add(self)
 
     @property
     def alive(self) -> bool:
@@ -187,7 +191,7 @@ class ChildServer:
                 signal = -code if code < 0 else None
                 how = f"killed by signal {signal}" if signal else f"exited with code {code}{': ' + ' | '.join(tail) if tail else ''}"
                 raise ChildCallError(f"{what} ended without a result ({how})", how, signal)
-            self.cpu_s, answer = pickle.loads(reply)
+            self.cpu_s, self.peak_rss_mib, answer = pickle.loads(reply)
             self.calls += 1
         try:
             ok, value = pickle.loads(answer)
@@ -231,6 +235,8 @@ class ChildServer:
 
 
 _SERVERS: dict[str, ChildServer] = {}
+#: Every server of this process, for the CPU count and the end at exit.
+_ALL: weakref.WeakSet[ChildServer] = weakref.WeakSet()
 
 
 def server(purpose: str, preload: tuple[str, ...] = ()) -> ChildServer:
@@ -249,7 +255,7 @@ def call_in_server(purpose: str, func: Callable[..., Any], *args: Any, timeout: 
 
 def close_servers() -> None:
     """End every server child of this process (also run at exit)."""
-    for s in list(_SERVERS.values()):
+    for s in list(_ALL):
         s.close()
 
 
@@ -259,7 +265,7 @@ atexit.register(close_servers)
 def children_cpu() -> float:
     """User+sys CPU seconds of this process's children: those waited for, and the live server children's so far."""
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime + sum(s.cpu_s for s in _SERVERS.values() if s.alive)
+    return r.ru_utime + r.ru_stime + sum(s.cpu_s for s in list(_ALL) if s.alive)
 
 
 def _resolve(module: str, qualname: str) -> Callable[..., Any]:
@@ -309,7 +315,7 @@ def _serve(preload: list[str]) -> int:
         module, qualname, args, kwargs = pickle.loads(message)
         answer = _answer(_call(module, qualname, args, kwargs), qualname)
         me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-        _write_message(answers, pickle.dumps((me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, answer)))
+        _write_message(answers, pickle.dumps((me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, me.ru_maxrss / 1024.0, answer)))
     return 0
 
 
