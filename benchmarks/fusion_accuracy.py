@@ -485,12 +485,15 @@ def main(argv: list[str] | None = None) -> int:
                                                                          "are the foot-raise cue)")
     parser.add_argument("--clock", choices=("lsl", "client"), default="lsl",
                         help="client: instead, the same takes recorded with LSL-KinectV2 client stamps against proper LSL "
-                             "stamps, through LabRecorder-style files (benchmarks/_client_timing.py, issue 15)")
+                             "stamps, through LabRecorder-style files, with and without the lab's latency calibration "
+                             "(benchmarks/_client_timing.py, issue 15; --quick: 512 particles, seed 21)")
     args = parser.parse_args(argv)
     if args.clock == "client":
         from _client_timing import main as client_timing
 
-        return client_timing([] if args.exercises is None else ["--exercises", *args.exercises])
+        return client_timing(([] if args.exercises is None else ["--exercises", *args.exercises])
+                             + ([] if args.duration is None else ["--duration", str(args.duration)])
+                             + (["--particles", "512", "--seeds", "21"] if args.quick else []))
     exercises = tuple(args.exercises or (("walking", "lifting") if args.quick else EXERCISES))
     scenarios = tuple(args.scenarios or SCENARIOS)
     duration = args.duration or (14.0 if args.quick else 20.0)
