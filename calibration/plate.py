@@ -36,6 +36,8 @@ GRID_TOLERANCE = 0.3
 HOLE_AREA_RANGE = (0.3, 3.0)
 #: Labelling rounds (homography refits).
 LABEL_ROUNDS = 12
+#: Pixels farther than this from the plate's fitted surface are not the plate (what a hole shows behind it), metres.
+FLAT_TOLERANCE = 0.025
 #: The plate surface used for depth runs this many hole spacings beyond the outer holes seen (the plate's margin is larger).
 SURFACE_PAD = 0.5
 
@@ -221,8 +223,38 @@ def label_holes(centres: np.ndarray, plate: PlateGeometry, min_holes: int = 9) -
     if best is None:
         return None
     _, idx, which = best
+    span = idx.max(axis=0) - idx.min(axis=0) + 1
+    if not (span[0] <= plate.cols and span[1] <= plate.rows) or (plate.cols > plate.rows and span[0] < span[1]):
+        # the lattice labelled a quarter turn from the plate's way round (i down its columns): (i, j) → (j, −i), a
+        # rotation in the plate's plane (z still away from the camera), so i runs along the plate's rows again
+        idx = np.column_stack([idx[:, 1], -idx[:, 0]])
     order = np.lexsort((idx[:, 0], idx[:, 1]))
     return idx[order] - idx.min(axis=0), which[order]
+
+
+def flat_part(depth_m: np.ndarray, mask: np.ndarray, tol: float = FLAT_TOLERANCE) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` within ``tol`` metres of the smooth surface fitted to it (the plate's plane).
+
+    A plane's inverse depth is linear in the pixel coordinates (a quadratic term takes up the lens distortion);
+    a trimmed least-squares fit of it keeps the plate and drops what the depth band let in beside it — above
+    all a surface seen *through a hole* a few centimetres to decimetres behind the plate, which otherwise joins
+    the plate's region, cuts the hole's contour and moves its centre by pixels.
+    """
+    vs, us = np.nonzero(mask)
+    if len(us) < 50:
+        return mask.copy()
+    z = depth_m[vs, us]
+    u, v = (us - mask.shape[1] / 2.0) / mask.shape[1], (vs - mask.shape[0] / 2.0) / mask.shape[0]
+    a = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
+    keep = np.ones(len(z), dtype=bool)
+    for _ in range(4):
+        coef, *_ = np.linalg.lstsq(a[keep], 1.0 / z[keep], rcond=None)
+        dz = z - 1.0 / (a @ coef)
+        sigma = 1.4826 * float(np.median(np.abs(dz[keep]))) + 1e-4
+        keep = np.abs(dz) < max(3.0 * sigma, 0.01)
+    out = np.zeros_like(mask)
+    out[vs, us] = np.abs(dz) < tol
+    return out
 
 
 def detect_plate(depth_image: np.ndarray, plate: PlateGeometry, min_holes: int = 9) -> PlateDetection | None:
@@ -230,12 +262,18 @@ def detect_plate(depth_image: np.ndarray, plate: PlateGeometry, min_holes: int =
     depth_m = depth_to_metres(depth_image)
     best = None
     # Of the large surfaces near the camera, the plate is the one whose holes fit its lattice best.
-    for mask in plate_candidates(depth_m):
-        centres = hole_centres(mask, expected=plate.cols * plate.rows)
-        labelled = label_holes(centres, plate, min_holes)
-        if labelled is not None and (best is None or len(labelled[0]) > len(best.indices)):
-            indices, which = labelled
-            best = PlateDetection(centres[which], indices, mask, len(centres))
+    for band in plate_candidates(depth_m):
+        # the flat part (holes whole where the band let a surface behind them in); the band itself only when the flat
+        # part shows too few holes (a strongly tilted plate at the image border, where the surface model is worst)
+        for mask in (flat_part(depth_m, band), band):
+            centres = hole_centres(mask, expected=plate.cols * plate.rows)
+            labelled = label_holes(centres, plate, min_holes)
+            if labelled is None:
+                continue
+            if best is None or len(labelled[0]) > len(best.indices):
+                indices, which = labelled
+                best = PlateDetection(centres[which], indices, mask, len(centres))
+            break
     return best
 
 
