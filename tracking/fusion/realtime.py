@@ -28,7 +28,7 @@ from tracking.fusion.filter import ParticleBank, combine_observations, log_likel
 from tracking.fusion.inputs import RoomBounds, SkipLog, clean_joints
 from tracking.fusion.jointmodel import JointModel, joint_model_from_settings
 from tracking.fusion.motion import FIRST_STEP_S, MIN_STEP_S, MotionModel
-from tracking.fusion.prediction import DisplayPredictor, observed_time
+from tracking.fusion.prediction import DisplayPredictor, described_time
 from tracking.fusion.quality import anti_jitter, body_centre, combined_quality, observation_quality
 from tracking.fusion.settings import FusionSettings
 from tracking.fusion.trunk import OnlineTrunk
@@ -193,7 +193,8 @@ class RealtimeFusion:
         self.joint_model = joint_model if joint_model is not None else joint_model_from_settings(self.settings.joint_model)
         #: each sensor's pull along its line of sight, removed before fusing, and its latency (viewbias.py)
         self.view_bias = view_bias if view_bias is not None else view_bias_from_settings(self.settings.view_bias)
-        self._observed_time = float("nan")   # the instant the estimate describes (prediction.py)
+        self._described = np.full(N_JOINTS, np.nan)   # (25,) the instant each joint's estimate describes (prediction.py)
+        self._captures = np.zeros(0)                   # (K,) capture times (stamp − latency) of the step's observations
         self.predictor = DisplayPredictor(self.settings.prediction_window)
         self._head_shift = np.zeros(3)
         # output-only models: the filter and its correspondence reference stay in the fused Kinect joints
@@ -488,12 +489,21 @@ class RealtimeFusion:
                 self.drift.observe(t, names, [self._sensors[n].diag.last_time for n in names], obs,
                                    np.where(self._step_states >= TRACKED, 1.0, 0.0))
                 q = q * self.drift.weights(names)[:, None]
+        # the prior (prediction.described_time): per-axis variance, m² (the spread is a 3-D RMS), and how far in time
+        # the drift carries it, κ Δt (none while coasting)
+        prior_variance = self._sigma**2 / 3.0 + self.motion.sigma(dt) ** 2
+        advance = np.where(self.motion.coasting(t, self._last_observed), 0.0, self.motion.velocity_drift * dt)
         if self._compiled:
             est, sigma, coasting, observed, quality, bones_added = self._advance_compiled(t, dt, obs, q)
         else:
             est, sigma, coasting, observed, quality, bones_added = self._advance(t, dt, obs, q)
         if self.bones is None and s.online_bones and not bones_added:
             self.online_bones.add(est, observed & ~coasting)
+        if names:
+            used = np.where((q >= s.min_quality) & np.isfinite(obs).all(axis=-1), q, 0.0)
+            self._described = described_time(self._described, advance, self._captures, used, prior_variance, s.observation_sigma)
+        else:
+            self._described = self._described + advance
         self._estimate, self._sigma, self._last_step = est, sigma, t
         # (the joints are placed only in a step: whether there is a reference is known until the next one)
         self._reference_ready = int(self.bank.initialised.sum()) >= MIN_REFERENCE_JOINTS
@@ -506,7 +516,7 @@ class RealtimeFusion:
             self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
         self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)
         if names and s.display_prediction:
-            self.predictor.add(t, self._observed_time, out)
+            self.predictor.add(t, self._described, out)
         return self.last
 
     def _advance(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -596,10 +606,11 @@ class RealtimeFusion:
 
     # ------------------------------------------------------------------ outputs
     def _unbias(self, obs: np.ndarray, names: list[str]) -> np.ndarray:
-        """The step's observations (K, 25, 3) with each sensor's view bias removed, and the instant they describe."""
+        """The step's observations (K, 25, 3) with each sensor's view bias removed, and their capture times (stamp −
+        calibrated latency, ``_captures``)."""
         view = self.view_bias
-        stamps = [self._sensors[n].diag.last_time for n in names]
-        self._observed_time = observed_time(stamps, [view.latency_of(n) for n in names] if view is not None else np.zeros(len(names)))
+        stamps = np.array([self._sensors[n].diag.last_time for n in names], dtype=np.float64)
+        self._captures = stamps - (np.array([view.latency_of(n) for n in names]) if view is not None else 0.0)
         if view is None:
             return obs
         seen = np.isfinite(obs).all(axis=-1)
