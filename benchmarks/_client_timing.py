@@ -9,7 +9,10 @@ ppm drift; ``tracking.sim.lsl_clients``), several ways:
 - ``lsl push``  — a sender stamping on its LSL clock at ``push_sample`` (pylsl's default), in the same frame handler
   as the client, so with the same delay: what the client's stamps would be if its placement cost nothing;
 - ``no header`` — the client file with ``created_at = 0``: what a reader ignoring the header must do
-  (correlate joint speeds over the whole take — the path before this issue; ``--cases`` only).
+  (correlate joint speeds over the whole take — the path before this issue; ``--cases`` only);
+- ``client hdr`` — the client file read with the header placement alone (``read_mocap_xdf(timing="offsets")``:
+  no bounded correlation), to show what that correlation's refinements cost (``--cases`` only; no command line
+  option reads this way).
 
 Every file goes through the application's reader (``tracking.io.xdf.read_mocap_xdf``: clock offsets, header,
 pieces, bounded correlation), is fused offline (``tracking.fusion.offline.fuse_recording``) and compared with the
@@ -62,11 +65,12 @@ EVAL_RATE = 30.0
 WARMUP_S = 1.0
 #: Global lags tried when removing the fused output's overall delay against the truth, s.
 LAGS = np.arange(-0.20, 0.2001, 0.005)
-#: (case, latency calibrated) fused per take by default; "no header" is added by ``--cases``.
+#: (case, latency calibrated) fused per take by default; "no header" and "client hdr" are added by ``--cases``.
 RUNS = (("lsl", False), ("lsl", True), ("client", False), ("client", True), ("lsl push", False))
-CASES = ("lsl", "client", "lsl push", "no header")
+EXTRA_RUNS = (("no header", False), ("client hdr", True))
+CASES = ("lsl", "client", "lsl push", "no header", "client hdr")
 #: How each case's file is stamped (``tracking.sim.lsl_clients.STAMPINGS``).
-STAMPING = {"lsl": "lsl", "client": "client", "lsl push": "lsl-push", "no header": "client"}
+STAMPING = {"lsl": "lsl", "client": "client", "lsl push": "lsl-push", "no header": "client", "client hdr": "client"}
 #: What a run not made shows.
 _SKIPPED = {"raw": float("nan"), "aligned": float("nan"), "lag": float("nan"), "placement": []}
 
@@ -108,7 +112,7 @@ def _record(path: Path, session, senders, case: str, seed: int):
 
     write_lab_recording(path, session.tracks, senders, STAMPING[case], np.random.default_rng(seed),
                         header_created_at=case != "no header", overwrite=True)
-    return read_mocap_xdf(path, session.calibration_used)
+    return read_mocap_xdf(path, session.calibration_used, timing="offsets" if case == "client hdr" else "auto")
 
 
 def fit_latencies(case: str, handler: tuple[tuple[float, float], float], duration: float, folder: Path) -> dict[str, float]:
@@ -177,7 +181,8 @@ def _ratio(r: dict, a: tuple[str, bool], b: tuple[str, bool], what: str = "raw")
 #: The comparisons printed: label → (numerator run, denominator run).
 COMPARISONS = {"(a) client / LSL, no calibration": (("client", False), ("lsl", False)),
                "(b) client / LSL, both calibrated": (("client", True), ("lsl", True)),
-               "(c) client / LSL push, no calib.": (("client", False), ("lsl push", False))}
+               "(c) client / LSL push, no calib.": (("client", False), ("lsl push", False)),
+               "(b') client hdr / LSL, both cal.": (("client hdr", True), ("lsl", True))}
 
 
 def run(exercises=EXERCISES, seeds=HELD_OUT_SEEDS, duration: float = 20.0, particles: int | None = None,
@@ -219,6 +224,9 @@ def run(exercises=EXERCISES, seeds=HELD_OUT_SEEDS, duration: float = 20.0, parti
                             if not cal and case != "lsl":
                                 for line in v["placement"]:
                                     print(f"      {case}: {line}")
+                    if ("client hdr", True) in r:
+                        print(f"      client hdr, calibrated: {g('client hdr', True):.2f} cm, "
+                              f"{_ratio(r, ('client hdr', True), ('lsl', True)):.3f} × LSL calibrated, lag {1e3 * g('client hdr', True, 'lag'):.0f} ms")
                     if ("no header", False) in r:
                         print(f"      no header: {g('no header', False):.2f} cm, {_ratio(r, ('no header', False), ('lsl', False)):.3f} × LSL")
     summarize(results)
@@ -269,8 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--verbose", action="store_true", help="print the reader's placement line of every stream")
     args = parser.parse_args(argv)
     delays = {label: d for key, (label, d) in zip(("none", "handler"), HANDLER_DELAYS.items()) if key in args.delays}
-    runs = tuple((c, cal) for c, cal in RUNS if c == "lsl" or c in args.cases) + (
-        (("no header", False),) if "no header" in args.cases else ())
+    uncalibrated = bool(set(args.cases) & {"client", "lsl push", "no header"})   # compared with the uncalibrated LSL file
+    runs = tuple((c, cal) for c, cal in RUNS + EXTRA_RUNS if c in args.cases or (c == "lsl" and (cal or uncalibrated)))
     run(tuple(args.exercises), tuple(args.seeds), args.duration, args.particles, delays, args.verbose, runs)
     return 0
 
