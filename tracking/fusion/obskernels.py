@@ -337,8 +337,55 @@ def not_a_knot_spline(x: np.ndarray, y: np.ndarray, xq: np.ndarray, out: np.ndar
             out[q, k] = ((c3 * u + c2) * u + s[i, k]) * u + y[i, k]
 
 
+def resample_joints(times: np.ndarray, positions: np.ndarray, quality: np.ndarray, usable: np.ndarray, grid: np.ndarray,
+                    max_gap: float, out_p: np.ndarray, out_q: np.ndarray) -> None:
+    """``offline.spline_resample``'s per-joint loop in one call: each joint's usable samples' positions and quality
+    splined (``not_a_knot_spline``; linear below four samples) onto the grid times that are not in a gap.
+
+    times (N,) s increasing;  positions (N, 25, 3) world m;  quality (N, 25);  usable (N, 25) bool;  grid (T,) s
+    out_p (T, 25, 3) NaN-filled and out_q (T, 25) zero-filled by the caller, written where a joint is resampled.
+    """
+    n_j = positions.shape[1]
+    for j in range(n_j):
+        rows = np.flatnonzero(usable[:, j])
+        m = rows.size
+        if m < 2:
+            continue
+        t = times[rows]
+        at = np.zeros(grid.size, dtype=np.int64)
+        n_at = 0
+        for g in range(grid.size):
+            nxt = np.searchsorted(t, grid[g], side="left")
+            inside = (0 < nxt < m) or grid[g] == t[0]
+            k = min(max(nxt, 1), m - 1)
+            exact = nxt < m and t[nxt] == grid[g]
+            if (inside and t[k] - t[k - 1] <= max_gap) or exact:
+                at[n_at] = g
+                n_at += 1
+        if n_at == 0:
+            continue
+        xq = grid[at[:n_at]]
+        columns = np.zeros((m, 4))
+        for r in range(m):
+            for c in range(3):
+                columns[r, c] = positions[rows[r], j, c]
+            columns[r, 3] = quality[rows[r], j]
+        values = np.zeros((n_at, 4))
+        if m >= 4:
+            not_a_knot_spline(t, columns, xq, values)
+        else:
+            for c in range(4):
+                values[:, c] = np.interp(xq, t, columns[:, c])
+        for q in range(n_at):
+            g = at[q]
+            for c in range(3):
+                out_p[g, j, c] = values[q, c]
+            out_q[g, j] = min(max(values[q, 3], 0.0), 1.0)
+
+
 if HAVE_NUMBA:
     not_a_knot_spline = numba.njit(cache=True, error_model="numpy")(not_a_knot_spline)
+    resample_joints = numba.njit(cache=True, error_model="numpy")(resample_joints)
     anti_jitter_series = numba.njit(cache=True, error_model="numpy")(anti_jitter_series)
     _pairwise_sum = numba.njit(cache=True, error_model="numpy")(_pairwise_sum)
     _median = numba.njit(cache=True, error_model="numpy")(_median)

@@ -233,6 +233,11 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
     out_p = np.full((len(grid), N_JOINTS, 3), np.nan)
     out_q = np.zeros((len(grid), N_JOINTS))
     usable_rows = np.isfinite(positions).all(axis=-1) & (quality >= min_quality)     # (N, 25)
+    if obskernels.HAVE_NUMBA:   # the loop below, joint by joint, in one compiled call (the same values)
+        obskernels.resample_joints(np.ascontiguousarray(times, dtype=np.float64), np.ascontiguousarray(positions, dtype=np.float64),
+                                   np.ascontiguousarray(quality, dtype=np.float64), np.ascontiguousarray(usable_rows),
+                                   np.ascontiguousarray(grid, dtype=np.float64), float(max_gap), out_p, out_q)
+        return out_p, out_q
     # joints usable at exactly the same samples share one spline fit (one call, 4 columns per joint)
     groups: dict[bytes, list[int]] = {}
     for j in range(N_JOINTS):
@@ -253,7 +258,9 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
         pick = np.ix_(np.flatnonzero(ok), joints)   # (only the group's joints are copied, not every joint per group)
         columns = np.concatenate([positions[pick], quality[pick][..., None]], axis=-1).reshape(len(t), -1)
         if len(t) >= 4:
-            values = _cubic_spline(t, columns, grid[usable])
+            from scipy.interpolate import CubicSpline   # (only without numba: the kernel above is the same curve)
+
+            values = CubicSpline(t, columns, axis=0)(grid[usable])
         else:
             values = np.column_stack([np.interp(grid[usable], t, c) for c in columns.T])
         values = values.reshape(-1, len(joints), 4)
@@ -261,20 +268,6 @@ def spline_resample(times: np.ndarray, positions: np.ndarray, quality: np.ndarra
         out_p[rows[:, None], joints] = values[..., :3]
         out_q[rows[:, None], joints] = np.clip(values[..., 3], 0.0, 1.0)
     return out_p, out_q
-
-
-def _cubic_spline(t: np.ndarray, columns: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """The not-a-knot cubic spline of (N, M) ``columns`` over (N,) ``t`` (N ≥ 4) at (Q,) ``at``: (Q, M).
-
-    Compiled (``obskernels.not_a_knot_spline``, scipy's curve without importing scipy.interpolate) when numba is there."""
-    if not obskernels.HAVE_NUMBA:
-        from scipy.interpolate import CubicSpline
-
-        return CubicSpline(t, columns, axis=0)(at)
-    out = np.zeros((len(at), columns.shape[1]))
-    obskernels.not_a_knot_spline(np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(columns, dtype=np.float64),
-                                 np.ascontiguousarray(at, dtype=np.float64), out)
-    return out
 
 
 def _depths() -> np.ndarray:

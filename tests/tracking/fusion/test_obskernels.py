@@ -146,7 +146,8 @@ def test_not_a_knot_spline_is_scipys_cubic_spline(rng):
 
 
 def test_spline_resample_is_the_same_with_and_without_the_kernel(rng, monkeypatch):
-    """offline.spline_resample through the kernel and through scipy (the path without numba): the same grid values."""
+    """offline.spline_resample through the kernel (obskernels.resample_joints) and through its numpy loop with scipy's
+    CubicSpline (the path without numba): the same grid values, gaps, short joints and grid times on samples included."""
     from tracking.fusion import offline
 
     times = np.cumsum(rng.uniform(0.025, 0.04, 400))
@@ -154,10 +155,17 @@ def test_spline_resample_is_the_same_with_and_without_the_kernel(rng, monkeypatc
     pos = np.cumsum(rng.normal(0, 0.01, (400, 25, 3)), axis=0)
     quality = rng.uniform(0.0, 1.0, (400, 25))
     pos[rng.random((400, 25)) < 0.05] = np.nan
-    grid = np.arange(times[0], times[-1], 1 / 30)
+    quality[:, 5] = 0.0
+    quality[[10, 11, 12], 5] = 1.0                                  # three usable samples: linear, not a spline
+    quality[:, 6] = 0.0
+    quality[[20, 21], 6] = 1.0                                      # two
+    quality[:, 7] = 0.0                                             # none
+    pos[[10, 11, 12], 5] = pos[[20, 21], 6] = 0.5
+    grid = np.union1d(np.arange(times[0], times[-1], 1 / 30), times[::7])   # some grid times are sample times
     compiled = offline.spline_resample(times, pos, quality, grid, 0.3, 0.2)
     monkeypatch.setattr(obskernels, "HAVE_NUMBA", False)
     reference = offline.spline_resample(times, pos, quality, grid, 0.3, 0.2)
     for a, b in zip(compiled, reference):
         np.testing.assert_allclose(a, b, rtol=0, atol=TOL.exact)
     assert np.isnan(compiled[0]).any() and np.isfinite(compiled[0]).mean() > 0.5
+    assert np.isfinite(compiled[0][:, 5]).any() and np.isfinite(compiled[0][:, 6]).any() and np.isnan(compiled[0][:, 7]).all()
