@@ -3,7 +3,7 @@
 A ``Trajectory`` is joint positions ``(T, 25, 3)`` of the Kinect v2 joints in
 the world frame (Z up, metres; NaN where missing) with their times in
 seconds.  Reference files are mapped onto the 25 joints by the TOML mapping
-of ``tracking.sim.sources`` (C3D through ezc3d: Vicon joint centres, or
+of ``tracking.sim.sources`` (C3D through ``tracking.io.c3d``: Vicon joint centres, or
 markers averaged per joint; TRC by marker name).
 
 Times: a file that keeps its time origin (TRC ``TimeOrigin``, C3D
@@ -49,7 +49,7 @@ class Trajectory:
 
 
 def load_reference(path: str | os.PathLike, mapping: str | os.PathLike | None = None) -> Trajectory:
-    """A reference capture as a Trajectory: ``.c3d`` (ezc3d) or ``.trc``; ``mapping`` maps its points to joints."""
+    """A reference capture as a Trajectory: ``.c3d`` (``tracking.io.c3d``) or ``.trc``; ``mapping`` maps its points to joints."""
     from tracking.sim.sources import apply_mapping, default_mapping, load_mapping, read_c3d_points, to_z_up
 
     path = Path(path)

@@ -295,7 +295,7 @@ def load_bvh(path: str | os.PathLike, mapping: str | os.PathLike | None = None, 
 
 
 def load_c3d(path: str | os.PathLike, mapping: str | os.PathLike | None = None, rate: float | None = None) -> Motion:
-    """A C3D capture (ezc3d) as a ``Motion``: joint-centre points, or markers averaged per the mapping (world Z up, metres)."""
+    """A C3D capture (``tracking.io.c3d``) as a ``Motion``: joint-centre points, or markers averaged per the mapping (world Z up, metres)."""
     labels, points, file_rate, _ = read_c3d_points(path)
     m = load_mapping(mapping) if mapping else default_mapping(labels)
     joints = apply_mapping(labels, points, m, str(path))
@@ -306,7 +306,7 @@ def load_c3d(path: str | os.PathLike, mapping: str | os.PathLike | None = None, 
 
 def read_c3d_points(path: str | os.PathLike) -> tuple[list[str], np.ndarray, float, float | None]:
     """(labels, points (T, M, 3) metres with NaN gaps, rate Hz, time origin s or None) of a C3D file, through
-    ``tracking.io.c3d.read_c3d`` (ezc3d behind a truncation guard; POINT:UNITS honoured; the origin is the clock time
+    ``tracking.io.c3d.read_c3d`` (py-c3d streaming the frames behind a size check; POINT:UNITS honoured; the origin is the clock time
     of the first frame when the file keeps one, ``REHABVR:TIME_ORIGIN``)."""
     from tracking.io.c3d import read_c3d
 
