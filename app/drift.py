@@ -7,7 +7,7 @@ which ``rehabvr calibrate skeleton`` reads to pick the sensor and the windows)
 and keeps the banner lines.  The operator then either dismisses the alarm (the
 sensor did not move: its present disagreement becomes the baseline) or asks for
 a re-calibration from the skeleton: the shared step
-(``calibration.skeleton.run_skeleton``, the one the CLI runs) on the monitor's
+(``app.skeletoncal.skeleton_step``, the one the CLI runs) on the monitor's
 kept instants — the window since the alarm, with the ``BASELINE_S`` seconds
 before it as the baseline — and, when it passes, the fusion uses the corrected
 pose at once, the session folder gets ``calibration_refined.toml`` and the
@@ -96,7 +96,7 @@ class DriftWatch:
         """The skeleton step on the kept instants; applied when it passes.  Returns the StepReport (or raises CalibrationError)."""
         from dataclasses import replace
 
-        from calibration.skeleton import run_skeleton
+        from app.skeletoncal import skeleton_step
         from tracking.errors import CalibrationError
 
         live = self.live
@@ -110,8 +110,8 @@ class DriftWatch:
         b_times, b_obs, b_q = live.window(alarm.since - BASELINE_S, alarm.since - 1.0)
         baseline = (b_times, b_obs, b_q) if len(b_times) > 30 * 10 else None
         names = live.monitor.names
-        report = run_skeleton(self.rig.calibration, names, times, obs, q, sensor, baseline,
-                              where=f"the {times[-1] - times[0]:.0f} s since the alarm, live")
+        report = skeleton_step(self.rig.calibration, names, (times, obs, q), sensor, baseline,
+                               where=f"the {times[-1] - times[0]:.0f} s since the alarm, live")
         self.last_report = report
         if report.passed:
             cam = report.calibration.camera(sensor)

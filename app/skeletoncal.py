@@ -2,7 +2,8 @@
 
 Reads the recording with the calibration under test, lines every sensor's view
 of the subject up on one grid (``tracking.fusion.skeletonobs``), and runs the
-shared skeleton step (``calibration.skeleton.run_skeleton``).  Which sensor and
+shared skeleton step (``skeleton_step``: the view bias fitted on the baseline
+removed, then ``calibration.skeleton.run_skeleton``).  Which sensor and
 which windows, unless given:
 - the sensor: the one the live drift monitor named in a ``drift:`` marker of the
   recording, else the one whose disagreement with the others is largest;
@@ -57,11 +58,37 @@ def drift_markers(recording) -> list[tuple[float, str]]:
     return sorted(out)
 
 
+def skeleton_step(calib, names: tuple[str, ...], window: tuple[np.ndarray, np.ndarray, np.ndarray], sensor: str,
+                  baseline: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, where: str = ""):
+    """The skeleton step as the CLI, the operator window and the benchmark run it: with a baseline, the sensors' view
+    bias is fitted on the baseline and removed from both windows first (``tracking.fusion.drift.without_view_bias``),
+    then ``calibration.skeleton.run_skeleton``.  The bias model is no better known than its own effect: the difference
+    the removal makes to the move is added to the jackknife's uncertainty (``systematic``), so the reported bound
+    covers the part of the bias the model misses (its 95 % bound covered the move error in 21 of 24 tuning takes
+    without it, 23 with it).
+
+    window, baseline : (times (T,) s, observations (K, T, 25, 3) world m with ``calib``'s poses, quality (K, T, 25))
+    """
+    from calibration.skeleton import run_skeleton
+    from tracking.fusion.drift import without_view_bias
+
+    times, obs, q = window
+    if baseline is None or not len(baseline[0]):
+        return run_skeleton(calib, tuple(names), times, obs, q, sensor, None, where=where)
+    raw = run_skeleton(calib, tuple(names), times, obs, q, sensor, baseline, where=where)
+    positions = np.array([calib.camera(n).position for n in names])
+    baseline, (times, obs, q) = without_view_bias(tuple(names), positions, baseline, window)
+    where = f"{where}; view bias fitted on the baseline removed" if where else "view bias fitted on the baseline removed"
+    first = run_skeleton(calib, tuple(names), times, obs, q, sensor, baseline, where=where)
+    return run_skeleton(calib, tuple(names), times, obs, q, sensor, baseline, where=where,
+                        systematic=first.values["move"] - raw.values["move"])
+
+
 def prepare(args: argparse.Namespace):
     """(report, calibration path written) — everything but printing."""
     from app.config import load_config
     from calibration.files import load_calibration
-    from calibration.skeleton import leave_one_out_consensus, run_skeleton
+    from calibration.skeleton import leave_one_out_consensus
     from tracking.errors import CalibrationError
     from tracking.fusion.skeletonobs import sensor_observations
     from tracking.io.xdf import read_mocap_xdf
@@ -97,8 +124,7 @@ def prepare(args: argparse.Namespace):
     where = f"{window.times[0] - t_first:.0f}–{window.times[-1] - t_first:.0f} s of {args.recording}"
     if markers:
         where += f" (drift marker for {sensor} at {marker_t:.0f} s)"
-    report = run_skeleton(calib, obs.names, window.times, window.observations, window.quality, sensor, baseline, where=where)
-    return report
+    return skeleton_step(calib, obs.names, (window.times, window.observations, window.quality), sensor, baseline, where)
 
 
 def run(args: argparse.Namespace, print_report, say=None) -> int:

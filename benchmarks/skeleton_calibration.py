@@ -3,7 +3,7 @@
 Held-out conditions only are reported.  Sets (printed at the start):
 - **tuning set**: lab (sensor bias draw) 611, subjects/seeds 211–230 — the only takes looked at while choosing the
   detector's thresholds and the fit's settings (``--tuning`` runs it instead of the evaluation set);
-- **evaluation set**: labs 511 and 512, subjects/seeds 311 onwards, never used to choose anything.
+- **evaluation set**: labs 511 and 512 (part 3 also lab 513), subjects/seeds 311 onwards, never used to choose anything.
 Every take is the "lab" scenario of ``benchmarks/fusion_accuracy.py`` (occlusion, mirroring, leg swaps, outliers,
 dropouts, every systematic error of the simulator on, each sensor's calibration slightly off) or, where said,
 "crowded" (a second person crossing the room).
@@ -14,9 +14,9 @@ Parts:
    in a random direction, by 3 cm / 2° (target: alarm
    within 5 s) and by 1.5 cm / 1° (within 20 s); the delay per take, and whether the right sensor was named.
 3. **Re-calibration** of the bumped sensor from 20 s of walking or lifting after the bump (``calibrate skeleton``'s
-   fit, using the 30 s before the bump as the baseline): pose error against its true new pose (optical centre mm,
-   degrees; target ≤ 10 mm / 0.5°) and the error it makes where the subject is (the RMS displacement of the
-   sensor's view of the subject, mm); whether the step's reported 95 % bound covered that error and whether the step
+   step, using the 30 s before the bump as the baseline): error of the move it finds (optical centre mm, degrees;
+   target ≤ 10 mm / 0.5°), and against the sensor's true new pose, beside the error its calibration had before the
+   bump; the error it makes where the subject is (the RMS displacement of the sensor's view of the subject, mm); whether the step's reported 95 % bound covered that error and whether the step
    accepted the result; the fused error of the 20 s after the bump with the old, the re-calibrated and the true pose
    (target: re-calibrated within 5 % of the true).
 4. (``--all``, a first calibration of every sensor from a walk: not built; the issue makes it optional.)
@@ -45,7 +45,8 @@ from calibration.rigid import pose_difference  # noqa: E402
 from tracking.sim.motion import EXERCISES  # noqa: E402
 
 TUNING = {"labs": (611,), "seed0": 211}
-EVALUATION = {"labs": (511, 512), "seed0": 311}
+#: part 3 also runs a third held-out lab (its coverage over 8 takes was too coarse a figure)
+EVALUATION = {"labs": (511, 512), "seed0": 311, "recal_labs": (513,)}
 BIG = (0.03, 2.0)
 SMALL = (0.015, 1.0)
 BUMP_AT = 30.0
@@ -175,58 +176,80 @@ def part_detection(sets, cache: Path, exercises) -> list[str]:
     return misses
 
 
-def part_recalibration(sets, cache: Path) -> list[str]:
-    """Re-calibrate the bumped sensor as ``calibrate skeleton`` does (relative to the 30 s before the bump, the two fits'
-    jackknife variances added, the step's refusal rules); its pose error, whether its reported 95 % bound covered
-    that error, and the fused error of the 20 s after the bump with the old, the re-calibrated and the true pose."""
-    from calibration.skeleton import SkeletonLimits, constraint_problems, fit_sensor_pose, relative_pose, with_sensor_pose
+def part_recalibration(sets, cache: Path, fused: bool = True) -> list[str]:
+    """Re-calibrate the bumped sensor with the step ``calibrate skeleton`` and the operator window run
+    (``app.skeletoncal.skeleton_step``: the 30 s before the bump as the baseline, the view bias fitted on it removed from
+    both windows, the step's bound and refusal rules); its pose error, whether its reported 95 % bound covered that
+    error, and the fused error of the 20 s after the bump with the old, the re-calibrated and the true pose.
 
-    limits = SkeletonLimits()
+    Two pose errors are printed.  The step re-estimates the *move* relative to the calibration the sensor had (the
+    others' consensus is in the frame of their own, slightly wrong, calibrations, and the baseline cancels the sensor's
+    lasting disagreement, its calibration error included): its target is the pre-bump calibration carried along by the
+    true bump.  The error against the sensor's true pose adds the sphere calibration's own error of that sensor (the
+    simulated lab's calibrations are off by 0.5° / 1 cm σ per sensor), printed beside it."""
+    from app.skeletoncal import skeleton_step
+    from calibration.skeleton import with_sensor_pose
+
     misses = []
-    print("\n3. re-calibration of the bumped sensor from 20 s after the bump (baseline: the 30 s before)")
+    labs = tuple(sets["labs"]) + tuple(sets.get("recal_labs", ()))
+    print(f"\n3. re-calibration of the bumped sensor from 20 s after the bump (baseline: the 30 s before), labs {', '.join(map(str, labs))}")
     rows = []
-    for lab in sets["labs"]:
+    for lab in labs:
         rng = np.random.default_rng(lab * 13)
         for i, ex in enumerate(("walking", "lifting", "walking", "lifting")):
             sensor = ("kinect_1", "kinect_2", "kinect_3", "kinect_4")[int(rng.integers(4))]
             t, r = random_bump(rng, BIG)
             case = Case(ex, sets["seed0"] + 80 + i, lab, BUMP_AT + 21.0, False, sensor, BUMP_AT, t, r)
             obs, session, moved = observations(case, cache)
-            k = obs.index(sensor)
             used = session.calibration_used.camera(sensor).T_world_camera
+            true_old = session.calibration.camera(sensor).T_world_camera
             before, after = obs.window(0.0, BUMP_AT - 0.5), obs.window(BUMP_AT + 0.5, 20.0)
-            fb = fit_sensor_pose(used, before.observations, before.quality, before.times, k, min_horizontal_spread=0.0)
-            fa = fit_sensor_pose(used, after.observations, after.quality, after.times, k)
-            rel = relative_pose(used, fa.correction, fb.correction)
-            sigma = np.sqrt(fa.sigma ** 2 + fb.sigma ** 2)   # as run_skeleton: the change of two independent estimates
-            problems = constraint_problems(fa.spread, sigma, limits.rotation_deg, limits.position_mm / 1000, limits.min_horizontal_spread_m)
-            bound_m, bound_deg = 2 * float(np.sqrt(np.sum(sigma[3:] ** 2))), 2 * float(np.sqrt(np.sum(sigma[:3] ** 2)))
-            dm, ddeg = pose_difference(rel, moved.T_world_camera)
-            subject = _view_error(rel, moved.T_world_camera, after.observations[k])
-            fused = {name: _fused_error_after(session, with_sensor_pose(session.calibration_used, sensor, pose))
-                     for name, pose in (("old", used), ("recal", rel), ("true", moved.T_world_camera))}
+            report = skeleton_step(session.calibration_used, obs.names, (after.times, after.observations, after.quality), sensor,
+                                   (before.times, before.observations, before.quality))
+            rel = report.calibration.camera(sensor).T_world_camera
+            # the step's target: the calibration it had, carried along by the true bump (T_new T_old⁻¹ · T_used)
+            target = moved.T_world_camera @ np.linalg.inv(true_old) @ used
+            dm, ddeg = pose_difference(rel, target)
+            tm, tdeg = pose_difference(rel, moved.T_world_camera)
+            pm, pdeg = pose_difference(used, true_old)
+            bound_m, bound_deg = report.values["bound_m"], report.values["bound_deg"]
+            subject = _view_error(rel, target, after.observations[obs.index(sensor)])
             covered = dm <= bound_m and ddeg <= bound_deg
-            rows.append((dm, ddeg, subject, bound_m, bound_deg, covered, not problems, fused["old"], fused["recal"], fused["true"]))
-            print(f"   {case.label()}: {dm * 1000:.1f} mm / {ddeg:.2f}° (at the subject {subject * 1000:.1f} mm); reported "
-                  f"±{bound_m * 1000:.1f} mm / ±{bound_deg:.2f}° ({'covers' if covered else 'does NOT cover'} it); fused error after the "
-                  f"bump {fused['old']:.2f} cm old, {fused['recal']:.2f} re-calibrated, {fused['true']:.2f} true pose"
-                  f"{'  REFUSED: ' + problems[0] if problems else '  accepted'}")
+            if fused:
+                f = {name: _fused_error_after(session, with_sensor_pose(session.calibration_used, sensor, pose))
+                     for name, pose in (("old", used), ("recal", rel), ("true", moved.T_world_camera))}
+            else:
+                f = {"old": np.nan, "recal": np.nan, "true": np.nan}
+            rows.append((dm, ddeg, subject, bound_m, bound_deg, covered, report.passed, f["old"], f["recal"], f["true"], tm, tdeg, pm, pdeg))
+            print(f"   {case.label()}: move {dm * 1000:.1f} mm / {ddeg:.2f}° (at the subject {subject * 1000:.1f} mm); reported "
+                  f"±{bound_m * 1000:.1f} mm / ±{bound_deg:.2f}° ({'covers' if covered else 'does NOT cover'} it); true pose "
+                  f"{tm * 1000:.1f} mm / {tdeg:.2f}° (its calibration before the bump was off {pm * 1000:.1f} mm / {pdeg:.2f}°)"
+                  + (f"; fused error after the bump {f['old']:.2f} cm old, {f['recal']:.2f} re-calibrated, {f['true']:.2f} true pose"
+                     if fused else "")
+                  + ("  accepted" if report.passed else "  REFUSED: " + (report.values["problems"] or ("",))[0]))
     a = np.array(rows, dtype=float)
     ok = (a[:, 0] <= 0.010) & (a[:, 1] <= 0.5)
+    ok_true = (a[:, 10] <= 0.010) & (a[:, 11] <= 0.5)
     accepted = a[:, 6] > 0
-    ratio = a[:, 8] / a[:, 9]
-    print(f"   pose error: optical centre {a[:, 0].min() * 1000:.1f}–{a[:, 0].max() * 1000:.1f} mm, rotation {a[:, 1].min():.2f}–"
+    print(f"   move error: optical centre {a[:, 0].min() * 1000:.1f}–{a[:, 0].max() * 1000:.1f} mm, rotation {a[:, 1].min():.2f}–"
           f"{a[:, 1].max():.2f}°, at the subject {a[:, 2].min() * 1000:.1f}–{a[:, 2].max() * 1000:.1f} mm; within 10 mm / 0.5° in "
-          f"{ok.sum()} of {len(a)} takes")
-    print(f"   reported 95 % bounds cover the true error in {int(a[:, 5].sum())} of {len(a)} takes; the step accepts {int(accepted.sum())} "
+          f"{ok.sum()} of {len(a)} takes (walking {ok[0::2].sum()} of {len(a) // 2}, lifting {ok[1::2].sum()} of {len(a) // 2})")
+    print(f"   against the true pose: {a[:, 10].min() * 1000:.1f}–{a[:, 10].max() * 1000:.1f} mm, {a[:, 11].min():.2f}–{a[:, 11].max():.2f}°, "
+          f"within 10 mm / 0.5° in {ok_true.sum()} of {len(a)} (the sensors' calibration before the bump: {a[:, 12].min() * 1000:.1f}–"
+          f"{a[:, 12].max() * 1000:.1f} mm, {a[:, 13].min():.2f}–{a[:, 13].max():.2f}°)")
+    print(f"   reported 95 % bounds cover the move error in {int(a[:, 5].sum())} of {len(a)} takes; the step accepts {int(accepted.sum())} "
           f"of {len(a)} (accepted and off by more than 10 mm / 0.5°: {int((accepted & ~ok).sum())})")
-    print(f"   fused error after the bump, re-calibrated / true pose: {ratio.min():.3f}–{ratio.max():.3f} (target ≤ 1.05); "
-          f"old / true pose: {(a[:, 7] / a[:, 9]).min():.3f}–{(a[:, 7] / a[:, 9]).max():.3f}")
     if not ok.all():
-        misses.append(f"re-calibration: {ok.sum()}/{len(a)} within 10 mm / 0.5° (optical centre up to {a[:, 0].max() * 1000:.0f} mm, "
-                      f"{a[:, 1].max():.2f}°)")
-    if (ratio > 1.05).any():
-        misses.append(f"fused error after re-calibration up to {ratio.max():.2f} x that with the true pose (target 1.05)")
+        misses.append(f"re-calibration: {ok.sum()}/{len(a)} moves within 10 mm / 0.5° (optical centre up to {a[:, 0].max() * 1000:.0f} mm, "
+                      f"{a[:, 1].max():.2f}°); true pose {ok_true.sum()}/{len(a)}")
+    if a[:, 5].mean() < 0.9:
+        misses.append(f"bound covers {int(a[:, 5].sum())}/{len(a)} (target 90 %)")
+    if fused:
+        ratio = a[:, 8] / a[:, 9]
+        print(f"   fused error after the bump, re-calibrated / true pose: {ratio.min():.3f}–{ratio.max():.3f} (target ≤ 1.05, "
+              f"{int((ratio <= 1.05).sum())} of {len(a)}); old / true pose: {(a[:, 7] / a[:, 9]).min():.3f}–{(a[:, 7] / a[:, 9]).max():.3f}")
+        if (ratio > 1.05).any():
+            misses.append(f"fused error after re-calibration up to {ratio.max():.2f} x that with the true pose (target 1.05)")
     if (accepted & ~ok).any():
         misses.append(f"{int((accepted & ~ok).sum())} re-calibration(s) accepted beyond 10 mm / 0.5°")
     return misses
@@ -263,6 +286,7 @@ def main() -> int:
     parser.add_argument("--tuning", action="store_true", help="run the tuning set instead of the evaluation set")
     parser.add_argument("--cache", default="/tmp/rehabvr-skeleton-bench", help="folder for the cached simulated takes")
     parser.add_argument("--parts", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--no-fused", action="store_true", help="part 3 without the fused error (three whole-take fusions a take)")
     args = parser.parse_args()
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -277,7 +301,7 @@ def main() -> int:
     if 2 in args.parts:
         misses += part_detection(sets, cache, exercises)
     if 3 in args.parts:
-        misses += part_recalibration(sets, cache)
+        misses += part_recalibration(sets, cache, fused=not args.no_fused)
     print(f"\nmisses: {'; '.join(misses) if misses else 'none'}  ({time.perf_counter() - start:.0f} s wall)")
     return 0
 

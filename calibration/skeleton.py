@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import t as student_t
 
 from calibration.frames import make_pose
 from calibration.rigid import fit_rigid
@@ -34,8 +35,12 @@ from tracking.errors import CalibrationError
 HUBER_DELTA_M = 0.04
 #: IRLS rounds (the weights settle in a few).
 IRLS_ROUNDS = 8
-#: Jackknife block length, s.
-BLOCK_S = 1.0
+#: Jackknife block length, s.  Skeleton errors stay correlated over a second or two (a joint's slow wobble, a stride,
+#: a turn of the body toward a sensor): 1 s blocks were not independent and their jackknife too small (its 95 % bound
+#: covered the pose error in 14 of 24 tuning takes, 2 s blocks with the Student factor in 21).
+BLOCK_S = 2.0
+#: Two-sided coverage of the reported bounds.
+BOUND_COVERAGE = 0.95
 #: Fewest blocks for a jackknife (and so for any estimate).
 MIN_BLOCKS = 6
 #: Fewest paired joint samples for a fit.
@@ -144,6 +149,7 @@ class SkeletonFit:
     spread : (3,) RMS distance of the samples from the world x, y, z axes through their centroid, m
     rms : robust RMS residual, m;  samples, blocks : joint samples and time blocks used
     problems : sentences saying why the window cannot constrain the pose (empty when it can)
+    factor : the multiple of ``sigma`` that makes the 95 % bound (``bound_factor``)
     """
 
     correction: np.ndarray
@@ -155,6 +161,7 @@ class SkeletonFit:
     samples: int
     blocks: int
     problems: tuple[str, ...] = ()
+    factor: float = 2.0
 
     @property
     def translation_m(self) -> float:
@@ -186,11 +193,26 @@ def _spread(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.sqrt(np.array([(w * (sq[:, 1] + sq[:, 2])).sum(), (w * (sq[:, 0] + sq[:, 2])).sum(), (w * (sq[:, 0] + sq[:, 1])).sum()]))
 
 
+def bound_factor(sigmas: list[np.ndarray], blocks: list[int], coverage: float = BOUND_COVERAGE) -> float:
+    """The multiple of a (sum of independent) block-jackknife σ that bounds the error with ``coverage``: Student's t.
+
+    A jackknife over n blocks estimates σ with n − 1 degrees of freedom, so a bound from a handful of blocks needs
+    more than the normal 1.96.  sigmas : the (6,) σ of each independent estimate whose variances add; blocks : their
+    block counts.  Degrees of freedom by Welch–Satterthwaite, per parameter, the smallest used:
+    ν = (Σ σ_i²)² / Σ σ_i⁴ / (n_i − 1).
+    """
+    var = [np.asarray(x, dtype=np.float64) ** 2 for x in sigmas]
+    den = sum(v ** 2 / max(n - 1, 1) for v, n in zip(var, blocks))
+    nu = np.where(den > 0, sum(var) ** 2 / np.maximum(den, 1e-300), np.inf)
+    return float(student_t.ppf(0.5 + coverage / 2, max(float(nu.min()), 1.0)))
+
+
 def constraint_problems(spread: np.ndarray, sigma: np.ndarray, max_rotation_deg: float, max_translation_m: float,
-                        min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, min_spread: float = MIN_SPREAD_M) -> tuple[str, ...]:
+                        min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, min_spread: float = MIN_SPREAD_M,
+                        factor: float = 2.0) -> tuple[str, ...]:
     """Why a window cannot constrain a sensor's pose, with the movement to ask the patient for.
 
-    sigma : (6,) 1σ of the move (deg × 3, m × 3); the limits are on its 95 % bounds (2σ)
+    sigma : (6,) 1σ of the move (deg × 3, m × 3); the limits are on its 95 % bounds (``factor`` σ, ``bound_factor``)
     """
     out = []
     if spread[2] < min_horizontal_spread:
@@ -200,10 +222,10 @@ def constraint_problems(spread: np.ndarray, sigma: np.ndarray, max_rotation_deg:
         if spread[axis] < min_spread:
             out.append(f"the joints spread only {spread[axis]:.2f} m about the world {AXES[axis]} axis (need {min_spread:.2f} m) — "
                        "ask for movements that reach high and low (lifting from the floor, squats)")
-    weak = [f"{AXES[i]} ±{2 * sigma[i]:.2f}°" for i in range(3) if 2 * sigma[i] > max_rotation_deg]
+    weak = [f"{AXES[i]} ±{factor * sigma[i]:.2f}°" for i in range(3) if factor * sigma[i] > max_rotation_deg]
     if weak:
         out.append(f"rotation too uncertain ({', '.join(weak)} at 95 %; limit {max_rotation_deg:g}°) — record longer or more varied movement")
-    position = 2 * float(np.sqrt(np.sum(sigma[3:] ** 2)))
+    position = factor * float(np.sqrt(np.sum(sigma[3:] ** 2)))
     if position > max_translation_m:
         out.append(f"position too uncertain (±{position * 1000:.1f} mm at 95 %, limit {max_translation_m * 1000:.0f} mm) — "
                    "record longer or more varied movement")
@@ -213,12 +235,13 @@ def constraint_problems(spread: np.ndarray, sigma: np.ndarray, max_rotation_deg:
 def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, quality: np.ndarray, times: np.ndarray, sensor: int,
                     block_s: float = BLOCK_S, max_rotation_deg: float = 0.5, max_translation_m: float = 0.010,
                     min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, joints: np.ndarray | None = None,
-                    delta: float = HUBER_DELTA_M) -> SkeletonFit:
+                    delta: float = HUBER_DELTA_M, joint_weights: np.ndarray | None = None) -> SkeletonFit:
     """Re-estimate sensor ``sensor``'s pose from a window of every sensor's joints on a common time grid.
 
     T_world_camera : (4, 4) its current (possibly wrong) pose, with which ``observations[sensor]`` were computed
     observations : (K, T, 25, 3) world m, mirror-corrected, the subject's body only; quality : (K, T, 25) in [0, 1]
     times : (T,) s
+    joint_weights : (25,) factors on each joint's weight (e.g. ``consistency_weights`` of a baseline window), default 1
     The limits (95 % bounds, deg and m) decide ``problems`` (refusal), not the estimate.  CalibrationError when too few
     samples pair up.
     """
@@ -236,10 +259,12 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
                                f"(need {MIN_SAMPLES}): the subject must be in view of it and of the others")
     a, b = own[t_idx, j_idx], consensus[t_idx, j_idx]
     w = np.sqrt(q[sensor][t_idx, j_idx] * c_weight[t_idx, j_idx])
+    if joint_weights is not None:
+        w = w * np.asarray(joint_weights, dtype=np.float64)[j_idx]
     block = np.floor((times[t_idx] - times[0]) / block_s).astype(np.int64)
     blocks = np.unique(block)
     if len(blocks) < MIN_BLOCKS:
-        raise CalibrationError(f"the window holds {len(blocks)} s of usable joints (need {MIN_BLOCKS})")
+        raise CalibrationError(f"the window holds {len(blocks) * block_s:.0f} s of usable joints (need {MIN_BLOCKS * block_s:.0f})")
     full = robust_rigid(a, b, w, delta)
     centre = np.asarray(T_world_camera, dtype=np.float64)[:3, 3]
     move = correction_parameters(full.pose, centre)
@@ -249,9 +274,10 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
     n = len(blocks)
     sigma = np.sqrt((n - 1) / n * np.sum((leave - leave.mean(axis=0)) ** 2, axis=0))
     spread = _spread(a, full.weights)
-    problems = constraint_problems(spread, sigma, max_rotation_deg, max_translation_m, min_horizontal_spread)
+    factor = bound_factor([sigma], [n])
+    problems = constraint_problems(spread, sigma, max_rotation_deg, max_translation_m, min_horizontal_spread, factor=factor)
     return SkeletonFit(full.pose, full.pose @ np.asarray(T_world_camera, dtype=np.float64), move, sigma, spread, full.rms,
-                       int(len(a)), n, problems)
+                       int(len(a)), n, problems, factor)
 
 
 def compose(correction: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
@@ -290,7 +316,7 @@ def with_sensor_pose(calib, sensor: str, T_world_camera: np.ndarray):
 
 @dataclass(frozen=True)
 class SkeletonLimits:
-    """PASS limits of the skeleton step (95 % bounds, i.e. 2σ of the block jackknife)."""
+    """PASS limits of the skeleton step (95 % bounds: Student's factor times the block-jackknife σ, ``bound_factor``)."""
 
     position_mm: float = 10.0
     rotation_deg: float = 0.5
@@ -299,7 +325,7 @@ class SkeletonLimits:
 
 def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations: np.ndarray, quality: np.ndarray, sensor: str,
                  baseline: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, limits: SkeletonLimits = SkeletonLimits(),
-                 where: str = ""):
+                 where: str = "", systematic: np.ndarray | None = None):
     """The skeleton calibration step of one sensor, as a ``StepReport`` (the CLI and the operator window both call it).
 
     calib : the lab's ``Calibration`` (the sensor's pose is replaced in the result)
@@ -308,6 +334,8 @@ def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations:
         the fit then measures the *change* of its disagreement (``relative_pose``), which cancels its lasting bias;
         None fits the absolute disagreement (that bias, typically 1–3 cm at the sensor, stays in the result)
     where : a few words saying which window was used (for the notes)
+    systematic : (6,) 1σ (deg × 3, m × 3) of an error the block jackknife cannot see (its windows all share it: e.g. the
+        uncertainty of a view-bias model removed from both windows), added to the jackknife's variance
     """
     from dataclasses import replace as dc_replace
 
@@ -321,14 +349,21 @@ def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations:
     old = cam.T_world_camera
     fit = fit_sensor_pose(old, observations, quality, times, k, min_horizontal_spread=limits.min_horizontal_spread_m)
     new_pose, basis, sigma = fit.T_world_camera, "absolute (no baseline window: the sensor's own lasting bias stays in)", fit.sigma
+    factor = fit.factor
     if baseline is not None:
         b_times, b_obs, b_q = baseline
         base = fit_sensor_pose(old, b_obs, b_q, b_times, k, min_horizontal_spread=0.0)
         new_pose = relative_pose(old, fit.correction, base.correction)
         # the change of two independent estimates: their variances add
         sigma = np.sqrt(fit.sigma ** 2 + base.sigma ** 2)
+        factor = bound_factor([fit.sigma, base.sigma], [fit.blocks, base.blocks])
         basis = f"relative to a baseline window of {b_times[-1] - b_times[0]:.0f} s while the calibration was right"
-    problems = constraint_problems(fit.spread, sigma, limits.rotation_deg, limits.position_mm / 1000, limits.min_horizontal_spread_m)
+    if systematic is not None:
+        # a known-size term: no degrees of freedom lost (Welch–Satterthwaite with n → ∞)
+        factor = bound_factor([sigma, np.abs(systematic)], [fit.blocks if baseline is None else min(fit.blocks, base.blocks), 10 ** 9])
+        sigma = np.sqrt(sigma ** 2 + np.asarray(systematic, dtype=np.float64) ** 2)
+    problems = constraint_problems(fit.spread, sigma, limits.rotation_deg, limits.position_mm / 1000, limits.min_horizontal_spread_m,
+                                   factor=factor)
     translation_sigma, rotation_sigma = float(np.sqrt(np.sum(sigma[3:] ** 2))), float(np.sqrt(np.sum(sigma[:3] ** 2)))
     move = correction_parameters(new_pose @ np.linalg.inv(old), old[:3, 3])
     span = float(times[-1] - times[0]) if len(times) else 0.0
@@ -340,8 +375,8 @@ def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations:
     checks = (
         Check(f"{sensor} moved: optical centre", float(np.linalg.norm(move[3:])) * 1000, "mm"),
         Check(f"{sensor} turned", float(np.linalg.norm(move[:3])), "deg"),
-        Check("position uncertainty (95 %)", 2 * translation_sigma * 1000, "mm", limits.position_mm),
-        Check("rotation uncertainty (95 %)", 2 * rotation_sigma, "deg", limits.rotation_deg),
+        Check("position uncertainty (95 %)", factor * translation_sigma * 1000, "mm", limits.position_mm),
+        Check("rotation uncertainty (95 %)", factor * rotation_sigma, "deg", limits.rotation_deg),
         Check("movement constrains the pose (problems)", float(len(problems)), "", 0.0),
         Check("horizontal spread of the joints", float(fit.spread[2]), "m"),
         Check("robust RMS disagreement", fit.rms * 1000, "mm"),
@@ -350,6 +385,7 @@ def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations:
     notes = (f"window: {where or f'{span:.0f} s'}; {basis}",
              *[f"refused: {p}" for p in problems])
     outcome = (f"{sensor} re-estimated from the skeleton: moved {np.linalg.norm(move[3:]) * 1000:.0f} mm, "
-               f"turned {np.linalg.norm(move[:3]):.2f}° (±{2 * translation_sigma * 1000:.0f} mm, ±{2 * rotation_sigma:.2f}°, 95 %)")
+               f"turned {np.linalg.norm(move[:3]):.2f}° (±{factor * translation_sigma * 1000:.0f} mm, ±{factor * rotation_sigma:.2f}°, 95 %)")
     return StepReport("skeleton", checks, new_calib, notes, True, outcome,
-                      {"move": move, "sigma": sigma, "spread": fit.spread, "problems": problems})
+                      {"move": move, "sigma": sigma, "spread": fit.spread, "problems": problems, "factor": factor,
+                       "bound_m": factor * translation_sigma, "bound_deg": factor * rotation_sigma})

@@ -45,6 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from calibration.skeleton import MIN_QUALITY, leave_one_out_consensus, robust_rigid, weighted_kabsch
 from tracking.errors import CalibrationError
+from tracking.fusion.viewbias import fit_view_bias
 from tracking.skeleton import JOINT_INDEX
 
 
@@ -377,6 +378,30 @@ def _mean_pose(poses: list[np.ndarray]) -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = rots.mean().as_matrix()
     out[:3, 3] = np.mean([p[:3, 3] for p in poses], axis=0)
+    return out
+
+
+def without_view_bias(names: tuple[str, ...], positions: np.ndarray, baseline: tuple[np.ndarray, np.ndarray, np.ndarray],
+                      *windows: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The baseline and each window with the sensors' view bias (fitted on the baseline) removed, for the skeleton step.
+
+    A sensor's joints are pulled toward it along its line of sight by an amount that depends on which way the body faces
+    it (``tracking.fusion.viewbias``); a rigid fit of one sensor onto the others' consensus absorbs that pull, so a
+    baseline and a window in which the subject faced the sensors differently disagree by it even when nothing moved.
+    The pull is fitted on the baseline, while every calibration was right (all sensors, their consensus as the body),
+    and removed from the baseline and from every window: the fit then compares the sensor's pose, not the headings.
+
+    names : K sensors;  positions : (K, 3) their optical centres, world m (the calibration's; a moved sensor's old one)
+    baseline, windows : (times (T,) s, observations (K, T, 25, 3) world m, quality (K, T, 25))
+    returns : [baseline, *windows] in the same form, observations corrected (qualities and times unchanged)
+    """
+    b_times, b_obs, b_q = baseline
+    reference = leave_one_out_consensus(b_obs, b_q, -1)[0]
+    model = fit_view_bias(b_obs, b_q, positions, reference, tuple(names))
+    out = []
+    for times, obs, q in (baseline, *windows):
+        body = leave_one_out_consensus(obs, q, -1)[0]    # every sensor's consensus: the lines of sight and the facing
+        out.append((times, model.correct(tuple(names), obs, body, positions), q))
     return out
 
 
