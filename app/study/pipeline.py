@@ -37,6 +37,21 @@ class StudyOutputs:
     where: str
 
 
+def _figures_on(client, rows: list[dict]) -> dict[str, str] | None:
+    """The subjects' study-report figures drawn as tasks on the cluster (~2 s of matplotlib each, which would otherwise be
+    a serial tail after the steps), or None without a cluster or when that fails (then they are drawn here)."""
+    if client is None:
+        return None
+    from app.study.report import subject_figure, subject_panels
+
+    panels = [(subject, mine, measures) for subject, mine, measures in subject_panels(rows) if measures]
+    try:
+        drawn = client.gather(client.map(subject_figure, [p[1] for p in panels], [p[2] for p in panels], pure=False))
+    except Exception:  # noqa: BLE001 — a lost worker or connection: the report is drawn in this process instead
+        return None
+    return {p[0]: fig for p, fig in zip(panels, drawn)}
+
+
 def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int | None = None, only: tuple[str, ...] = (),
               force: bool = False, progress: Callable[[int, int, dict], None] | None = None,
               started: Callable[[int, str, str | None], None] | None = None) -> StudyOutputs:
@@ -61,23 +76,23 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
         if started:
             started(n_run, where, dashboard_of(client) if client is not None else None)
         run = execute(planned, out_root, client, progress)
+        rows = study_rows(specs, run.results, out_root)
+        parquet, csv = write_table(rows, out_root)
+        report = out_root / "study_report.html"
+        # the report is a function of the study's name, its table and its failures: rebuilt only when one of them changed
+        # (its figures are most of a re-run's time when every step is current: ~8 s of 20 sessions' matplotlib)
+        failures = run.failures()
+        key = hashlib.sha256(repr((REPORT_VERSION, config.study.name, csv.read_bytes(), sorted(map(repr, failures)))).encode()).hexdigest()
+        key_file = report.with_suffix(".key")
+        if not (report.is_file() and key_file.is_file() and key_file.read_text().strip() == key):
+            from app.study.report import build_study_html   # matplotlib: imported only when a report is drawn
+
+            report.write_text(build_study_html(config.study.name, rows, failures, _figures_on(client, rows)), encoding="utf-8")
+            key_file.write_text(key + "\n")
     finally:
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
-    rows = study_rows(specs, run.results, out_root)
-    parquet, csv = write_table(rows, out_root)
-    report = out_root / "study_report.html"
-    # the report is a function of the study's name, its table and its failures: rebuilt only when one of them changed
-    # (its figures are most of a re-run's time when every step is current: ~8 s of 20 sessions' matplotlib)
-    failures = run.failures()
-    key = hashlib.sha256(repr((REPORT_VERSION, config.study.name, csv.read_bytes(), sorted(map(repr, failures)))).encode()).hexdigest()
-    key_file = report.with_suffix(".key")
-    if not (report.is_file() and key_file.is_file() and key_file.read_text().strip() == key):
-        from app.study.report import build_study_html   # matplotlib: imported only when a report is drawn
-
-        report.write_text(build_study_html(config.study.name, rows, failures), encoding="utf-8")
-        key_file.write_text(key + "\n")
     return StudyOutputs(specs, run, rows, parquet, csv, report, n_run, where)
 

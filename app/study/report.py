@@ -131,8 +131,20 @@ def _trend_text(t: Trend, per: float) -> str:
     return f"{t.slope * per:+.2f}{ci} per {t.unit}"
 
 
-def build_study_html(title: str, rows: list[dict], failures: list[dict]) -> str:
-    """The whole study report as one HTML string."""
+def subject_panels(rows: list[dict]) -> list[tuple[str, list[dict], list[Measure]]]:
+    """Per subject (sorted): its rows and the measures it has a value of (what ``subject_figure`` draws)."""
+    panels = []
+    for subject in sorted({r["subject"] for r in rows}):
+        mine = [r for r in rows if r["subject"] == subject]
+        panels.append((subject, mine, [m for m in MEASURES if any(math.isfinite(_float(r.get(m.column))) for r in mine)]))
+    return panels
+
+
+def build_study_html(title: str, rows: list[dict], failures: list[dict], figures: dict[str, str] | None = None) -> str:
+    """The whole study report as one HTML string.
+
+    figures : subject → its ``subject_figure`` (base64 PNG), when drawn elsewhere (on a cluster's workers); else drawn here
+    """
     from tracking.analysis.report import STYLE
 
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{escape(title)}</title><style>{STYLE}"
@@ -146,12 +158,10 @@ def build_study_html(title: str, rows: list[dict], failures: list[dict]) -> str:
         parts.append("<h2>Sessions with errors</h2><ul>" + "".join(
             f"<li class='worsening'>{escape(f['session'])} — {escape(f['step'])}: {escape(str(f.get('error', '')))}</li>"
             for f in failures) + "</ul>")
-    for subject in subjects:
-        mine = [r for r in rows if r["subject"] == subject]
+    for subject, mine, measures in subject_panels(rows):
         parts.append(f"<section class='take'><h2>Subject {escape(subject)}</h2>")
         x, _, unit = _axis(mine)
         per = 7.0 if unit == "week" else 1.0
-        measures = [m for m in MEASURES if any(math.isfinite(_float(r.get(m.column))) for r in mine)]
         trends = "".join(
             f"<tr><th>{escape(m.label)}</th><td>{_trend_text(t, per)}</td><td class='{v.split()[0]}'>{escape(v)}</td></tr>"
             for m in measures for t in [trend(x, np.array([m.sign * _float(r.get(m.column)) for r in mine]), unit)]
@@ -171,7 +181,8 @@ def build_study_html(title: str, rows: list[dict], failures: list[dict]) -> str:
         if measures:
             from tracking.analysis.report import _img
 
-            parts.append(_img(subject_figure(mine, measures), f"Measures of {subject} across sessions, with trends"))
+            figure = (figures or {}).get(subject) or subject_figure(mine, measures)
+            parts.append(_img(figure, f"Measures of {subject} across sessions, with trends"))
         parts.append("</section>")
     parts.append("</body></html>")
     return "\n".join(parts)

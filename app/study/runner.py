@@ -21,7 +21,7 @@ from pathlib import Path
 
 from app.study import cache
 from app.study.discover import SessionSpec
-from app.study.steps import STAGES, STEPS, UPSTREAM, applies, run_step, step_key
+from app.study.steps import PRIORITY, STAGES, STEPS, UPSTREAM, applies, run_step, step_key
 
 log = logging.getLogger(__name__)
 
@@ -88,9 +88,26 @@ def plan(specs: list[SessionSpec], out_root: Path, only: tuple[str, ...] = (), f
     return out
 
 
+#: Dask settings of the LocalCluster a study starts: its default periodic work is not free on a machine the workers
+#: keep busy.  Measured on one worker running ~10 s of matplotlib (CPU of the worker beyond the task's own thread /
+#: of the client process, which holds the scheduler and the nannies): the defaults 25-31 % / 1.9-2.8 s, these 2.4 % /
+#: 0.34 s.  The statistical profiler samples every thread's stack every 10 ms (the dashboard's profile page stays
+#: empty without it); the event-loop tick runs every 20 ms in every process; the nanny reads its worker's memory every
+#: 100 ms (the memory limit is still enforced, within a second); the system monitor and work stealing run less often.
+#: Workers of an existing cluster (``--scheduler``) keep their own settings (docs/study.md says which to set).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.scheduler.work-stealing-interval": "500ms",
+}
+
+
 def open_client(scheduler: str | None = None, workers: int | None = None):
     """(client, cluster): a Client of ``scheduler`` (then cluster is None), else of a new LocalCluster on 127.0.0.1
-    with ``workers`` single-threaded worker processes (default: one per core)."""
+    with ``workers`` single-threaded worker processes (default: one per core) and ``LOCAL_CLUSTER_CONFIG``."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -101,9 +118,10 @@ def open_client(scheduler: str | None = None, workers: int | None = None):
         dashboard = "127.0.0.1:0"
     except ImportError:
         dashboard = None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=dashboard, silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # read when the scheduler, nannies and workers are made
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=dashboard, silence_logs=logging.ERROR)
+        return Client(cluster), cluster
 
 
 def dashboard_of(client) -> str | None:
@@ -137,6 +155,14 @@ def execute(planned: dict[tuple[str, str], Planned], out_root: Path, client=None
         name, step = k
         return [values.get((name, u), {"status": "not applicable"}) for u in UPSTREAM[step]]
 
+    if any(planned[k].step == "kinematics" for k in todo):
+        # the OpenSim child (kept for all of this process's or worker's sessions) imports OpenSim while the fusions run
+        from tracking.analysis.opensim_process import prestart
+
+        if client is None:
+            prestart()
+        else:
+            client.run(prestart)
     if client is None:
         try:
             for i, k in enumerate(todo):
@@ -155,7 +181,7 @@ def execute(planned: dict[tuple[str, str], Planned], out_root: Path, client=None
         for k in todo:  # dependency order: a step's upstream futures exist before it is submitted
             p = planned[k]
             fut = client.submit(run_step, p.step, p.spec, str(out_root), p.key, *upstream_of(k, values),
-                                key=f"{p.step}-{p.spec.slug}-{p.key[:12]}", pure=False)
+                                key=f"{p.step}-{p.spec.slug}-{p.key[:12]}", pure=False, priority=PRIORITY[p.step])
             futures[fut] = k
             values[k] = fut
         try:

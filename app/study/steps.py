@@ -22,6 +22,7 @@ import numpy as np
 
 from app.study import cache
 from app.study.discover import SessionSpec
+from tracking.childcall import children_cpu
 
 #: Steps in dependency order, and what each needs.
 STEPS = ("fuse", "measures", "validate", "kinematics", "report")
@@ -31,6 +32,10 @@ UPSTREAM = {"fuse": (), "measures": ("fuse",), "validate": ("fuse",), "kinematic
 OPTIONAL = {"report": ("validate", "kinematics")}
 #: ``--only`` stages → steps.  The table's measures come with the fusion.
 STAGES = {"fuse": ("fuse", "measures"), "validate": ("validate",), "kinematics": ("kinematics",), "report": ("report",)}
+#: Dask priority of each step (higher first among the ready tasks): every fusion first, as each unblocks its session,
+#: then the longest steps (OpenSim ~5 s of CPU per 6 s take, the session report ~3.5 s), the short ones in between, so
+#: that the run ends on short tasks instead of one worker finishing a long one while the other waits.
+PRIORITY = {"fuse": 40, "kinematics": 30, "report": 20, "validate": 10, "measures": 10}
 #: Bump a step's version when its code changes what it writes: the cache then redoes it.
 STEP_VERSION = {"fuse": 1, "measures": 1, "validate": 1, "kinematics": 1, "report": 1}
 
@@ -183,7 +188,8 @@ def run_step(step: str, spec: SessionSpec, out_root: str, key: str, *upstream: d
     bad = [u for u in UPSTREAM[step] if u not in OPTIONAL.get(step, ()) and named.get(u, {}).get("status") != "ok"]
     if bad:
         return {"step": step, "session": spec.name, "key": key, "status": "skipped", "error": f"{bad[0]} did not succeed"}
-    started, cpu = time.perf_counter(), time.process_time()
+    # CPU of this process and of the child processes it waited for (OpenSim, the C3D reader); a worker runs one task at a time
+    started, cpu, cpu_children = time.perf_counter(), time.process_time(), children_cpu()
     tmp = cache.begin(root, spec, step)
     try:
         work = _WORK[step]
@@ -197,7 +203,7 @@ def run_step(step: str, spec: SessionSpec, out_root: str, key: str, *upstream: d
         return {"step": step, "session": spec.name, "key": key, "status": "failed", "error": error,
                 "traceback": "" if isinstance(exc, RehabvrError) else traceback.format_exc(limit=6)}
     result = {"step": step, "session": spec.name, "key": key, "status": "ok", "wall_s": time.perf_counter() - started,
-              "cpu_s": time.process_time() - cpu, **data}
+              "cpu_s": time.process_time() - cpu, "child_cpu_s": children_cpu() - cpu_children, **data}
     result = json.loads(json.dumps(result, default=float))  # plain floats, as a later run reads them from the cache
     cache.commit(root, spec, step, tmp, result)
     return result

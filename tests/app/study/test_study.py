@@ -182,6 +182,14 @@ def test_localcluster_with_two_workers_and_in_process_give_identical_tables(stud
     a, b = read_table(local.table).to_pylist(), read_table(cluster.table).to_pylist()
     assert len(a) == len(SESSIONS) + 1
     _same_rows(a, b, (study.resolve(), (tmp_path / "copy").resolve()))
+    # the study report's figures were drawn on the workers there, here in this process: the same pages
+    pages = [o.report.read_text(encoding="utf-8").replace(str(root.resolve()), "STUDY")
+             for o, root in ((local, study), (cluster, tmp_path / "copy"))]
+    assert pages[0] == pages[1] and pages[0].count("<img") == 2
+    # OpenSim runs in a child kept by each process: its CPU is counted in the step's result
+    for out in (local, cluster):
+        kin = [r for (_, step), r in out.run.results.items() if step == "kinematics" and r["status"] == "ok"]
+        assert len(kin) == len(SESSIONS) and all(r["child_cpu_s"] > 0.1 for r in kin), [r["child_cpu_s"] for r in kin]
 
 
 class _Dom(HTMLParser):
@@ -232,3 +240,23 @@ def test_study_command_writes_the_table_and_a_report_chromium_shows(study, capsy
                    check=False)
     pixels = np.asarray(Image.open(shot).convert("L"), dtype=float)
     assert pixels.shape[1] == 1100 and pixels.std() > 10  # tables and figures, not a blank page
+
+
+def _worker_settings() -> tuple:
+    import dask
+
+    return dask.config.get("distributed.worker.profile.enabled"), dask.config.get("distributed.admin.tick.interval")
+
+
+def test_the_studys_localcluster_runs_without_the_profiler_and_the_fast_ticks():
+    from app.study.runner import LOCAL_CLUSTER_CONFIG, open_client
+
+    client, cluster = open_client(workers=1)
+    try:
+        settings = set(client.run(_worker_settings).values())
+        scheduler_tick = cluster.scheduler._tick_interval  # the scheduler (in this process) got them too
+    finally:
+        client.close()
+        cluster.close()
+    assert settings == {(False, LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"])}
+    assert scheduler_tick == 1.0
