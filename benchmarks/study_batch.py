@@ -11,13 +11,19 @@ Then the same study is run three times, each into its own copy of the folder:
    their start-up is inside the timed run);
 3. the LocalCluster copy again with nothing changed (warm: every step is current, no cluster starts).
 
-Printed: wall time and CPU time (this process's user+sys, plus the workers' from their own
-``resource.getrusage``) of each run, the speed-up (target ≥ 1.7×), the warm run against the
-first (target ≤ 5 %), each worker's peak resident memory, the machine's load (``uptime``) before
-and after, and whether the two cold runs wrote identical tables.  The machine is shared: under
-load, the wall times and the speed-up are distorted, the CPU times much less so.
+Printed: wall time and CPU time of each run (user+sys of the run's process and of every process
+under it: the LocalCluster's scheduler and nannies live in this process, its workers and their
+OpenSim children are its descendants, counted when they end, and a live OpenSim child's CPU is
+reported with each of its answers), the speed-up (target ≥ 1.7×) and the CPU ratio of the two
+runs, the warm run against the first (target ≤ 5 %), the CPU of each step summed over the
+sessions (in the step's process and in its children), per worker its CPU and memory at start-up
+and at the end (its peak RSS and its OpenSim child's), how busy the workers were (Dask's task
+stream) and how long the first to run out of tasks waited for the last, the load average before,
+after and during each run, and whether the two cold runs wrote identical tables.  The machine is
+shared: under load, the wall times and the speed-up are distorted, the CPU times much less so.
 
     .venv/bin/python benchmarks/study_batch.py [--quick] [--sessions N] [--keep DIR]
+    .venv/bin/python benchmarks/study_batch.py --dask-overhead
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import resource
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -50,38 +57,163 @@ def make_study(root: Path, sessions: int, duration: float) -> None:
     (root / "study.toml").write_text('[study]\nname = "benchmark study"\n', encoding="utf-8")
 
 
-def worker_usage(client) -> dict[str, tuple[float, float]]:
-    """Per worker: (user+sys CPU seconds, peak RSS MiB) from the worker process itself."""
+def worker_usage() -> tuple[float, float, float, float]:
+    """In a worker: (its user+sys CPU s, its children's — the OpenSim child included — s, its peak RSS MiB, its OpenSim
+    child's peak RSS MiB)."""
+    from tracking import childcall
 
-    def usage():
-        r = resource.getrusage(resource.RUSAGE_SELF)
-        return r.ru_utime + r.ru_stime, r.ru_maxrss / 1024.0
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    child_rss = max((s.peak_rss_mib for s in list(childcall._ALL)), default=0.0)
+    return r.ru_utime + r.ru_stime, childcall.children_cpu(), r.ru_maxrss / 1024.0, child_rss
 
-    return client.run(usage)
+
+class LoadSampler:
+    """The 1-minute load average every few seconds while a run goes on (the machine is shared)."""
+
+    def __init__(self, every: float = 5.0) -> None:
+        self.samples: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, args=(every,), daemon=True)
+
+    def _loop(self, every: float) -> None:
+        while not self._stop.is_set():
+            self.samples.append(os.getloadavg()[0])
+            self._stop.wait(every)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def text(self) -> str:
+        return f"load {min(self.samples):.1f}-{max(self.samples):.1f} (mean {sum(self.samples) / len(self.samples):.1f})"
+
+
+def _cpu_here() -> float:
+    """User+sys CPU s of this process and of all its children (finished ones, and live server children so far)."""
+    from tracking import childcall
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime + childcall.children_cpu()
 
 
 def timed_run(study: Path, workers: int) -> dict:
-    """Run the study; wall, this process's CPU, and (LocalCluster) the workers' CPU and peak memory."""
+    """Run the study; wall, CPU (this process and every process under it: the LocalCluster's workers and their OpenSim
+    children are its descendants), the load during the run, per worker its CPU and peak memory (at start-up and at the
+    end) and the task stream (LocalCluster)."""
     from app.study import pipeline, runner
+    from tracking import childcall
 
-    usage: dict = {}
-    real_execute = runner.execute
+    info: dict = {"workers": {}, "start": {}, "stream": []}
+    real_open = runner.open_client
 
-    def execute_and_measure(planned, out_root, client=None, progress=None):
-        run = real_execute(planned, out_root, client, progress)
-        if client is not None:
-            usage.update(worker_usage(client))
-        return run
+    def open_and_watch(scheduler=None, n=None):
+        from distributed import get_task_stream
 
-    pipeline.execute = execute_and_measure
+        client, cluster = real_open(scheduler, n)
+        client.wait_for_workers(n or 1)
+        info["start"] = client.run(worker_usage)
+        stream = get_task_stream(client)
+        stream.__enter__()
+        real_close = client.close
+
+        def close(*a, **k):  # after the steps and the study report's figures, before the workers go
+            info["workers"] = client.run(worker_usage)
+            stream.__exit__(None, None, None)
+            info["stream"] = stream.data
+            return real_close(*a, **k)
+
+        client.close = close
+        return client, cluster
+
+    pipeline.open_client = open_and_watch
     try:
-        r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        out = pipeline.run_study(study, workers=workers)
-        wall = time.perf_counter() - t0
-        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        with LoadSampler() as load:
+            c0, t0 = _cpu_here(), time.perf_counter()
+            out = pipeline.run_study(study, workers=workers)
+            childcall.close_servers()  # the in-process run's OpenSim child: ended, so its CPU is counted
+            wall = time.perf_counter() - t0
+            cpu = _cpu_here() - c0
     finally:
-        pipeline.execute = real_execute
-    return {"out": out, "wall": wall, "cpu": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), "workers": usage}
+        pipeline.open_client = real_open
+    return {"out": out, "wall": wall, "cpu": cpu, "load": load.text(), **info}
+
+
+def step_cpu(run) -> dict[str, tuple[int, float, float]]:
+    """Per step, over the sessions it ran on: (count, CPU s in the step's process, CPU s in its child processes)."""
+    out: dict[str, list] = {}
+    ran = set(run.ran)
+    for (session, step), r in run.results.items():
+        if r.get("status") == "ok" and (session, step) in ran:
+            a = out.setdefault(step, [0, 0.0, 0.0])
+            a[0] += 1
+            a[1] += r.get("cpu_s", 0.0)
+            a[2] += r.get("child_cpu_s", 0.0)
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def stream_summary(stream: list[dict]) -> str:
+    """Busy share of the workers between the first task's start and the last one's end, and the idle tail."""
+    spans: dict[str, list[tuple[float, float]]] = {}
+    for t in stream:
+        for ss in t.get("startstops", ()):
+            if ss.get("action") == "compute":
+                spans.setdefault(t["worker"], []).append((ss["start"], ss["stop"]))
+    if not spans:
+        return "no task stream"
+    first = min(a for v in spans.values() for a, _ in v)
+    last = max(b for v in spans.values() for _, b in v)
+    busy = sum(b - a for v in spans.values() for a, b in v)
+    tail = last - min(max(b for _, b in v) for v in spans.values())
+    return (f"tasks computing {100 * busy / (len(spans) * (last - first)):.0f} % of the {len(spans)} workers' time over "
+            f"{last - first:.0f} s; the first worker to run out of tasks waited {tail:.1f} s for the last one")
+
+
+def _draw_figures(n: int) -> float:
+    """A task of ``n`` matplotlib figures; the CPU seconds of the task's own thread."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = time.thread_time()
+    for _ in range(n):
+        fig, axes = plt.subplots(4, 1)
+        for a in axes:
+            a.plot(range(100))
+        fig.savefig(io.BytesIO(), format="png")
+        plt.close(fig)
+    return time.thread_time() - t
+
+
+def _process_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def dask_overhead(repeats: int = 2, figures: int = 25) -> None:
+    """What Dask's own periodic work costs around a busy task: one worker, Dask's defaults against the study's
+    ``LOCAL_CLUSTER_CONFIG``; the worker's CPU beyond the task's thread, and the client process's (scheduler, nanny)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from app.study.runner import LOCAL_CLUSTER_CONFIG
+
+    for i in range(repeats):
+        for name, config in (("Dask defaults", {}), ("LOCAL_CLUSTER_CONFIG", LOCAL_CLUSTER_CONFIG)):
+            with dask.config.set(config), LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                                       dashboard_address=None) as lc, Client(lc) as client:
+                client.submit(_draw_figures, 1, pure=False).result()  # imports
+                w0, c0 = next(iter(client.run(_process_cpu).values())), _process_cpu()
+                task = client.submit(_draw_figures, figures, pure=False).result()
+                w1, c1 = next(iter(client.run(_process_cpu).values())), _process_cpu()
+            print(f"run {i + 1}, {name:21s}: task {task:5.2f} s CPU; the worker beyond it {100 * (w1 - w0 - task) / task:5.1f} %; "
+                  f"the client process (scheduler, nanny) {c1 - c0:.2f} s   load {os.getloadavg()[0]:.1f}")
 
 
 def uptime() -> str:
@@ -93,7 +225,12 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="6 s sessions instead of 15 s")
     parser.add_argument("--sessions", type=int, default=20)
     parser.add_argument("--keep", metavar="DIR", help="make the study in DIR and keep it (default: a temporary folder)")
+    parser.add_argument("--dask-overhead", action="store_true",
+                        help="only measure what Dask's periodic work costs around a busy task (defaults vs the study's settings)")
     args = parser.parse_args()
+    if args.dask_overhead:
+        dask_overhead()
+        return 0
     os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "app" / "data" / "lsl_loopback.cfg"))
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rehabvr-study-"))
     template = base / "template"
@@ -122,14 +259,29 @@ def main() -> int:
     steps = len(local["out"].run.ran)
     failed = len(local["out"].run.failures()) + len(cluster["out"].run.failures())
     print(f"{args.sessions} sessions, {steps} steps, {failed} failed")
-    print(f"in-process      wall {local['wall']:7.1f} s   CPU {local['cpu']:7.1f} s")
-    worker_cpu = sum(c for c, _ in cluster["workers"].values())
-    print(f"LocalCluster 2  wall {cluster['wall']:7.1f} s   CPU {cluster['cpu']:7.1f} s here + {worker_cpu:.1f} s in the workers")
-    print(f"speed-up        {local['wall'] / cluster['wall']:.2f}x (target >= 1.7x)")
-    print(f"warm re-run     wall {warm['wall']:7.2f} s = {100 * warm['wall'] / cluster['wall']:.1f} % of the first run (target <= 5 %); "
+    print("CPU = user+sys of the run's process and every process under it (workers, OpenSim and C3D children)")
+    print(f"in-process      wall {local['wall']:7.1f} s   CPU {local['cpu']:7.1f} s   {local['load']}")
+    print(f"LocalCluster 2  wall {cluster['wall']:7.1f} s   CPU {cluster['cpu']:7.1f} s   {cluster['load']}")
+    print(f"speed-up        {local['wall'] / cluster['wall']:.2f}x (target >= 1.7x); "
+          f"CPU LocalCluster / in-process {cluster['cpu'] / local['cpu']:.2f}")
+    print(f"warm re-run     wall {warm['wall']:7.2f} s = {100 * warm['wall'] / cluster['wall']:.1f} % of the LocalCluster run, "
+          f"{100 * warm['wall'] / local['wall']:.1f} % of the in-process one (target <= 5 %); CPU {warm['cpu']:.1f} s; "
           f"{len(warm['out'].run.ran)} steps ran, {warm['out'].where}")
-    for address, (cpu, rss) in sorted(cluster["workers"].items()):
-        print(f"worker {address}: CPU {cpu:.1f} s, peak RSS {rss:.0f} MiB")
+    print("CPU per step, summed over sessions (in the step's process + in its children):")
+    a, b = step_cpu(local["out"].run), step_cpu(cluster["out"].run)
+    for step in sorted(set(a) | set(b)):
+        (n, p, c), (_, q, d) = a.get(step, (0, 0.0, 0.0)), b.get(step, (0, 0.0, 0.0))
+        print(f"  {step:10s} x{n:2d}  in-process {p:6.1f} + {c:6.1f} s   LocalCluster {q:6.1f} + {d:6.1f} s")
+    total_a = sum(p + c for _, p, c in a.values())
+    total_b = sum(p + c for _, p, c in b.values())
+    print(f"  steps' total: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s; the rest of each run's CPU is the "
+          f"plan, table, study report, and (LocalCluster) scheduler, nannies and worker start-up")
+    for address in sorted(cluster["workers"]):
+        cpu0, _, rss0, _ = cluster["start"].get(address, (0.0, 0.0, 0.0, 0.0))
+        cpu, kids, rss, child_rss = cluster["workers"][address]
+        print(f"worker {address}: at start-up CPU {cpu0:.1f} s, {rss0:.0f} MiB; at the end CPU {cpu:.1f} s + {kids:.1f} s "
+              f"in its children, peak RSS {rss:.0f} MiB + its OpenSim child's {child_rss:.0f} MiB")
+    print(f"LocalCluster task stream: {stream_summary(cluster['stream'])}")
     print(f"this process's peak RSS (in-process run included): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     same = (base / "inprocess" / "results" / "study.csv").read_text() == (base / "cluster" / "results" / "study.csv").read_text()
     print(f"tables identical (in-process vs LocalCluster): {'yes' if same else 'NO'}")
