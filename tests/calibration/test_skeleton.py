@@ -108,3 +108,36 @@ def test_too_little_data_is_a_calibration_error(rng):
     q[:] = 0
     with pytest.raises(CalibrationError, match="joint samples"):
         fit_sensor_pose(POSE, obs, q, np.arange(truth.shape[0]) / RATE, 1)
+
+
+def test_the_95_percent_bound_uses_students_factor_for_few_blocks():
+    from scipy.stats import t
+
+    from calibration.skeleton import bound_factor
+
+    one = np.full(6, 0.01)
+    assert bound_factor([one], [10]) == pytest.approx(t.ppf(0.975, 9))           # 2.26, not 1.96, from ten blocks
+    assert bound_factor([one], [100000]) == pytest.approx(1.96, abs=0.01)
+    # two independent estimates of equal σ from 10 and 15 blocks: Welch–Satterthwaite ν = 4 / (1/9 + 1/14) ≈ 21.9
+    assert bound_factor([one, one], [10, 15]) == pytest.approx(t.ppf(0.975, 4 / (1 / 9 + 1 / 14)))
+    # a known-size term (n → ∞) adds no uncertainty about the uncertainty
+    assert bound_factor([one, one], [10, 10 ** 9]) < bound_factor([one], [10])
+
+
+def test_a_systematic_term_widens_the_steps_bound_and_can_refuse_it(rng):
+    from calibration.files import Calibration
+    from calibration.skeleton import run_skeleton
+    from tracking.sim.layout import default_layout
+
+    layout = default_layout()
+    names = tuple(c.name for c in layout.cameras)
+    truth = _walk(rng, 20.0, 0.9)
+    before, q = _sensors(truth, rng, 0.01)
+    after, _ = _sensors(_walk(rng, 20.0, 0.9), rng, 0.01)
+    t = np.arange(truth.shape[0]) / RATE
+    calib = Calibration(layout.cameras)
+    plain = run_skeleton(calib, names, t, after, q, names[1], (t, before, q))
+    wide = run_skeleton(calib, names, t, after, q, names[1], (t, before, q), systematic=np.array([0.3, 0.3, 0.3, 0.01, 0.01, 0.01]))
+    assert plain.passed, [(c.label, c.value) for c in plain.checks]
+    assert wide.values["bound_m"] > plain.values["bound_m"] + 0.02 and wide.values["bound_deg"] > 1.0
+    assert not wide.passed and any("too uncertain" in p for p in wide.values["problems"])

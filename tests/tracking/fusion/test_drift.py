@@ -9,6 +9,7 @@ import pytest
 from calibration.skeleton import move_as_pose
 from tests.calibration.test_skeleton import POSE, RATE, _walk
 from calibration.frames import transform_points
+from calibration.rigid import pose_difference
 from tracking.fusion.drift import DriftMonitor, DriftSettings
 
 NAMES = ("kinect_1", "kinect_2", "kinect_3", "kinect_4")
@@ -117,3 +118,55 @@ def test_realtime_fusion_feeds_the_monitor_and_trusts_a_bumped_sensor_less():
     assert seen and seen[0][1] == "kinect_2" and 28.0 < seen[0][0] < 38.0, seen
     assert {s for _, s in seen} == {"kinect_2"}
     assert fusion.drift.weights(["kinect_2", "kinect_1"]).tolist() == [fusion.drift.monitor.settings.down_weight, 1.0]
+
+
+def _facing_take(rng, headings_deg: np.ndarray, sensors: np.ndarray, pull_depth: np.ndarray, pull_cos2: float, noise=0.005):
+    """(K, T, 25, 3) four sensors' views of a body that faces ``headings_deg`` (one per instant), each joint pulled toward
+    the sensor along its line of sight by depth_k + pull_cos2 · cos 2φ (φ: facing vs the direction to the sensor)."""
+    from tracking.skeleton import JOINT_INDEX as J
+
+    local = np.column_stack([rng.uniform(-0.12, 0.12, 25), rng.uniform(-0.25, 0.25, 25), np.linspace(0.05, 1.7, 25)])
+    local[J["HipLeft"]], local[J["HipRight"]], local[J["SpineBase"]] = (0.0, 0.1, 0.9), (0.0, -0.1, 0.9), (0.0, 0.0, 0.95)
+    psi = np.radians(headings_deg)
+    rot = np.stack([np.stack([np.cos(psi), -np.sin(psi), 0 * psi], -1), np.stack([np.sin(psi), np.cos(psi), 0 * psi], -1),
+                    np.stack([0 * psi, 0 * psi, 1 + 0 * psi], -1)], axis=1)              # (T, 3, 3) yaw; local +x faces
+    centre = np.column_stack([0.6 * np.cos(psi / 3), 0.6 * np.sin(psi / 2), 0 * psi])   # wanders over the floor
+    truth = np.einsum("tij,kj->tki", rot, local) + centre[:, None]
+    facing = rot[:, :2, 0]
+    out = []
+    for eye, depth in zip(sensors, pull_depth):
+        u = eye - truth
+        u /= np.linalg.norm(u, axis=-1, keepdims=True)
+        to = eye[:2] - truth[:, J["SpineBase"], :2]
+        cos = np.sum(facing * to, axis=1) / np.linalg.norm(to, axis=1)
+        pull = depth + pull_cos2 * (2 * cos ** 2 - 1)                                  # cos 2φ = 2 cos² φ − 1
+        out.append(truth + pull[:, None, None] * u + rng.normal(0, noise, truth.shape))
+    return np.array(out), np.ones((len(sensors), len(truth), 25))
+
+
+def test_view_bias_fitted_on_the_baseline_is_removed_before_the_skeleton_fit(rng):
+    """A still sensor whose view of the body depends on the subject's heading: baseline turning every way, the window
+    facing one way.  Without the bias removed the step finds a move that did not happen; with it, it does not."""
+    from calibration.frames import make_pose
+    from calibration.skeleton import fit_sensor_pose, relative_pose
+    from tracking.fusion.drift import without_view_bias
+
+    sensors = np.array([[3.0, 0.0, 1.5], [0.0, 3.0, 1.5], [-3.0, 0.0, 1.5], [0.0, -3.0, 1.5]])
+    depth = np.array([0.01, -0.01, 0.02, 0.0])
+    n = int(20 * RATE)
+    before = _facing_take(rng, np.linspace(0, 720, n), sensors, depth, 0.04)
+    after = _facing_take(rng, 20 + 15 * np.sin(np.linspace(0, 12, n)), sensors, depth, 0.04)
+    times = np.arange(n) / RATE
+    pose = make_pose(np.eye(3), sensors[1])
+
+    def move(b, a):
+        fb = fit_sensor_pose(pose, b[0], b[1], times, 1, min_horizontal_spread=0.0)
+        fa = fit_sensor_pose(pose, a[0], a[1], times, 1, min_horizontal_spread=0.0)
+        return pose_difference(relative_pose(pose, fa.correction, fb.correction), pose)
+
+    raw = move(before, after)
+    (_, b_obs, b_q), (_, a_obs, a_q) = without_view_bias(NAMES, sensors, (times, *before), (times, *after))
+    fixed = move((b_obs, b_q), (a_obs, a_q))
+    assert raw[0] > 0.01, raw                      # the heading change alone looks like a centimetre-size move
+    assert fixed[0] < raw[0] / 3 and fixed[0] < 0.006 and fixed[1] < 0.15, (raw, fixed)
+    np.testing.assert_array_equal(b_q, before[1])  # qualities untouched
