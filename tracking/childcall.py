@@ -262,6 +262,18 @@ def close_servers() -> None:
 atexit.register(close_servers)
 
 
+def peak_rss_mib() -> float:
+    """This process's peak resident memory, MiB: Linux's VmHWM, which starts afresh at exec (``ru_maxrss`` of a child
+    made by fork and exec can keep the parent's resident size at the fork), else ``ru_maxrss``."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def children_cpu() -> float:
     """User+sys CPU seconds of this process's children: those waited for, and the live server children's so far."""
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -315,7 +327,7 @@ def _serve(preload: list[str]) -> int:
         module, qualname, args, kwargs = pickle.loads(message)
         answer = _answer(_call(module, qualname, args, kwargs), qualname)
         me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-        _write_message(answers, pickle.dumps((me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, me.ru_maxrss / 1024.0, answer)))
+        _write_message(answers, pickle.dumps((me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, peak_rss_mib(), answer)))
     return 0
 
 
