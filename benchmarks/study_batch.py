@@ -29,6 +29,7 @@ shared: under load, the wall times and the speed-up are distorted, the CPU times
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import resource
 import shutil
@@ -64,7 +65,7 @@ def worker_usage() -> tuple[float, float, float, float]:
 
     r = resource.getrusage(resource.RUSAGE_SELF)
     child_rss = max((s.peak_rss_mib for s in list(childcall._ALL)), default=0.0)
-    return r.ru_utime + r.ru_stime, childcall.children_cpu(), r.ru_maxrss / 1024.0, child_rss
+    return r.ru_utime + r.ru_stime, childcall.children_cpu(), childcall.peak_rss_mib(), child_rss
 
 
 class LoadSampler:
@@ -121,6 +122,7 @@ def timed_run(study: Path, workers: int) -> dict:
         real_close = client.close
 
         def close(*a, **k):  # after the steps and the study report's figures, before the workers go
+            client.close = real_close
             info["workers"] = client.run(worker_usage)
             stream.__exit__(None, None, None)
             info["stream"] = stream.data
@@ -231,6 +233,7 @@ def main() -> int:
     if args.dask_overhead:
         dask_overhead()
         return 0
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "app" / "data" / "lsl_loopback.cfg"))
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rehabvr-study-"))
     template = base / "template"
@@ -282,7 +285,9 @@ def main() -> int:
         print(f"worker {address}: at start-up CPU {cpu0:.1f} s, {rss0:.0f} MiB; at the end CPU {cpu:.1f} s + {kids:.1f} s "
               f"in its children, peak RSS {rss:.0f} MiB + its OpenSim child's {child_rss:.0f} MiB")
     print(f"LocalCluster task stream: {stream_summary(cluster['stream'])}")
-    print(f"this process's peak RSS (in-process run included): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    from tracking.childcall import peak_rss_mib
+
+    print(f"this process's peak RSS (in-process run included): {peak_rss_mib():.0f} MiB")
     same = (base / "inprocess" / "results" / "study.csv").read_text() == (base / "cluster" / "results" / "study.csv").read_text()
     print(f"tables identical (in-process vs LocalCluster): {'yes' if same else 'NO'}")
     if not args.keep:

@@ -52,6 +52,17 @@ def _figures_on(client, rows: list[dict]) -> dict[str, str] | None:
     return {p[0]: fig for p, fig in zip(panels, drawn)}
 
 
+def _end_opensim_children(client) -> None:
+    """End the OpenSim child each worker kept (~150 MB each; a worker of a lasting cluster would hold it idle), so that
+    it exits with its CPU counted by its worker; a worker that cannot be reached ends its child when it goes itself."""
+    from tracking.childcall import close_servers
+
+    try:
+        client.run(close_servers)
+    except Exception:  # noqa: BLE001 — a lost worker or connection
+        pass
+
+
 def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int | None = None, only: tuple[str, ...] = (),
               force: bool = False, progress: Callable[[int, int, dict], None] | None = None,
               started: Callable[[int, str, str | None], None] | None = None) -> StudyOutputs:
@@ -91,6 +102,7 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
             key_file.write_text(key + "\n")
     finally:
         if client is not None:
+            _end_opensim_children(client)
             client.close()
         if cluster is not None:
             cluster.close()
