@@ -130,61 +130,106 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
 def joint_point_to_plane(clouds: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray], fixed: str, distance: float,
                          iterations: int = 30, samples: int = 3000, max_normal_angle_deg: float = 35.0,
                          rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
-    """Multi-view point-to-plane registration: every pose at once, ``fixed`` held still.
+    """Multi-view point-to-plane registration: every pose at once, ``fixed`` held still (``joint_registration``
+    without depth offsets)."""
+    return joint_registration(clouds, poses, fixed, distance, iterations, samples, max_normal_angle_deg, rng)[0]
+
+
+def joint_registration(clouds: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray], fixed: str, distance: float,
+                       iterations: int = 30, samples: int = 3000, max_normal_angle_deg: float = 35.0,
+                       rng: np.random.Generator | None = None, offset_sigma: dict[str, float] | None = None,
+                       residual_sigma: float = 0.003) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Multi-view point-to-plane registration: every pose at once, ``fixed`` held still, and optionally a depth-offset
+    correction per free camera.
 
     clouds : name → (points (N, 3), oriented normals (N, 3)) in that camera's own frame, metres
     poses : name → (4, 4) T_world_camera start poses
+    offset_sigma : name → prior σ (m) of a correction δ to that camera's depth offset (its intrinsics bound / 1.96);
+        None: no offsets.  A point's range shrinks by δ along its ray û: p ← p − δ û.
+    residual_sigma : σ (m) of a point-to-plane residual, to weigh the prior (δ/σ_δ)² against Σ (r/σ_r)²
+    returns : (poses, δ per camera, metres; 0 for the fixed camera and without ``offset_sigma``)
+
     Each iteration pairs every camera's points with every other camera's surface and solves one
     linear system for all small world-frame increments δ_i = (ω_i, t_i), T_i ← exp(δ_i) T_i:
-    n·(p − q) + ω_i·(p × n) + t_i·n − ω_j·(q × n) − t_j·n = 0   (Low 2004, extended to many views).
+    n·(p − q) + ω_i·(p × n) + t_i·n − ω_j·(q × n) − t_j·n = 0   (Low 2004, extended to many views);
+    with offsets, p = R_i (p_i − δ_i û_i) + t_i, so ∂r/∂δ_i = −n·R_i û_i (and +n·R_j û_j for the target's camera).
     Solving jointly avoids the slow creep of one-camera-at-a-time ICP against cameras that are still off.
+    An offset moves points almost as a translation along the optical axis does; only the spread of the rays
+    (and the other cameras' views of the same surfaces) tells them apart, hence the prior.
     """
     rng = np.random.default_rng(0) if rng is None else rng
     names = list(clouds)
     free = [n for n in names if n != fixed]
-    col = {n: 6 * i for i, n in enumerate(free)}
+    with_offsets = offset_sigma is not None
+    width = 7 if with_offsets else 6
+    col = {n: width * i for i, n in enumerate(free)}
+    size = width * len(free)
     trees = {n: cKDTree(clouds[n][0]) for n in names}
     picks = {n: rng.choice(len(clouds[n][0]), min(samples, len(clouds[n][0])), replace=False) for n in names}
+    rays = {n: clouds[n][0] / np.maximum(np.linalg.norm(clouds[n][0], axis=1, keepdims=True), 1e-9) for n in names}
     cos_max = np.cos(np.radians(max_normal_angle_deg))
     poses = {n: np.asarray(p, dtype=np.float64).copy() for n, p in poses.items()}
+    offsets = {n: 0.0 for n in names}
+    # prior weight (σ_r / σ_δ)² on each free camera's δ, in the unweighted residuals' units
+    prior = {n: (residual_sigma / max(offset_sigma.get(n, 1e-6), 1e-6)) ** 2 for n in free} if with_offsets else {}
+
+    def points(n: str, which: np.ndarray | None = None) -> np.ndarray:
+        p, u = clouds[n][0], rays[n]
+        if which is not None:
+            p, u = p[which], u[which]
+        return p - offsets[n] * u
+
     for _ in range(iterations):
-        h = np.zeros((6 * len(free), 6 * len(free)))
-        g = np.zeros(6 * len(free))
+        h = np.zeros((size, size))
+        g = np.zeros(size)
         for i in names:
-            pts, nrm = clouds[i][0][picks[i]], clouds[i][1][picks[i]]
+            pts, nrm = points(i, picks[i]), clouds[i][1][picks[i]]
             p_w = transform_points(poses[i], pts)
             n_w = nrm @ poses[i][:3, :3].T
+            u_w = rays[i][picks[i]] @ poses[i][:3, :3].T
             for j in names:
                 if j == i:
                     continue
                 inv = np.linalg.inv(poses[j])
+                tree_pts = points(j)
                 dist, idx = trees[j].query(transform_points(inv, p_w), distance_upper_bound=distance)
                 ok = np.isfinite(dist)
                 if not ok.any():
                     continue
-                q_w = transform_points(poses[j], clouds[j][0][idx[ok]])
+                q_w = transform_points(poses[j], tree_pts[idx[ok]])
                 nq = clouds[j][1][idx[ok]] @ poses[j][:3, :3].T
+                uq = rays[j][idx[ok]] @ poses[j][:3, :3].T
                 ok2 = (n_w[ok] * nq).sum(axis=1) > cos_max
                 p, q, n = p_w[ok][ok2], q_w[ok2], nq[ok2]
                 if len(p) == 0:
                     continue
-                rows = np.zeros((len(p), 6 * len(free)))
+                rows = np.zeros((len(p), size))
                 if i in col:
                     rows[:, col[i]:col[i] + 6] = np.hstack([np.cross(p, n), n])
+                    if with_offsets:
+                        rows[:, col[i] + 6] = -(u_w[ok][ok2] * n).sum(axis=1)
                 if j in col:
                     rows[:, col[j]:col[j] + 6] -= np.hstack([np.cross(q, n), n])
+                    if with_offsets:
+                        rows[:, col[j] + 6] += (uq[ok2] * n).sum(axis=1)
                 b = -((p - q) * n).sum(axis=1)
                 h += rows.T @ rows
                 g += rows.T @ b
         if not g.any():
             break
+        for n in prior:
+            # the prior's pull toward δ = 0: (√w δ)² added to the cost
+            h[col[n] + 6, col[n] + 6] += prior[n]
+            g[col[n] + 6] -= prior[n] * offsets[n]
         delta = np.linalg.lstsq(h, g, rcond=None)[0]
         for n in free:
             d = delta[col[n]:col[n] + 6]
             poses[n] = make_pose(rodrigues_to_matrix(d[:3]), d[3:]) @ poses[n]
+            if with_offsets:
+                offsets[n] += float(delta[col[n] + 6])
         if np.abs(delta).max() < CONVERGED_STEP:
             break
-    return poses
+    return poses, offsets
 
 
 def pair_metrics(source: np.ndarray, target: np.ndarray, distance: float) -> tuple[float, float]:

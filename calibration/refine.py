@@ -21,7 +21,7 @@ import numpy as np
 from calibration.backproject import depth_to_metres, depth_to_points_image
 from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, matrix_to_rodrigues, transform_points
-from calibration.icp import ICPResult, estimate_normals, icp, joint_point_to_plane, orient_normals, pair_metrics, voxel_down
+from calibration.icp import ICPResult, estimate_normals, icp, joint_point_to_plane, joint_registration, orient_normals, pair_metrics, voxel_down
 from calibration.rigid import pose_difference
 from tracking.errors import CalibrationError
 
@@ -35,6 +35,10 @@ ROUNDS = 12
 ROUND_SETTLED = 0.0005
 #: ICP iterations of the polishing rounds.
 POLISH_ITERATIONS = 8
+#: Prior σ of a depth offset when intrinsics gave none, metres.
+DEFAULT_OFFSET_SIGMA = 0.005
+#: The depth-offset solution is taken for a camera only when it lowers the sphere RMS by more than this, metres.
+OFFSET_GAIN = 0.0002
 #: Source points per ICP call (random subset; targets keep every point).
 SOURCE_POINTS = 6000
 
@@ -113,6 +117,9 @@ class CameraRefinement:
     sphere_rms_after: float
     accepted: bool
     reason: str = ""
+    #: Correction added to the camera's depth offset (m; 0 when the offset term was not kept) and why it was or was not.
+    offset_change_m: float = 0.0
+    offset_note: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,11 +131,14 @@ class Refinement:
     reports: dict[str, CameraRefinement] = field(default_factory=dict)
 
 
-def _sphere_rms(pose: np.ndarray, centres: np.ndarray | None, world: np.ndarray | None) -> float:
+def _sphere_rms(pose: np.ndarray, centres: np.ndarray | None, world: np.ndarray | None, offset_change: float = 0.0) -> float:
     """RMS distance (m) of a camera's ball centres through ``pose`` to the world positions, over the positions it saw
-    (NaN rows: a position dropped for that camera); NaN without sphere data."""
+    (NaN rows: a position dropped for that camera); NaN without sphere data.  ``offset_change`` δ (m) is a correction
+    of the camera's depth offset: every range it measured shrinks by δ, so the ball's centre moves by −δ along its ray."""
     if centres is None or world is None:
         return float("nan")
+    if offset_change:
+        centres = centres - offset_change * centres / np.maximum(np.linalg.norm(centres, axis=1, keepdims=True), 1e-9)
     d = np.sum((transform_points(pose, np.nan_to_num(centres)) - world) ** 2, axis=1)[np.isfinite(centres).all(axis=1)]
     return float(np.sqrt(np.mean(d))) if len(d) else float("nan")
 
@@ -136,7 +146,8 @@ def _sphere_rms(pose: np.ndarray, centres: np.ndarray | None, world: np.ndarray 
 def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.ndarray], reference: str, max_distance: float,
                       iterations: int, method: str, sphere_centres: dict[str, np.ndarray] | None = None,
                       world_positions: np.ndarray | None = None, max_worsening: float = 0.003,
-                      rng: np.random.Generator | None = None, max_rmse: float | None = None, min_points: int = 30) -> Refinement:
+                      rng: np.random.Generator | None = None, max_rmse: float | None = None, min_points: int = 30,
+                      offset_sigma: dict[str, float] | None = None) -> Refinement:
     """ICP every camera's world cloud onto the reference's.
 
     A camera is refused — it keeps its coarse pose, with the reason in its report — when it sees fewer than
@@ -147,6 +158,11 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
     sphere_centres : name → (N, 3) camera-frame centres of the coarse step; world_positions (N, 3) world
     max_worsening : a refinement raising the camera's sphere RMS by more than this (metres) is refused
     rng : draws the source subsets (seeded; default seed 0)
+    offset_sigma : name → prior σ (m) of each camera's depth offset (from intrinsics); with it and the joint
+        point-to-plane polish, a second solve also corrects every non-reference camera's depth offset, and a camera
+        takes that solution only where its sphere residuals — data ICP never saw — come out lower than with the
+        poses-only solve (an uncorrected offset biases the coarse pose along the camera's rays; a free offset that
+        only trades with the pose along the optical axis does not lower them and is not kept).
     """
     rng = np.random.default_rng(0) if rng is None else rng
     names = [c.name for c in cameras]
@@ -172,6 +188,7 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
         t_cw = invert_pose(coarse[c.name])
         local[c.name] = (transform_points(t_cw, cloud), normals @ t_cw[:3, :3].T)
     fits: dict[str, ICPResult] = {}
+    offset_kept: dict[str, tuple[float, str]] = {}
     # Every non-reference camera is pulled onto the union of all the others (reference included, fixed):
     # opposite cameras share little surface, the union always overlaps; the reference anchors the world.
     for round_ in range(ROUNDS if len(cameras) > 2 else 1):
@@ -198,7 +215,27 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
             break
     if method == "point_to_plane" and len(cameras) > 2:
         # Polish every camera at once (the reference fixed) instead of one at a time.
-        current = joint_point_to_plane(local, current, reference, max_distance / 3.0, iterations, rng=rng)
+        start = dict(current)
+        current = joint_point_to_plane(local, start, reference, max_distance / 3.0, iterations, rng=rng)
+        if offset_sigma is not None and sphere_centres is not None and world_positions is not None:
+            sigma_r = float(np.median([fits[c.name].inlier_rmse for c in cameras if c.name in fits])) if fits else 0.003
+            with_off, deltas = joint_registration(local, start, reference, max_distance / 3.0, iterations, rng=np.random.default_rng(1),
+                                                  offset_sigma={k: offset_sigma.get(k, DEFAULT_OFFSET_SIGMA) for k in names},
+                                                  residual_sigma=max(sigma_r, 1e-3))
+            for c in cameras:
+                if c.name == reference:
+                    continue
+                centres = sphere_centres.get(c.name)
+                plain = _sphere_rms(current[c.name], centres, world_positions)
+                offset = _sphere_rms(with_off[c.name], centres, world_positions, deltas[c.name])
+                d_mm = deltas[c.name] * 1000
+                if np.isfinite(offset) and offset < plain - OFFSET_GAIN:
+                    current[c.name] = with_off[c.name]
+                    offset_kept[c.name] = (deltas[c.name], f"depth offset corrected by {d_mm:+.1f} mm (sphere residual "
+                                                           f"{plain * 1000:.1f} → {offset * 1000:.1f} mm with it)")
+                else:
+                    offset_kept[c.name] = (0.0, f"depth offset kept (a {d_mm:+.1f} mm correction would not lower its sphere "
+                                                f"residual: {plain * 1000:.1f} → {offset * 1000:.1f} mm)")
         for c in cameras:
             if c.name == reference:
                 continue
@@ -220,7 +257,8 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
         before, after = coarse[cam.name], current[cam.name]
         dm, ddeg = pose_difference(before, after)
         centres = None if sphere_centres is None else sphere_centres.get(cam.name)
-        rms_b, rms_a = _sphere_rms(before, centres, world_positions), _sphere_rms(after, centres, world_positions)
+        delta, offset_note = offset_kept.get(cam.name, (0.0, ""))
+        rms_b, rms_a = _sphere_rms(before, centres, world_positions), _sphere_rms(after, centres, world_positions, delta)
         accepted, reason = True, ""
         if max_rmse is not None and fits[cam.name].inlier_rmse > max_rmse:
             accepted = False
@@ -231,7 +269,9 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
             reason = f"sphere residual would grow from {rms_b * 1000:.1f} to {rms_a * 1000:.1f} mm (ICP slid along a symmetric shape?)"
         if accepted:
             t_cw = invert_pose(after)
-            cam = replace(cam, rotation=matrix_to_rodrigues(t_cw[:3, :3]), translation=t_cw[:3, 3])
+            cam = replace(cam, rotation=matrix_to_rodrigues(t_cw[:3, :3]), translation=t_cw[:3, 3], depth_offset=cam.depth_offset + delta)
+        else:
+            delta, offset_note = 0.0, ""
         out.append(cam)
-        reports[cam.name] = CameraRefinement(cam.name, fits[cam.name], dm, ddeg, rms_b, rms_a, accepted, reason)
+        reports[cam.name] = CameraRefinement(cam.name, fits[cam.name], dm, ddeg, rms_b, rms_a, accepted, reason, delta, offset_note)
     return Refinement(tuple(out), reference, reports)

@@ -281,6 +281,15 @@ def _coarse_sphere_data(calib: Calibration) -> tuple[dict[str, np.ndarray] | Non
     return out, np.asarray(ext["world_positions"])
 
 
+def _offset_sigmas(cams: list[CameraCalibration]) -> dict[str, float]:
+    """Prior σ (m) of every camera's depth offset for refine: intrinsics' σ (at least 1 mm), 5 mm without one."""
+    out = {}
+    for c in cams:
+        std = float(c.extra.get("depth_offset_std", 0.0) or 0.0)
+        out[c.name] = max(std, 0.001) if std > 0 else 0.005
+    return out
+
+
 def run_refine(source: CaptureSource, calib: Calibration, settings: CalibrationSettings, reference: str | None = None) -> StepReport:
     """ICP refinement of every camera against the reference camera.
 
@@ -307,7 +316,7 @@ def run_refine(source: CaptureSource, calib: Calibration, settings: CalibrationS
     centres, world = _coarse_sphere_data(calib)
     res = refine_extrinsics(cams, clouds, reference, settings.icp_max_distance, settings.icp_iterations, settings.icp_method, centres, world,
                             settings.icp_max_sphere_worsening_mm / MM, np.random.default_rng(settings.seed),
-                            max_rmse=settings.icp_max_rmse_mm / MM)
+                            max_rmse=settings.icp_max_rmse_mm / MM, offset_sigma=_offset_sigmas(cams))
     checks, notes, meta = [], [f"reference camera {reference}; {settings.icp_method}"], {}
     if centres is None:
         notes.append("no sphere data from `calibrate extrinsics` in the calibration: the sphere-residual guard is off")
@@ -330,15 +339,22 @@ def run_refine(source: CaptureSource, calib: Calibration, settings: CalibrationS
                        Check(f"{name} rotation error bound (95 %, coarse)", float(bounds["rotation_bound_deg"]), "deg")]
         if not rep.accepted:
             notes.append(f"{name}: refinement refused — {rep.reason}; coarse pose kept")
+        elif rep.offset_note:
+            notes.append(f"{name}: {rep.offset_note}")
+        if rep.offset_change_m:
+            checks.append(Check(f"{name} depth offset change", rep.offset_change_m * MM, "mm"))
         meta[name] = {"fitness": rep.icp.fitness if rep.icp is not None else 0.0,
                       "inlier_rmse_mm": rep.icp.inlier_rmse * MM if rep.icp is not None else -1.0, "change_mm": rep.change_m * MM,
-                      "change_deg": rep.change_deg, "accepted": rep.accepted}
+                      "change_deg": rep.change_deg, "accepted": rep.accepted, "depth_offset_change_mm": rep.offset_change_m * MM}
     updated = [n for n, r in res.reports.items() if r.accepted]
     refused = {n: r.reason for n, r in res.reports.items() if not r.accepted}
     outcome = f"{len(updated)} of {len(cams)} cameras updated ({reference} is the reference and keeps its pose)"
     if refused:
         outcome += f", {len(refused)} refused because " + "; ".join(f"{n}: {why}" for n, why in refused.items())
-    values = {"updated": updated, "refused": refused, "reference": reference}
+    offsets = {n: r.offset_change_m for n, r in res.reports.items() if r.accepted and r.offset_change_m}
+    if offsets:
+        outcome += "; depth offset corrected for " + ", ".join(f"{n} ({d * MM:+.1f} mm)" for n, d in offsets.items())
+    values = {"updated": updated, "refused": refused, "reference": reference, "depth_offset_changes": offsets}
     if not updated:
         return StepReport("refine", tuple(checks), calib, tuple(notes), writes=False, values=values,
                           outcome=f"no camera updated — {outcome}; the coarse poses stay")

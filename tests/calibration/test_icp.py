@@ -5,7 +5,7 @@ from calibration.camera import CameraCalibration
 from calibration.frames import make_pose, matrix_to_rodrigues, rodrigues_to_matrix, transform_points
 from calibration.icp import estimate_normals, icp, voxel_down
 from calibration.refine import SharedVolume, edge_pixels, refine_extrinsics
-from calibration.rigid import pose_difference
+from calibration.rigid import fit_rigid, pose_difference
 from tracking.errors import CalibrationError
 
 
@@ -89,3 +89,40 @@ def test_joint_refinement_pulls_three_cameras_together(rng):
         dm, ddeg = pose_difference(cam.T_world_camera, t)
         assert dm < 0.005 and ddeg < 0.25
     assert all(r.accepted and r.icp.fitness > 0.3 for r in res.reports.values())
+
+
+def test_refine_corrects_a_depth_offset_that_biased_the_coarse_pose(rng):
+    """One camera's depth offset is 10 mm off: its ball centres and its object cloud lie 10 mm too far along its rays, so
+    the coarse pose fitted to those centres is biased.  With the offset term refine corrects the offset and the pose,
+    and keeps it only because the sphere residuals (which ICP never saw) drop; the unbiased cameras keep theirs."""
+    truth = [make_pose(rodrigues_to_matrix([0, 0, a]) @ rodrigues_to_matrix([-1.9, 0, 0]), [2.0 * np.cos(a + 1.57), 2.0 * np.sin(a + 1.57), 1.5])
+             for a in (0.0, 1.6, 3.1, -1.6)]
+    world = box_surface(rng, 2500)
+    positions = np.array([[-0.5, -0.4, 0.8], [0.6, -0.3, 1.1], [0.1, 0.6, 0.5], [-0.3, 0.2, 1.4]])
+    bias = {"k3": 0.010}
+    cams, clouds, centres = [], {}, {}
+    for i, t in enumerate(truth):
+        name = f"k{i + 1}"
+        inv = np.linalg.inv(t)
+        local = transform_points(inv, world) + rng.normal(scale=0.001, size=world.shape)
+        ball = transform_points(inv, positions) + rng.normal(scale=0.0005, size=positions.shape)
+        b = bias.get(name, 0.0)
+        local = local + b * local / np.linalg.norm(local, axis=1, keepdims=True)
+        ball = ball + b * ball / np.linalg.norm(ball, axis=1, keepdims=True)
+        fit = fit_rigid(ball, positions)  # the coarse pose: camera-frame centres onto the world positions
+        coarse = fit.pose
+        cams.append(_camera(name, coarse))
+        clouds[name] = voxel_down(transform_points(coarse, local), 0.01)
+        centres[name] = ball
+    before = pose_difference(cams[2].T_world_camera, truth[2])
+    sigma = {c.name: 0.01 for c in cams}
+    res = refine_extrinsics(cams, clouds, "k1", 0.04, 30, "point_to_plane", centres, positions, offset_sigma=sigma)
+    rep = res.reports["k3"]
+    assert rep.accepted and "corrected" in rep.offset_note
+    assert abs(rep.offset_change_m - 0.010) < 0.003 and abs(res.cameras[2].depth_offset - rep.offset_change_m) < 1e-12
+    after = pose_difference(res.cameras[2].T_world_camera, truth[2])
+    assert before[0] > 0.004 and after[0] < 0.5 * before[0]
+    assert all(abs(res.reports[n].offset_change_m) < 0.003 for n in ("k2", "k4"))
+    # without the term (no prior given) the offset is never touched
+    plain = refine_extrinsics(cams, clouds, "k1", 0.04, 30, "point_to_plane", centres, positions)
+    assert all(r.offset_change_m == 0.0 and c.depth_offset == 0.0 for r, c in zip(plain.reports.values(), plain.cameras[1:]))
