@@ -140,10 +140,18 @@ def back_angle(p: np.ndarray) -> np.ndarray:
         return np.degrees(np.arcsin(np.clip(v[:, 2] / np.linalg.norm(v, axis=-1), -1, 1)))
 
 
+def truth_at(truth_motion, times: np.ndarray) -> np.ndarray:
+    """The truth (T, 25, 3) at ``times`` (T,), or at each joint's own instant with ``times`` (T, 25)."""
+    if times.ndim == 1:
+        return truth_motion.at(times)
+    return np.stack([truth_motion.at(times[:, j])[:, j] for j in range(times.shape[1])], axis=1)
+
+
 def metrics(times: np.ndarray, est: np.ndarray, truth_motion, lag: bool = False) -> dict:
-    """Errors of (T, 25, 3) estimates at ``times`` against the truth: mean cm, % within 10 cm (missing = miss),
-    leg and back angle mean absolute errors (degrees), and with ``lag`` the residual lag (ms, + = late)."""
-    truth = truth_motion.at(times)
+    """Errors of (T, 25, 3) estimates at ``times`` ((T,), or (T, 25) one instant per joint) against the truth: mean
+    cm, % within 10 cm (missing = miss), leg and back angle mean absolute errors (degrees), and with ``lag`` the
+    residual lag (ms, + = late)."""
+    truth = truth_at(truth_motion, times)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)         # all-NaN columns (a joint never fused)
         err = np.linalg.norm(est - truth, axis=-1)
@@ -185,7 +193,8 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     display time (tick + one frame) and smoothed by the head-pose moving average.
 
     returns : ticks (N,), joints (N, 25, 3) predicted to the ticks, held (N, 25, 3) the last step's output as it is,
-    display times (N,), heads (N, 3) at display, ms per step
+    described (N, 25) the instant each joint of ``held`` describes (``RealtimeFusion.described``), display times (N,),
+    heads (N, 3) at display, ms per step
     """
     from tracking.headset.headpose import MovingAverage3
     from tracking.headset.settings import HeadsetSettings
@@ -197,6 +206,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     ticks = np.arange(session.start_time + 0.05, session.start_time + session.truth.duration, 1.0 / LOOP_HZ)
     joints = np.full((ticks.size, N_JOINTS, 3), np.nan)
     held = np.full((ticks.size, N_JOINTS, 3), np.nan)
+    described = np.full((ticks.size, N_JOINTS), np.nan)
     heads = np.full((ticks.size, 3), np.nan)
     i, last_step, spent, steps = 0, -np.inf, 0.0, 0
     for n, t in enumerate(ticks):
@@ -215,6 +225,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             continue
         joints[n] = fusion.predict(float(t))
         held[n] = fusion.last.positions
+        described[n] = fusion.described
         display = t + 1.0 / LOOP_HZ
         head, _ = fusion.head_at(float(display + smoother.lag()))   # as app.loop: the smoothing's lag asked ahead
         if not fused.coasting[HEAD] and np.isfinite(head).all():
@@ -222,7 +233,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
         value = smoother.value()
         if value is not None:
             heads[n] = value
-    return {"ticks": ticks, "joints": joints, "held": held, "display": ticks + 1.0 / LOOP_HZ, "heads": heads,
+    return {"ticks": ticks, "joints": joints, "held": held, "described": described, "display": ticks + 1.0 / LOOP_HZ, "heads": heads,
             "ms": 1e3 * spent / max(steps, 1)}
 
 
@@ -359,6 +370,10 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
         out[block]["real time"] = metrics(ticks, fix(joints), truth)
         out[block]["real time, not predicted"] = metrics(ticks, fix(held), truth)
         out[block]["offline"] = metrics(grid, fix(offline), truth)
+        # diagnostic, not a target: each step's output against the truth at the instant it describes (no display lag)
+        when = rt["described"][keep]
+        inside = np.isfinite(when).all(axis=1) & (when.max(axis=1, initial=-np.inf) <= truth.times[-1])
+        out["extra"][f"{block} real time at its instant"] = metrics(when[inside], fix(held[inside]), truth)
         shift = None if jm is None else (jm.apply(rt["joints"]) - rt["joints"])[:, HEAD]     # the model's shift of the head
         disp, pose = head_at_display(rt, truth, since, shift)
         err = np.linalg.norm(pose[:, HEAD] - truth.at(disp)[:, HEAD], axis=-1)
@@ -429,6 +444,10 @@ def print_take(take: Take, result: dict) -> None:
     m = result["extra"]["offline raw, no view bias, no latency"]
     print(f"  offline raw without the view-bias removal and the latency calibration: {m['mean_cm']:.2f} cm, "
           f"{m['within_10cm']:.1f} % < 10 cm, leg {m['leg_deg']:.2f}°, back {m['back_deg']:.2f}°")
+    for block in ("raw", "jm"):
+        m = result["extra"][f"{block} real time at its instant"]
+        print(f"  {block} real time at the instant each estimate describes (no display lag; not a target): {m['mean_cm']:.2f} cm, "
+              f"leg {m['leg_deg']:.2f}°, back {m['back_deg']:.2f}°")
     print("  residual lag on the timing probe, ms: " + "; ".join(f"{k} {v:+.1f}" for k, v in result["lag"].items()))
     checks = target_checks(result)
     failed = [f"{b}: {name} {value:.3g} (limit {limit:g})" for b, name, value, limit, ok in checks if not ok]
@@ -464,6 +483,11 @@ def print_summary(results: list[tuple[Take, dict]], heading: str) -> None:
         v = np.array([r["lag"][name] for _, r in results])
         print(f"  lag  {name:<34} {np.nanmin(v):+.1f} to {np.nanmax(v):+.1f} ms (median {np.nanmedian(v):+.1f}; "
               f"{int(np.isnan(v).sum())} takes too still to measure)")
+    for block in ("raw", "jm"):
+        rows = [r["extra"][f"{block} real time at its instant"] for _, r in results]
+        print(f"  {block:<4} real time at its instant (no display lag; diagnostic) " + ", ".join(
+            f"{key} {min(m[key] for m in rows):.2f}–{max(m[key] for m in rows):.2f} (median {np.median([m[key] for m in rows]):.2f})"
+            for key in ("mean_cm", "leg_deg", "back_deg")))
     plain = np.array([r["extra"]["offline raw, no view bias, no latency"]["mean_cm"] for _, r in results])
     with_vb = np.array([r["raw"]["offline"]["mean_cm"] for _, r in results])
     print(f"  offline raw: view-bias removal + latency calibration {np.median(plain):.2f} → {np.median(with_vb):.2f} cm median "

@@ -648,6 +648,12 @@ class RealtimeFusion:
         return self.last.positions + self._velocity * (t - self._last_step)
 
     @property
+    def described(self) -> np.ndarray:
+        """(25,) the instant each joint of the last step's estimate describes, s (LSL clock; NaN before a joint is
+        observed): its frames' capture times blended through the filter (``prediction.described_time``)."""
+        return self._described.copy()
+
+    @property
     def velocity(self) -> np.ndarray:
         """(25, 3) smoothed joint velocities of the last step, world m/s (a copy)."""
         return self._velocity.copy()
