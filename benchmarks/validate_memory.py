@@ -5,6 +5,7 @@ The fused skeleton is the simulated walk's anatomical truth at 30 Hz with 2 cm n
 export wrote it (times at 12 000 s, no origin).  The reference is a Vicon-Nexus-like C3D of the same walk (100 Hz,
 its own zero 3 s into the take, its own lab frame; the test suite's ``write_vicon_like_c3d``).  Each ``validate`` runs
 in its own process under ``/usr/bin/time -v``: maximum resident set size, user+sys CPU and wall time are printed.
+The C3D is read in validate's own process (no child), so its peak is the whole command's.
 ``--tree DIR`` runs another checkout (e.g. ``git archive ef7635c`` unpacked) on the same files for comparison.
 
     .venv/bin/python benchmarks/validate_memory.py [--minutes 10] [--tree /tmp/old]
@@ -64,7 +65,8 @@ def measure(tree: Path, fused: Path, reference: Path, command: list[str] | None 
 
 
 def measure_reading(tree: Path, reference: Path) -> dict:
-    """Peak memory of only reading ``reference`` the way validate does (ezc3d's parse is most of validate's peak)."""
+    """Peak memory of only reading ``reference`` the way validate does (``tracking.io.c3d``: py-c3d streaming the
+    frames into one positions array; ezc3d's whole-file parse, before, was 489 MB of validate's 534)."""
     code = f"from tracking.analysis.reference import load_reference; load_reference({str(reference)!r})"
     return measure(tree, reference, reference, command=[sys.executable, "-c", code])
 
