@@ -109,7 +109,7 @@ def check_shot(step: str, kind: str, camera: CameraCalibration, image: np.ndarra
 
         plate = PlateGeometry(settings.plate_cols, settings.plate_rows, settings.plate_spacing, settings.plate_hole_radius,
                               settings.plate_thickness)
-        found = detect_plate(image, plate)
+        found = detect_plate(image, plate, settings.plate_min_holes)
         holes = settings.plate_cols * settings.plate_rows
         if found is None:
             return ShotCheck(False, f"the plate's {settings.plate_cols}×{settings.plate_rows} grid is not found — bring the whole plate into view, face on")
@@ -119,7 +119,8 @@ def check_shot(step: str, kind: str, camera: CameraCalibration, image: np.ndarra
 
         try:
             fit = locate_sphere(camera, image, np.random.default_rng(settings.seed), settings.sphere_radius, settings.sphere_inlier_band,
-                                background=background, min_points=settings.sphere_min_points)
+                                background=background, min_points=settings.sphere_min_points, confidence=settings.ransac_confidence,
+                                max_iterations=settings.ransac_max_iterations)
         except CalibrationError as exc:
             return ShotCheck(False, f"no ball found ({exc})")
         return ShotCheck(True, f"ball found {np.linalg.norm(fit.centre):.2f} m away ({fit.inliers} surface points)")

@@ -252,8 +252,11 @@ def _refine(points: np.ndarray, centre: np.ndarray, radius: float, band: float) 
 
 def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: float, band: float, rng: np.random.Generator,
                 background: np.ndarray | None = None, margin: float = 0.05, box: tuple[np.ndarray, np.ndarray] | None = None,
-                min_points: int = 60, max_occlusion: float = 0.3, what: str = "sphere", max_radius_error: float | None = None) -> SphereDetection:
+                min_points: int = 60, max_occlusion: float = 0.3, what: str = "sphere", max_radius_error: float | None = None,
+                confidence: float = 0.999, max_iterations: int = 2000) -> SphereDetection:
     """The ball of known ``radius`` (metres) in one depth image (uint16 mm or float m), OpenCV camera frame.
+
+    confidence, max_iterations : the RANSAC sphere fit of each candidate (``ransac_confidence``, ``ransac_max_iterations``)
 
     max_radius_error : a fit whose free radius is off ``radius`` by more than this (metres) is not used — the surface
         is not the whole front of the ball (a rim cut by an edge, a patch of something else merged in); None: only the
@@ -290,7 +293,8 @@ def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: floa
             reasons.append(f"{len(near)} points")
             continue
         try:
-            fit = ransac_sphere(near, rng, band, radius, min_inliers=min(min_points, len(near)), what=what)
+            fit = ransac_sphere(near, rng, band, radius, confidence=confidence, max_iterations=max_iterations,
+                                min_inliers=min(min_points, len(near)), what=what)
             centre, cov, rms, used = _refine(near, fit.centre, radius, band)
         except CalibrationError:
             reasons.append("no sphere fit")

@@ -206,7 +206,8 @@ def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], set
             try:
                 fit = locate_sphere(cam, img, rng, radius or settings.sphere_radius, settings.sphere_inlier_band, bg, settings.background_margin,
                                     box, settings.sphere_min_points, settings.sphere_max_occlusion, what=f"{step}: camera {cam.name!r} position {i + 1}",
-                                    max_radius_error=settings.sphere_max_radius_error_mm / MM)
+                                    max_radius_error=settings.sphere_max_radius_error_mm / MM, confidence=settings.ransac_confidence,
+                                    max_iterations=settings.ransac_max_iterations)
             except CalibrationError as exc:
                 dropped[(cam.name, i)] = str(exc).split(": ", 2)[-1]
                 continue

@@ -174,3 +174,20 @@ def test_capture_through_a_shipped_backend_then_calibrate(lab, tmp_path, monkeyp
         dm, ddeg = pose_difference(est.T_world_camera, true.T_world_camera)
         assert dm < 0.02 and ddeg < 1.0
     os.environ.pop("REHABVR_FAKE_CAPTURE", None)
+
+
+def test_plate_shot_check_and_ball_search_read_their_settings(lab):
+    """The plate check asks for ``plate_min_holes`` holes, the ball check runs RANSAC with ``ransac_*``: none built in."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(7)
+    cam = synth.kinect_camera("kinect_1", rng)
+    pose = synth.plate_pose_in_view(cam, rng, 7, 5, 0.1, cell=(0.5, 0.5))
+    view = synth.render_depth(cam, synth.plate_scene(cam, pose, 7, 5, 0.1, 0.025, 0.006), rng)
+    assert check_shot("intrinsics", "views", cam, view, SETTINGS).ok
+    assert not check_shot("intrinsics", "views", cam, view, replace(SETTINGS, plate_min_holes=36)).ok  # more than the plate has
+    cams, capture = lab
+    background = capture.frames(cams[0].name, "background")[0]
+    image = capture.frames(cams[0].name, "positions")[0]
+    assert check_shot("extrinsics", "positions", cams[0], image, SETTINGS, background).ok
+    assert not check_shot("extrinsics", "positions", cams[0], image, replace(SETTINGS, ransac_max_iterations=0), background).ok
