@@ -93,13 +93,16 @@ def test_fuse_imports_only_its_own_command_module():
     assert out[-1].split() == ["app.commands", "app.commands.fuse"]
 
 
-def test_fuse_logs_each_stage_once_in_pipeline_order(session, caplog):
+def test_fuse_logs_each_stage_once_in_pipeline_order(session, caplog, monkeypatch):
     """The -v lines benchmarks/fusion_speed.py --end-to-end times a whole run's stages by (start-up, each whole-take
     pass, the first fused frame, the filter's end): each logged once, in pipeline order."""
     import logging
+    import os
     import sys
     from pathlib import Path
 
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):   # (the benchmark pins them on import)
+        monkeypatch.setenv(var, os.environ.get(var, ""))
     sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
     try:
         from fusion_speed import STAGES
