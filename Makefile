@@ -14,6 +14,7 @@ PYTEST_ARGS ?=
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet -e '.[test]'
+	$(VENV)/bin/rehabvr warmup
 	touch $(STAMP)
 
 demo: $(STAMP)
