@@ -264,8 +264,16 @@ REFINE_WINDOW_S = 0.25
 #: marching, fitting seeds 1-10, the thesis layout; each sensor sees other occlusions, mirrorings and joint biases).
 #: So the correlation can only catch a header placement that is off by more than that, never sharpen a good one.
 MIN_REFINEMENT_S = 0.15
-#: The correlation must peak at least this high for a refinement to be applied.
+#: The correlation must peak at least this high against one of the other streams for a refinement to be applied.
 MIN_REFINE_CORRELATION = 0.5
+#: A refinement is applied only when the stream's lags against at least two other streams (each peaking above
+#: MIN_CORRELATION) agree within this, seconds.
+#: On walks each sensor's summed joint speed is its own mix of the two legs (the nearer leg is seen, the farther one
+#: occluded or inferred), so the pairwise lags of correctly placed streams scatter by a step's fraction: 31-227 ms
+#: (median 105) between the three lags of a walking stream, against 6-50 ms on lifting, deep squats and marching,
+#: where a stream whose header is 0.2 s off shows 6-50 ms too (fitting seeds 1, 2, 4-9, 14 s takes, the benchmark's
+#: lab and handler delays).  Without this check 4 of 32 correct walking streams were moved by 167-243 ms.
+MAX_REFINE_SPREAD_S = 0.06
 
 
 @dataclass(frozen=True)
@@ -346,21 +354,27 @@ class _Placed:
 def _refine(t: MocapTrack, signals: dict[int, tuple[float, np.ndarray]], peers: list[MocapTrack], rate: float,
             window: float) -> _Placed:
     """A header-placed piece, refined by the median of its lags against ``peers`` within ± window (when beyond
-    MIN_REFINEMENT_S): each pair's correlation scatters by tens of ms, their median less."""
+    MIN_REFINEMENT_S and at least two of those lags agree within MAX_REFINE_SPREAD_S): each pair's correlation
+    scatters by tens of ms, their median less."""
     t0, sig = signals[id(t)]
     lags, corrs = [], []
     for p in peers:
         r0, rsig = signals[id(p)]
         # the residual offset within ± window of the header's placement (lags centred where the grids already line up)
         lag, corr = lag_between(rsig, sig, rate, max_lag=window, min_overlap=0.3, center=t0 - r0)
-        if np.isfinite(lag) and corr >= MIN_REFINE_CORRELATION:
+        if np.isfinite(lag) and corr >= MIN_CORRELATION:
             lags.append(r0 + lag - t0)
             corrs.append(corr)
-    if not lags:
+    if not lags or max(corrs) < MIN_REFINE_CORRELATION:
         return _Placed(t, 0.0, float(max(corrs, default=float("nan"))), "")
     lag, corr = float(np.median(lags)), float(np.median(corrs))
     if abs(lag) > window - 1.5 / rate:
         return _Placed(t, 0.0, corr, "the correlation peaks at the window's edge: the header's placement is kept", lag)
+    spread = max(lags) - min(lags)
+    if abs(lag) >= MIN_REFINEMENT_S and (len(lags) < 2 or spread > MAX_REFINE_SPREAD_S):
+        why = (f"its lags against the other streams disagree ({spread * 1e3:.0f} ms apart)" if len(lags) >= 2
+               else "only one other stream to compare with")
+        return _Placed(t, 0.0, corr, f"the correlation found {lag * 1e3:+.0f} ms but {why}: the header's placement is kept", lag)
     if abs(lag) >= MIN_REFINEMENT_S:
         return _Placed(t.with_times(t.times + lag), lag, corr, "", lag)
     return _Placed(t, 0.0, corr, "", lag)

@@ -14,6 +14,7 @@ from tracking.io.layout import KINECT_CLIENT_STREAM_NAME
 from tracking.sim.lsl_clients import RECORDER_START, NodeClock, SenderTiming, draw_senders, write_lab_recording
 from tracking.sim.session import simulate_session
 from tracking.sources.node import KINECT_CLIENT_MARKER_STREAM
+from tracking.sources.resync import MIN_REFINEMENT_S
 
 DOWN, UP = RECORDER_START + 5.0, RECORDER_START + 9.0
 
@@ -128,6 +129,22 @@ def test_a_header_off_by_a_fifth_of_a_second_is_caught_by_the_bounded_correlatio
     for t in rec.tracks:
         if t is not late:
             assert t.info["placement"].refinement == 0.0, t.info["placement"].describe()
+
+
+def test_a_walk_whose_lags_disagree_keeps_every_header_placement(tmp_path):
+    """On a walk each sensor's joint speed is its own mix of the near and the far leg, so the lags between correctly
+    placed streams scatter by a fraction of a step: one stream's median lag here is ~150 ms (beyond MIN_REFINEMENT_S)
+    from lags 230 ms apart.  It is not applied (the placement says why), and every stream stays where its header put it."""
+    s = simulate_session("walking", duration=12.0, seed=6, bias_seed=9)
+    senders = draw_senders(4, np.random.default_rng(12), handler_delay=(0.03, 0.06), handler_jitter=0.004)
+    path = write_lab_recording(tmp_path / "walk.xdf", s.tracks, senders, "client", np.random.default_rng(13))
+    rec = read_mocap_xdf(path, s.calibration)
+    placements = [t.info["placement"] for t in rec.tracks]
+    assert all(p.source == "header + clock offsets" and p.refinement == 0.0 for p in placements), placements
+    kept = [p for p in placements if "disagree" in p.note]
+    assert kept and all(abs(p.found) >= MIN_REFINEMENT_S for p in kept), placements
+    for t in rec.tracks:
+        assert np.median(_time_errors(s, t)) < 0.08   # (each PC's 30-60 ms handler delay is in its stamps)
 
 
 def test_fusing_a_half_length_recording_says_what_was_recovered(take, tmp_path, capsys):
