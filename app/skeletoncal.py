@@ -10,6 +10,12 @@ which windows, unless given:
 - the fit window: from the marker (plus 1 s) to the end, else the whole recording;
 - the baseline window (the sensor's disagreement while its calibration was
   right): the 30 s before the marker, when there is one.
+
+With ``--all`` it makes a first calibration of every sensor instead, for a lab
+without a sphere (``calibration.skeletonall``): each stream's skeleton is
+taken in its own camera frame (no calibration needed; ``--calibration``, when
+given, only lends its intrinsics and stream identities), every sensor is
+placed relative to ``--reference-sensor`` and the floor.
 """
 
 from __future__ import annotations
@@ -32,8 +38,13 @@ def register(steps: argparse._SubParsersAction, func) -> None:
                                      "jackknife uncertainty); refuses a window whose movement cannot constrain it and says what "
                                      "movement to ask for. See docs/calibration.md, 'From the skeleton'.")
     s.add_argument("recording", metavar="SESSION.xdf", help="the session's recording")
-    s.add_argument("--calibration", required=True, metavar="FILE", help="calibration.toml the session used")
+    s.add_argument("--calibration", metavar="FILE", help="calibration.toml the session used (with --all optional: its cameras' "
+                                                         "intrinsics and stream identities are kept, their poses replaced)")
     s.add_argument("--output", required=True, metavar="FILE", help="calibration.toml to write (must differ from --calibration)")
+    s.add_argument("--all", action="store_true", help="a first calibration of every sensor from a subject walking around the "
+                                                      "room, relative to --reference-sensor and the floor (no sphere needed)")
+    s.add_argument("--reference-sensor", metavar="NAME", help="with --all: the sensor whose heading is the world's +X (default: "
+                                                              "the first stream)")
     s.add_argument("--sensor", metavar="NAME", help="the sensor to re-estimate (default: the drift marker's, else the most off)")
     s.add_argument("--start", type=float, metavar="S", help="fit window start, seconds after the recording's start")
     s.add_argument("--duration", type=float, metavar="S", help="fit window length, seconds")
@@ -93,8 +104,15 @@ def prepare(args: argparse.Namespace):
     from tracking.fusion.skeletonobs import sensor_observations
     from tracking.io.xdf import read_mocap_xdf
 
-    if Path(args.output).resolve() == Path(args.calibration).resolve():
+    if args.calibration and Path(args.output).resolve() == Path(args.calibration).resolve():
         raise CalibrationError("calibrate skeleton: --output must be a new file, not the calibration the session used")
+    if args.all:
+        return prepare_all(args)
+    if args.reference_sensor:
+        raise CalibrationError("calibrate skeleton: --reference-sensor goes with --all")
+    if not args.calibration:
+        raise CalibrationError("calibrate skeleton: give --calibration (the calibration the session used), or --all for a first "
+                               "calibration of every sensor")
     calib = load_calibration(args.calibration)
     settings = load_config(args.config).fusion
     recording = read_mocap_xdf(args.recording, calibration=calib, strict=False)
@@ -127,6 +145,90 @@ def prepare(args: argparse.Namespace):
     return skeleton_step(calib, obs.names, (window.times, window.observations, window.quality), sensor, baseline, where)
 
 
+#: Depth image size of the nominal intrinsics given to a sensor the calibration does not know (Kinect v2), px.
+NOMINAL_SIZE = (512, 424)
+
+
+def _stream_name(track, tracks) -> str:
+    """The sensor a stream is: its calibrated camera, else its stream name when no other stream shares it, else its
+    hostname or source id (the public LSL-KinectV2 client names every stream alike)."""
+    if track.sensor:
+        return track.sensor
+    if sum(1 for t in tracks if t.name == track.name) == 1:
+        return track.name
+    return track.hostname or track.source_id or track.key
+
+
+def all_sensor_views(tracks, template):
+    """(``SkeletonViews`` of every stream's subject in its own camera frame, a ``Calibration`` with one camera per sensor).
+
+    template : a ``Calibration`` whose cameras lend intrinsics and stream identity; a sensor it lacks gets nominal
+    Kinect v2 intrinsics (``calibration.live.nominal_camera``) and its stream's identity.  Several streams of one sensor
+    (a node restarted mid-recording) are joined in time order.
+    """
+    from dataclasses import replace
+
+    from calibration.files import Calibration
+    from calibration.live import nominal_camera
+    from calibration.skeletonall import skeleton_views, subject_body
+    from tracking.errors import CalibrationError
+    from tracking.fusion.align import points_to_world
+
+    groups: dict[str, list] = {}
+    for track in tracks:
+        groups.setdefault(_stream_name(track, tracks), []).append(track)
+    if not groups:
+        raise CalibrationError("calibrate skeleton --all: the recording holds no skeleton stream")
+    known = {c.name: c for c in template.cameras}
+    cameras, times, points, states = [], [], [], []
+    for name, parts in groups.items():
+        first = parts[0]
+        cam = known.get(name) or replace(nominal_camera(name, NOMINAL_SIZE), source_id=first.source_id or None,
+                                         hostname=first.hostname or None)
+        cameras.append(cam)
+        at_origin = replace(cam, rotation=np.zeros(3), translation=np.zeros(3))   # camera frame = "world": no pose needed
+        t_all, p_all, s_all = [], [], []
+        for part in parts:
+            pos, st = subject_body(part.positions, part.states, part.body_ids)
+            with np.errstate(invalid="ignore"):
+                p_all.append(points_to_world(pos, "depth" if part.space == "depth" else "kinect", at_origin))
+            t_all.append(np.asarray(part.times, dtype=np.float64))
+            s_all.append(st)
+        t = np.concatenate(t_all)
+        order = np.argsort(t, kind="stable")
+        keep = order[np.concatenate([[True], np.diff(t[order]) > 0])] if len(t) else order
+        times.append(t[keep])
+        points.append(np.concatenate(p_all)[keep])
+        states.append(np.concatenate(s_all)[keep])
+    views = skeleton_views(tuple(groups), times, points, states)
+    return views, Calibration(cameras=tuple(cameras), metadata=dict(template.metadata))
+
+
+def prepare_all(args: argparse.Namespace):
+    """The report of ``calibrate skeleton --all``."""
+    from calibration.files import Calibration, load_calibration
+    from calibration.skeletonall import run_all
+    from tracking.errors import CalibrationError
+    from tracking.io.xdf import read_mocap_xdf
+
+    template = load_calibration(args.calibration) if args.calibration else Calibration()
+    recording = read_mocap_xdf(args.recording, calibration=template if template.cameras else None, strict=False)
+    views, calib = all_sensor_views(recording.tracks, template)
+    window = views
+    if args.start is not None or args.duration is not None:
+        t0 = views.times[0] + (args.start or 0.0)
+        t1 = np.inf if args.duration is None else t0 + args.duration
+        keep = (views.times >= t0) & (views.times <= t1)
+        from dataclasses import replace
+
+        window = replace(views, times=views.times[keep], points=views.points[:, keep], ankles=views.ankles[:, keep])
+        if keep.sum() < 2:
+            raise CalibrationError(f"calibrate skeleton --all: no samples between {args.start or 0:.0f} s and the window's end")
+    reference = args.reference_sensor or views.names[0]
+    where = f"{window.times[0] - views.times[0]:.0f}–{window.times[-1] - views.times[0]:.0f} s of {args.recording}" if len(window.times) else ""
+    return run_all(calib, window, reference, where=where)
+
+
 def run(args: argparse.Namespace, print_report, say=None) -> int:
     """The command: the step's table (``print_report``), then one line (``say``, default standard output) saying what was
     written."""
@@ -139,7 +241,7 @@ def run(args: argparse.Namespace, print_report, say=None) -> int:
     report = prepare(args)
     print_report(report)
     if not report.passed:
-        say(f"calibrate skeleton: REFUSED — {args.output} not written")
+        say(f"calibrate skeleton: REFUSED — {report.error + '; ' if report.error else ''}{args.output} not written")
         return 1
     save_calibration(report.calibration, args.output)
     say(f"calibrate skeleton: passed — {report.outcome}; wrote {args.output}")

@@ -235,27 +235,29 @@ def constraint_problems(spread: np.ndarray, sigma: np.ndarray, max_rotation_deg:
 def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, quality: np.ndarray, times: np.ndarray, sensor: int,
                     block_s: float = BLOCK_S, max_rotation_deg: float = 0.5, max_translation_m: float = 0.010,
                     min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, joints: np.ndarray | None = None,
-                    delta: float = HUBER_DELTA_M, joint_weights: np.ndarray | None = None) -> SkeletonFit:
+                    delta: float = HUBER_DELTA_M, joint_weights: np.ndarray | None = None,
+                    min_others: int = MIN_OTHERS) -> SkeletonFit:
     """Re-estimate sensor ``sensor``'s pose from a window of every sensor's joints on a common time grid.
 
     T_world_camera : (4, 4) its current (possibly wrong) pose, with which ``observations[sensor]`` were computed
     observations : (K, T, 25, 3) world m, mirror-corrected, the subject's body only; quality : (K, T, 25) in [0, 1]
     times : (T,) s
     joint_weights : (25,) factors on each joint's weight (e.g. ``consistency_weights`` of a baseline window), default 1
+    min_others : fewest other sensors whose consensus a sample is paired with
     The limits (95 % bounds, deg and m) decide ``problems`` (refusal), not the estimate.  CalibrationError when too few
     samples pair up.
     """
     obs = np.asarray(observations, dtype=np.float64)
     q = np.asarray(quality, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
-    consensus, c_weight = leave_one_out_consensus(obs, q, sensor)
+    consensus, c_weight = leave_one_out_consensus(obs, q, sensor, min_others)
     own = obs[sensor]
     ok = np.isfinite(own).all(axis=-1) & np.isfinite(consensus).all(axis=-1) & (q[sensor] >= MIN_QUALITY) & (c_weight > 0)
     if joints is not None:
         ok &= np.isin(np.arange(ok.shape[1]), joints)[None, :]
     t_idx, j_idx = np.nonzero(ok)
     if len(t_idx) < MIN_SAMPLES:
-        raise CalibrationError(f"only {len(t_idx)} joint samples seen by this sensor and at least {MIN_OTHERS} others "
+        raise CalibrationError(f"only {len(t_idx)} joint samples seen by this sensor and at least {min_others} other(s) "
                                f"(need {MIN_SAMPLES}): the subject must be in view of it and of the others")
     a, b = own[t_idx, j_idx], consensus[t_idx, j_idx]
     w = np.sqrt(q[sensor][t_idx, j_idx] * c_weight[t_idx, j_idx])
