@@ -186,17 +186,50 @@ def arrivals(session, rng: np.random.Generator) -> list[tuple[float, object]]:
     return items
 
 
+#: The simulated headset IMU of the replay: its accelerometer's constant bias (head frame, m/s²; the simulator's own
+#: noise model has white noise only) and its reports' USB delay to the main PC, s.
+IMU_ACCEL_BIAS = (0.05, -0.04, 0.03)
+IMU_DELAY_S = 0.002
+
+
+def headset_reports(truth, seed: int) -> list[tuple[float, object]]:
+    """(host time, decoded SensorReport) of a simulated DK2 worn by the take's subject, in time order: the IMU at the
+    headset (``HeadsetCalibration().head_to_eye`` in front of the Head joint, head orientation from the truth's joints;
+    ``tracking.headset.sim``), at 1 kHz, one sample a report, with the simulator's noise and gyro bias plus
+    IMU_ACCEL_BIAS, encoded as DK2 report bytes and decoded by the application's decoder."""
+    from calibration.files import HeadsetCalibration
+    from tracking.headset import packet as pk
+    from tracking.headset.sim import HeadTrajectory, ImuNoise, head_rotation_from_joints, synthesize_imu
+    from tracking.skeleton import Joint
+
+    t, pos = truth.times, truth.positions
+    rot = head_rotation_from_joints(pos[:, Joint.Head], pos[:, Joint.Neck], pos[:, Joint.ShoulderLeft], pos[:, Joint.ShoulderRight])
+    offset = np.asarray(HeadsetCalibration().head_to_eye, dtype=np.float64)
+    traj = HeadTrajectory(t, pos[:, Joint.Head] + np.einsum("tij,j->ti", rot, offset), rot)
+    count = int((t[-1] - t[0]) * pk.IMU_RATE_HZ) - 2
+    raw_a, raw_g = synthesize_imu(traj, float(t[0]), count, ImuNoise(), np.random.default_rng(seed))
+    raw_a = raw_a + np.round(np.asarray(IMU_ACCEL_BIAS) / pk.ACCEL_SCALE_M_S2).astype(np.int64)
+    out = []
+    for k in range(count):
+        when = float(t[0]) + k / pk.IMU_RATE_HZ
+        data = pk.encode_dk2_sensor_report(raw_a[k:k + 1], raw_g[k:k + 1], sample_count=k, timestamp_us=int(round(when * 1e6)) % pk.TIMESTAMP_MODULUS)
+        out.append((when + IMU_DELAY_S, pk.decode_sensor_report(data)))
+    return out
+
+
 def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBias | None, joint_model: JointModel | None,
-                 seed: int) -> dict:
+                 seed: int, imu: bool = False) -> dict:
     """Real time as the app's loop runs it: at each 75 Hz tick ``update`` the frames that arrived, ``step`` when any
     arrived (else every FUSION_MAX_GAP_S); every joint predicted to the tick (``predict``), the head predicted to the
     display time (tick + one frame) and smoothed by the head-pose moving average.
 
     returns : ticks (N,), joints (N, 25, 3) predicted to the ticks, held (N, 25, 3) the last step's output as it is,
     described (N, 25) the instant each joint of ``held`` describes (``RealtimeFusion.described``), display times (N,),
-    heads (N, 3) at display, ms per step
+    heads (N, 3) at display, ms per step; with ``imu``, also heads_imu (N, 3): the same with the headset
+    accelerometer's share added (``HeadPoseEstimator.inertial_head``, fed ``headset_reports`` as they arrive; the
+    yaw offset θ0 set from the truth's first second, as the headset step would)
     """
-    from tracking.headset.headpose import MovingAverage3
+    from tracking.headset.headpose import HeadPoseEstimator, MovingAverage3
     from tracking.headset.settings import HeadsetSettings
 
     fusion = RealtimeFusion(session.calibration_used, settings, np.random.default_rng(settings.seed), particles=particles,
@@ -208,6 +241,9 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     held = np.full((ticks.size, N_JOINTS, 3), np.nan)
     described = np.full((ticks.size, N_JOINTS), np.nan)
     heads = np.full((ticks.size, 3), np.nan)
+    heads_imu = np.full((ticks.size, 3), np.nan)
+    reports = headset_reports(session.truth, seed) if imu else []
+    estimator, smoother_imu, r, yaw_set = HeadPoseEstimator(), MovingAverage3(HeadsetSettings().position_window_s), 0, False
     i, last_step, spent, steps = 0, -np.inf, 0.0, 0
     for n, t in enumerate(ticks):
         new = False
@@ -215,6 +251,13 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             fusion.update(items[i][1])
             i += 1
             new = True
+        while r < len(reports) and reports[r][0] <= t:
+            estimator.add_report(reports[r][1], reports[r][0])
+            r += 1
+        if imu and not yaw_set and t >= session.start_time + 1.0 and estimator.earth_rotation() is not None:
+            estimator.set_yaw_offset(_yaw_offset(estimator.earth_rotation(), session.truth, float(t)))
+            estimator.inertial.reset()   # (its samples so far were turned by the wrong yaw)
+            yaw_set = True
         if new or t - last_step >= FUSION_MAX_GAP_S:
             t0 = time.perf_counter()
             fused = fusion.step(float(t))
@@ -233,8 +276,27 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
         value = smoother.value()
         if value is not None:
             heads[n] = value
+        if yaw_set:
+            aided = estimator.inertial_head(float(display + smoother_imu.lag()), fusion.head_line())
+            if aided is not None and not fused.coasting[HEAD]:
+                smoother_imu.add(float(display), aided)
+            value = smoother_imu.value()
+            if value is not None:
+                heads_imu[n] = value
     return {"ticks": ticks, "joints": joints, "held": held, "described": described, "display": ticks + 1.0 / LOOP_HZ, "heads": heads,
-            "ms": 1e3 * spent / max(steps, 1)}
+            "heads_imu": heads_imu, "ms": 1e3 * spent / max(steps, 1)}
+
+
+def _yaw_offset(R_earth_head: np.ndarray, truth, t: float) -> float:
+    """θ0 with R_world_head = Rz(−θ0) R_earth_head, from the truth's head orientation at time ``t`` (what the
+    headset step measures, thesis §2.2.4)."""
+    from tracking.headset.sim import head_rotation_from_joints
+    from tracking.skeleton import Joint
+
+    p = truth.at(np.array([t]))[0]
+    R_world = head_rotation_from_joints(p[None, Joint.Head], p[None, Joint.Neck], p[None, Joint.ShoulderLeft], p[None, Joint.ShoulderRight])[0]
+    M = R_world @ R_earth_head.T          # = Rz(−θ0)
+    return float(-np.arctan2(M[1, 0], M[0, 0]))
 
 
 class _Recording:
@@ -337,11 +399,11 @@ def fit_lab(lab: int, settings: FusionSettings, particles: int, duration: float)
 METHODS_FUSED = ("real time", "offline")
 
 
-def head_at_display(rt: dict, truth, since: float, shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def head_at_display(rt: dict, truth, since: float, shift: np.ndarray | None = None, key: str = "heads") -> tuple[np.ndarray, np.ndarray]:
     """(display times (N,), head poses (N, 25, 3) with only the Head set) of a real-time run after ``since``;
-    ``shift`` (N_ticks, 3) moves the heads (a joint model's correction)."""
+    ``shift`` (N_ticks, 3) moves the heads (a joint model's correction); key "heads_imu": with the headset IMU."""
     keep = (rt["ticks"] >= since) & (rt["display"] <= truth.times[-1])
-    heads = rt["heads"] + (0.0 if shift is None else shift)
+    heads = rt[key] + (0.0 if shift is None else shift)
     keep &= np.isfinite(heads).all(axis=1)
     pose = np.full((int(keep.sum()), N_JOINTS, 3), np.nan)
     pose[:, HEAD] = heads[keep]
@@ -360,7 +422,7 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     out: dict = {"raw": {}, "jm": {}, "extra": {}, "lag": {}}
     # the joint model corrects the output only (the filter stays in the Kinect's joints), so one run of each fusion
     # serves both blocks: the model is applied to its outputs
-    rt = run_realtime(session, settings, rt_particles, view, None, take.seed)
+    rt = run_realtime(session, settings, rt_particles, view, None, take.seed, imu=True)
     traj, wall = run_offline(session, settings, off_particles, view, None)
     offline = on_grid(traj, grid)
     keep = rt["ticks"] >= since
@@ -378,6 +440,9 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
         disp, pose = head_at_display(rt, truth, since, shift)
         err = np.linalg.norm(pose[:, HEAD] - truth.at(disp)[:, HEAD], axis=-1)
         out["extra"][f"{block} head"] = {"head_cm": 100 * float(np.mean(err))}
+        disp_i, pose_i = head_at_display(rt, truth, since, shift, key="heads_imu")
+        err_i = np.linalg.norm(pose_i[:, HEAD] - truth.at(disp_i)[:, HEAD], axis=-1)
+        out["extra"][f"{block} head"]["head_imu_cm"] = 100 * float(np.mean(err_i)) if err_i.size else float("nan")
     out["extra"]["step_ms"], out["extra"]["offline_xrt"] = rt["ms"], truth.duration / wall
     names, pos, st = single_sensors(session, view, grid)
     for k, name in enumerate(names):
@@ -392,14 +457,16 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     # residual lags, on the timing probe (the lab's latencies; no pull to remove there)
     probe = simulate(take, duration, probe=True)
     timing = ViewBias.zero(view.sensors).with_latency({n: view.latency_of(n) for n in view.sensors})
-    rt_p = run_realtime(probe, settings, rt_particles, timing, None, take.seed)
+    rt_p = run_realtime(probe, settings, rt_particles, timing, None, take.seed, imu=True)
     k = rt_p["ticks"] >= since
     disp, pose = head_at_display(rt_p, probe.truth, since)
+    disp_i, pose_i = head_at_display(rt_p, probe.truth, since, key="heads_imu")
     off_p, _ = run_offline(probe, settings, off_particles, timing, None)
     off_plain, _ = run_offline(probe, settings, off_particles, None, None)
     out["lag"] = {"offline": lag_ms(grid, on_grid(off_p, grid), probe.truth),
                   "offline, latency not removed": lag_ms(grid, on_grid(off_plain, grid), probe.truth),
-                  "real-time head at display": lag_ms(disp, pose, probe.truth, (HEAD,)),
+                  "real-time head at display": lag_ms(disp_i, pose_i, probe.truth, (HEAD,)),
+                  "real-time head at display, cameras only": lag_ms(disp, pose, probe.truth, (HEAD,)),
                   "real time, every joint predicted": lag_ms(rt_p["ticks"][k], rt_p["joints"][k], probe.truth),
                   "real time, not predicted": lag_ms(rt_p["ticks"][k], rt_p["held"][k], probe.truth)}
     return out
@@ -437,7 +504,8 @@ def print_take(take: Take, result: dict) -> None:
           f"{result['extra']['offline_xrt']:.1f}x real time)")
     for block, title in (("raw", "raw (no reference system)"), ("jm", "joint model (fitted on the lab's calibration takes)")):
         rows = result[block]
-        print(f"  {title}; real-time head at display {result['extra'][block + ' head']['head_cm']:.2f} cm")
+        head = result['extra'][block + ' head']
+        print(f"  {title}; real-time head at display {head['head_imu_cm']:.2f} cm with the headset IMU, {head['head_cm']:.2f} cm cameras only")
         print(f"  {'method':<26} {'mean cm':>8} {'<10 cm %':>9} {'leg °':>7} {'back °':>7}")
         for method, m in rows.items():
             print(f"  {method:<26} {m['mean_cm']:8.2f} {m['within_10cm']:9.1f} {m['leg_deg']:7.2f} {m['back_deg']:7.2f}")

@@ -139,6 +139,15 @@ class DisplayPredictor:
         self._cache = (self._n, line)
         return line
 
+    def anchor(self, joint: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(p_c (3,) m, v (3,) m/s, t_c s, t_max s) of one joint's line: ``predict(t)`` is p_c + v (min(t, t_max) − t_c),
+        t_c the instant the line's estimates describe on average (for an IMU's share after it,
+        ``tracking.headset.inertial``); NaNs before the first estimate."""
+        if not self._n:
+            return np.full(3, np.nan), np.full(3, np.nan), float("nan"), float("nan")
+        a, b, t_bar, age = self._line()
+        return a[joint].copy(), b[joint].copy(), float(t_bar[joint] - age[joint]), float(self.newest_time + MAX_HORIZON_S - age[joint])
+
     def predict(self, t: float, joints: slice | int | np.ndarray = slice(None)) -> np.ndarray:
         """The joints at display time ``t`` (default all: (25, 3) world m; NaN before the first estimate)."""
         if not self._n:

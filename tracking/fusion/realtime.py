@@ -639,6 +639,14 @@ class RealtimeFusion:
             return self.predictor.predict(t, HEAD), float(self._sigma[HEAD])
         return self._estimate[HEAD] + self._head_shift + self._velocity[HEAD] * (t - self._last_step), float(self._sigma[HEAD])
 
+    def head_line(self) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+        """The Head's display-time line (``DisplayPredictor.anchor``: p_c, v, t_c, t_max), for a headset IMU to add
+        what happened since t_c (``tracking.headset.inertial``); None without ``display_prediction`` or a step."""
+        if self._last_step is None or not self.settings.display_prediction or not np.isfinite(self.predictor.newest_time):
+            return None
+        p, v, t_c, t_max = self.predictor.anchor(HEAD)
+        return (p, v, t_c, t_max) if np.isfinite(p).all() and np.isfinite(t_c) else None
+
     def predict(self, t: float) -> np.ndarray:
         """(25, 3) the output pose at display time ``t``, as ``head_at`` for every joint (NaN before the first step)."""
         if self.last is None:

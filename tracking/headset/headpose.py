@@ -25,8 +25,9 @@ import numpy as np
 
 from calibration.files import HeadsetCalibration
 from tracking.headset.batch import SensorBatch
+from tracking.headset.inertial import InertialAid
 from tracking.headset.orientation import ImuOrientation, OrientationSample, predict_rotation, yaw_rotation
-from tracking.headset.packet import SensorReport
+from tracking.headset.packet import ACCEL_SCALE_M_S2, SensorReport
 from tracking.headset.settings import HeadsetSettings
 
 #: The IMU is considered lost when its newest sample is older than this, s.
@@ -118,6 +119,8 @@ class HeadPoseEstimator:
         self._rotation_cache: tuple | None = None
         self._yaw_matrix: tuple[float, np.ndarray] = (math.nan, np.eye(3))
         self._connection: int | None = None
+        #: the IMU's world accelerations, for the Head joint's share after the cameras' line (``inertial_head``)
+        self.inertial = InertialAid()
         #: True after a reconnection until ``set_yaw_offset`` runs again (the operator window shows it).
         self.needs_yaw_calibration = False
 
@@ -133,7 +136,10 @@ class HeadPoseEstimator:
             if self._connection is not None:
                 self.restart_stream()
             self._connection = connection
-        return self.orientation.update(report, host_time, publish)
+        sample = self.orientation.update(report, host_time, publish)
+        if sample is not None:
+            self._add_inertial(sample.time, report.accel, sample.rotation)
+        return sample
 
     def add_batch(self, batch: SensorBatch, host_times: np.ndarray, connection: int | None = None) -> OrientationSample | None:
         """N decoded IMU reports (``batch.SensorBatch``) received at LSL times (N,), fed to the filter together."""
@@ -141,7 +147,29 @@ class HeadPoseEstimator:
             if self._connection is not None:
                 self.restart_stream()
             self._connection = connection
-        return self.orientation.update_batch(batch, host_times)
+        sample = self.orientation.update_batch(batch, host_times)
+        if sample is not None and len(batch):
+            acc, _gyr = batch.newest_raw
+            self._add_inertial(sample.time, acc[-1:] * ACCEL_SCALE_M_S2, sample.rotation)
+        return sample
+
+    def _add_inertial(self, time: float, accel_head: np.ndarray, rotation_earth_head: np.ndarray) -> None:
+        """A report's specific force (k, 3) m/s², head frame, with the orientation then, to the inertial aid."""
+        if not self.settings.inertial_position:
+            return
+        if self._yaw_matrix[0] != self.yaw_offset:
+            self._yaw_matrix = (self.yaw_offset, yaw_rotation(-self.yaw_offset))
+        self.inertial.add(time, np.asarray(accel_head, dtype=np.float64).mean(axis=0), self._yaw_matrix[1] @ rotation_earth_head)
+
+    def inertial_head(self, display_time: float, line: tuple[np.ndarray, np.ndarray, float, float] | None) -> np.ndarray | None:
+        """The Head joint (3,) world m at ``display_time`` from the cameras' line (p_c, v, t_c, t_max;
+        ``RealtimeFusion.head_line``) plus what the accelerometer measured since t_c (``inertial.InertialAid``); None
+        when it cannot help (no line, setting off, no recent IMU samples): the caller keeps the line alone."""
+        if line is None or not self.settings.inertial_position or self.needs_yaw_calibration or not self.inertial.ok(display_time):
+            return None   # (after a reconnection the world yaw of the accelerations is unknown until the headset step)
+        p_c, v, t_c, t_max = line
+        t = min(display_time, t_max)
+        return p_c + v * (t - t_c) + self.inertial.displacement(t_c, t)
 
     @property
     def position_lag_s(self) -> float:
@@ -160,6 +188,7 @@ class HeadPoseEstimator:
         """After the headset reconnects: orientation is held, the device clock is re-learnt, and since the
         head may have turned while nothing was measured, yaw is flagged for re-alignment (thesis §2.2.4)."""
         self.orientation.restart_stream()
+        self.inertial.reset()
         self.needs_yaw_calibration = True
 
     def earth_rotation(self) -> np.ndarray | None:

@@ -30,6 +30,9 @@ class HeadsetSettings:
     predict: bool = True
     #: Longest orientation prediction, s.
     max_prediction_s: float = 0.05
+    #: Add the headset accelerometer's double integral since the cameras' line instant to the Head joint's display-time
+    #: prediction (tracking/headset/inertial.py); off: the cameras' line alone.
+    inertial_position: bool = True
     #: Sample slots per report of the simulated headset (1: 1000 reports/s, 2: 500 reports/s).
     sim_samples_per_report: int = 1
     #: Seeds the simulated headset's sensor noise.

@@ -1,0 +1,115 @@
+"""The headset accelerometer's share of the head position at display time.
+
+The cameras' Head joint is carried to the display time along the line of its recent estimates
+(``tracking.fusion.prediction.DisplayPredictor``): a position p_c at the instant t_c the line's estimates
+describe on average and a velocity v.  The line is right while the head moves steadily; when it speeds up,
+slows down or turns back within the ~0.2 s between t_c and the display time t_d, the line overshoots or lags
+(+40 to +75 ms of lag on lifting, rotation and squat in the real-time benchmark).  The headset's IMU measures
+that change directly, at 1 kHz and a few ms old: the specific force f in the head frame, rotated to the world
+by the IMU orientation, minus gravity, is the head's linear acceleration a(s), and
+
+    p(t_d) = p_c + v (t_d − t_c) + ∫_{t_c}^{t_d} (t_d − s) a(s) ds
+
+(the double integral of a from t_c, written as one integral; the line's v is the mean velocity over its
+window, i.e. the velocity at t_c).  Past the newest IMU sample a(s) is held for at most HOLD_S, then 0.
+
+What the accelerometer cannot give is removed rather than integrated: a constant bias and the gravity left over
+by an orientation error (1° of tilt leaves 0.17 m/s² sideways) are taken out by subtracting the world
+acceleration's running mean over ``BIAS_TAU_S`` (a head's mean acceleration over seconds is zero), and the
+integral never spans more than MAX_SPAN_S.  The IMU sits on the headset, ~10 cm in front of the Head joint, so
+a turning head adds ω × (ω × r) + α × r there; it is not removed (a few cm/s² at 1 rad/s) and shows in the
+benchmark, which synthesises the IMU at the headset, not at the joint.
+
+World frame W (z up, metres), LSL seconds.  Hand-written: a ring of (time, acceleration) and a trapezoid sum.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+GRAVITY_M_S2 = 9.80665
+#: The running mean removed from the world acceleration (bias, leftover gravity), time constant s.
+BIAS_TAU_S = 5.0
+#: Past the newest IMU sample, its acceleration is held this long, then taken as 0, s.
+HOLD_S = 0.03
+#: The integral never reaches back further than this before the display time, s (the line's instant is 0.1-0.2 s
+#: back; older means the cameras are stale, and the double integral of noise grows as the span cubed).
+MAX_SPAN_S = 0.35
+#: Samples kept: more than MAX_SPAN_S at the DK2's 1 kHz (reports of two samples at 500 Hz: one entry each).
+CAPACITY = 1024
+
+
+class InertialAid:
+    """World linear accelerations from the headset IMU, and the displacement they add to a line's prediction.
+
+    ``add(t, f_head (3,), R_world_head (3, 3))`` for each IMU report (LSL time of its newest sample);
+    ``displacement(t_c, t_d)`` → (3,) m; ``ok(t_d)`` says whether recent samples exist.
+    """
+
+    def __init__(self, bias_tau_s: float = BIAS_TAU_S):
+        self.bias_tau_s = float(bias_tau_s)
+        self._t = np.full(CAPACITY, np.nan)
+        self._a = np.zeros((CAPACITY, 3))
+        self._n = 0
+        self._mean: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget every sample (a reconnected headset: its clock and orientation start afresh)."""
+        self._t[:] = np.nan
+        self._n = 0
+        self._mean = None
+
+    @property
+    def newest_time(self) -> float:
+        return float(self._t[(self._n - 1) % CAPACITY]) if self._n else math.nan
+
+    def add(self, t: float, specific_force_head: np.ndarray, rotation_world_head: np.ndarray) -> None:
+        """One IMU sample (or a report's mean) at LSL time ``t``: specific force (3,) m/s², head frame, and the
+        orientation R_world_head (3, 3) then.  Non-finite input and a time not after the previous are ignored."""
+        f = np.asarray(specific_force_head, dtype=np.float64)
+        R = np.asarray(rotation_world_head, dtype=np.float64)
+        if not (math.isfinite(t) and np.isfinite(f).all() and np.isfinite(R).all()) or (self._n and t <= self.newest_time):
+            return
+        # a = R f − g ẑ   (specific force = acceleration − gravity, gravity = −g ẑ)
+        a = R @ f
+        a[2] -= GRAVITY_M_S2
+        if self._mean is None:
+            self._mean = a.copy()
+        else:
+            # running mean over ~bias_tau_s: m ← m + (a − m) dt / τ
+            dt = min(t - self.newest_time, self.bias_tau_s)
+            self._mean += (a - self._mean) * (dt / self.bias_tau_s)
+        i = self._n % CAPACITY
+        self._t[i], self._a[i] = t, a - self._mean
+        self._n += 1
+
+    def ok(self, t_display: float) -> bool:
+        """True when the newest sample is recent enough to help at ``t_display`` (within HOLD_S + a few ms)."""
+        return self._n > 1 and t_display - self.newest_time <= HOLD_S + 0.02
+
+    def displacement(self, t_from: float, t_to: float) -> np.ndarray:
+        """∫_{t_from}^{t_to} (t_to − s) a(s) ds, (3,) m: what the accelerations since ``t_from`` add to a position
+        carried at constant velocity from ``t_from`` to ``t_to`` (zeros when there are no samples to use)."""
+        if not (self._n > 1 and math.isfinite(t_from) and math.isfinite(t_to)) or t_to <= t_from:
+            return np.zeros(3)
+        t_from = max(t_from, t_to - MAX_SPAN_S)
+        n = min(self._n, CAPACITY)
+        order = (np.arange(self._n - n, self._n) % CAPACITY)
+        ts, acc = self._t[order], self._a[order]
+        newest = ts[-1]
+        # the samples after t_from, closed by the value at t_from (interpolated) and, past the newest, a hold
+        inside = ts > t_from
+        if not inside.any() or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
+            return np.zeros(3)
+        s = np.concatenate(([t_from], ts[inside & (ts < t_to)]))
+        a = np.concatenate(([[np.interp(t_from, ts, acc[:, c]) for c in range(3)]], acc[inside & (ts < t_to)]))
+        if t_to <= newest:
+            s, a = np.append(s, t_to), np.vstack([a, [np.interp(t_to, ts, acc[:, c]) for c in range(3)]])
+        elif newest + HOLD_S > s[-1]:
+            end = min(t_to, newest + HOLD_S)
+            s, a = np.append(s, end), np.vstack([a, acc[-1]])
+        # trapezoid of (t_to − s) a(s) over the sampled part; beyond the hold a = 0
+        w = (t_to - s)[:, None] * a
+        return (0.5 * (w[1:] + w[:-1]) * np.diff(s)[:, None]).sum(axis=0)
