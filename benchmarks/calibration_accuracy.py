@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.config import load_config  # noqa: E402
 from calibration.captures import FolderCapture  # noqa: E402
-from calibration.files import Calibration, load_calibration  # noqa: E402
+from calibration.files import Calibration, load_calibration, save_calibration  # noqa: E402
 from calibration.intrinsics import corner_ray_error_px  # noqa: E402
 from calibration.rigid import pose_difference  # noqa: E402
 from calibration.steps import run_extrinsics, run_intrinsics, run_refine, run_robot  # noqa: E402
@@ -181,6 +181,8 @@ def run_chain(kind: str, seed: int, folder: Path, rows: list, cases: list[Case])
             cases.append(Case(lab, name, "camera rotation", cam.name, float(b.get("rotation_bound_deg", np.nan)), ddeg,
                               settings.extrinsics_max_rotation_error_deg))
         rows += [(lab, pos, max(e[0] for e in errs)), (lab, rot, max(e[1] for e in errs))]
+    # kept for diagnosis (the robot step alone on the chain's cameras); rewritten by every run
+    save_calibration(calib, folder / "chain-calibration.toml")
     try:
         rep = step("robot", run_robot)
     except CalibrationError as exc:
