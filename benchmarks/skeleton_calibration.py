@@ -19,9 +19,15 @@ Parts:
    bump; the error it makes where the subject is (the RMS displacement of the sensor's view of the subject, mm); whether the step's reported 95 % bound covered that error and whether the step
    accepted the result; the fused error of the 20 s after the bump with the old, the re-calibrated and the true pose
    (target: re-calibrated within 5 % of the true).
-4. (``--all``, a first calibration of every sensor from a walk: not built; the issue makes it optional.)
+4. **First calibration of every sensor** (``calibrate skeleton --all``'s step, ``calibration.skeletonall.run_all``) from
+   60 s of walking, lab scenario, no calibration used: each sensor's world pose against the truth placed in the
+   step's world convention (floor Z = 0, the reference sensor's heading +X, origin below it; the reference turns from
+   take to take), target ≤ 3 cm / 1.5° for every sensor; whether the step's reported 95 % bound covered the error
+   and whether it accepted the result.  The tuning takes (lab 611, seeds 331–334) chose the ankle height and the stance
+   speed of the floor fit and the bound's systematic term; the evaluation takes (labs 511–513, seeds 431–434) chose
+   nothing.  ``--all-duration`` changes the walk's length.
 
-    .venv/bin/python benchmarks/skeleton_calibration.py [--quick] [--tuning] [--cache DIR] [--parts 1 2 3 4]
+    .venv/bin/python benchmarks/skeleton_calibration.py [--quick] [--tuning] [--cache DIR] [--parts 1 2 3 4] [--all-duration S]
 
 Simulated takes are cached (``--cache``, default a folder under /tmp) so the parts can be re-run.
 """
@@ -255,6 +261,62 @@ def part_recalibration(sets, cache: Path, fused: bool = True) -> list[str]:
     return misses
 
 
+#: Part 4: target of every sensor's world pose (m, deg), the walk's length (s) and the takes per lab.
+ALL_TARGET = (0.03, 1.5)
+ALL_DURATION = 60.0
+
+
+def part_all_sensors(sets, takes: int, duration: float = ALL_DURATION) -> list[str]:
+    """A first calibration of every sensor from 60 s of walking (``calibration.skeletonall.run_all`` on the sensors' own
+    skeletons, as ``calibrate skeleton --all`` runs it), against the truth in the step's world convention."""
+    from app.skeletoncal import all_sensor_views
+    from calibration.files import Calibration
+    from calibration.skeletonall import convention_world, run_all
+
+    misses = []
+    labs = tuple(sets["labs"]) + tuple(sets.get("recal_labs", ()))
+    names = ("kinect_1", "kinect_2", "kinect_3", "kinect_4")
+    print(f"\n4. first calibration of every sensor from {duration:.0f} s of walking (calibrate skeleton --all), labs "
+          f"{', '.join(map(str, labs))}; target every sensor within {ALL_TARGET[0] * 100:.0f} cm / {ALL_TARGET[1]:.1f}°")
+    rows = []
+    cpu = time.process_time()
+    for lab in labs:
+        for i in range(takes):
+            case = Case("walking", sets["seed0"] + 120 + i, lab, duration)
+            session, _ = simulate(case)
+            reference = names[i % len(names)]
+            views, calib = all_sensor_views(session.tracks, Calibration())
+            report = run_all(calib, views, reference)
+            conv = convention_world(session.calibration.camera(reference).T_world_camera)
+            errs = []
+            for cam in report.calibration.cameras:
+                m, deg = pose_difference(cam.T_world_camera, conv @ session.calibration.camera(cam.name).T_world_camera)
+                errs.append((cam.name, m, deg, report.values["bound_m"][cam.name], report.values["bound_deg"][cam.name]))
+            worst_m, worst_deg = max(e[1] for e in errs), max(e[2] for e in errs)
+            # the reference's height error is the floor's (its X, Y are the convention's origin): what the ankle height sets
+            height = (report.calibration.camera(reference).T_world_camera[2, 3]
+                      - (conv @ session.calibration.camera(reference).T_world_camera)[2, 3])
+            ok = worst_m <= ALL_TARGET[0] and worst_deg <= ALL_TARGET[1]
+            covered = sum(e[1] <= e[3] and e[2] <= e[4] for e in errs)
+            rows.append((worst_m, worst_deg, ok, covered, len(errs), report.passed, height))
+            print(f"   {case.label()} reference {reference}: " + "; ".join(
+                f"{n} {m * 1000:.0f} mm / {d:.2f}° (±{bm * 1000:.0f} / ±{bd:.2f})" for n, m, d, bm, bd in errs)
+                + f" — worst {worst_m * 1000:.0f} mm / {worst_deg:.2f}° {'PASS' if ok else 'MISS'}; floor height {height * 1000:+.0f} mm; "
+                + ("accepted" if report.passed else "REFUSED: " + (report.values["problems"] or ("a bound above its limit",))[0]))
+    a = np.array(rows, dtype=float)
+    ok = a[:, 2] > 0
+    print(f"   every sensor within {ALL_TARGET[0] * 100:.0f} cm / {ALL_TARGET[1]:.1f}° in {int(ok.sum())} of {len(a)} takes; worst sensor "
+          f"per take {a[:, 0].min() * 1000:.0f}–{a[:, 0].max() * 1000:.0f} mm, {a[:, 1].min():.2f}–{a[:, 1].max():.2f}°; reported 95 % "
+          f"bounds cover {int(a[:, 3].sum())} of {int(a[:, 4].sum())} sensor poses; the step accepts {int(a[:, 5].sum())} of {len(a)} "
+          f"(accepted and beyond the target: {int(((a[:, 5] > 0) & ~ok).sum())}); floor height error {a[:, 6].min() * 1000:+.0f}.."
+          f"{a[:, 6].max() * 1000:+.0f} mm (median {np.median(a[:, 6]) * 1000:+.0f}); fit CPU {(time.process_time() - cpu) / len(a):.1f} s a take "
+          "(simulation included)")
+    if not ok.all():
+        misses.append(f"--all: {int(ok.sum())}/{len(a)} takes with every sensor within {ALL_TARGET[0] * 100:.0f} cm / {ALL_TARGET[1]:.1f}° "
+                      f"(worst {a[:, 0].max() * 1000:.0f} mm, {a[:, 1].max():.2f}°)")
+    return misses
+
+
 def _fused_error_after(session, calibration) -> float:
     """Mean joint error (cm) of the offline fusion of the whole take with ``calibration``, over the 20 s after the bump."""
     from tracking.fusion.offline import fuse_recording
@@ -285,7 +347,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="fewer exercises and shorter takes")
     parser.add_argument("--tuning", action="store_true", help="run the tuning set instead of the evaluation set")
     parser.add_argument("--cache", default="/tmp/rehabvr-skeleton-bench", help="folder for the cached simulated takes")
-    parser.add_argument("--parts", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--parts", nargs="+", type=int, default=[1, 2, 3, 4])
+    parser.add_argument("--all-duration", type=float, default=ALL_DURATION, help="part 4: length of the walk, s (default 60)")
     parser.add_argument("--no-fused", action="store_true", help="part 3 without the fused error (three whole-take fusions a take)")
     args = parser.parse_args()
     cache = Path(args.cache)
@@ -302,6 +365,8 @@ def main() -> int:
         misses += part_detection(sets, cache, exercises)
     if 3 in args.parts:
         misses += part_recalibration(sets, cache, fused=not args.no_fused)
+    if 4 in args.parts:
+        misses += part_all_sensors(sets, 4, args.all_duration)
     print(f"\nmisses: {'; '.join(misses) if misses else 'none'}  ({time.perf_counter() - start:.0f} s wall)")
     return 0
 
