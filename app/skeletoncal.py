@@ -36,7 +36,8 @@ def register(steps: argparse._SubParsersAction, func) -> None:
     s = steps.add_parser("skeleton", help="re-estimate a moved sensor's pose from the patient's skeleton in a recording",
                          description="Fit the sensor's pose to the other sensors' view of the subject (robust, with a block-"
                                      "jackknife uncertainty); refuses a window whose movement cannot constrain it and says what "
-                                     "movement to ask for. See docs/calibration.md, 'From the skeleton'.")
+                                     "movement to ask for. With --all, place every sensor from a walk instead (no calibration "
+                                     "needed). See docs/drift.md.")
     s.add_argument("recording", metavar="SESSION.xdf", help="the session's recording")
     s.add_argument("--calibration", metavar="FILE", help="calibration.toml the session used (with --all optional: its cameras' "
                                                          "intrinsics and stream identities are kept, their poses replaced)")
@@ -107,6 +108,9 @@ def prepare(args: argparse.Namespace):
     if args.calibration and Path(args.output).resolve() == Path(args.calibration).resolve():
         raise CalibrationError("calibrate skeleton: --output must be a new file, not the calibration the session used")
     if args.all:
+        if args.sensor or args.baseline_start is not None or args.baseline_duration is not None or args.no_baseline:
+            raise CalibrationError("calibrate skeleton --all places every sensor from one window: --sensor and the baseline "
+                                   "options go without --all")
         return prepare_all(args)
     if args.reference_sensor:
         raise CalibrationError("calibrate skeleton: --reference-sensor goes with --all")

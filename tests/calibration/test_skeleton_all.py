@@ -118,3 +118,11 @@ def test_calibrate_skeleton_all_from_a_recording(tmp_path, capsys):
     assert main(["calibrate", "skeleton", str(take / "session.xdf"), "--output", str(tmp_path / "x.toml")]) != 0
     captured = capsys.readouterr()
     assert "give --calibration" in " ".join((captured.out + captured.err).split())
+
+
+def test_options_of_the_one_sensor_step_are_refused_with_all(tmp_path, capsys):
+    from app.cli import main
+
+    rc = main(["calibrate", "skeleton", str(tmp_path / "none.xdf"), "--all", "--sensor", "kinect_1", "--output", str(tmp_path / "o.toml")])
+    captured = capsys.readouterr()
+    assert rc != 0 and "--sensor and the baseline options go without --all" in " ".join((captured.out + captured.err).split())
