@@ -3,24 +3,24 @@
 The sessions are made by ``rehabvr simulate`` (several subjects, the exercises squat, lifting,
 marching and flexion, a month apart; every session keeps its simulated ground truth ``truth.trc``
 as its reference capture except every third, so some sessions have a reference and some do not).
-Then the same study is run three times, each into its own copy of the folder:
+Then the same study is run three times, each into its own copy of the folder and each in a fresh Python, as
+``rehabvr study`` runs (after an untimed warm-up in another process that compiles the fusion kernels into numba's
+on-disk cache, which every run then loads):
 
-1. in this process (``--workers 0``), cold (after an untimed warm-up that compiles numba's
-   on-disk cache of the fusion kernels);
-2. on a ``LocalCluster`` of 2 single-threaded worker processes, cold (the workers load that cache;
-   their start-up is inside the timed run);
+1. in that process (``--workers 0``), cold;
+2. on a ``LocalCluster`` of 2 single-threaded worker processes, cold (the workers' start-up is inside the timed run);
 3. the LocalCluster copy again with nothing changed (warm: every step is current, no cluster starts).
 
-Printed: wall time and CPU time of each run (user+sys of the run's process and of every process
-under it: the LocalCluster's scheduler and nannies live in this process, its workers and their
-OpenSim children are its descendants, counted when they end, and a live OpenSim child's CPU is
-reported with each of its answers), the speed-up (target ≥ 1.7×) and the CPU ratio of the two
-runs, the warm run against the first (target ≤ 5 %), the CPU of each step summed over the
-sessions (in the step's process and in its children), per worker its CPU and memory at start-up
-and at the end (its peak RSS and its OpenSim child's), how busy the workers were (Dask's task
-stream) and how long the first to run out of tasks waited for the last, the load average before,
-after and during each run, and whether the two cold runs wrote identical tables.  The machine is
-shared: under load, the wall times and the speed-up are distorted, the CPU times much less so.
+Printed for each run: wall and CPU time of the whole process (user+sys of it and of every process under it, all
+ended and waited for: the LocalCluster's scheduler and nannies live in it, its workers and their OpenSim children are
+its descendants) and of ``run_study`` alone (after the process's imports; a live OpenSim child's CPU is reported with
+each of its answers), the speed-up (target ≥ 1.7×) and the CPU ratio of the two cold runs, the warm run against the
+first (target ≤ 5 %), the CPU of each step summed over the sessions (in the step's process and in its children), per
+worker its CPU and memory at start-up and at the end (its peak RSS and its OpenSim child's), how busy the workers
+were (Dask's task stream) and how long the first to run out of tasks waited for the last, the load average before,
+after and during each run, and whether the two cold runs wrote identical tables.  With ``--keep DIR`` every task's
+CPU, the task stream and the load samples go to ``DIR/figures.json``.  The machine is shared: under load, the wall
+times and the speed-up are distorted, the CPU times much less so.
 
     .venv/bin/python benchmarks/study_batch.py [--quick] [--sessions N] [--keep DIR]
     .venv/bin/python benchmarks/study_batch.py --dask-overhead
@@ -29,11 +29,13 @@ shared: under load, the wall times and the speed-up are distorted, the CPU times
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import resource
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -134,36 +136,66 @@ def timed_run(study: Path, workers: int) -> dict:
     pipeline.open_client = open_and_watch
     try:
         with LoadSampler() as load:
-            c0, t0 = _cpu_here(), time.perf_counter()
+            c0, t0, began = _cpu_here(), time.perf_counter(), time.time()
             out = pipeline.run_study(study, workers=workers)
             childcall.close_servers()  # the in-process run's OpenSim child: ended, so its CPU is counted
             wall = time.perf_counter() - t0
             cpu = _cpu_here() - c0
     finally:
         pipeline.open_client = real_open
-    return {"out": out, "wall": wall, "cpu": cpu, "load": load.text(), **info}
+    return {"out": out, "wall": wall, "cpu": cpu, "load": load.text(), "load_samples": load.samples,
+            "began": began, **info}
 
 
-def step_cpu(run) -> dict[str, tuple[int, float, float]]:
-    """Per step, over the sessions it ran on: (count, CPU s in the step's process, CPU s in its child processes)."""
+def raw_figures(timed: dict) -> dict:
+    """A run's figures as plain data: wall, CPU, load samples, every step's CPU and wall, the task stream's compute spans."""
+    run = timed["out"].run
+    tasks = [{"session": s, "step": st, **{k: r.get(k) for k in ("status", "cpu_s", "thread_cpu_s", "child_cpu_s", "wall_s")}}
+             for (s, st), r in run.results.items() if (s, st) in set(run.ran)]
+    stream = [{"key": t["key"], "worker": t["worker"], "start": ss["start"], "stop": ss["stop"]}
+              for t in timed["stream"] for ss in t.get("startstops", ()) if ss.get("action") == "compute"]
+    from tracking.childcall import peak_rss_mib
+
+    return {"wall": timed["wall"], "cpu": timed["cpu"], "began": timed["began"], "load": timed["load_samples"],
+            "workers": timed["workers"], "start": timed["start"], "tasks": tasks, "stream": stream, "ran": len(run.ran),
+            "failed": len(run.failures()), "where": timed["out"].where, "step_cpu": step_cpu(run), "peak_rss_mib": peak_rss_mib()}
+
+
+def fresh_run(study: Path, workers: int) -> dict:
+    """``timed_run`` in a fresh Python, as ``rehabvr study`` runs (its imports, numba's load of its cache, the first
+    figures' fonts are all paid in the run, in-process as on the workers); its figures, plus the whole process's wall
+    and CPU (user+sys of it and of every process under it, all ended and waited for) and the load during it."""
+    with tempfile.TemporaryDirectory(prefix="rehabvr-bench-") as tmp, LoadSampler() as load:
+        out = Path(tmp) / "run.json"
+        before, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+        subprocess.run([sys.executable, __file__, "--one-run", str(study), "--workers", str(workers), "--json", str(out)], check=True)
+        wall, after = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+        raw = json.loads(out.read_text(encoding="utf-8"))
+    raw.update(process_wall=wall, process_cpu=(after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
+               process_load=load.samples)
+    return raw
+
+
+def step_cpu(run) -> dict[str, tuple[int, float, float, float]]:
+    """Per step, over the sessions it ran on: (count, CPU s in the step's process, CPU s in its child processes, CPU s
+    of the step's own thread, part of the process's)."""
     out: dict[str, list] = {}
     ran = set(run.ran)
     for (session, step), r in run.results.items():
         if r.get("status") == "ok" and (session, step) in ran:
-            a = out.setdefault(step, [0, 0.0, 0.0])
+            a = out.setdefault(step, [0, 0.0, 0.0, 0.0])
             a[0] += 1
             a[1] += r.get("cpu_s", 0.0)
             a[2] += r.get("child_cpu_s", 0.0)
+            a[3] += r.get("thread_cpu_s", 0.0)
     return {k: tuple(v) for k, v in out.items()}
 
 
 def stream_summary(stream: list[dict]) -> str:
-    """Busy share of the workers between the first task's start and the last one's end, and the idle tail."""
+    """From the compute spans of ``raw_figures``: busy share of the workers between the first task's start and the last one's end, and the idle tail."""
     spans: dict[str, list[tuple[float, float]]] = {}
     for t in stream:
-        for ss in t.get("startstops", ()):
-            if ss.get("action") == "compute":
-                spans.setdefault(t["worker"], []).append((ss["start"], ss["stop"]))
+        spans.setdefault(t["worker"], []).append((t["start"], t["stop"]))
     if not spans:
         return "no task stream"
     first = min(a for v in spans.values() for a, _ in v)
@@ -222,6 +254,72 @@ def uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
 
 
+def budget(local: dict, cluster: dict) -> str:
+    """The bound on the speed-up from this run's CPU: S <= T_in / (busiest worker's CPU + the serial parts), with T_in
+    the in-process command's CPU, a worker's CPU from its start-up to its end (its OpenSim child's included), and the
+    serial parts the cluster command's wall before the first task (imports, cluster and worker start) and after the
+    last one (table, study report, closing); those two are wall times, inflated by the machine's load."""
+    if not cluster["stream"] or not cluster["workers"]:
+        return "CPU budget: no task stream"
+    busy = {a: cpu + kids - cluster["start"].get(a, (0.0, 0.0))[0] - cluster["start"].get(a, (0.0, 0.0))[1]
+            for a, (cpu, kids, _, _) in cluster["workers"].items()}
+    workers_total = sum(cpu + kids for cpu, kids, _, _ in cluster["workers"].values())
+    before = cluster["process_wall"] - cluster["wall"] + min(t["start"] for t in cluster["stream"]) - cluster["began"]
+    after = cluster["began"] + cluster["wall"] - max(t["stop"] for t in cluster["stream"])
+    t_in, worst = local["process_cpu"], max(busy.values())
+    return (f"CPU budget: in-process command {t_in:.1f} s CPU; LocalCluster: busiest worker {worst:.1f} s CPU "
+            f"(workers {', '.join(f'{v:.1f}' for v in sorted(busy.values()))} s after their start-up), before the first task "
+            f"{before:.1f} s wall, after the last {after:.1f} s wall, the client process (scheduler, nannies, client) "
+            f"{cluster['process_cpu'] - workers_total:.1f} s CPU: S <= {t_in:.1f} / ({worst:.1f} + {before:.1f} + {after:.1f}) "
+            f"= {t_in / (worst + before + after):.2f}x")
+
+
+def _load(samples: list[float]) -> str:
+    return f"load {min(samples):.1f}-{max(samples):.1f} (mean {sum(samples) / len(samples):.1f})"
+
+
+def report(args, base: Path, local: dict, cluster: dict, warm: dict) -> None:
+    """Print the three runs' figures."""
+    print(f"{args.sessions} sessions, {local['ran']} steps, {local['failed'] + cluster['failed']} failed")
+    print("CPU = user+sys of the run's process and every process under it (workers, OpenSim and C3D children)")
+    print("whole command (a fresh Python: imports and numba's cache load included, as `rehabvr study` runs):")
+    for name, r in (("in-process", local), ("LocalCluster 2", cluster), ("warm re-run", warm)):
+        print(f"  {name:15s} wall {r['process_wall']:7.1f} s   CPU {r['process_cpu']:7.1f} s   {_load(r['process_load'])}")
+    print(f"  speed-up {local['process_wall'] / cluster['process_wall']:.2f}x (target >= 1.7x); CPU LocalCluster / in-process "
+          f"{cluster['process_cpu'] / local['process_cpu']:.2f}; warm re-run {100 * warm['process_wall'] / local['process_wall']:.1f} % "
+          f"of the in-process run, {100 * warm['process_wall'] / cluster['process_wall']:.1f} % of the LocalCluster one (target <= 5 %)")
+    print("run_study alone (after the process's own imports):")
+    for name, r in (("in-process", local), ("LocalCluster 2", cluster), ("warm re-run", warm)):
+        print(f"  {name:15s} wall {r['wall']:7.1f} s   CPU {r['cpu']:7.1f} s   {_load(r['load'])}   {r['ran']} steps, {r['where']}")
+    print(f"  speed-up {local['wall'] / cluster['wall']:.2f}x; warm re-run {100 * warm['wall'] / local['wall']:.1f} % of the in-process run")
+    print("CPU per step, summed over sessions (in the step's process (of it, the step's own thread) + in its children):")
+    a, b = local["step_cpu"], cluster["step_cpu"]
+    for step in sorted(set(a) | set(b)):
+        (n, p, c, t), (_, q, d, u) = a.get(step, (0, 0.0, 0.0, 0.0)), b.get(step, (0, 0.0, 0.0, 0.0))
+        print(f"  {step:10s} x{n:2d}  in-process {p:6.1f} ({t:6.1f}) + {c:6.1f} s   LocalCluster {q:6.1f} ({u:6.1f}) + {d:6.1f} s")
+    total_a = sum(p + c for _, p, c, _ in a.values())
+    total_b = sum(p + c for _, p, c, _ in b.values())
+    print(f"  steps' total: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s; the rest of each run's CPU is the "
+          f"imports, plan, table, study report, and (LocalCluster) scheduler, nannies and worker start-up")
+    for address in sorted(cluster["workers"]):
+        cpu0, _, rss0, _ = cluster["start"].get(address, (0.0, 0.0, 0.0, 0.0))
+        cpu, kids, rss, child_rss = cluster["workers"][address]
+        print(f"worker {address}: at start-up CPU {cpu0:.1f} s, {rss0:.0f} MiB; at the end CPU {cpu:.1f} s + {kids:.1f} s "
+              f"in its children, peak RSS {rss:.0f} MiB + its OpenSim child's {child_rss:.0f} MiB")
+    print(f"LocalCluster task stream: {stream_summary(cluster['stream'])}")
+    print(budget(local, cluster))
+    print(f"the in-process run's peak RSS: {local['peak_rss_mib']:.0f} MiB")
+    same = (base / "inprocess" / "results" / "study.csv").read_text() == (base / "cluster" / "results" / "study.csv").read_text()
+    print(f"tables identical (in-process vs LocalCluster): {'yes' if same else 'NO'}")
+
+
+def one_run(study: Path, workers: int, out: Path) -> int:
+    """The child of ``fresh_run``: one timed run, its figures written to ``out`` as JSON."""
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    out.write_text(json.dumps(raw_figures(timed_run(study, workers)), default=float), encoding="utf-8")
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="6 s sessions instead of 15 s")
@@ -229,12 +327,16 @@ def main() -> int:
     parser.add_argument("--keep", metavar="DIR", help="make the study in DIR and keep it (default: a temporary folder)")
     parser.add_argument("--dask-overhead", action="store_true",
                         help="only measure what Dask's periodic work costs around a busy task (defaults vs the study's settings)")
+    parser.add_argument("--one-run", metavar="STUDY", help=argparse.SUPPRESS)  # the child of fresh_run
+    parser.add_argument("--workers", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--json", metavar="FILE", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "app" / "data" / "lsl_loopback.cfg"))
+    if args.one_run:
+        return one_run(Path(args.one_run), args.workers, Path(args.json))
     if args.dask_overhead:
         dask_overhead()
         return 0
-    logging.getLogger("distributed").setLevel(logging.WARNING)
-    os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "app" / "data" / "lsl_loopback.cfg"))
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rehabvr-study-"))
     template = base / "template"
     duration = 6.0 if args.quick else 15.0
@@ -250,47 +352,21 @@ def main() -> int:
     first = sorted(p for p in template.iterdir() if p.is_dir())[0]
     shutil.copytree(first, warmup / first.name)
     t0 = time.perf_counter()
-    from app.study.pipeline import run_study
-
-    run_study(warmup, workers=0, only=("fuse",))  # numba compiles the fusion once into its on-disk cache (not timed)
-    print(f"warm-up (numba compile of the fusion kernels, not timed): {time.perf_counter() - t0:.0f} s")
+    # numba compiles the fusion once into its on-disk cache, which every timed run then loads (not timed)
+    subprocess.run([sys.executable, "-m", "app.cli", "study", str(warmup), "--workers", "0", "--only", "fuse"], check=True,
+                   stdout=subprocess.DEVNULL)
+    print(f"warm-up (numba compile of the fusion kernels into its cache, not timed): {time.perf_counter() - t0:.0f} s")
     print(f"machine load before: {uptime()}  ({os.cpu_count()} cores, shared with other users: wall times are distorted)")
-    local = timed_run(base / "inprocess", 0)
-    cluster = timed_run(base / "cluster", 2)
-    warm = timed_run(base / "cluster", 2)
+    local = fresh_run(base / "inprocess", 0)
+    cluster = fresh_run(base / "cluster", 2)
+    warm = fresh_run(base / "cluster", 2)
     print(f"machine load after:  {uptime()}")
-    steps = len(local["out"].run.ran)
-    failed = len(local["out"].run.failures()) + len(cluster["out"].run.failures())
-    print(f"{args.sessions} sessions, {steps} steps, {failed} failed")
-    print("CPU = user+sys of the run's process and every process under it (workers, OpenSim and C3D children)")
-    print(f"in-process      wall {local['wall']:7.1f} s   CPU {local['cpu']:7.1f} s   {local['load']}")
-    print(f"LocalCluster 2  wall {cluster['wall']:7.1f} s   CPU {cluster['cpu']:7.1f} s   {cluster['load']}")
-    print(f"speed-up        {local['wall'] / cluster['wall']:.2f}x (target >= 1.7x); "
-          f"CPU LocalCluster / in-process {cluster['cpu'] / local['cpu']:.2f}")
-    print(f"warm re-run     wall {warm['wall']:7.2f} s = {100 * warm['wall'] / cluster['wall']:.1f} % of the LocalCluster run, "
-          f"{100 * warm['wall'] / local['wall']:.1f} % of the in-process one (target <= 5 %); CPU {warm['cpu']:.1f} s; "
-          f"{len(warm['out'].run.ran)} steps ran, {warm['out'].where}")
-    print("CPU per step, summed over sessions (in the step's process + in its children):")
-    a, b = step_cpu(local["out"].run), step_cpu(cluster["out"].run)
-    for step in sorted(set(a) | set(b)):
-        (n, p, c), (_, q, d) = a.get(step, (0, 0.0, 0.0)), b.get(step, (0, 0.0, 0.0))
-        print(f"  {step:10s} x{n:2d}  in-process {p:6.1f} + {c:6.1f} s   LocalCluster {q:6.1f} + {d:6.1f} s")
-    total_a = sum(p + c for _, p, c in a.values())
-    total_b = sum(p + c for _, p, c in b.values())
-    print(f"  steps' total: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s; the rest of each run's CPU is the "
-          f"plan, table, study report, and (LocalCluster) scheduler, nannies and worker start-up")
-    for address in sorted(cluster["workers"]):
-        cpu0, _, rss0, _ = cluster["start"].get(address, (0.0, 0.0, 0.0, 0.0))
-        cpu, kids, rss, child_rss = cluster["workers"][address]
-        print(f"worker {address}: at start-up CPU {cpu0:.1f} s, {rss0:.0f} MiB; at the end CPU {cpu:.1f} s + {kids:.1f} s "
-              f"in its children, peak RSS {rss:.0f} MiB + its OpenSim child's {child_rss:.0f} MiB")
-    print(f"LocalCluster task stream: {stream_summary(cluster['stream'])}")
-    from tracking.childcall import peak_rss_mib
-
-    print(f"this process's peak RSS (in-process run included): {peak_rss_mib():.0f} MiB")
-    same = (base / "inprocess" / "results" / "study.csv").read_text() == (base / "cluster" / "results" / "study.csv").read_text()
-    print(f"tables identical (in-process vs LocalCluster): {'yes' if same else 'NO'}")
-    if not args.keep:
+    report(args, base, local, cluster, warm)
+    if args.keep:
+        dump = base / "figures.json"
+        dump.write_text(json.dumps({"inprocess": local, "cluster": cluster, "warm": warm}, default=float, indent=1), encoding="utf-8")
+        print(f"raw figures (every task's CPU, the task stream, the load samples): {dump}")
+    else:
         shutil.rmtree(base, ignore_errors=True)
     return 0
 

@@ -188,8 +188,9 @@ def run_step(step: str, spec: SessionSpec, out_root: str, key: str, *upstream: d
     bad = [u for u in UPSTREAM[step] if u not in OPTIONAL.get(step, ()) and named.get(u, {}).get("status") != "ok"]
     if bad:
         return {"step": step, "session": spec.name, "key": key, "status": "skipped", "error": f"{bad[0]} did not succeed"}
-    # CPU of this process and of the child processes it waited for (OpenSim, the C3D reader); a worker runs one task at a time
-    started, cpu, cpu_children = time.perf_counter(), time.process_time(), children_cpu()
+    # CPU of this process and of the child processes it waited for (OpenSim, the C3D reader); a worker runs one task at a
+    # time, and the step's own thread's share tells the step's work from a Dask worker's other threads meanwhile
+    started, cpu, cpu_children, cpu_thread = time.perf_counter(), time.process_time(), children_cpu(), time.thread_time()
     tmp = cache.begin(root, spec, step)
     try:
         work = _WORK[step]
@@ -203,7 +204,8 @@ def run_step(step: str, spec: SessionSpec, out_root: str, key: str, *upstream: d
         return {"step": step, "session": spec.name, "key": key, "status": "failed", "error": error,
                 "traceback": "" if isinstance(exc, RehabvrError) else traceback.format_exc(limit=6)}
     result = {"step": step, "session": spec.name, "key": key, "status": "ok", "wall_s": time.perf_counter() - started,
-              "cpu_s": time.process_time() - cpu, "child_cpu_s": children_cpu() - cpu_children, **data}
+              "cpu_s": time.process_time() - cpu, "thread_cpu_s": time.thread_time() - cpu_thread,
+              "child_cpu_s": children_cpu() - cpu_children, **data}
     result = json.loads(json.dumps(result, default=float))  # plain floats, as a later run reads them from the cache
     cache.commit(root, spec, step, tmp, result)
     return result

@@ -17,7 +17,7 @@ from app.study import cache
 from app.study.discover import SessionSpec
 
 #: Result fields that are bookkeeping, not measures.
-_NOT_COLUMNS = {"step", "session", "key", "status", "error", "traceback", "wall_s", "cpu_s", "child_cpu_s", "segments", "resynced", "t0",
+_NOT_COLUMNS = {"step", "session", "key", "status", "error", "traceback", "wall_s", "cpu_s", "thread_cpu_s", "child_cpu_s", "segments", "resynced", "t0",
                 "mot", "model", "html"}
 #: Leading columns, in this order; the rest follow sorted.
 FIRST = ("session", "subject", "date", "exercise", "status", "error", "duration_s", "frames", "fused_pct", "coasting_pct",
