@@ -243,14 +243,18 @@ def test_study_command_writes_the_table_and_a_report_chromium_shows(study, capsy
 
 
 def _worker_settings() -> tuple:
+    import os
+
     import dask
 
-    return dask.config.get("distributed.worker.profile.enabled"), dask.config.get("distributed.admin.tick.interval")
+    return (dask.config.get("distributed.worker.profile.enabled"), dask.config.get("distributed.admin.tick.interval"),
+            os.environ.get("MALLOC_TRIM_THRESHOLD_"))
 
 
-def test_the_studys_localcluster_runs_without_the_profiler_and_the_fast_ticks():
+def test_the_studys_localcluster_runs_without_the_profiler_the_fast_ticks_and_the_malloc_trim_threshold(monkeypatch):
     from app.study.runner import LOCAL_CLUSTER_CONFIG, open_client
 
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)  # (a LocalCluster started with Dask's defaults sets it here)
     client, cluster = open_client(workers=1)
     try:
         settings = set(client.run(_worker_settings).values())
@@ -258,5 +262,6 @@ def test_the_studys_localcluster_runs_without_the_profiler_and_the_fast_ticks():
     finally:
         client.close()
         cluster.close()
-    assert settings == {(False, LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"])}
+    # the worker allocates as a plain process does: no fixed trim threshold (which turns off glibc's adaptive mmap one)
+    assert settings == {(False, LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"], None)}
     assert scheduler_tick == 1.0
