@@ -16,6 +16,7 @@ from pathlib import Path
 from app.study.config import load_study_config
 from app.study.discover import SessionSpec, discover_sessions
 from app.study.runner import StudyRun, dashboard_of, execute, open_client, plan
+from app.study.steps import PRIORITY
 from app.study.table import study_rows, write_table
 from tracking.errors import ConfigError
 
@@ -37,19 +38,60 @@ class StudyOutputs:
     where: str
 
 
-def _figures_on(client, rows: list[dict]) -> dict[str, str] | None:
-    """The subjects' study-report figures drawn as tasks on the cluster (~2 s of matplotlib each, which would otherwise be
-    a serial tail after the steps), or None without a cluster or when that fails (then they are drawn here)."""
+#: Steps whose results go into the study report's figures (all but the session report, which only adds a link).
+FIGURE_STEPS = ("fuse", "measures", "validate", "kinematics")
+
+
+def _submit_figures(client, specs: list[SessionSpec], out_root: Path, values: dict) -> dict:
+    """Each subject's study-report figure (~1-2 s of matplotlib) as a task on the cluster, ready as soon as the steps it
+    draws from are done (then run after the ready steps, ``steps.PRIORITY``) instead of after the last step; subject →
+    its future (only subjects with a step in this run: the others' results are already known)."""
+    from distributed import Future
+
+    from app.study.report import subject_figure_of_results
+
+    by_subject: dict[str, list[SessionSpec]] = {}
+    for spec in specs:
+        by_subject.setdefault(spec.subject, []).append(spec)
+    out = {}
+    for subject, mine in sorted(by_subject.items()):
+        keys = [(s.name, step) for s in mine for step in FIGURE_STEPS if (s.name, step) in values]
+        if any(isinstance(values[k], Future) for k in keys):
+            out[subject] = client.submit(subject_figure_of_results, mine, str(out_root), keys, [values[k] for k in keys],
+                                         pure=False, priority=PRIORITY["figure"])
+    return out
+
+
+def _while_steps_run(client, specs: list[SessionSpec], out_root: Path, values: dict, early: dict) -> None:
+    """On a cluster, once the steps are submitted: the figure tasks, and this process's imports for the study report
+    (``tracking.analysis.report``, ~1 s of CPU with scipy's) done now while the workers are busy, not after the last step."""
+    early.update(_submit_figures(client, specs, out_root, values))
+    import tracking.analysis.report  # noqa: F401
+
+
+def _figures_on(client, rows: list[dict], early: dict) -> dict[str, str] | None:
+    """The subjects' study-report figures drawn on the cluster: those drawn while the steps ran (``early``, kept when
+    drawn from the rows the report shows), the others now as tasks; None without a cluster (then drawn here), and
+    the ones a lost worker or connection kept from coming are drawn here too."""
     if client is None:
         return None
-    from app.study.report import subject_figure, subject_panels
+    from app.study.report import figure_inputs, subject_figure, subject_panels
 
     panels = [(subject, mine, measures) for subject, mine, measures in subject_panels(rows) if measures]
+    figures = {}
+    for subject, mine, measures in panels:
+        try:
+            got = early[subject].result() if subject in early else None
+        except Exception:  # noqa: BLE001 — a lost worker: drawn below
+            got = None
+        if got is not None and got[0] == figure_inputs(mine, measures):
+            figures[subject] = got[1]
+    rest = [p for p in panels if p[0] not in figures]
     try:
-        drawn = client.gather(client.map(subject_figure, [p[1] for p in panels], [p[2] for p in panels], pure=False))
-    except Exception:  # noqa: BLE001 — a lost worker or connection: the report is drawn in this process instead
-        return None
-    return {p[0]: fig for p, fig in zip(panels, drawn)}
+        drawn = client.gather(client.map(subject_figure, [p[1] for p in rest], [p[2] for p in rest], pure=False))
+    except Exception:  # noqa: BLE001 — a lost worker or connection: those are drawn in this process instead
+        return figures
+    return figures | {p[0]: fig for p, fig in zip(rest, drawn)}
 
 
 def _end_opensim_children(client) -> None:
@@ -86,7 +128,8 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
     try:
         if started:
             started(n_run, where, dashboard_of(client) if client is not None else None)
-        run = execute(planned, out_root, client, progress)
+        early: dict = {}
+        run = execute(planned, out_root, client, progress, lambda values: _while_steps_run(client, specs, out_root, values, early))
         rows = study_rows(specs, run.results, out_root)
         parquet, csv = write_table(rows, out_root)
         report = out_root / "study_report.html"
@@ -98,7 +141,7 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
         if not (report.is_file() and key_file.is_file() and key_file.read_text().strip() == key):
             from app.study.report import build_study_html   # matplotlib: imported only when a report is drawn
 
-            report.write_text(build_study_html(config.study.name, rows, failures, _figures_on(client, rows)), encoding="utf-8")
+            report.write_text(build_study_html(config.study.name, rows, failures, _figures_on(client, rows, early)), encoding="utf-8")
             key_file.write_text(key + "\n")
     finally:
         if client is not None:

@@ -140,6 +140,30 @@ def subject_panels(rows: list[dict]) -> list[tuple[str, list[dict], list[Measure
     return panels
 
 
+def figure_inputs(rows: list[dict], measures: list[Measure]) -> str:
+    """What ``subject_figure(rows, measures)`` draws from, as text: equal texts give equal figures."""
+    return repr(([m.label for m in measures],
+                 [(r.get("date"), [(_float(r.get(m.column)), _float(r.get(m.spread)) if m.spread else None) for m in measures])
+                  for r in rows]))
+
+
+def subject_figure_of_results(specs: list, out_root: str, keys: list[tuple[str, str]],
+                              results: list[dict]) -> tuple[str, str] | None:
+    """One subject's figure from its sessions' step results (a task on a cluster's worker, drawn as soon as those steps
+    are done): (``figure_inputs`` of the rows it drew, the figure), or None when the subject has no measure to draw.
+
+    specs : the subject's sessions;  keys, results : (session, step) and that step's result, for the steps whose
+    results go into the table's measures (every step but the session report)
+    """
+    from pathlib import Path
+
+    from app.study.table import study_rows
+
+    rows = study_rows(specs, {tuple(k): r for k, r in zip(keys, results)}, Path(out_root))
+    ((_, mine, measures),) = subject_panels(rows)
+    return (figure_inputs(mine, measures), subject_figure(mine, measures)) if measures else None
+
+
 def build_study_html(title: str, rows: list[dict], failures: list[dict], figures: dict[str, str] | None = None) -> str:
     """The whole study report as one HTML string.
 

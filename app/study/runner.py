@@ -144,8 +144,13 @@ def _lost(p: Planned, exc: BaseException) -> dict:
 
 
 def execute(planned: dict[tuple[str, str], Planned], out_root: Path, client=None,
-            progress: Callable[[int, int, dict], None] | None = None) -> StudyRun:
-    """Run the planned steps; ``progress(done, total, result)`` after each one.  Raises StudyInterrupted on Ctrl-C."""
+            progress: Callable[[int, int, dict], None] | None = None,
+            submitted: Callable[[dict], None] | None = None) -> StudyRun:
+    """Run the planned steps; ``progress(done, total, result)`` after each one.  Raises StudyInterrupted on Ctrl-C.
+
+    submitted : on a cluster, called once every step is submitted with each (session, step)'s future (or its cached
+        result), for tasks that depend on the steps (the study report's figures)
+    """
     started = time.perf_counter()
     run = StudyRun()
     out_root = Path(out_root)
@@ -190,6 +195,8 @@ def execute(planned: dict[tuple[str, str], Planned], out_root: Path, client=None
                                 key=f"{p.step}-{p.spec.slug}-{p.key[:12]}", pure=False, priority=PRIORITY[p.step])
             futures[fut] = k
             values[k] = fut
+        if submitted is not None:
+            submitted(values)
         try:
             for i, fut in enumerate(as_completed(list(futures)), start=1):
                 k = futures[fut]

@@ -33,9 +33,11 @@ OPTIONAL = {"report": ("validate", "kinematics")}
 #: ``--only`` stages → steps.  The table's measures come with the fusion.
 STAGES = {"fuse": ("fuse", "measures"), "validate": ("validate",), "kinematics": ("kinematics",), "report": ("report",)}
 #: Dask priority of each step (higher first among the ready tasks): every fusion first, as each unblocks its session,
-#: then the longest steps (OpenSim ~5 s of CPU per 6 s take, the session report ~3.5 s), the short ones in between, so
-#: that the run ends on short tasks instead of one worker finishing a long one while the other waits.
-PRIORITY = {"fuse": 40, "kinematics": 30, "report": 20, "validate": 10, "measures": 10}
+#: then the short measures and validation, which with OpenSim's kinematics are what the study report's figures draw
+#: from, then the long steps, longest first (OpenSim ~2 s of CPU per 6 s take, the session report ~1.8 s), and last
+#: the study report's per-subject figures (~2 s each, ``figure``: not a step, drawn by the pipeline on a cluster), so
+#: that the run ends on those shorter tasks rather than on one worker finishing a long one while the other waits.
+PRIORITY = {"fuse": 40, "measures": 35, "validate": 35, "kinematics": 30, "report": 20, "figure": 15}
 #: Bump a step's version when its code changes what it writes: the cache then redoes it.
 STEP_VERSION = {"fuse": 1, "measures": 1, "validate": 1, "kinematics": 1, "report": 1}
 

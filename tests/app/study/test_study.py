@@ -186,10 +186,61 @@ def test_localcluster_with_two_workers_and_in_process_give_identical_tables(stud
     pages = [o.report.read_text(encoding="utf-8").replace(str(root.resolve()), "STUDY")
              for o, root in ((local, study), (cluster, tmp_path / "copy"))]
     assert pages[0] == pages[1] and pages[0].count("<img") == 2
+    # a subject's figure drawn from its sessions' step results (on a worker, before the session reports) is drawn
+    # from the same values as the report's rows, so the cluster keeps it
+    from app.study.pipeline import FIGURE_STEPS
+    from app.study.report import figure_inputs, subject_figure_of_results, subject_panels
+
+    mine = [s for s in local.sessions if s.subject == "P001"]
+    keys = [(s.name, step) for s in mine for step in FIGURE_STEPS if (s.name, step) in local.run.results]
+    drawn = subject_figure_of_results(mine, str(study / "results"), keys, [local.run.results[k] for k in keys])
+    ((_, rows, measures),) = [p for p in subject_panels(local.rows) if p[0] == "P001"]
+    assert drawn[0] == figure_inputs(rows, measures)
     # OpenSim runs in a child kept by each process: its CPU is counted in the step's result
     for out in (local, cluster):
         kin = [r for (_, step), r in out.run.results.items() if step == "kinematics" and r["status"] == "ok"]
         assert len(kin) == len(SESSIONS) and all(r["child_cpu_s"] > 0.1 for r in kin), [r["child_cpu_s"] for r in kin]
+
+
+class _Done:
+    """A finished future's stand-in."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+class _HereClient:
+    """The two calls ``_figures_on`` makes of a Dask client, run in this process."""
+
+    def __init__(self):
+        self.drawn = 0
+
+    def map(self, func, *lists, pure=True):
+        self.drawn += len(lists[0])
+        return [func(*args) for args in zip(*lists)]
+
+    def gather(self, values):
+        return values
+
+
+def test_a_figure_drawn_while_the_steps_ran_is_kept_only_when_drawn_from_the_reports_rows():
+    from app.study.pipeline import _figures_on
+    from app.study.report import figure_inputs, subject_panels
+
+    rows = [{"subject": s, "date": d, "session": f"{s}-{d}", "knee_flexion_left_range": v}
+            for s, d, v in (("P001", "2026-01-05", 40.0), ("P001", "2026-01-12", 45.0), ("P002", "2026-01-06", 30.0))]
+    panels = {subject: (mine, measures) for subject, mine, measures in subject_panels(rows)}
+    stale = [dict(r, knee_flexion_left_range=1.0) for r in panels["P002"][0]]  # drawn before a step changed its value
+    early = {"P001": _Done((figure_inputs(*panels["P001"]), "P001 drawn early")),
+             "P002": _Done((figure_inputs(stale, panels["P002"][1]), "P002 drawn from other rows"))}
+    client = _HereClient()
+    figures = _figures_on(client, rows, early)
+    assert figures["P001"] == "P001 drawn early" and client.drawn == 1
+    assert figures["P002"] != "P002 drawn from other rows" and len(figures["P002"]) > 1000  # drawn again: a PNG in base64
+    assert _figures_on(None, rows, early) is None  # in-process: the report draws them itself
 
 
 class _Dom(HTMLParser):
