@@ -61,7 +61,7 @@ MAX_GAP_S = 0.1
 STANCE_SPEED_M_S = 0.2
 STANCE_SPAN_S = 0.33
 #: Height of the Kinect ankle joint above the floor during stance, m (chosen on the benchmark's tuning takes only).
-ANKLE_HEIGHT_M = 0.07
+ANKLE_HEIGHT_M = 0.092
 #: Huber threshold of the floor's plane fit, m, and its IRLS rounds.
 FLOOR_HUBER_M = 0.015
 FLOOR_ROUNDS = 8
@@ -69,12 +69,46 @@ FLOOR_ROUNDS = 8
 MIN_FLOOR_SPREAD_M = 0.4
 #: Rounds of refitting every sensor against the others' consensus.
 REFINE_ROUNDS = 3
+#: Rounds of the view pull's estimate, each followed by a refit of every sensor (0 leaves the pull in).
+PULL_ROUNDS = 2
+#: A point disagreeing with the others' mean by more than this is left out of the pull's estimate, m.
+PULL_OUTLIER_M = 0.10
 #: 1σ of the error every sensor's world pose carries that no jackknife over the walk can see, because the whole walk
 #: shares it: the view pull left in the rigid fits, the ankle joint's height (m, deg).  Chosen on the benchmark's tuning
 #: takes only: there the jackknife bounds alone covered 5 of 16 sensor poses from 60 s of walking and 0 of 16 from
 #: 120 s, whose errors were no smaller (26–47 and 27–40 mm at the worst sensor).
 SYSTEMATIC_M = 0.017
 SYSTEMATIC_DEG = 0.3
+
+
+def view_pull(obs: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(P,) the pull β_p every sensor's view of point p shares along its own line of sight, m (+ away from the sensor).
+
+    obs (K, T, P, 3) world m, centres (K, 3) the sensors' optical centres.  Model: y_kp(t) = x_p(t) + β_p d_kp(t) + e,
+    d the unit vector from sensor k to the point; eliminating x_p(t) as the mean of the sensors seeing it at t leaves
+    β_p = Σ (d − d̄)·(y − ȳ) / Σ |d − d̄|² (hand-written: a one-parameter least squares per point, refitted once
+    without the samples further than ``PULL_OUTLIER_M`` from the model).  A pull that differs between the points (the
+    trunk seen nearer, thin limbs further) tilts a rigid fit: the head's line of sight is level, the ankles' steep.
+    """
+    d = obs - centres[:, None, None, :]
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    seen = np.isfinite(obs).all(axis=-1)
+    beta = np.zeros(obs.shape[2])
+    for _ in range(2):
+        use = seen & (seen.sum(axis=0) >= 2)[None]
+        n = np.maximum(use.sum(axis=0), 1)[..., None]
+        y_bar = np.where(use[..., None], obs, 0.0).sum(axis=0) / n
+        d_bar = np.where(use[..., None], d, 0.0).sum(axis=0) / n
+        dy = np.where(use[..., None], obs - y_bar, 0.0)
+        dd = np.where(use[..., None], d - d_bar, 0.0)
+        beta = np.sum(dd * dy, axis=(0, 1, 3)) / np.maximum(np.sum(dd * dd, axis=(0, 1, 3)), 1e-12)
+        seen = seen & ~(np.linalg.norm(dy - beta[None, None, :, None] * dd, axis=-1) > PULL_OUTLIER_M)
+    return beta
+
+
+def without_pull(points: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """(..., P, 3) camera-frame points with the pull ``beta`` (P,) removed along each one's ray: x = y − β ŷ."""
+    return points - beta[:, None] * points / np.linalg.norm(points, axis=-1, keepdims=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,7 +289,7 @@ class AllSensorsFit:
     the reference);  factor (K,) Student's 95 % factor;  spread (K, 3) the fitted points' spread about the x, y, z axes
     of the reference frame, m;  samples (K,) points paired;  problems : per sensor, why the walk cannot constrain it;
     chained : per sensor, the sensor its first placement went through (itself when direct);  overlap (K, K) points
-    both sensors saw;  floor : the floor fit
+    both sensors saw;  floor : the floor fit;  pull (P,) the view pull removed from each point, m (+ away from the sensor)
     """
 
     names: tuple[str, ...]
@@ -270,6 +304,7 @@ class AllSensorsFit:
     chained: tuple[str, ...]
     overlap: np.ndarray
     floor: FloorFit
+    pull: np.ndarray
 
     def bounds(self, k: int) -> tuple[float, float]:
         """(position m, rotation deg) 95 % bounds of sensor k's world pose: its fit relative to the reference, the
@@ -368,26 +403,36 @@ def fit_all_sensors(views: SkeletonViews, reference: str, limits: AllLimits = Al
     samples = np.zeros(k_count, dtype=np.int64)
     problems: list[tuple[str, ...]] = [()] * k_count
     others = [k for k in range(k_count) if k != ref]
-    for round_ in range(REFINE_ROUNDS):
-        for k in others:
-            # the consensus of whichever others see a point (one is enough: the chain already placed them all)
-            try:
-                fit = fit_sensor_pose(placed[k], obs, quality, views.times, k, max_rotation_deg=limits.rotation_deg,
-                                      max_translation_m=limits.position_mm / 1000, min_others=1)
-            except CalibrationError as exc:
-                raise CalibrationError(f"calibrate skeleton --all: {views.names[k]}: {exc} — ask the patient to walk longer "
-                                       "through the part of the room it sees") from None
-            placed[k] = fit.T_world_camera
-            obs[k] = transform_points(fit.correction, obs[k])
-            if round_ == REFINE_ROUNDS - 1:
-                sigma[k], factor[k], spread[k], samples[k], problems[k] = fit.sigma, fit.factor, fit.spread, fit.samples, fit.problems
+    points, beta = views.points, np.zeros(views.points.shape[2])
+    for pull_round in range(PULL_ROUNDS + 1):
+        if pull_round:
+            # the pull the views share along their own lines of sight, from where the placed sensors disagree; removed in
+            # each sensor's own frame (its ray is the point's direction from its optical centre, the frame's origin)
+            beta = beta + view_pull(obs, placed[:, :3, 3])
+            points = without_pull(views.points, beta)
+            obs = np.stack([transform_points(placed[k], points[k]) for k in range(k_count)])
+        for round_ in range(REFINE_ROUNDS):
+            last = pull_round == PULL_ROUNDS and round_ == REFINE_ROUNDS - 1
+            for k in others:
+                # the consensus of whichever others see a point (one is enough: the chain already placed them all)
+                try:
+                    fit = fit_sensor_pose(placed[k], obs, quality, views.times, k, max_rotation_deg=limits.rotation_deg,
+                                          max_translation_m=limits.position_mm / 1000, min_others=1)
+                except CalibrationError as exc:
+                    raise CalibrationError(f"calibrate skeleton --all: {views.names[k]}: {exc} — ask the patient to walk "
+                                           "longer through the part of the room it sees") from None
+                placed[k] = fit.T_world_camera
+                obs[k] = transform_points(fit.correction, obs[k])
+                if last:
+                    sigma[k], factor[k], spread[k], samples[k], problems[k] = fit.sigma, fit.factor, fit.spread, fit.samples, fit.problems
     # the floor again with the refined placements (the reference was not refitted: placed[ref] is the first world)
     poses = np.stack([np.linalg.inv(placed[ref]) @ p for p in placed])         # T_ref_k
-    floor = _floor_of(views, poses, ankle_height)
+    ankle = FIT_JOINTS.index("AnkleLeft")
+    floor = _floor_of(replace(views, points=points, ankles=without_pull(views.ankles, beta[[ankle, ankle]])), poses, ankle_height)
     world = world_from_floor(floor)
     chained = tuple(views.names[k] if pred[k] in (-1, ref) else views.names[pred[k]] for k in range(k_count))
     return AllSensorsFit(views.names, ref, poses, np.stack([world @ p for p in poses]), sigma, factor, spread, samples,
-                         tuple(problems), chained, overlap, floor)
+                         tuple(problems), chained, overlap, floor, beta)
 
 
 def _floor_of(views: SkeletonViews, poses: np.ndarray, ankle_height: float) -> FloorFit:

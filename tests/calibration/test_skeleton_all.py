@@ -23,13 +23,6 @@ from tracking.skeleton import MIRROR
 EFFECTS = SensorEffects.only("noise", "mirror", "leg_swap", "occlusion", "field_of_view", "timing", "drops", "outliers", "dropouts")
 
 
-def _errors(calibration, session, reference: str) -> dict[str, tuple[float, float]]:
-    """Each sensor's (m, deg) error against the truth placed in the --all convention."""
-    conv = convention_world(session.calibration.camera(reference).T_world_camera)
-    return {c.name: pose_difference(c.T_world_camera, conv @ session.calibration.camera(c.name).T_world_camera)
-            for c in calibration.cameras}
-
-
 @pytest.fixture(scope="module")
 def walk():
     session = simulate_session("walking", duration=40.0, seed=5, effects=EFFECTS, subject=5, bias_seed=5)
@@ -49,10 +42,18 @@ def test_a_simulated_walk_places_every_sensor_against_the_truth(walk):
     session, views, calib = walk
     report = run_all(calib, views, "kinect_2")
     assert report.passed, [c.label for c in report.failures] + list(report.notes)
-    errors = _errors(report.calibration, session, "kinect_2")
-    assert set(errors) == {"kinect_1", "kinect_2", "kinect_3", "kinect_4"}
-    for name, (m, deg) in errors.items():
-        assert m < 0.02 and deg < 0.5, (name, m, deg)
+    conv = convention_world(session.calibration.camera("kinect_2").T_world_camera)
+    truth = {c.name: conv @ session.calibration.camera(c.name).T_world_camera for c in report.calibration.cameras}
+    assert set(truth) == {"kinect_1", "kinect_2", "kinect_3", "kinect_4"}
+    # the floor's height comes from the ankle joint's height in stance, a constant for a real Kinect's ankle (higher
+    # than these bias-free simulated ankles): the heights share that offset, everything else must be close
+    dz = report.calibration.camera("kinect_2").T_world_camera[2, 3] - truth["kinect_2"][2, 3]
+    assert abs(dz) < 0.04
+    for cam in report.calibration.cameras:
+        est = cam.T_world_camera.copy()
+        est[2, 3] -= dz
+        m, deg = pose_difference(est, truth[cam.name])
+        assert m < 0.02 and deg < 0.5, (cam.name, m, deg)
     # every sensor's reported bound is finite and the table names the reference
     assert all(np.isfinite(v) for v in report.values["bound_m"].values())
     assert any("kinect_2 (reference)" in c.label for c in report.checks)
