@@ -23,8 +23,8 @@ Parts:
    60 s of walking, lab scenario, no calibration used: each sensor's world pose against the truth placed in the
    step's world convention (floor Z = 0, the reference sensor's heading +X, origin below it; the reference turns from
    take to take), target ≤ 3 cm / 1.5° for every sensor; whether the step's reported 95 % bound covered the error
-   and whether it accepted the result.  The tuning takes (lab 611, seeds 331–334) chose the ankle height and the stance
-   speed of the floor fit and the bound's systematic term; the evaluation takes (labs 511–513, seeds 431–434) chose
+   and whether it accepted the result.  The tuning takes (lab 611, seeds 331–334) chose the pull's removal, the ankle
+   height and the stance speed of the floor fit and the bound's systematic term; the evaluation takes (labs 511–513, seeds 431–434) chose
    nothing.  ``--all-duration`` changes the walk's length.
 
     .venv/bin/python benchmarks/skeleton_calibration.py [--quick] [--tuning] [--cache DIR] [--parts 1 2 3 4] [--all-duration S]

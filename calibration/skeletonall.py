@@ -12,11 +12,13 @@ being resolved.  Then:
 2. a maximum-overlap spanning tree rooted at the reference sensor chains the
    pair fits, so a sensor that shares too little with the reference is placed
    through another one;
-3. each sensor is refitted against the consensus of the others in the
-   reference frame (``calibration.skeleton.fit_sensor_pose``: its block
-   jackknife gives the uncertainty and its spread rules say what movement is
-   missing);
-4. the world frame: the floor is the plane through the ankles while they
+3. each sensor is refitted against the consensus of the others
+   (``calibration.skeleton.fit_sensor_pose``: its block jackknife gives the
+   uncertainty and its spread rules say what movement is missing);
+4. the view pull every sensor's view of a point shares along its own line of
+   sight (``view_pull``) is estimated from where the placed sensors disagree,
+   removed in each sensor's frame, and step 3 repeated (``PULL_ROUNDS``);
+5. the world frame: the floor is the plane through the ankles while they
    stand still (stance), lowered by the ankle joint's height above the
    floor; its normal is world up (+Z), the floor is Z = 0, the reference
    sensor's viewing direction along the floor is world +X, and the origin is
