@@ -38,6 +38,7 @@ from scipy.spatial import cKDTree
 from calibration.backproject import depth_to_metres, depth_to_points_image, pixel_rays
 from calibration.camera import CameraCalibration
 from calibration.sphere import ransac_sphere, refine_sphere
+from calibration.sphereoutline import ball_outline
 from tracking.errors import CalibrationError
 
 #: Smoothing window of the point image before normals, pixels.
@@ -66,6 +67,10 @@ MAX_FREE_RADIUS_ERROR = 0.3
 MIN_AGREE = 0.8
 #: Fewest silhouette pixels for a verdict.
 MIN_SILHOUETTE = 20
+#: The outline's direction replaces the depth fit's when they differ by more than this many of its σ and ...
+OUTLINE_SIGMA = 3.0
+#: ... by more than this sideways at the ball, metres.
+OUTLINE_MIN_SHIFT = 0.002
 
 
 class BallOccluded(CalibrationError):
@@ -81,6 +86,7 @@ class SphereDetection:
     rms : RMS distance of the fitted points to the surface, metres; points : how many
     agree, occluded, see_through, missing : shares of the ball's silhouette (rim excluded)
     candidates : vote peaks examined
+    outline_shift : how far the ball's outline moved the centre sideways from the depth fit's, metres (0: not moved)
     """
 
     centre: np.ndarray
@@ -94,6 +100,7 @@ class SphereDetection:
     see_through: float
     missing: float
     candidates: int
+    outline_shift: float = 0.0
 
     @property
     def inliers(self) -> int:
@@ -250,6 +257,29 @@ def _refine(points: np.ndarray, centre: np.ndarray, radius: float, band: float) 
     return centre, cov, float(np.sqrt(np.mean(res**2))), pts
 
 
+def _with_outline(camera: CameraCalibration, range_m: np.ndarray, centre: np.ndarray, cov: np.ndarray, radius: float,
+                  points: np.ndarray, band: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The depth fit's centre, or — when the ball's outline puts it elsewhere sideways (a range bias varying over the
+    ball, ``calibration.sphereoutline``) — the outline's direction with the range refitted on the depth along it.
+    returns : centre (3,), covariance (3, 3), the sideways shift applied (metres, 0 when none)"""
+    out = ball_outline(camera, range_m, centre, radius)
+    if out is None:
+        return centre, cov, 0.0
+    dist = float(np.linalg.norm(centre))
+    angle = float(np.arctan2(np.linalg.norm(np.cross(centre / dist, out.axis)), centre / dist @ out.axis))
+    if angle < OUTLINE_SIGMA * out.sigma or angle * dist < OUTLINE_MIN_SHIFT:
+        return centre, cov, 0.0
+    a = out.axis
+    sol = least_squares(lambda s: np.linalg.norm(points - s[0] * a, axis=1) - radius, [dist], loss="soft_l1", f_scale=band / 2)
+    res = sol.fun
+    s2 = float(np.sum(res**2) / max(1, len(res) - 1))
+    var_along = s2 / max(float(sol.jac[:, 0] @ sol.jac[:, 0]), 1e-12)
+    # sideways from the outline's cone axis, along the ray from the depth: Σ = (ρ σ)² (I − a aᵀ) + σ_s² a aᵀ
+    outer = np.outer(a, a)
+    new_cov = (sol.x[0] * out.sigma) ** 2 * (np.eye(3) - outer) + var_along * outer
+    return sol.x[0] * a, new_cov, angle * dist
+
+
 def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: float, band: float, rng: np.random.Generator,
                 background: np.ndarray | None = None, margin: float = 0.05, box: tuple[np.ndarray, np.ndarray] | None = None,
                 min_points: int = 60, max_occlusion: float = 0.3, what: str = "sphere", max_radius_error: float | None = None,
@@ -323,8 +353,9 @@ def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: floa
         if len(used) < min_points:
             reasons.append(f"{len(used)} points on the ball")
             continue
+        centre, cov, shift = _with_outline(camera, range_m, centre, cov, radius, used, band)
         det = SphereDetection(centre, cov, radius, free, rms, len(used), share["agree"], share["front"],
-                              share["behind"], share["missing"], len(peaks))
+                              share["behind"], share["missing"], len(peaks), shift)
         if best is None or (det.agree, det.points) > (best.agree, best.points):
             best = det
     if best is None:

@@ -90,3 +90,44 @@ def test_a_fit_whose_free_radius_is_off_the_known_one_is_not_used(room):
         _find(cam, image, max_radius_error=0.003)
     good = synth.render_depth(cam, clutter + synth.sphere_on_stand(positions[0], R), np.random.default_rng(8))
     assert abs(_find(cam, good, max_radius_error=0.003).free_radius - R) < 0.003
+
+
+def _biased_from_below(cam, image, centre_world, bias_bottom):
+    """The ball's range read long in proportion to how far down its surface faces (0 facing up, ``bias_bottom`` metres
+    facing straight down), as multipath from the floor below does; the rest of the image unchanged."""
+    from calibration.backproject import depth_to_points_image
+
+    pts = depth_to_points_image(cam, image)
+    c = cam.world_to_camera(centre_world[None])[0]
+    on = np.isfinite(pts).all(axis=2) & (np.abs(np.linalg.norm(pts - c, axis=2) - R) < 0.02)
+    n = (pts[on] - c) / np.linalg.norm(pts[on] - c, axis=1, keepdims=True)
+    down = 0.5 * (1.0 - n @ cam.R_camera_world[:, 2])  # world z of the normal: 1 → 0, −1 → 1
+    rng_m = np.linalg.norm(pts[on], axis=1)
+    out = image.astype(np.float64)
+    out[on] *= (rng_m + bias_bottom * down) / rng_m  # Z scales with the range along the ray
+    return np.round(out).astype(np.uint16)
+
+
+def _sideways(centre, truth):
+    """Distance of ``centre`` from ``truth`` across the camera's ray to ``truth`` (both camera frame), metres."""
+    u = truth / np.linalg.norm(truth)
+    e = centre - truth
+    return float(np.linalg.norm(e - (e @ u) * u))
+
+
+def test_a_range_bias_growing_down_the_ball_does_not_move_its_centre_sideways(room, monkeypatch):
+    """Multipath from the floor makes the ball's lower part read long; to the depth fit that is a centre moved up and
+    back.  The outline in the image is not moved by range, so the centre keeps its true direction."""
+    import calibration.spherefind as sf
+
+    cams, clutter, positions = room
+    rng = np.random.default_rng(7)
+    for cam in cams[:2]:
+        image = _biased_from_below(cam, synth.render_depth(cam, clutter + synth.sphere_on_stand(positions[4], R), rng), positions[4], 0.012)
+        truth = cam.world_to_camera(positions[4][None])[0]
+        det = _find(cam, image)
+        with monkeypatch.context() as m:
+            m.setattr(sf, "OUTLINE_MIN_SHIFT", np.inf)  # the depth fit alone
+            depth_only = _find(cam, image)
+        assert _sideways(depth_only.centre, truth) > 0.003, (cam.name, _sideways(depth_only.centre, truth))
+        assert _sideways(det.centre, truth) < 0.0015 and det.outline_shift > 0.002, (cam.name, _sideways(det.centre, truth), det.outline_shift)
