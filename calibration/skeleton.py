@@ -236,7 +236,7 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
                     block_s: float = BLOCK_S, max_rotation_deg: float = 0.5, max_translation_m: float = 0.010,
                     min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, joints: np.ndarray | None = None,
                     delta: float = HUBER_DELTA_M, joint_weights: np.ndarray | None = None,
-                    min_others: int = MIN_OTHERS) -> SkeletonFit:
+                    min_others: int = MIN_OTHERS, jackknife: bool = True) -> SkeletonFit:
     """Re-estimate sensor ``sensor``'s pose from a window of every sensor's joints on a common time grid.
 
     T_world_camera : (4, 4) its current (possibly wrong) pose, with which ``observations[sensor]`` were computed
@@ -244,6 +244,7 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
     times : (T,) s
     joint_weights : (25,) factors on each joint's weight (e.g. ``consistency_weights`` of a baseline window), default 1
     min_others : fewest other sensors whose consensus a sample is paired with
+    jackknife : False skips the uncertainty (sigma zero, so only the spread rules can refuse): for intermediate rounds
     The limits (95 % bounds, deg and m) decide ``problems`` (refusal), not the estimate.  CalibrationError when too few
     samples pair up.
     """
@@ -271,10 +272,12 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
     centre = np.asarray(T_world_camera, dtype=np.float64)[:3, 3]
     move = correction_parameters(full.pose, centre)
     # block jackknife: θ_(−i) leaving block i out; var = (n−1)/n Σ (θ_(−i) − θ̄)²
-    leave = np.array([correction_parameters(robust_rigid(a[block != k], b[block != k], w[block != k], delta, rounds=3).pose, centre)
-                      for k in blocks])
     n = len(blocks)
-    sigma = np.sqrt((n - 1) / n * np.sum((leave - leave.mean(axis=0)) ** 2, axis=0))
+    sigma = np.zeros(6)
+    if jackknife:
+        leave = np.array([correction_parameters(robust_rigid(a[block != k], b[block != k], w[block != k], delta, rounds=3).pose,
+                                                centre) for k in blocks])
+        sigma = np.sqrt((n - 1) / n * np.sum((leave - leave.mean(axis=0)) ** 2, axis=0))
     spread = _spread(a, full.weights)
     factor = bound_factor([sigma], [n])
     problems = constraint_problems(spread, sigma, max_rotation_deg, max_translation_m, min_horizontal_spread, factor=factor)

@@ -419,7 +419,7 @@ def fit_all_sensors(views: SkeletonViews, reference: str, limits: AllLimits = Al
                 # the consensus of whichever others see a point (one is enough: the chain already placed them all)
                 try:
                     fit = fit_sensor_pose(placed[k], obs, quality, views.times, k, max_rotation_deg=limits.rotation_deg,
-                                          max_translation_m=limits.position_mm / 1000, min_others=1)
+                                          max_translation_m=limits.position_mm / 1000, min_others=1, jackknife=last)
                 except CalibrationError as exc:
                     raise CalibrationError(f"calibrate skeleton --all: {views.names[k]}: {exc} — ask the patient to walk "
                                            "longer through the part of the room it sees") from None
