@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from calibration.backproject import depth_to_metres, depth_to_points_image, pixel_rays
 from calibration.camera import CameraCalibration
+from calibration.intrinsics import ray_angles
 from calibration.sphere import ransac_sphere, refine_sphere
 from calibration.sphereoutline import ball_outline
 from tracking.errors import CalibrationError
@@ -266,7 +267,7 @@ def _with_outline(camera: CameraCalibration, range_m: np.ndarray, centre: np.nda
     if out is None:
         return centre, cov, 0.0
     dist = float(np.linalg.norm(centre))
-    angle = float(np.arctan2(np.linalg.norm(np.cross(centre / dist, out.axis)), centre / dist @ out.axis))
+    angle = float(ray_angles((centre / dist)[None], out.axis[None])[0])
     if angle < OUTLINE_SIGMA * out.sigma or angle * dist < OUTLINE_MIN_SHIFT:
         return centre, cov, 0.0
     a = out.axis

@@ -25,6 +25,7 @@ from scipy.optimize import least_squares
 
 from calibration.backproject import pixel_rays
 from calibration.camera import CameraCalibration
+from calibration.intrinsics import ray_angles
 
 #: A pixel within this distance of the fitted sphere's surface, on its near half, is on the ball, metres.
 SHELL = 0.03
@@ -52,8 +53,8 @@ class Outline:
 
 
 def _angles(rays: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    # atan2(‖d × a‖, d · a): exact near zero
-    return np.arctan2(np.linalg.norm(np.cross(rays, axis), axis=1), rays @ axis)
+    """(N,) angles of unit rays (N, 3) from a unit ``axis`` (3,), radians."""
+    return ray_angles(rays, np.broadcast_to(axis, rays.shape))
 
 
 def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
