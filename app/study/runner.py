@@ -96,8 +96,9 @@ def plan(specs: list[SessionSpec], out_root: Path, only: tuple[str, ...] = (), f
 #: 100 ms (the memory limit is still enforced, within a second); the system monitor and work stealing run less often.
 #: The nanny also starts each worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (Dask's default, to hand freed memory back to
 #: the system sooner); setting it turns off glibc's adaptive mmap threshold, so every array over 128 KiB is mapped and
-#: unmapped afresh, page faults and all.  The study's steps on three sessions, in one process with and without it: 16 %
-#: more CPU (validation 0.17-0.19 -> 0.24-0.26 s, fusion 0.21 -> 0.25 s, the session report 1.4-2.3 -> 1.6-2.9 s).
+#: unmapped afresh, page faults and all.  The study's steps on three sessions, in one process with it and with a dummy
+#: variable of the same length instead (the environment's size alone moves the CPU by up to 25 %, docs/study.md): 3x the
+#: minor page faults (242-251 k against 76-80 k) and +0.5-0.6 s of system CPU, ~0.2 s per session.
 #: Unset here, the workers allocate as any Python does (and so does the OpenSim child, which inherits their environment).
 #: Workers of an existing cluster (``--scheduler``) keep their own settings (docs/study.md says which to set).
 LOCAL_CLUSTER_CONFIG = {
