@@ -12,7 +12,7 @@ which windows, unless given:
   right): the 30 s before the marker, when there is one.
 
 With ``--all`` it makes a first calibration of every sensor instead, for a lab
-without a sphere (``calibration.skeletonall``): each stream's skeleton is
+without a sphere (``tracking.fusion.skeletonall``): each stream's skeleton is
 taken in its own camera frame (no calibration needed; ``--calibration``, when
 given, only lends its intrinsics and stream identities), every sensor is
 placed relative to ``--reference-sensor`` and the floor.
@@ -174,7 +174,7 @@ def all_sensor_views(tracks, template):
 
     from calibration.files import Calibration
     from calibration.live import nominal_camera
-    from calibration.skeletonall import skeleton_views, subject_body
+    from tracking.fusion.skeletonall import skeleton_views, subject_body
     from tracking.errors import CalibrationError
     from tracking.fusion.align import points_to_world
 
@@ -211,7 +211,7 @@ def all_sensor_views(tracks, template):
 def prepare_all(args: argparse.Namespace):
     """The report of ``calibrate skeleton --all``."""
     from calibration.files import Calibration, load_calibration
-    from calibration.skeletonall import run_all
+    from tracking.fusion.skeletonall import run_all
     from tracking.errors import CalibrationError
     from tracking.io.xdf import read_mocap_xdf
 

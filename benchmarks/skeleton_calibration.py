@@ -19,7 +19,7 @@ Parts:
    bump; the error it makes where the subject is (the RMS displacement of the sensor's view of the subject, mm); whether the step's reported 95 % bound covered that error and whether the step
    accepted the result; the fused error of the 20 s after the bump with the old, the re-calibrated and the true pose
    (target: re-calibrated within 5 % of the true).
-4. **First calibration of every sensor** (``calibrate skeleton --all``'s step, ``calibration.skeletonall.run_all``) from
+4. **First calibration of every sensor** (``calibrate skeleton --all``'s step, ``tracking.fusion.skeletonall.run_all``) from
    60 s of walking, lab scenario, no calibration used: each sensor's world pose against the truth placed in the
    step's world convention (floor Z = 0, the reference sensor's heading +X, origin below it; the reference turns from
    take to take), target ≤ 3 cm / 1.5° for every sensor; whether the step's reported 95 % bound covered the error
@@ -267,11 +267,11 @@ ALL_DURATION = 60.0
 
 
 def part_all_sensors(sets, takes: int, duration: float = ALL_DURATION) -> list[str]:
-    """A first calibration of every sensor from 60 s of walking (``calibration.skeletonall.run_all`` on the sensors' own
+    """A first calibration of every sensor from 60 s of walking (``tracking.fusion.skeletonall.run_all`` on the sensors' own
     skeletons, as ``calibrate skeleton --all`` runs it), against the truth in the step's world convention."""
     from app.skeletoncal import all_sensor_views
     from calibration.files import Calibration
-    from calibration.skeletonall import convention_world, run_all
+    from tracking.fusion.skeletonall import convention_world, run_all
 
     misses = []
     labs = tuple(sets["labs"]) + tuple(sets.get("recal_labs", ()))

@@ -12,7 +12,7 @@ import pytest
 from app.skeletoncal import all_sensor_views
 from calibration.files import Calibration
 from calibration.rigid import pose_difference
-from calibration.skeletonall import convention_world, fit_all_sensors, invariant_points, run_all
+from tracking.fusion.skeletonall import convention_world, fit_all_sensors, invariant_points, run_all
 from tracking.errors import CalibrationError
 from tracking.sim.effects import SensorEffects
 from tracking.sim.session import simulate_session
