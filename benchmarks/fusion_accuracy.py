@@ -437,12 +437,11 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
         inside = np.isfinite(when).all(axis=1) & (when.max(axis=1, initial=-np.inf) <= truth.times[-1])
         out["extra"][f"{block} real time at its instant"] = metrics(when[inside], fix(held[inside]), truth)
         shift = None if jm is None else (jm.apply(rt["joints"]) - rt["joints"])[:, HEAD]     # the model's shift of the head
-        disp, pose = head_at_display(rt, truth, since, shift)
-        err = np.linalg.norm(pose[:, HEAD] - truth.at(disp)[:, HEAD], axis=-1)
-        out["extra"][f"{block} head"] = {"head_cm": 100 * float(np.mean(err))}
-        disp_i, pose_i = head_at_display(rt, truth, since, shift, key="heads_imu")
-        err_i = np.linalg.norm(pose_i[:, HEAD] - truth.at(disp_i)[:, HEAD], axis=-1)
-        out["extra"][f"{block} head"]["head_imu_cm"] = 100 * float(np.mean(err_i)) if err_i.size else float("nan")
+        out["extra"][f"{block} head"] = {}
+        for key, name in (("heads", "head_cm"), ("heads_imu", "head_imu_cm")):
+            disp, pose = head_at_display(rt, truth, since, shift, key=key)
+            err = np.linalg.norm(pose[:, HEAD] - truth.at(disp)[:, HEAD], axis=-1)
+            out["extra"][f"{block} head"][name] = 100 * float(np.mean(err)) if err.size else float("nan")
     out["extra"]["step_ms"], out["extra"]["offline_xrt"] = rt["ms"], truth.duration / wall
     names, pos, st = single_sensors(session, view, grid)
     for k, name in enumerate(names):

@@ -157,9 +157,13 @@ class HeadPoseEstimator:
         """A report's specific force (k, 3) m/s², head frame, with the orientation then, to the inertial aid."""
         if not self.settings.inertial_position:
             return
+        self.inertial.add(time, np.asarray(accel_head, dtype=np.float64).mean(axis=0), self._world_from_earth() @ rotation_earth_head)
+
+    def _world_from_earth(self) -> np.ndarray:
+        """Rz(−θ0) (3, 3), rebuilt only when θ0 changes."""
         if self._yaw_matrix[0] != self.yaw_offset:
             self._yaw_matrix = (self.yaw_offset, yaw_rotation(-self.yaw_offset))
-        self.inertial.add(time, np.asarray(accel_head, dtype=np.float64).mean(axis=0), self._yaw_matrix[1] @ rotation_earth_head)
+        return self._yaw_matrix[1]
 
     def inertial_head(self, display_time: float, line: tuple[np.ndarray, np.ndarray, float, float] | None) -> np.ndarray | None:
         """The Head joint (3,) world m at ``display_time`` from the cameras' line (p_c, v, t_c, t_max;
@@ -211,9 +215,7 @@ class HeadPoseEstimator:
         cache = self._rotation_cache   # asked twice a frame (orientation, then pose): same sample, same time, same answer
         if cache is not None and cache[0] == display_time and cache[1] is latest and cache[2] == self.yaw_offset:
             return cache[3]
-        if self._yaw_matrix[0] != self.yaw_offset:   # Rz(−θ0), rebuilt only when θ0 changes
-            self._yaw_matrix = (self.yaw_offset, yaw_rotation(-self.yaw_offset))
-        R = self._yaw_matrix[1] @ latest.rotation   # earth_to_world
+        R = self._world_from_earth() @ latest.rotation   # earth_to_world
         dt = 0.0
         ok = display_time is None or display_time - latest.time <= IMU_STALE_S
         if display_time is not None and self.settings.predict and ok:

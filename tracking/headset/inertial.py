@@ -103,10 +103,14 @@ class InertialAid:
         inside = ts > t_from
         if not inside.any() or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
             return np.zeros(3)
+
+        def at(t: float) -> list[float]:   # the acceleration at t, interpolated between samples
+            return [np.interp(t, ts, acc[:, c]) for c in range(3)]
+
         s = np.concatenate(([t_from], ts[inside & (ts < t_to)]))
-        a = np.concatenate(([[np.interp(t_from, ts, acc[:, c]) for c in range(3)]], acc[inside & (ts < t_to)]))
+        a = np.concatenate(([at(t_from)], acc[inside & (ts < t_to)]))
         if t_to <= newest:
-            s, a = np.append(s, t_to), np.vstack([a, [np.interp(t_to, ts, acc[:, c]) for c in range(3)]])
+            s, a = np.append(s, t_to), np.vstack([a, at(t_to)])
         elif newest + HOLD_S > s[-1]:
             end = min(t_to, newest + HOLD_S)
             s, a = np.append(s, end), np.vstack([a, acc[-1]])

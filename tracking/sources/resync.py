@@ -261,7 +261,8 @@ REFINE_WINDOW_S = 0.25
 #: A refinement smaller than this is not applied, seconds.  On client streams whose header placement is right (to the
 #: 2-10 ms of outlet creation) the correlation still finds offsets — the median of a stream's lags against the other
 #: streams: median 13 ms, 95th percentile 52 ms, at most 95 ms over 146 streams (walking, lifting, deep squat and
-#: marching, fitting seeds 1-10, the thesis layout; each sensor sees other occlusions, mirrorings and joint biases).
+#: marching, fitting seeds 1-10, the thesis layout; each sensor sees other occlusions, mirrorings and joint biases;
+#: no frame-handler delay).  With the PCs' 30-60 ms handler delays, walks reached 167-243 ms (MAX_REFINE_SPREAD_S).
 #: So the correlation can only catch a header placement that is off by more than that, never sharpen a good one.
 MIN_REFINEMENT_S = 0.15
 #: The correlation must peak at least this high against one of the other streams for a refinement to be applied.
