@@ -256,7 +256,6 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             r += 1
         if imu and not yaw_set and t >= session.start_time + 1.0 and estimator.earth_rotation() is not None:
             estimator.set_yaw_offset(_yaw_offset(estimator.earth_rotation(), session.truth, float(t)))
-            estimator.inertial.reset()   # (its samples so far were turned by the wrong yaw)
             yaw_set = True
         if new or t - last_step >= FUSION_MAX_GAP_S:
             t0 = time.perf_counter()

@@ -202,8 +202,15 @@ class HeadPoseEstimator:
         return None if latest is None else latest.rotation
 
     def set_yaw_offset(self, yaw_offset: float) -> None:
-        """Store θ0 (rad) from the headset step: R_world_head = Rz(−θ0) · R_earth_head from now on (thesis §2.2.4)."""
-        self.yaw_offset = float(yaw_offset)
+        """Store θ0 (rad) from the headset step: R_world_head = Rz(−θ0) · R_earth_head from now on (thesis §2.2.4).
+
+        A new θ0 also empties the inertial aid: its stored accelerations and running mean were turned to the world
+        by the old yaw (turning them instead keeps the orientation filter's start-up tilt error in the mean for
+        seconds; the benchmark's lifting take lost 3 cm of head error that way)."""
+        yaw_offset = float(yaw_offset)
+        if yaw_offset != self.yaw_offset:
+            self.inertial.reset()
+        self.yaw_offset = yaw_offset
         self.needs_yaw_calibration = False
 
     # --- output -----------------------------------------------------------------------------

@@ -79,8 +79,7 @@ def test_estimator_fed_dk2_report_bytes_predicts_the_swaying_head():
             # the Earth frame's yaw is the filter's own: align it once with the truth, as the headset step does
             if not aided:
                 M = level @ est.earth_rotation().T
-                est.set_yaw_offset(-math.atan2(M[1, 0], M[0, 0]))
-                est.inertial.reset()
+                est.set_yaw_offset(-math.atan2(M[1, 0], M[0, 0]))   # (empties the aid: its samples had the old yaw)
                 aided.append(None)
                 continue
             t_d = when + 0.015
@@ -93,3 +92,16 @@ def test_estimator_fed_dk2_report_bytes_predicts_the_swaying_head():
     aided = [e for e in aided if e is not None]
     assert len(aided) > 20
     assert np.mean(line_only) > 0.02 and np.mean(aided) < 0.3 * np.mean(line_only), (np.mean(aided), np.mean(line_only))
+
+
+def test_a_new_yaw_offset_empties_the_aid_and_the_same_one_keeps_it():
+    """Accelerations stored under one θ0 point the wrong way under another: a new θ0 starts the aid afresh."""
+    est = HeadPoseEstimator()
+    est.set_yaw_offset(0.3)
+    for k in range(50):
+        est.inertial.add(k * 0.001, np.array([0.5, 0.0, GRAVITY_M_S2]), np.eye(3))
+    assert est.inertial.ok(0.05)
+    est.set_yaw_offset(0.3)
+    assert est.inertial.ok(0.05)
+    est.set_yaw_offset(0.4)
+    assert not est.inertial.ok(0.05) and math.isnan(est.inertial.newest_time)
