@@ -36,6 +36,9 @@ ITERATIONS = 3
 REFIT_CHUNK = 64
 #: Trunk joints whose lean-dependent least squares run per stage of the real-time refit (~40 us each).
 LSTSQ_PER_STAGE = 4
+#: Beyond the leans a model was fitted on, its share fades to nothing over this much more lean, radians (5° and 10°
+#: gave the same back angles on the tuning takes; a bow the model never saw passes as fused).
+LEAN_FADE = math.radians(10.0)
 
 
 def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -160,21 +163,31 @@ class TrunkModel:
 
     The slope lets the lumbar segment curve as the subject bends forward (a rigid template cannot); both are
     fitted by least squares from the fused poses themselves, whose per-joint errors average out over a take.
+    ``lean_range`` (radians) is the span of leans the model was fitted on: θ is held inside it, and beyond it the
+    model's share fades out over LEAN_FADE, since a slope learnt over the first few degrees of a bend and carried
+    to 40° deforms the trunk by decimetres (a real-time model learnt while the subject stood, then applied to a
+    bow, turned a 50° back angle into −17°; tuning lab 401, rotation take).
     """
 
     mean: np.ndarray
     slope: np.ndarray
+    lean_range: tuple[float, float] = (0.0, math.pi)
+
+    def lean(self, theta: np.ndarray) -> np.ndarray:
+        """θ held inside ``lean_range`` (radians)."""
+        return np.clip(theta, *self.lean_range)
 
     def shape(self, theta: np.ndarray) -> np.ndarray:
         """(N,) radians → (N, 8, 3) template shapes."""
-        return self.mean[None] + np.asarray(theta)[:, None, None] * self.slope[None]
+        return self.mean[None] + self.lean(np.asarray(theta))[:, None, None] * self.slope[None]
 
     def apply_one(self, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
         """``apply_trunk_model`` for one (25, 3) pose without the batch machinery (the real-time path, same result).
         With numba, one compiled call (``_apply_one_compiled``, the same steps; equal to float rounding)."""
         if HAVE_NUMBA:
             out = np.array(pose, dtype=np.float64)
-            return out if _apply_one_compiled(self.mean, self.slope, out, float(weight), TRUNK, MIN_JOINTS) else pose
+            lo, hi = self.lean_range
+            return out if _apply_one_compiled(self.mean, self.slope, float(lo), float(hi), LEAN_FADE, out, float(weight), TRUNK, MIN_JOINTS) else pose
         return self.apply_one_numpy(pose, weight)
 
     def apply_one_numpy(self, pose: np.ndarray, weight: float = 1.0) -> np.ndarray:
@@ -187,7 +200,9 @@ class TrunkModel:
         x0 = np.where(ok[:, None], x, 0.0)
         r, _ = _kabsch_one(self.mean, x0, w)
         up = self.mean[2] - self.mean[0]
-        theta = float(np.arccos(np.clip((r @ up)[2] / np.linalg.norm(up), -1.0, 1.0)))
+        raw = float(np.arccos(np.clip((r @ up)[2] / np.linalg.norm(up), -1.0, 1.0)))
+        theta = float(self.lean(raw))
+        weight = weight * max(0.0, 1.0 - abs(raw - theta) / LEAN_FADE)
         shape = self.mean + theta * self.slope
         r, t = _kabsch_one(shape, x0, w)
         fitted = shape @ r.T + t
@@ -274,9 +289,9 @@ def _kabsch_one_loops(source, target, w, r, t):
         t[a] = cx[a] - (r[a, 0] * cs[0] + r[a, 1] * cs[1] + r[a, 2] * cs[2])
 
 
-def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
-    """``TrunkModel.apply_one`` on ``pose`` (25, 3) in place, as loops for numba; False (pose untouched) when fewer than
-    ``min_joints`` trunk joints are finite."""
+def _apply_one_compiled(mean, slope, lean_lo, lean_hi, lean_fade, pose, weight, trunk, min_joints):
+    """``TrunkModel.apply_one`` on ``pose`` (25, 3) in place, as loops for numba (the lean held in [lean_lo, lean_hi]);
+    False (pose untouched) when fewer than ``min_joints`` trunk joints are finite."""
     m = trunk.shape[0]
     ok = np.zeros(m, dtype=np.bool_)
     count = 0
@@ -296,7 +311,9 @@ def _apply_one_compiled(mean, slope, pose, weight, trunk, min_joints):
     up = mean[2] - mean[0]
     norm = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
     cos = (r[2, 0] * up[0] + r[2, 1] * up[1] + r[2, 2] * up[2]) / norm
-    theta = math.acos(min(max(cos, -1.0), 1.0))
+    raw = math.acos(min(max(cos, -1.0), 1.0))
+    theta = min(max(raw, lean_lo), lean_hi)
+    weight = weight * max(0.0, 1.0 - abs(raw - theta) / lean_fade)
     shape = mean + theta * slope
     _kabsch_one_loops(shape, x0, w, r, t)
     for i in range(m):
@@ -317,7 +334,7 @@ def warm_up() -> None:
     """Load (or compile) the real-time apply once with the real call's types (before the first step)."""
     if HAVE_NUMBA:
         template = np.eye(len(TRUNK), 3)
-        _apply_one_compiled(template, np.zeros_like(template), np.zeros((25, 3)), 1.0, TRUNK, MIN_JOINTS)
+        _apply_one_compiled(template, np.zeros_like(template), 0.0, math.pi, LEAN_FADE, np.zeros((25, 3)), 1.0, TRUNK, MIN_JOINTS)
 
 
 def fit_trunk_model(positions: np.ndarray, sigma: np.ndarray | None = None, previous: TrunkModel | None = None) -> TrunkModel | None:
@@ -345,6 +362,7 @@ def fit_trunk_model_stages(positions: np.ndarray, sigma: np.ndarray | None = Non
     theta = _inclination(r, template)
     local = np.einsum("nji,nmj->nmi", r, trunk - t[:, None])             # Rᵀ (x − t), (N, 8, 3)
     if np.ptp(theta) < np.radians(5.0):
+        # (a rigid template is not held to its leans: on the tuning squats that worsened the back angle 2.3 → 2.7°)
         return TrunkModel(template, np.zeros_like(template))
     mean, slope = np.zeros_like(template), np.zeros_like(template)
     for m in range(len(TRUNK)):
@@ -354,7 +372,7 @@ def fit_trunk_model_stages(positions: np.ndarray, sigma: np.ndarray | None = Non
         a = np.column_stack([np.ones(ok.sum()), theta[ok]]) * np.sqrt(w[ok, m])[:, None]
         beta = np.linalg.lstsq(a, local[ok, m] * np.sqrt(w[ok, m])[:, None], rcond=None)[0]
         mean[m], slope[m] = beta
-    return TrunkModel(mean, slope)
+    return TrunkModel(mean, slope, (float(theta.min()), float(theta.max())))
 
 
 def apply_trunk_model(positions: np.ndarray, template: np.ndarray, weight: float = 1.0,
@@ -374,14 +392,17 @@ def apply_trunk_model(positions: np.ndarray, template: np.ndarray, weight: float
         if isinstance(template, TrunkModel):
             # rigid fit of the upright shape gives the lean; the shape at that lean is then fitted again
             r, _ = kabsch(template.mean, trunk[ok], w[ok])
-            shapes = template.shape(_inclination(r, template.mean))
+            raw = _inclination(r, template.mean)
+            shapes = template.shape(raw)
+            share = weight * np.maximum(0.0, 1.0 - np.abs(raw - template.lean(raw)) / LEAN_FADE)[:, None, None]
             r, t = kabsch_shapes(shapes, trunk[ok], w[ok])
         else:
             shapes = np.broadcast_to(template, (int(ok.sum()),) + template.shape)
+            share = weight
             r, t = kabsch(template, trunk[ok], w[ok])
         fitted = np.einsum("nij,nmj->nmi", r, shapes) + t[:, None]
         old = trunk[ok]
-        blended = np.where(np.isfinite(old), (1.0 - weight) * np.nan_to_num(old) + weight * fitted, fitted)
+        blended = np.where(np.isfinite(old), (1.0 - share) * np.nan_to_num(old) + share * fitted, fitted)
         rows = np.flatnonzero(ok)
         flat[rows[:, None], TRUNK[None, :]] = blended
     return flat.reshape(p.shape)

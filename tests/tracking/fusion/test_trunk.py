@@ -3,7 +3,7 @@
 import numpy as np
 
 from tracking.analysis.angles import back_angle
-from tracking.fusion.trunk import TRUNK, apply_trunk_model, fit_trunk_model, kabsch, trunk_template
+from tracking.fusion.trunk import TRUNK, TrunkModel, apply_trunk_model, fit_trunk_model, kabsch, trunk_template
 from tracking.sim.kinect import gauss_markov
 from tracking.sim.motion import make_motion
 from tests.tolerances import TOL
@@ -206,3 +206,27 @@ def test_horn_rotation_is_kabsch_to_rounding_incl_reflected_and_noisy_targets():
         np.testing.assert_allclose(t, t_ref, atol=TOL.exact, rtol=0)
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=TOL.exact)
         assert np.linalg.det(r) > 0
+
+
+def test_a_slope_learnt_on_a_slight_lean_is_not_carried_to_a_deep_bow():
+    """A model fitted on the first few degrees of a bend (what real time has learnt when a bow starts) holds its
+    shape at the leans it saw and fades out beyond them: the bow's back angle stays as fused, not bent by decimetres."""
+    truth, noisy = _wobbly("flexion", 4)
+    lean = 90.0 - back_angle(truth)
+    slight = np.flatnonzero((lean > 2.0) & (lean < 10.0))
+    model = fit_trunk_model(noisy[slight])
+    assert model is not None and np.abs(model.slope).max() > 0.005
+    lo, hi = np.degrees(model.lean_range)
+    assert hi < 15.0
+    deep = np.flatnonzero(lean > hi + 12.0)
+    assert deep.size > 10
+    out = apply_trunk_model(noisy[deep], model)
+    np.testing.assert_allclose(out, noisy[deep], atol=1e-9)        # beyond the range + the fade: as fused
+    unclamped = apply_trunk_model(noisy[deep], TrunkModel(model.mean, model.slope))
+    assert _back_err(unclamped, truth[deep]) > 2 * _back_err(out, truth[deep])
+    from tracking.fusion import kernels
+
+    if kernels.HAVE_NUMBA:     # the compiled real-time apply holds and fades the same way
+        for k in deep[::5]:
+            np.testing.assert_allclose(model.apply_one(noisy[k]), model.apply_one_numpy(noisy[k]), atol=TOL.exact, rtol=0)
+            np.testing.assert_allclose(model.apply_one(noisy[k]), out[list(deep).index(k)], atol=1e-9)
