@@ -152,7 +152,7 @@ class FusionSettings:
     #: Share of the trunk model in the output trunk joints (0 = fused joints as they are, 1 = the fitted shape).
     trunk_weight: float = 1.0
     #: Real time too: the trunk model learnt from the last 30 s of fused poses (refitted every 2 s; until the first
-    #: fit, 3 s after start, the trunk passes unchanged).
+    #: fit, 1 s after start, the trunk passes unchanged).
     trunk_model_realtime: bool = True
 
     # --- view bias and latency (tracking/fusion/viewbias.py, tracking/fusion/prediction.py) ---

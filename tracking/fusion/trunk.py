@@ -412,7 +412,9 @@ class OnlineTrunk:
     """The trunk model in real time: learnt from the recent fused poses, refitted now and then, applied to each pose.
 
     window_s : poses kept for the fit, s;  every_s : refit period, s;  sample_s : one pose kept per this period, s
-    min_poses : poses needed before the first fit (until then poses pass unchanged)
+    min_poses : poses needed before the first fit (until then poses pass unchanged; 10 = 1 s: until the first fit
+        the back angle is as fused, ~8° off on the tuning takes, so an early fit refitted every ``every_s`` beats a
+        late one — the tuning takes' real-time back error summed 41.0° with 30 poses, 34.5° with 10, 33.9° with 5)
     chunk : poses per Kabsch stage of the refit (None: the whole refit inside one ``apply``)
 
     A refit (~2–3 ms over a 30 s window) would cost one display frame all of it, so it runs in stages, one per
@@ -423,7 +425,7 @@ class OnlineTrunk:
     in unpredictable slices; staged, each step's share is bounded and the result is deterministic.
     """
 
-    def __init__(self, window_s: float = 30.0, every_s: float = 2.0, sample_s: float = 0.1, min_poses: int = 30,
+    def __init__(self, window_s: float = 30.0, every_s: float = 2.0, sample_s: float = 0.1, min_poses: int = 10,
                  chunk: int | None = REFIT_CHUNK):
         self.window_s, self.every_s, self.sample_s, self.min_poses, self.chunk = window_s, every_s, sample_s, min_poses, chunk
         self.model: TrunkModel | None = None

@@ -85,7 +85,9 @@ def test_online_trunk_learns_then_steadies_real_time_poses():
         online = OnlineTrunk()
         t = np.arange(len(noisy)) / 30.0
         out = np.array([online.apply(float(ti), p) for ti, p in zip(t, noisy)])
-        np.testing.assert_array_equal(out[:60], noisy[:60])           # nothing learnt in the first 2 s
+        # nothing learnt before min_poses poses (one per 0.1 s): the first 0.9 s pass as fused, then the model acts
+        np.testing.assert_array_equal(out[:27], noisy[:27])
+        assert not np.allclose(out[31:60], noisy[31:60])
         before += _back_err(noisy[120:], truth[120:])
         after += _back_err(out[120:], truth[120:])
         batch = apply_trunk_model(noisy[200:201], online.model)[0]
