@@ -95,6 +95,9 @@ class FrameState:
     fused_new: bool = False
     #: Every fusion step of this frame, in time order (``fused`` is the last): more than one after a slow frame.
     fused_steps: list[FusedSkeleton] = field(default_factory=list)
+    #: (25, 3) world m: the fused joints carried to this frame's display time (``RealtimeFusion.predict``), what the
+    #: avatar shows; None when the fusion cannot predict (the avatar then shows ``fused`` as it is).
+    display_pose: np.ndarray | None = None
 
 
 class FrameStats:
@@ -382,6 +385,9 @@ class MainLoop:
         # the head-pose smoothing lags by its window's mean age: the fused head is predicted that much further
         smoothing = getattr(getattr(rig.head_pose, "estimator", None), "position_lag_s", 0.0)
         head_joint = self._head_joint(display_time + (smoothing if isinstance(smoothing, float) else 0.0), state.fused)
+        predict = getattr(rig.fusion, "predict", None)
+        if state.fused is not None and predict is not None:
+            state.display_pose = self._guard("fusion", lambda: predict(display_time))
         rotation = state.head_rotation if state.head_rotation is not None else model.last_head_rotation
         state.head = self._guard("head_pose", lambda: rig.head_pose.update(display_time, head_joint, rotation))
         lap("head_pose")

@@ -42,6 +42,7 @@ class SceneViews:
         self.orbit = orbit_from_pose(lab.cameras["operator"].world_pose if "operator" in lab.cameras else None, operator_fov_deg)
         self.T_world_head = DEFAULT_HEAD.copy()
         self._fused: Any = None
+        self._pose: np.ndarray | None = None
         self._optics_source: Any = None
         self._operator_view: tuple[tuple, Any] | None = None
 
@@ -64,8 +65,10 @@ class SceneViews:
         self._update_optics()
         fused = state.fused
         self._fused = fused
+        # the joints at this frame's display time when the fusion predicted them, else its last step's as they are
+        self._pose = _display_pose(state)
         lab = self.lab
-        lab.set_overlay_skeleton(fused.positions if fused is not None else None)
+        lab.set_overlay_skeleton(self._pose)
         lab.set_raw_skeletons(dict(model.raw_world) if model.show_raw else {})
         if state.effector_pose is not None:
             lab.set_effector_pose(state.effector_pose)  # a stale pose stays where it was; the banner says so
@@ -78,12 +81,12 @@ class SceneViews:
         avatar = self.lab.avatar
         if avatar is None:
             return
-        fused = self._fused
-        if fused is None or not np.isfinite(fused.positions).any():
+        fused, pose = self._fused, self._pose
+        if fused is None or pose is None or not np.isfinite(pose).any():
             avatar.node.visible = False
             return
         avatar.node.visible = True
-        avatar.update(fused.positions, None, getattr(fused, "coasting", None))
+        avatar.update(pose, None, getattr(fused, "coasting", None))
 
     def draw_headset(self, fbo: Any) -> None:
         """Both eyes with the lens pre-warp into ``fbo`` (panel-sized), left eye on the left half; the eye images at the
@@ -126,6 +129,18 @@ def orbit_from_pose(T_world_camera: np.ndarray | None, fov_deg: float, target_di
     return OrbitCamera(target=target, yaw=float(np.arctan2(offset[1], offset[0])),
                        pitch=float(np.arcsin(np.clip(offset[2] / target_distance, -1.0, 1.0))), distance=target_distance,
                        fov_y=np.radians(fov_deg))
+
+
+def _display_pose(state: Any) -> np.ndarray | None:
+    """(25, 3) what the avatar and the overlay show for a frame: its display-time pose (``FrameState.display_pose``) where
+    finite, else the last fusion step's joints; None before the first step."""
+    fused = state.fused
+    if fused is None:
+        return None
+    pose = getattr(state, "display_pose", None)
+    if pose is None or np.shape(pose) != np.shape(fused.positions):
+        return fused.positions
+    return np.where(np.isfinite(pose), pose, fused.positions)
 
 
 def _pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:

@@ -220,10 +220,11 @@ def headset_reports(truth, seed: int) -> list[tuple[float, object]]:
 def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBias | None, joint_model: JointModel | None,
                  seed: int, imu: bool = False) -> dict:
     """Real time as the app's loop runs it: at each 75 Hz tick ``update`` the frames that arrived, ``step`` when any
-    arrived (else every FUSION_MAX_GAP_S); every joint predicted to the tick (``predict``), the head predicted to the
-    display time (tick + one frame) and smoothed by the head-pose moving average.
+    arrived (else every FUSION_MAX_GAP_S); every joint predicted to the display time (tick + one frame: ``predict``,
+    the avatar's pose), the head predicted to the display time and smoothed by the head-pose moving average.
 
-    returns : ticks (N,), joints (N, 25, 3) predicted to the ticks, held (N, 25, 3) the last step's output as it is,
+    returns : ticks (N,), joints (N, 25, 3) predicted to the display times, held (N, 25, 3) the last step's output as it is
+    (shown at the display time without the prediction),
     described (N, 25) the instant each joint of ``held`` describes (``RealtimeFusion.described``), display times (N,),
     heads (N, 3) at display, ms per step; with ``imu``, also heads_imu (N, 3): the same with the headset
     accelerometer's share added (``HeadPoseEstimator.inertial_head``, fed ``headset_reports`` as they arrive; the
@@ -265,10 +266,10 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             last_step = t
         if fusion.last is None:
             continue
-        joints[n] = fusion.predict(float(t))
+        display = t + 1.0 / LOOP_HZ
+        joints[n] = fusion.predict(float(display))   # as app.loop: the avatar's pose at the frame's display time
         held[n] = fusion.last.positions
         described[n] = fusion.described
-        display = t + 1.0 / LOOP_HZ
         head, _ = fusion.head_at(float(display + smoother.lag()))   # as app.loop: the smoothing's lag asked ahead
         if not fused.coasting[HEAD] and np.isfinite(head).all():
             smoother.add(float(display), head)
@@ -424,12 +425,13 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     rt = run_realtime(session, settings, rt_particles, view, None, take.seed, imu=True)
     traj, wall = run_offline(session, settings, off_particles, view, None)
     offline = on_grid(traj, grid)
-    keep = rt["ticks"] >= since
-    ticks, joints, held = rt["ticks"][keep], rt["joints"][keep], rt["held"][keep]
+    keep = (rt["ticks"] >= since) & (rt["display"] <= truth.times[-1])
+    # each tick's pose is shown at its display time (tick + one frame): both real-time outputs are judged then
+    shown, joints, held = rt["display"][keep], rt["joints"][keep], rt["held"][keep]
     for block, jm in (("raw", None), ("jm", model)):
         fix = (lambda p: p) if jm is None else jm.apply
-        out[block]["real time"] = metrics(ticks, fix(joints), truth)
-        out[block]["real time, not predicted"] = metrics(ticks, fix(held), truth)
+        out[block]["real time"] = metrics(shown, fix(joints), truth)
+        out[block]["real time, not predicted"] = metrics(shown, fix(held), truth)
         out[block]["offline"] = metrics(grid, fix(offline), truth)
         # diagnostic, not a target: each step's output against the truth at the instant it describes (no display lag)
         when = rt["described"][keep]
@@ -456,7 +458,7 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     probe = simulate(take, duration, probe=True)
     timing = ViewBias.zero(view.sensors).with_latency({n: view.latency_of(n) for n in view.sensors})
     rt_p = run_realtime(probe, settings, rt_particles, timing, None, take.seed, imu=True)
-    k = rt_p["ticks"] >= since
+    k = (rt_p["ticks"] >= since) & (rt_p["display"] <= probe.truth.times[-1])
     disp, pose = head_at_display(rt_p, probe.truth, since)
     disp_i, pose_i = head_at_display(rt_p, probe.truth, since, key="heads_imu")
     off_p, _ = run_offline(probe, settings, off_particles, timing, None)
@@ -465,8 +467,8 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
                   "offline, latency not removed": lag_ms(grid, on_grid(off_plain, grid), probe.truth),
                   "real-time head at display": lag_ms(disp_i, pose_i, probe.truth, (HEAD,)),
                   "real-time head at display, cameras only": lag_ms(disp, pose, probe.truth, (HEAD,)),
-                  "real time, every joint predicted": lag_ms(rt_p["ticks"][k], rt_p["joints"][k], probe.truth),
-                  "real time, not predicted": lag_ms(rt_p["ticks"][k], rt_p["held"][k], probe.truth)}
+                  "real time, every joint predicted": lag_ms(rt_p["display"][k], rt_p["joints"][k], probe.truth),
+                  "real time, not predicted": lag_ms(rt_p["display"][k], rt_p["held"][k], probe.truth)}
     return out
 
 

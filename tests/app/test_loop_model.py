@@ -40,6 +40,13 @@ def test_every_stage_is_timed_and_fusion_tracks_the_subject(session):
     assert set(model.sensors) == {c.name for c in rig.calibration.cameras}
     assert all(r.connected and r.tracked_joints == 25 for r in model.sensors.values())
     assert len(model.plot_time) == 20 and np.isfinite(model.plots["knee_left"][-1])
+    # the avatar's pose: the fusion's joints carried to the display time (one frame after the step)
+    np.testing.assert_allclose(state.display_pose, rig.fusion.predict(state.time + loop.period), atol=1e-12)
+    from app.views import _display_pose
+
+    assert _display_pose(state) is not None and np.allclose(_display_pose(state), state.display_pose, equal_nan=True)
+    state.display_pose = None                     # a fusion that cannot predict: the step's joints as they are
+    assert _display_pose(state) is state.fused.positions
 
 
 def test_faults_become_banner_lines_and_the_loop_keeps_running(session):

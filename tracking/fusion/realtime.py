@@ -648,11 +648,21 @@ class RealtimeFusion:
         return (p, v, t_c, t_max) if np.isfinite(p).all() and np.isfinite(t_c) else None
 
     def predict(self, t: float) -> np.ndarray:
-        """(25, 3) the output pose at display time ``t``, as ``head_at`` for every joint (NaN before the first step)."""
+        """(25, 3) the output pose at display time ``t`` (what the avatar shows; NaN before the first step): the Head
+        as ``head_at``, every other joint carried from the last step's estimate ``prediction_gain`` of the way to its
+        line's display-time value (the whole line overshoots where a limb turns back within the ~0.15 s it is
+        extrapolated over; ``settings.prediction_gain``)."""
         if self.last is None:
             return np.full((N_JOINTS, 3), np.nan)
         if self.settings.display_prediction and np.isfinite(self.predictor.newest_time):
-            return self.predictor.predict(t)
+            line = self.predictor.predict(t)
+            gain = self.settings.prediction_gain
+            if gain == 1.0:
+                return line
+            held = self.last.positions
+            out = np.where(np.isfinite(held), held + gain * (line - held), line)
+            out[HEAD] = line[HEAD]
+            return out
         return self.last.positions + self._velocity * (t - self._last_step)
 
     @property

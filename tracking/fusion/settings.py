@@ -169,6 +169,13 @@ class FusionSettings:
     display_prediction: bool = True
     #: Real time: the prediction follows the least-squares line of the last this-many seconds of estimates, s.
     prediction_window: float = 0.2
+    #: Real time, ``predict`` (the avatar's pose at display time): every joint but the Head goes this share of the way
+    #: from the last step's estimate to its line's display-time value (1 = the whole line, 0 = the estimate as it is,
+    #: late by its latency).  Chosen on the tuning takes (lab 401, ten takes): 1 → 0.5 took the mean error 4.50 →
+    #: 4.30 cm, samples within 10 cm 96.0 → 96.9 %, knee 8.7 → 7.8°, back 3.5 → 3.2° (limbs alone at 0.25: 4.40 cm,
+    #: at 0: 4.62 cm).
+    #: The Head keeps the whole line (``head_at``; with the headset IMU's share for the eyes).
+    prediction_gain: float = 0.5
 
     # --- joint model (thesis §3.4.3, tracking/fusion/jointmodel.py) ---
     #: Joint-model TOML (Kinect joint definition → anatomical joint centre) applied to the fused output in real

@@ -103,3 +103,33 @@ def test_head_at_display_has_no_lag_on_a_steady_motion(steady_walk):
     # without the latency calibration the head is behind by about the sensors' latency (the test can tell)
     uncalibrated = _head_lag_at_display(session, latency, velocity, None)
     assert uncalibrated == pytest.approx(np.mean(list(latency.values())), abs=0.02)
+
+
+def test_predict_carries_the_body_part_of_the_way_and_the_head_all_of_it(steady_walk):
+    """``predict`` (the avatar's display-time pose): the Head as ``head_at``, every other joint ``prediction_gain`` of
+    the way from the last step's estimate to its line's value; on a steady walk the line is ahead of the estimate."""
+    from tracking.fusion.realtime import RealtimeFusion
+    from tracking.fusion.settings import FusionSettings
+    from tracking.fusion.viewbias import ViewBias
+    from tracking.sim.session import session_frames
+
+    session, latency, velocity = steady_walk
+    product = ViewBias.zero(tuple(latency)).with_latency(latency)
+    fusion = RealtimeFusion(session.calibration, replace(FusionSettings(), particles=256, prediction_gain=0.5),
+                            np.random.default_rng(0), view_bias=product)
+    items = list(session_frames(session))
+    i = 0
+    for t in np.arange(0.05, 5.0, 1 / 75):
+        while i < len(items) and items[i][0] <= t:
+            fusion.update(items[i][2])
+            i += 1
+        fusion.step(float(t))
+    t_d = float(t) + 1 / 75
+    line, held, got = fusion.predictor.predict(t_d), fusion.last.positions, fusion.predict(t_d)
+    np.testing.assert_allclose(got[HEAD], fusion.head_at(t_d)[0], atol=1e-12)
+    body = np.arange(25) != HEAD
+    np.testing.assert_allclose(got[body], held[body] + 0.5 * (line[body] - held[body]), atol=1e-12)
+    ahead = (line[body] - held[body]) @ velocity / (velocity @ velocity)          # s the line is ahead of the estimate
+    assert np.median(ahead) > 0.03
+    fusion.settings = replace(fusion.settings, prediction_gain=1.0)
+    np.testing.assert_allclose(fusion.predict(t_d), line, atol=1e-12)
