@@ -1,0 +1,121 @@
+"""``rehabvr record``: record every skeleton stream on the lab network to XDF, with no calibration and no fusion.
+
+What a lab without a calibration sphere records for its first calibration (``rehabvr calibrate skeleton REC.xdf
+--all``), and a quick way to capture the sensors for later (``fuse``, ``sensor-node --source xdf``): every MoCap
+stream found, matched to no sensor, recorded as it arrives with its header and clock offsets, as LabRecorder does
+(``tracking.sources.ingest.LiveIngest`` with an empty calibration and a ``SessionRecorder``).  Streams that appear
+later are recorded from then on; one that stops is named in the summary, and the others go on.  Ctrl-C ends the
+recording cleanly: the file is complete up to then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+#: Seconds between two status lines while recording.
+STATUS_EVERY_S = 5.0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "record", help="record every skeleton stream on the network to XDF (no calibration needed: for calibrate skeleton --all)",
+        description="Find the lab's MoCap streams over LSL and record them as they arrive, with their headers and clock "
+                    "offsets, until --duration seconds have passed or Ctrl-C. No calibration is used: record the "
+                    "subject walking around the room, then `rehabvr calibrate skeleton REC.xdf --all`.")
+    p.add_argument("output", metavar="OUT.xdf", help="the recording to write (never overwritten)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: at Ctrl-C)")
+    p.add_argument("--streams", type=int, default=1, help="wait for at least this many streams before recording (default 1)")
+    p.add_argument("--wait", type=float, default=10.0, help="how long to wait for them, seconds (default 10)")
+    p.add_argument("--config", metavar="FILE", help="rehabvr.toml: its [network] section (default: built-in defaults)")
+    p.add_argument("--lsl-config", metavar="FILE", help="liblsl configuration of the lab network (sets LSLAPICFG)")
+    p.set_defaults(func=run)
+
+
+def _check(args: argparse.Namespace) -> Path:
+    import math
+
+    from tracking.errors import ConfigError, FormatError
+    from tracking.io.exports import check_output_path
+
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if args.streams < 1:
+        raise ConfigError(f"--streams must be at least 1, got {args.streams}")
+    if not (math.isfinite(args.wait) and args.wait >= 0):
+        raise ConfigError(f"--wait must be a number of seconds, got {args.wait}")
+    out = check_output_path(args.output, "recording", (".xdf",))
+    if out.exists():
+        raise FormatError(f"recording {out} exists: a recording is never overwritten (choose another name)")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.lsl_config:
+        os.environ["LSLAPICFG"] = str(Path(args.lsl_config).resolve())
+    import time
+
+    from app.config import load_config
+    from calibration.files import Calibration
+    from tracking.errors import DeviceError
+    from tracking.sources.ingest import LiveIngest
+    from tracking.sources.recorder import SessionRecorder
+
+    out = _check(args)
+    config = load_config(args.config)
+    network = config.network
+    # the recorder is there from the first connection: a stream's samples pulled while waiting for the others are kept
+    recorder = SessionRecorder(out, config.recording, header={"recorded_by": "rehabvr record"})
+    with LiveIngest(Calibration(), network, recorder=recorder) as ingest:
+        found = ingest.wait_for_streams(args.streams, timeout=args.wait, matched_only=False)
+        if found < args.streams:
+            ingest.attach_recorder(None)
+            recorder.close()
+            out.unlink(missing_ok=True)
+            raise DeviceError(f"found {found} {network.stream_type} stream{'s' if found != 1 else ''} on the network in "
+                              f"{args.wait:g} s, {args.streams} wanted (are the sensor nodes running, on this LSL network?); "
+                              f"{out} not written")
+        print(f"rehabvr record: recording {found} stream{'s' if found != 1 else ''} to {out}"
+              + (f" for {args.duration:g} s from the first sample" if args.duration else " until Ctrl-C"), flush=True)
+        attached = last_status = time.monotonic()
+        start = None          # the duration counts from the first sample (a node may still be starting its source)
+        stopped = "the duration was reached"
+        try:
+            while True:
+                ingest.poll()                  # (hands out decoded frames, which nothing here needs: the raw samples are kept)
+                now = time.monotonic()
+                if recorder.error is not None:
+                    stopped = f"writing failed: {recorder.error}"
+                    break
+                if start is None and any(s.samples for s in ingest.stats().values()):
+                    start = now
+                if start is None and now - attached > args.wait:
+                    stopped = f"no sample came in {args.wait:g} s"
+                    break
+                if start is not None and args.duration is not None and now - start >= args.duration:
+                    break
+                if now - last_status >= STATUS_EVERY_S:
+                    last_status = now
+                    print(f"  {now - (start or now):5.0f} s: " + _streams_line(ingest.stats()), flush=True)
+                time.sleep(0.02)
+        except KeyboardInterrupt:
+            stopped = "Ctrl-C"
+        finally:
+            ingest.attach_recorder(None)
+            recorder.close()
+        stats = ingest.stats()
+    elapsed = time.monotonic() - (start or time.monotonic())
+    print(f"rehabvr record: stopped after {elapsed:.1f} s ({stopped}); wrote {out}: {_streams_line(stats)}")
+    for key, s in sorted(stats.items()):
+        if s.state in ("lost", "refused", "degraded") and s.reasons:
+            print(f"  {key}: {s.state} — {'; '.join(s.reasons)}")
+    return 1 if recorder.error is not None or start is None else 0
+
+
+def _streams_line(stats: dict) -> str:
+    """One clause per stream: its name and the samples received."""
+    if not stats:
+        return "no stream"
+    return ", ".join(f"{s.stream} {s.samples} samples" + ("" if s.state in ("ok", "unknown") else f" ({s.state})")
+                     for _, s in sorted(stats.items()))
