@@ -10,6 +10,7 @@ by the next run.  Paths are local or on shared storage mounted on every worker.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -45,8 +46,10 @@ class Digests:
         return self._memo[path]
 
 
+@functools.lru_cache(maxsize=1)
 def package_version() -> str:
-    """The installed rehabvr version (part of every key: a new release redoes the study)."""
+    """The installed rehabvr version (part of every key: a new release redoes the study); read once per process, as
+    the process runs the code it imported (importlib.metadata costs ~2.5 ms a call, ~100 calls a plan)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

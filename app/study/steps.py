@@ -13,6 +13,7 @@ session's later steps are skipped, so one bad session cannot stop the others.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 import traceback
@@ -45,9 +46,26 @@ FUSED = "fused.trc"
 
 
 def _config(spec: SessionSpec):
+    """The session's rehabvr.toml, parsed once per process and content: a study's plan computes ~5 keys per session
+    and every step reads the settings again, ~10 ms of parsing each time (0.7 s of a 20-session plan)."""
+    path = spec.config or None
+    try:
+        data = Path(path).read_bytes() if path else b""
+    except OSError:  # missing, a folder, unreadable: load_config says so in its own sentence
+        data = None
+    return _parsed_config(path, data) if data is not None else _load_config(path)
+
+
+def _load_config(path: str | None):
     from app.config import load_config
 
-    return load_config(spec.config or None)
+    return load_config(path)
+
+
+@functools.lru_cache(maxsize=32)
+def _parsed_config(path: str | None, data: bytes):
+    # keyed by the file's bytes as well as its name, so an edited file is parsed again (a worker outlives a study run)
+    return _load_config(path)
 
 
 def _fusion_settings(spec: SessionSpec):

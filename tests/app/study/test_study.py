@@ -80,6 +80,24 @@ def test_trend_and_its_verdict():
     assert trend(x[:1], np.array([1.0]), "week").verdict(+1).startswith("one session")
 
 
+def test_a_sessions_settings_are_parsed_once_and_again_when_their_file_changes(tmp_path):
+    from app.study import cache, steps
+    from app.study.discover import SessionSpec
+
+    toml = tmp_path / "rehabvr.toml"
+    toml.write_text("[fusion]\nseed = 3\n", encoding="utf-8")
+    spec = SessionSpec(name="s", folder=str(tmp_path), recording="", calibration="", subject="P001", date="", exercise="",
+                       reference="", mapping="", bones="", joint_model="", config=str(toml), model="")
+    first = steps._config(spec)
+    assert steps._config(spec) is first and first.fusion.seed == 3
+    key = steps.step_key("fuse", spec, {}, cache.Digests())
+    toml.write_text("[fusion]\nseed = 4\n", encoding="utf-8")  # edited while a worker (or this process) lives on
+    assert steps._config(spec).fusion.seed == 4 and steps.step_key("fuse", spec, {}, cache.Digests()) != key
+    toml.unlink()
+    with pytest.raises(ConfigError, match="does not exist"):
+        steps._config(spec)
+
+
 def test_study_toml_is_parsed_into_frozen_dataclasses_and_unknown_keys_are_rejected(tmp_path):
     doc = {"study": {"name": "s", "default_lab": "a"}, "labs": {"a": {"calibration": "c.toml"}},
            "sessions": {"x": {"subject": "P014", "date": "2026-01-02", "reference": "r.c3d"}}}
