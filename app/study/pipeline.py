@@ -62,36 +62,19 @@ def _submit_figures(client, specs: list[SessionSpec], out_root: Path, values: di
     return out
 
 
-def _while_steps_run(client, specs: list[SessionSpec], out_root: Path, values: dict, early: dict) -> None:
-    """On a cluster, once the steps are submitted: the figure tasks, and this process's imports for the study report
-    (``tracking.analysis.report``, ~1 s of CPU with scipy's) done now while the workers are busy, not after the last step."""
-    early.update(_submit_figures(client, specs, out_root, values))
-    import tracking.analysis.report  # noqa: F401
-
-
-def _figures_on(client, rows: list[dict], early: dict) -> dict[str, str] | None:
-    """The subjects' study-report figures drawn on the cluster: those drawn while the steps ran (``early``, kept when
-    drawn from the rows the report shows), the others now as tasks; None without a cluster (then drawn here), and
-    the ones a lost worker or connection kept from coming are drawn here too."""
+def _study_html_on(client, title: str, rows: list[dict], failures: list[dict], early: dict) -> str | None:
+    """The study report built by one task on the cluster, from the figures drawn there while the steps ran (``early``:
+    subject → future) and any others drawn by that task: this process then never imports the report's plotting and
+    statistics modules (~1 s of CPU taken from the workers); None without a cluster, or when a lost worker or
+    connection kept it from coming (then it is built in this process)."""
     if client is None:
         return None
-    from app.study.report import figure_inputs, subject_figure, subject_panels
+    from app.study.report import study_html_of_figures
 
-    panels = [(subject, mine, measures) for subject, mine, measures in subject_panels(rows) if measures]
-    figures = {}
-    for subject, mine, measures in panels:
-        try:
-            got = early[subject].result() if subject in early else None
-        except Exception:  # noqa: BLE001 — a lost worker: drawn below
-            got = None
-        if got is not None and got[0] == figure_inputs(mine, measures):
-            figures[subject] = got[1]
-    rest = [p for p in panels if p[0] not in figures]
     try:
-        drawn = client.gather(client.map(subject_figure, [p[1] for p in rest], [p[2] for p in rest], pure=False))
-    except Exception:  # noqa: BLE001 — a lost worker or connection: those are drawn in this process instead
-        return figures
-    return figures | {p[0]: fig for p, fig in zip(rest, drawn)}
+        return client.submit(study_html_of_figures, title, rows, failures, early, pure=False, priority=PRIORITY["figure"]).result()
+    except Exception:  # noqa: BLE001 — a lost worker or connection: built here instead
+        return None
 
 
 def _end_opensim_children(client) -> None:
@@ -129,7 +112,7 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
         if started:
             started(n_run, where, dashboard_of(client) if client is not None else None)
         early: dict = {}
-        run = execute(planned, out_root, client, progress, lambda values: _while_steps_run(client, specs, out_root, values, early))
+        run = execute(planned, out_root, client, progress, lambda values: early.update(_submit_figures(client, specs, out_root, values)))
         rows = study_rows(specs, run.results, out_root)
         parquet, csv = write_table(rows, out_root)
         report = out_root / "study_report.html"
@@ -139,9 +122,12 @@ def run_study(study_dir: str | Path, scheduler: str | None = None, workers: int 
         key = hashlib.sha256(repr((REPORT_VERSION, config.study.name, csv.read_bytes(), sorted(map(repr, failures)))).encode()).hexdigest()
         key_file = report.with_suffix(".key")
         if not (report.is_file() and key_file.is_file() and key_file.read_text().strip() == key):
-            from app.study.report import build_study_html   # matplotlib: imported only when a report is drawn
+            html = _study_html_on(client, config.study.name, rows, failures, early)
+            if html is None:
+                from app.study.report import build_study_html   # matplotlib: imported only when a report is drawn here
 
-            report.write_text(build_study_html(config.study.name, rows, failures, _figures_on(client, rows, early)), encoding="utf-8")
+                html = build_study_html(config.study.name, rows, failures)
+            report.write_text(html, encoding="utf-8")
             key_file.write_text(key + "\n")
     finally:
         if client is not None:

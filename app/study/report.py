@@ -164,6 +164,20 @@ def subject_figure_of_results(specs: list, out_root: str, keys: list[tuple[str, 
     return (figure_inputs(mine, measures), subject_figure(mine, measures)) if measures else None
 
 
+def study_html_of_figures(title: str, rows: list[dict], failures: list[dict], early: dict) -> str:
+    """``build_study_html`` with the subjects' figures drawn while the steps ran (a task on a cluster's worker).
+
+    early : subject → what ``subject_figure_of_results`` returned (a Dask future's value); a figure is kept only when
+        drawn from the same values as these rows (``figure_inputs``), else drawn again here
+    """
+    figures = {}
+    for subject, mine, measures in subject_panels(rows):
+        got = early.get(subject)
+        if measures and got is not None and got[0] == figure_inputs(mine, measures):
+            figures[subject] = got[1]
+    return build_study_html(title, rows, failures, figures)
+
+
 def build_study_html(title: str, rows: list[dict], failures: list[dict], figures: dict[str, str] | None = None) -> str:
     """The whole study report as one HTML string.
 

@@ -220,45 +220,24 @@ def test_localcluster_with_two_workers_and_in_process_give_identical_tables(stud
         assert len(kin) == len(SESSIONS) and all(r["child_cpu_s"] > 0.1 for r in kin), [r["child_cpu_s"] for r in kin]
 
 
-class _Done:
-    """A finished future's stand-in."""
+def test_a_figure_drawn_while_the_steps_ran_is_kept_only_when_drawn_from_the_reports_rows(monkeypatch):
+    from app.study import report
+    from app.study.pipeline import _study_html_on
+    from app.study.report import figure_inputs, study_html_of_figures, subject_panels
 
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
-
-
-class _HereClient:
-    """The two calls ``_figures_on`` makes of a Dask client, run in this process."""
-
-    def __init__(self):
-        self.drawn = 0
-
-    def map(self, func, *lists, pure=True):
-        self.drawn += len(lists[0])
-        return [func(*args) for args in zip(*lists)]
-
-    def gather(self, values):
-        return values
-
-
-def test_a_figure_drawn_while_the_steps_ran_is_kept_only_when_drawn_from_the_reports_rows():
-    from app.study.pipeline import _figures_on
-    from app.study.report import figure_inputs, subject_panels
-
-    rows = [{"subject": s, "date": d, "session": f"{s}-{d}", "knee_flexion_left_range": v}
+    rows = [{"subject": s, "date": d, "session": f"{s}-{d}", "knee_flexion_left_range": v, "status": "ok"}
             for s, d, v in (("P001", "2026-01-05", 40.0), ("P001", "2026-01-12", 45.0), ("P002", "2026-01-06", 30.0))]
     panels = {subject: (mine, measures) for subject, mine, measures in subject_panels(rows)}
     stale = [dict(r, knee_flexion_left_range=1.0) for r in panels["P002"][0]]  # drawn before a step changed its value
-    early = {"P001": _Done((figure_inputs(*panels["P001"]), "P001 drawn early")),
-             "P002": _Done((figure_inputs(stale, panels["P002"][1]), "P002 drawn from other rows"))}
-    client = _HereClient()
-    figures = _figures_on(client, rows, early)
-    assert figures["P001"] == "P001 drawn early" and client.drawn == 1
-    assert figures["P002"] != "P002 drawn from other rows" and len(figures["P002"]) > 1000  # drawn again: a PNG in base64
-    assert _figures_on(None, rows, early) is None  # in-process: the report draws them itself
+    early = {"P001": (figure_inputs(*panels["P001"]), "P001-drawn-early"),
+             "P002": (figure_inputs(stale, panels["P002"][1]), "P002-drawn-from-other-rows")}
+    drawn = []
+    real = report.subject_figure
+    monkeypatch.setattr(report, "subject_figure", lambda mine, measures: drawn.append(mine[0]["subject"]) or real(mine, measures))
+    page = study_html_of_figures("t", rows, [], early)  # what the task on a worker returns
+    assert "P001-drawn-early" in page and "P002-drawn-from-other-rows" not in page and drawn == ["P002"]
+    assert page.count("<img") == 2
+    assert _study_html_on(None, "t", rows, [], early) is None  # in-process: built here, every figure drawn here
 
 
 class _Dom(HTMLParser):
