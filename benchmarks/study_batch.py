@@ -20,9 +20,14 @@ worker its CPU and memory at start-up and at the end (its peak RSS and its OpenS
 were (Dask's task stream) and how long the first to run out of tasks waited for the last, the load average before,
 after and during each run, and whether the two cold runs wrote identical tables.  With ``--keep DIR`` every task's
 CPU, the task stream and the load samples go to ``DIR/figures.json``.  The machine is shared: under load, the wall
-times and the speed-up are distorted, the CPU times much less so.
+times and the speed-up are distorted, and the CPU times too (other processes on the same cores slow each instruction
+down: the same steps took up to 25 % more CPU at load 4-6 than alone).
 
-    .venv/bin/python benchmarks/study_batch.py [--quick] [--sessions N] [--keep DIR]
+``--rounds N`` makes N pairs of cold runs, in-process first in the odd rounds and LocalCluster first in the even ones
+(a machine speeding up or slowing down in the middle then favours neither), each pair in fresh copies of the study, and
+prints every round's figures, every round's speed-up lowest first, and the speed-up of the summed walls.
+
+    .venv/bin/python benchmarks/study_batch.py [--quick] [--sessions N] [--rounds N] [--keep DIR]
     .venv/bin/python benchmarks/study_batch.py --dask-overhead
 """
 
@@ -278,8 +283,8 @@ def _load(samples: list[float]) -> str:
     return f"load {min(samples):.1f}-{max(samples):.1f} (mean {sum(samples) / len(samples):.1f})"
 
 
-def report(args, base: Path, local: dict, cluster: dict, warm: dict) -> None:
-    """Print the three runs' figures."""
+def report(args, folders: tuple[Path, Path], local: dict, cluster: dict, warm: dict) -> None:
+    """Print one round's figures (its in-process and LocalCluster runs, written into ``folders``) and the warm re-run's."""
     print(f"{args.sessions} sessions, {local['ran']} steps, {local['failed'] + cluster['failed']} failed")
     print("CPU = user+sys of the run's process and every process under it (workers, OpenSim and C3D children)")
     print("whole command (a fresh Python: imports and numba's cache load included, as `rehabvr study` runs):")
@@ -309,8 +314,26 @@ def report(args, base: Path, local: dict, cluster: dict, warm: dict) -> None:
     print(f"LocalCluster task stream: {stream_summary(cluster['stream'])}")
     print(budget(local, cluster))
     print(f"the in-process run's peak RSS: {local['peak_rss_mib']:.0f} MiB")
-    same = (base / "inprocess" / "results" / "study.csv").read_text() == (base / "cluster" / "results" / "study.csv").read_text()
+    same = (folders[0] / "results" / "study.csv").read_text() == (folders[1] / "results" / "study.csv").read_text()
     print(f"tables identical (in-process vs LocalCluster): {'yes' if same else 'NO'}")
+
+
+def rounds_summary(rounds: list) -> None:
+    """Every round's speed-up, lowest first, and the speed-up of the summed walls (each run's CPU and load beside it)."""
+    rows = []
+    for r, (order, got) in enumerate(rounds, start=1):
+        a, b = got["inprocess"][1], got["cluster"][1]
+        rows.append((a["process_wall"] / b["process_wall"], r, order[0], a, b))
+    print(f"\n=== {len(rounds)} rounds, the speed-up of each, lowest first (target >= 1.7x):")
+    for speedup, r, first, a, b in sorted(rows, key=lambda t: t[0]):
+        print(f"  {speedup:.2f}x  round {r} ({'in-process' if first == 'inprocess' else 'LocalCluster'} first): in-process wall "
+              f"{a['process_wall']:.1f} s (CPU {a['process_cpu']:.1f} s, {_load(a['process_load'])}), LocalCluster wall "
+              f"{b['process_wall']:.1f} s (CPU {b['process_cpu']:.1f} s, {_load(b['process_load'])})")
+    total_a = sum(t[3]["process_wall"] for t in rows)
+    total_b = sum(t[4]["process_wall"] for t in rows)
+    print(f"  summed walls: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s: {total_a / total_b:.2f}x; the in-process "
+          f"runs' CPU {min(t[3]['process_cpu'] for t in rows):.1f}-{max(t[3]['process_cpu'] for t in rows):.1f} s, the "
+          f"LocalCluster runs' {min(t[4]['process_cpu'] for t in rows):.1f}-{max(t[4]['process_cpu'] for t in rows):.1f} s")
 
 
 def one_run(study: Path, workers: int, out: Path) -> int:
@@ -324,6 +347,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="6 s sessions instead of 15 s")
     parser.add_argument("--sessions", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=1, metavar="N",
+                        help="N pairs of cold runs, in-process and LocalCluster, the order alternating from one pair to the "
+                             "next; each pair's speed-up (lowest first) and that of the summed walls")
     parser.add_argument("--keep", metavar="DIR", help="make the study in DIR and keep it (default: a temporary folder)")
     parser.add_argument("--dask-overhead", action="store_true",
                         help="only measure what Dask's periodic work costs around a busy task (defaults vs the study's settings)")
@@ -332,6 +358,8 @@ def main() -> int:
     parser.add_argument("--json", metavar="FILE", help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "app" / "data" / "lsl_loopback.cfg"))
+    if args.rounds < 1:
+        parser.error("--rounds must be 1 or more")
     if args.one_run:
         return one_run(Path(args.one_run), args.workers, Path(args.json))
     if args.dask_overhead:
@@ -344,9 +372,6 @@ def main() -> int:
         t0 = time.perf_counter()
         make_study(template, args.sessions, duration)
         print(f"simulated {args.sessions} sessions of {duration:g} s in {time.perf_counter() - t0:.0f} s ({template})")
-    for name in ("inprocess", "cluster"):
-        shutil.rmtree(base / name, ignore_errors=True)
-        shutil.copytree(template, base / name)
     warmup = base / "warmup"
     shutil.rmtree(warmup, ignore_errors=True)
     first = sorted(p for p in template.iterdir() if p.is_dir())[0]
@@ -357,14 +382,29 @@ def main() -> int:
                    stdout=subprocess.DEVNULL)
     print(f"warm-up (numba compile of the fusion kernels into its cache, not timed): {time.perf_counter() - t0:.0f} s")
     print(f"machine load before: {uptime()}  ({os.cpu_count()} cores, shared with other users: wall times are distorted)")
-    local = fresh_run(base / "inprocess", 0)
-    cluster = fresh_run(base / "cluster", 2)
-    warm = fresh_run(base / "cluster", 2)
+    rounds = []
+    for r in range(args.rounds):
+        # the order alternates, so that a machine getting slower or faster during the benchmark does not favour one kind
+        order = ("inprocess", "cluster") if r % 2 == 0 else ("cluster", "inprocess")
+        got = {}
+        for name in order:
+            folder = base / (name if args.rounds == 1 else f"{name}{r + 1}")
+            shutil.rmtree(folder, ignore_errors=True)
+            shutil.copytree(template, folder)
+            got[name] = (folder, fresh_run(folder, 0 if name == "inprocess" else 2))
+        rounds.append((order, got))
+    warm = fresh_run(rounds[-1][1]["cluster"][0], 2)
     print(f"machine load after:  {uptime()}")
-    report(args, base, local, cluster, warm)
+    for r, (order, got) in enumerate(rounds, start=1):
+        if args.rounds > 1:
+            print(f"\n=== round {r} of {args.rounds} ({', then '.join(order)})")
+        report(args, (got["inprocess"][0], got["cluster"][0]), got["inprocess"][1], got["cluster"][1], warm)
+    if args.rounds > 1:
+        rounds_summary(rounds)
     if args.keep:
         dump = base / "figures.json"
-        dump.write_text(json.dumps({"inprocess": local, "cluster": cluster, "warm": warm}, default=float, indent=1), encoding="utf-8")
+        runs = [{"order": order, **{name: raw for name, (_, raw) in got.items()}} for order, got in rounds]
+        dump.write_text(json.dumps({"rounds": runs, "warm": warm}, default=float, indent=1), encoding="utf-8")
         print(f"raw figures (every task's CPU, the task stream, the load samples): {dump}")
     else:
         shutil.rmtree(base, ignore_errors=True)
