@@ -190,11 +190,16 @@ def arrivals(session, rng: np.random.Generator) -> list[tuple[float, object]]:
 #: noise model has white noise only) and its reports' USB delay to the main PC, s.
 IMU_ACCEL_BIAS = (0.05, -0.04, 0.03)
 IMU_DELAY_S = 0.002
+#: Where the simulated IMU sits relative to the eyes' centre (head frame: x right, y up, z back; m): the estimator
+#: takes the IMU to be at the eyes (``head_to_eye``), a real DK2's board is not, so its lever correction is judged
+#: with 2.5 cm of error in its lever arm rather than with the simulator's own.
+IMU_FROM_EYES_M = (0.0, 0.015, -0.02)
 
 
 def headset_reports(truth, seed: int) -> list[tuple[float, object]]:
     """(host time, decoded SensorReport) of a simulated DK2 worn by the take's subject, in time order: the IMU at the
-    headset (``HeadsetCalibration().head_to_eye`` in front of the Head joint, head orientation from the truth's joints;
+    headset (IMU_FROM_EYES_M from ``HeadsetCalibration().head_to_eye`` in front of the Head joint, head orientation from
+    the truth's joints;
     ``tracking.headset.sim``), at 1 kHz, one sample a report, with the simulator's noise and gyro bias plus
     IMU_ACCEL_BIAS, encoded as DK2 report bytes and decoded by the application's decoder."""
     from calibration.files import HeadsetCalibration
@@ -204,7 +209,7 @@ def headset_reports(truth, seed: int) -> list[tuple[float, object]]:
 
     t, pos = truth.times, truth.positions
     rot = head_rotation_from_joints(pos[:, Joint.Head], pos[:, Joint.Neck], pos[:, Joint.ShoulderLeft], pos[:, Joint.ShoulderRight])
-    offset = np.asarray(HeadsetCalibration().head_to_eye, dtype=np.float64)
+    offset = np.asarray(HeadsetCalibration().head_to_eye, dtype=np.float64) + np.asarray(IMU_FROM_EYES_M)
     traj = HeadTrajectory(t, pos[:, Joint.Head] + np.einsum("tij,j->ti", rot, offset), rot)
     count = int((t[-1] - t[0]) * pk.IMU_RATE_HZ) - 2
     raw_a, raw_g = synthesize_imu(traj, float(t[0]), count, ImuNoise(), np.random.default_rng(seed))

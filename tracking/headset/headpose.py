@@ -138,7 +138,7 @@ class HeadPoseEstimator:
             self._connection = connection
         sample = self.orientation.update(report, host_time, publish)
         if sample is not None:
-            self._add_inertial(sample.time, report.accel, sample.rotation)
+            self._add_inertial(sample.time, report.accel, sample.rotation, sample.gyro)
         return sample
 
     def add_batch(self, batch: SensorBatch, host_times: np.ndarray, connection: int | None = None) -> OrientationSample | None:
@@ -150,14 +150,16 @@ class HeadPoseEstimator:
         sample = self.orientation.update_batch(batch, host_times)
         if sample is not None and len(batch):
             acc, _gyr = batch.newest_raw
-            self._add_inertial(sample.time, acc[-1:] * ACCEL_SCALE_M_S2, sample.rotation)
+            self._add_inertial(sample.time, acc[-1:] * ACCEL_SCALE_M_S2, sample.rotation, sample.gyro)
         return sample
 
-    def _add_inertial(self, time: float, accel_head: np.ndarray, rotation_earth_head: np.ndarray) -> None:
-        """A report's specific force (k, 3) m/s², head frame, with the orientation then, to the inertial aid."""
+    def _add_inertial(self, time: float, accel_head: np.ndarray, rotation_earth_head: np.ndarray, gyro_head: np.ndarray) -> None:
+        """A report's specific force (k, 3) m/s², head frame, with the orientation and angular rate then, to the
+        inertial aid."""
         if not self.settings.inertial_position:
             return
-        self.inertial.add(time, np.asarray(accel_head, dtype=np.float64).mean(axis=0), self._world_from_earth() @ rotation_earth_head)
+        self.inertial.add(time, np.asarray(accel_head, dtype=np.float64).mean(axis=0), self._world_from_earth() @ rotation_earth_head,
+                          gyro_head)
 
     def _world_from_earth(self) -> np.ndarray:
         """Rz(−θ0) (3, 3), rebuilt only when θ0 changes."""
@@ -173,7 +175,20 @@ class HeadPoseEstimator:
             return None   # (after a reconnection the world yaw of the accelerations is unknown until the headset step)
         p_c, v, t_c, t_max = line
         t = min(display_time, t_max)
-        return p_c + v * (t - t_c) + self.inertial.displacement(t_c, t)
+        # the IMU is on the headset, where the eyes are assumed (head_to_eye from the Head joint): its motion less the
+        # turn of that lever is the joint's (inertial.py)
+        lever = self.inertial.lever(t_c, t, self._world_rotation_at(t), self.head_to_eye)
+        return p_c + v * (t - t_c) + self.inertial.displacement(t_c, t) + lever
+
+    def _world_rotation_at(self, t: float) -> np.ndarray:
+        """R_world_head (3, 3) at LSL time ``t``: the newest orientation carried by its angular rate (as ``rotation``,
+        without touching its per-frame cache); the identity before any report."""
+        latest = self.orientation.latest
+        if latest is None:
+            return np.eye(3)
+        R = self._world_from_earth() @ latest.rotation
+        dt = min(max(t - latest.time, 0.0), self.settings.max_prediction_s)
+        return predict_rotation(R, latest.gyro, dt) if dt > 0 else R
 
     @property
     def position_lag_s(self) -> float:

@@ -16,9 +16,17 @@ window, i.e. the velocity at t_c).  Past the newest IMU sample a(s) is held for 
 What the accelerometer cannot give is removed rather than integrated: a constant bias and the gravity left over
 by an orientation error (1° of tilt leaves 0.17 m/s² sideways) are taken out by subtracting the world
 acceleration's running mean over ``BIAS_TAU_S`` (a head's mean acceleration over seconds is zero), and the
-integral never spans more than MAX_SPAN_S.  The IMU sits on the headset, ~10 cm in front of the Head joint, so
-a turning head adds ω × (ω × r) + α × r there; it is not removed (a few cm/s² at 1 rad/s) and shows in the
-benchmark, which synthesises the IMU at the headset, not at the joint.
+integral never spans more than MAX_SPAN_S.
+
+The IMU sits on the headset, r ≈ 9 cm in front of and above the Head joint (r_head in the head frame), so what
+the accelerometer integrates is the headset's motion, not the joint's: a nodding head moves the IMU by
+centimetres while the joint turns in place (tangential α × r and centripetal ω × (ω × r); a 2° nod at 2 Hz is
+~0.5 m/s² at 9 cm).  With p_joint = p_imu − R r_head and the line's velocity being the joint's, rigid-body
+kinematics gives the joint's share exactly, without differentiating the gyro:
+
+    p(t_d) = p_c + v Δ + ∫ (t_d − s) a(s) ds + (ω_c × R_c r) Δ − (R_d − R_c) r,    Δ = t_d − t_c
+
+(``lever``), R_c, ω_c the orientation and world angular rate at t_c, R_d the orientation at t_d.
 
 World frame W (z up, metres), LSL seconds.  Hand-written: a ring of (time, acceleration) and a trapezoid sum.
 """
@@ -52,6 +60,8 @@ class InertialAid:
         self.bias_tau_s = float(bias_tau_s)
         self._t = np.full(CAPACITY, np.nan)
         self._a = np.zeros((CAPACITY, 3))
+        self._R = np.tile(np.eye(3), (CAPACITY, 1, 1))     # R_world_head of each sample
+        self._w = np.zeros((CAPACITY, 3))                  # world angular rate of each sample, rad/s
         self._n = 0
         self._mean: np.ndarray | None = None
 
@@ -65,12 +75,16 @@ class InertialAid:
     def newest_time(self) -> float:
         return float(self._t[(self._n - 1) % CAPACITY]) if self._n else math.nan
 
-    def add(self, t: float, specific_force_head: np.ndarray, rotation_world_head: np.ndarray) -> None:
-        """One IMU sample (or a report's mean) at LSL time ``t``: specific force (3,) m/s², head frame, and the
-        orientation R_world_head (3, 3) then.  Non-finite input and a time not after the previous are ignored."""
+    def add(self, t: float, specific_force_head: np.ndarray, rotation_world_head: np.ndarray,
+            rate_head: np.ndarray | None = None) -> None:
+        """One IMU sample (or a report's mean) at LSL time ``t``: specific force (3,) m/s², head frame, the
+        orientation R_world_head (3, 3) then and the angular rate (3,) rad/s, head frame (for ``lever``; None:
+        zero).  Non-finite input and a time not after the previous are ignored."""
         f = np.asarray(specific_force_head, dtype=np.float64)
         R = np.asarray(rotation_world_head, dtype=np.float64)
-        if not (math.isfinite(t) and np.isfinite(f).all() and np.isfinite(R).all()) or (self._n and t <= self.newest_time):
+        w = np.zeros(3) if rate_head is None else np.asarray(rate_head, dtype=np.float64)
+        if not (math.isfinite(t) and np.isfinite(f).all() and np.isfinite(R).all() and np.isfinite(w).all()) or (
+                self._n and t <= self.newest_time):
             return
         # a = R f − g ẑ   (specific force = acceleration − gravity, gravity = −g ẑ)
         a = R @ f
@@ -82,12 +96,29 @@ class InertialAid:
             dt = min(t - self.newest_time, self.bias_tau_s)
             self._mean += (a - self._mean) * (dt / self.bias_tau_s)
         i = self._n % CAPACITY
-        self._t[i], self._a[i] = t, a - self._mean
+        self._t[i], self._a[i], self._R[i], self._w[i] = t, a - self._mean, R, R @ w
         self._n += 1
 
     def ok(self, t_display: float) -> bool:
         """True when the newest sample is recent enough to help at ``t_display`` (within HOLD_S + a few ms)."""
         return self._n > 1 and t_display - self.newest_time <= HOLD_S + 0.02
+
+    def lever(self, t_from: float, t_to: float, rotation_to: np.ndarray, r_head: np.ndarray) -> np.ndarray:
+        """(ω_c × R_c r) Δ − (R_to − R_c) r, (3,) m: what turns the IMU's displacement from ``t_from`` to ``t_to``
+        (``displacement``) into that of a point r_head (3,) m behind it in the head frame (the Head joint: the IMU
+        is at +r_head from it), R_c and ω_c those of the newest sample at or before t_from (the same span as
+        ``displacement``); zeros when there is none."""
+        if not (self._n > 1 and math.isfinite(t_from) and math.isfinite(t_to)) or t_to <= t_from:
+            return np.zeros(3)
+        t_from = max(t_from, t_to - MAX_SPAN_S)
+        n = min(self._n, CAPACITY)
+        order = np.arange(self._n - n, self._n) % CAPACITY
+        k = int(np.searchsorted(self._t[order], t_from, side="right")) - 1
+        if k < 0:
+            return np.zeros(3)
+        i = order[k]
+        rc = self._R[i] @ r_head
+        return np.cross(self._w[i], rc) * (t_to - t_from) - (np.asarray(rotation_to) @ r_head - rc)
 
     def displacement(self, t_from: float, t_to: float) -> np.ndarray:
         """∫_{t_from}^{t_to} (t_to − s) a(s) ds, (3,) m: what the accelerations since ``t_from`` add to a position

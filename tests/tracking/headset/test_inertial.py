@@ -105,3 +105,30 @@ def test_a_new_yaw_offset_empties_the_aid_and_the_same_one_keeps_it():
     assert est.inertial.ok(0.05)
     est.set_yaw_offset(0.4)
     assert not est.inertial.ok(0.05) and math.isnan(est.inertial.newest_time)
+
+
+def test_a_head_turning_in_place_stays_in_place_with_the_lever_correction():
+    """The IMU sits on the headset, off the Head joint: a head turning about a vertical axis through the joint swings
+    the IMU on a circle.  The accelerometer's share alone moves the predicted joint by centimetres; with the lever
+    term (rigid-body kinematics, inertial.py) the joint stays where it is."""
+    w = 6.0                                                            # rad/s about world z
+    R0 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])                # head (x right, y up, z back) → world (z up)
+    r = np.array([0.0, 0.03, -0.08])                                   # the IMU from the joint, head frame
+
+    def rot(s):
+        a = w * max(s - 1.0, 0.0)                                      # still for a second, then turning
+        c, sn = math.cos(a), math.sin(a)
+        return np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]]) @ R0
+
+    aid = InertialAid()
+    for s in np.arange(0.0, 8.0, 0.001):
+        R = rot(s)
+        p = R @ r
+        turning = s > 1.0
+        a_imu = -w * w * np.array([p[0], p[1], 0.0]) * turning         # centripetal, toward the vertical axis
+        aid.add(float(s), R.T @ (a_imu + [0, 0, GRAVITY_M_S2]), R, np.array([0.0, w * turning, 0.0]))
+    t_c, t_d = 7.80, 7.95
+    shown = aid.displacement(t_c, t_d)
+    fixed = shown + aid.lever(t_c, t_d, rot(t_d), r)
+    assert np.linalg.norm(shown) > 0.01                                 # the IMU's swing, taken for the joint's
+    assert np.linalg.norm(fixed) < 0.003, fixed
