@@ -120,7 +120,7 @@ def run_monitor(obs, settings=None):
     """Feed the grid to a DriftMonitor as the live app would; [(time since start, alarm)]."""
     from tracking.fusion.drift import DriftMonitor, DriftSettings
 
-    monitor = DriftMonitor(obs.names, settings or DriftSettings())
+    monitor = DriftMonitor(obs.names, settings or DriftSettings(), positions=obs.positions)
     t0 = obs.times[0]
     raised = []
     for i, t in enumerate(obs.times):

@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from calibration.skeleton import MIN_QUALITY, leave_one_out_consensus, robust_rigid, weighted_kabsch
 from tracking.errors import CalibrationError
-from tracking.fusion.viewbias import fit_view_bias
+from tracking.fusion.viewbias import ViewBias, fit_view_bias
 from tracking.skeleton import JOINT_INDEX
 
 
@@ -65,7 +65,9 @@ class DriftSettings:
     update_s: float = 1.0
     #: Good data that makes the baseline, s (learnt at the start of a session when none is given).
     baseline_s: float = 20.0
-    shift_m: float = 0.03
+    #: Slow detector's shift, m.  Its σ holds how far the disagreement wandered over the baseline, so a walk's wander
+    #: needs no margin here: 3 cm missed 9 of 20 of the tuning set's 1.5 cm / 1° bumps, 2 cm 2 (labs 611, 612).
+    shift_m: float = 0.02
     sustain_s: float = 3.0
     fast_shift_m: float = 0.045
     fast_sustain_s: float = 1.0
@@ -155,11 +157,13 @@ def displacement(delta: np.ndarray, points: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((moved - points) ** 2, axis=1))))
 
 
-def relative_change(transform: np.ndarray, baseline: np.ndarray, points: np.ndarray, parts: list[np.ndarray]):
+def relative_change(transform: np.ndarray, baseline: np.ndarray, points: np.ndarray, parts: list[np.ndarray],
+                    null_shift: float = 0.0):
     """(shift m, shift σ m, turn (3,) deg, turn σ deg) of ``transform · baseline⁻¹``: what changed since the baseline.
 
     shift is the RMS displacement of the window's joints under the change; σ from the spread of the per-block changes
-    (σ_mean = sd / √n)
+    (σ_mean = sd / √n) and ``null_shift``, the RMS shift of the baseline's own windows (how much the disagreement wandered
+    while nothing moved), added in quadrature
     """
     inv = np.linalg.inv(baseline)
     delta = transform @ inv
@@ -168,10 +172,14 @@ def relative_change(transform: np.ndarray, baseline: np.ndarray, points: np.ndar
     shifts = np.array([displacement(d, points) for d in per_block])
     turns = Rotation.from_matrix(np.array([d[:3, :3] for d in per_block])).as_rotvec(degrees=True)
     n = len(parts)
-    return (shift, float(np.std(shifts, ddof=1) / np.sqrt(n)), Rotation.from_matrix(delta[:3, :3]).as_rotvec(degrees=True),
+    # σ² = sd²(block shifts) / n + (RMS shift of the baseline's windows)²
+    sigma = float(np.sqrt(np.var(shifts, ddof=1) / n + null_shift ** 2))
+    return (shift, sigma, Rotation.from_matrix(delta[:3, :3]).as_rotvec(degrees=True),
             float(np.sqrt(np.sum(np.var(turns, axis=0, ddof=1)) / n)))
 
 
+#: Fewest well-seen joints for a sensor to count as seeing the subject in an instant (view-bias learning).
+MIN_VIEW_JOINTS = 10
 #: Facing directions the baseline is kept for (bins of 360 / HEADING_BINS degrees), and the fewest windows of a bin.
 HEADING_BINS = 4
 MIN_HEADING_FITS = 3
@@ -200,8 +208,11 @@ def heading_bin(consensus: np.ndarray) -> int:
 @dataclass
 class _SensorDrift:
     baseline: np.ndarray | None = None
-    baseline_fits: list = field(default_factory=list)      # (heading bin or -1, transform) while learning
+    baseline_fits: list = field(default_factory=list)      # (heading bin or -1, transform, points) while learning
+    fast_fits: list = field(default_factory=list)          # the same of the fast windows while learning
     by_heading: dict = field(default_factory=dict)         # heading bin → baseline transform (the subject facing that way)
+    null_slow: float = 0.0                                 # RMS shift of the baseline's slow windows from it, m
+    null_fast: float = 0.0                                 # the same of its fast windows, m
     over_since: float = math.nan
     fast_since: float = math.nan
     alarm: DriftAlarm | None = None
@@ -212,12 +223,20 @@ class DriftMonitor:
     """See the module docstring.  names : the K sensors, in the order of the observations' first axis."""
 
     def __init__(self, names: list[str] | tuple[str, ...], settings: DriftSettings = DriftSettings(),
-                 baselines: dict[str, np.ndarray] | None = None) -> None:
+                 baselines: dict[str, np.ndarray] | None = None, positions: np.ndarray | None = None) -> None:
+        """positions : (K, 3) the sensors' optical centres, world m (their calibration's): with them, the view bias is
+        fitted on the first ``baseline_s`` seconds and removed from every instant (``fit_baseline_view_bias``); None
+        compares the joints as they come (a ``baselines`` given from elsewhere was learnt that way, so it keeps them so)"""
         self.names = tuple(names)
         self.settings = settings
         self._buffer: deque = deque()
         self._state = {n: _SensorDrift(baseline=None if baselines is None else baselines.get(n)) for n in self.names}
         self._next_update = -math.inf
+        self.positions = None if positions is None else np.asarray(positions, dtype=np.float64).reshape(len(self.names), 3)
+        #: the view bias removed from every instant (None: none, or not fitted yet)
+        self.view_bias: ViewBias | None = None
+        # the instants the view bias is fitted on, kept until it is (None: not fitting one)
+        self._learning: list | None = [] if self.positions is not None and baselines is None else None
 
     # -- input ---------------------------------------------------------------------------------------
     def add(self, t: float, observations: np.ndarray, quality: np.ndarray) -> list[DriftAlarm]:
@@ -226,6 +245,24 @@ class DriftMonitor:
         q = np.asarray(quality, dtype=np.float64)
         if obs.shape != (len(self.names), 25, 3) or q.shape != (len(self.names), 25):
             raise ValueError(f"drift monitor of {len(self.names)} sensors got observations {obs.shape} and qualities {q.shape}")
+        if self._learning is None:
+            return self._ingest(float(t), obs, q)
+        # the first baseline_s seconds in which two sensors see the subject are held back: the view bias is fitted on them,
+        # then they are replayed with it removed, so the baselines are learnt from corrected joints too
+        seen = ((q >= MIN_QUALITY) & np.isfinite(obs).all(axis=-1)).sum(axis=1) >= MIN_VIEW_JOINTS
+        if self._learning or seen.sum() >= 2:
+            self._learning.append((float(t), obs, q))
+        if not self._learning or t - self._learning[0][0] < self.settings.baseline_s:
+            return []
+        held, self._learning = self._learning, None
+        times = np.array([h[0] for h in held])
+        self.view_bias = fit_baseline_view_bias(self.names, self.positions, (times, np.stack([h[1] for h in held], axis=1),
+                                                                             np.stack([h[2] for h in held], axis=1)))
+        return [alarm for h in held for alarm in self._ingest(*h)]
+
+    def _ingest(self, t: float, obs: np.ndarray, q: np.ndarray) -> list[DriftAlarm]:
+        if self.view_bias is not None:
+            obs = remove_view_bias(self.view_bias, self.names, self.positions, obs[:, None], q[:, None])[:, 0]
         # each sensor's leave-one-out consensus of this instant, computed once (alarmed sensors left out of it)
         suspects = self._suspects()
         cons = np.full(obs.shape, np.nan)
@@ -320,26 +357,31 @@ class DriftMonitor:
         transform, points, parts = got
         t = float(times[-1])
         heading = heading_bin(cons)
+        got_fast = _window_fit(own[fast], cons[fast], weight[fast], times[fast], s.block_s / 2, s.min_samples // 3)
+        f_heading = heading_bin(cons[fast])
         if state.baseline is None:
             # the baseline: the mean of the windows of the first baseline_s seconds this sensor was usable, and per
             # direction the subject faced (a sensor's view of the body's front surface differs from its view of the back)
             if learn:
-                state.baseline_fits.append((heading, transform))
+                state.baseline_fits.append((heading, transform, points))
+                if got_fast is not None:
+                    state.fast_fits.append((f_heading, got_fast[0], got_fast[1]))
                 if len(state.baseline_fits) * s.update_s >= max(s.baseline_s, 3 * s.update_s):
-                    state.baseline = _mean_pose([f for _, f in state.baseline_fits])
-                    for b in {h for h, _ in state.baseline_fits if h >= 0}:
-                        fits = [f for h, f in state.baseline_fits if h == b]
+                    state.baseline = _mean_pose([f for _, f, _ in state.baseline_fits])
+                    for b in {h for h, _, _ in state.baseline_fits if h >= 0}:
+                        fits = [f for h, f, _ in state.baseline_fits if h == b]
                         if len(fits) >= MIN_HEADING_FITS:
                             state.by_heading[b] = _mean_pose(fits)
+                    state.null_slow, state.null_fast = _null_shift(state, state.baseline_fits), _null_shift(state, state.fast_fits)
             return DriftEstimate(name, t, 0.0, 0.0, np.zeros(3), 0.0, len(points), None), None
         base = state.by_heading.get(heading, state.baseline)
-        slow = DriftEstimate(name, t, *relative_change(transform, base, points, parts), len(points), transform)
-        got_fast = _window_fit(own[fast], cons[fast], weight[fast], times[fast], s.block_s / 2, s.min_samples // 3)
+        slow = DriftEstimate(name, t, *relative_change(transform, base, points, parts, state.null_slow), len(points), transform)
         if got_fast is None:
             return slow, None
         f_transform, f_points, f_parts = got_fast
-        f_base = state.by_heading.get(heading_bin(cons[fast]), state.baseline)
-        return slow, DriftEstimate(name, t, *relative_change(f_transform, f_base, f_points, f_parts), len(f_points), f_transform)
+        f_base = state.by_heading.get(f_heading, state.baseline)
+        return slow, DriftEstimate(name, t, *relative_change(f_transform, f_base, f_points, f_parts, state.null_fast),
+                                   len(f_points), f_transform)
 
     # -- what the app reads and does ------------------------------------------------------------------
     @property
@@ -369,7 +411,20 @@ class DriftMonitor:
         """The sensor's pose was corrected: its disagreement changes, so learn its baseline again."""
         state = self._state[sensor]
         state.alarm, state.over_since, state.fast_since = None, math.nan, math.nan
-        state.baseline, state.baseline_fits, state.by_heading, state.last = None, [], {}, None
+        state.baseline, state.baseline_fits, state.fast_fits, state.by_heading, state.last = None, [], [], {}, None
+        state.null_slow = state.null_fast = 0.0
+
+
+def _null_shift(state: _SensorDrift, fits: list) -> float:
+    """RMS shift of the learning windows ``fits`` [(heading bin, transform, points)] from the baseline they made, m:
+    how far the sensor's disagreement wandered while nothing moved (the subject walking, turning, near or far).
+    Measured from the mean of them all, not from each heading's own: a heading's baseline holds only the few windows
+    that faced that way, and their spread about it says little of how the next window facing that way will differ."""
+    if not fits:
+        return 0.0
+    inv = np.linalg.inv(state.baseline)
+    shifts = [displacement(f @ inv, pts) for _, f, pts in fits]
+    return float(np.sqrt(np.mean(np.square(shifts))))
 
 
 def _mean_pose(poses: list[np.ndarray]) -> np.ndarray:
@@ -381,6 +436,27 @@ def _mean_pose(poses: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+def fit_baseline_view_bias(names: tuple[str, ...], positions: np.ndarray,
+                           baseline: tuple[np.ndarray, np.ndarray, np.ndarray]) -> ViewBias:
+    """The sensors' view bias fitted on a window while every calibration was right (all sensors, their consensus as the
+    body): ``tracking.fusion.viewbias.fit_view_bias``.
+
+    names : K sensors;  positions : (K, 3) their optical centres, world m;  baseline : (times (T,) s, observations
+    (K, T, 25, 3) world m, quality (K, T, 25))
+    """
+    _, b_obs, b_q = baseline
+    reference = leave_one_out_consensus(b_obs, b_q, -1)[0]
+    return fit_view_bias(b_obs, b_q, positions, reference, tuple(names))
+
+
+def remove_view_bias(model: ViewBias, names: tuple[str, ...], positions: np.ndarray, observations: np.ndarray,
+                     quality: np.ndarray) -> np.ndarray:
+    """(K, T, 25, 3) ``observations`` (world m) with ``model``'s pull removed, the lines of sight and the facing taken
+    from every sensor's consensus of each instant.  quality : (K, T, 25)"""
+    body = leave_one_out_consensus(observations, quality, -1)[0]
+    return model.correct(tuple(names), observations, body, positions)
+
+
 def without_view_bias(names: tuple[str, ...], positions: np.ndarray, baseline: tuple[np.ndarray, np.ndarray, np.ndarray],
                       *windows: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The baseline and each window with the sensors' view bias (fitted on the baseline) removed, for the skeleton step.
@@ -388,21 +464,15 @@ def without_view_bias(names: tuple[str, ...], positions: np.ndarray, baseline: t
     A sensor's joints are pulled toward it along its line of sight by an amount that depends on which way the body faces
     it (``tracking.fusion.viewbias``); a rigid fit of one sensor onto the others' consensus absorbs that pull, so a
     baseline and a window in which the subject faced the sensors differently disagree by it even when nothing moved.
-    The pull is fitted on the baseline, while every calibration was right (all sensors, their consensus as the body),
-    and removed from the baseline and from every window: the fit then compares the sensor's pose, not the headings.
+    The pull is fitted on the baseline, while every calibration was right (``fit_baseline_view_bias``), and removed
+    from the baseline and from every window: the fit then compares the sensor's pose, not the headings.
 
     names : K sensors;  positions : (K, 3) their optical centres, world m (the calibration's; a moved sensor's old one)
     baseline, windows : (times (T,) s, observations (K, T, 25, 3) world m, quality (K, T, 25))
     returns : [baseline, *windows] in the same form, observations corrected (qualities and times unchanged)
     """
-    b_times, b_obs, b_q = baseline
-    reference = leave_one_out_consensus(b_obs, b_q, -1)[0]
-    model = fit_view_bias(b_obs, b_q, positions, reference, tuple(names))
-    out = []
-    for times, obs, q in (baseline, *windows):
-        body = leave_one_out_consensus(obs, q, -1)[0]    # every sensor's consensus: the lines of sight and the facing
-        out.append((times, model.correct(tuple(names), obs, body, positions), q))
-    return out
+    model = fit_baseline_view_bias(names, positions, baseline)
+    return [(times, remove_view_bias(model, names, positions, obs, q), q) for times, obs, q in (baseline, *windows)]
 
 
 #: Instants handed to the live monitor at most this often (the sensors' own rate), s.
@@ -422,11 +492,12 @@ class LiveDrift:
     """
 
     def __init__(self, names: list[str] | tuple[str, ...], settings: DriftSettings = DriftSettings(),
-                 baselines: dict[str, np.ndarray] | None = None, thread: bool = True, history_s: float = 90.0) -> None:
+                 baselines: dict[str, np.ndarray] | None = None, thread: bool = True, history_s: float = 90.0,
+                 positions: np.ndarray | None = None) -> None:
         import queue
         import threading
 
-        self.monitor = DriftMonitor(names, settings, baselines)
+        self.monitor = DriftMonitor(names, settings, baselines, positions)
         #: the last ``history_s`` seconds of instants, for a re-calibration from the skeleton (``window``)
         self.history_s = float(history_s)
         self._history: deque = deque()

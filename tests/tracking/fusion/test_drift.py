@@ -170,3 +170,44 @@ def test_view_bias_fitted_on_the_baseline_is_removed_before_the_skeleton_fit(rng
     assert raw[0] > 0.01, raw                      # the heading change alone looks like a centimetre-size move
     assert fixed[0] < raw[0] / 3 and fixed[0] < 0.006 and fixed[1] < 0.15, (raw, fixed)
     np.testing.assert_array_equal(b_q, before[1])  # qualities untouched
+
+
+def test_the_monitor_removes_the_view_bias_fitted_on_its_first_seconds(rng):
+    """No sensor moves.  Each sees the body pulled toward it by an amount that depends on the body's heading; the
+    baseline turns every way, the rest faces one way.  Without the sensors' positions the heading change looks like
+    moves; given them, the monitor fits the view bias on its first 20 s, removes it, and stays quiet."""
+    sensors = np.array([[3.0, 0.0, 1.5], [0.0, 3.0, 1.5], [-3.0, 0.0, 1.5], [0.0, -3.0, 1.5]])
+    depth = np.array([0.01, -0.01, 0.02, 0.0])
+    n = int(20 * RATE)
+    before = _facing_take(rng, np.linspace(0, 720, n), sensors, depth, 0.04, noise=0.01)
+    after = _facing_take(rng, 20 + 15 * np.sin(np.linspace(0, 24, 2 * n)), sensors, depth, 0.04, noise=0.01)
+    obs, q = np.concatenate([before[0], after[0]], axis=1), np.concatenate([before[1], after[1]], axis=1)
+
+    def alarms(monitor):
+        return [a.sensor for i in range(obs.shape[1]) for a in monitor.add(i / RATE, obs[:, i], q[:, i])]
+
+    assert alarms(DriftMonitor(NAMES)), "the heading change alone should look like a move without the bias removed"
+    monitor = DriftMonitor(NAMES, positions=sensors)
+    assert alarms(monitor) == []
+    assert monitor.view_bias is not None and all(monitor.estimate(n).shift_m < 0.01 for n in NAMES)
+
+
+def test_a_disagreement_that_wandered_over_the_baseline_needs_a_larger_change(rng):
+    """kinect_3's view wanders by ±3.5 cm (20 s period) from the start, no sensor moves: its σ holds the wander, so it
+    raises no alarm, while the others stay sharp; a real knock of kinect_2 later is still named."""
+    truth = _walk(rng, 70.0, 0.8)
+    wander = 0.035 * np.sin(2 * np.pi * np.arange(len(truth)) / RATE / 20.0)
+    monitor = DriftMonitor(NAMES)
+    delta = move_as_pose(np.array([0.0, 0.0, 2.0, 0.02, -0.02, -0.01]), POSE[:3, 3])
+    raised = []
+    for i, x in enumerate(truth):
+        t = i / RATE
+        obs = x[None].repeat(4, axis=0) + rng.normal(0, 0.01, (4, 25, 3))
+        obs[2, :, 0] += wander[i]
+        if t >= 55.0:
+            obs[1] = transform_points(np.linalg.inv(delta), obs[1])
+        if t == 50.0:
+            sigmas = {n: monitor.estimate(n).shift_sigma for n in NAMES}
+        raised += [(t, a.sensor) for a in monitor.add(t, obs, np.ones((4, 25)))]
+    assert sigmas["kinect_3"] > 0.01 and max(sigmas[n] for n in NAMES if n != "kinect_3") < 0.005, sigmas
+    assert [s for _, s in raised] == ["kinect_2"] and raised[0][0] > 55.0, raised
