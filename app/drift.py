@@ -34,7 +34,9 @@ def attach(rig: Any) -> Any:
     fusion = getattr(rig, "fusion", None)
     if fusion is None or not hasattr(fusion, "drift"):
         return None
-    fusion.drift = LiveDrift([c.name for c in rig.calibration.cameras])
+    cameras = rig.calibration.cameras
+    # the sensors' positions let the monitor fit and remove their view bias (tracking.fusion.drift.DriftMonitor)
+    fusion.drift = LiveDrift([c.name for c in cameras], positions=[c.position for c in cameras])
     rig.closers.append(fusion.drift.close)
     return fusion.drift
 
