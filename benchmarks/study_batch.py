@@ -196,6 +196,11 @@ def step_cpu(run) -> dict[str, tuple[int, float, float, float]]:
     return {k: tuple(v) for k, v in out.items()}
 
 
+def steps_total(raw: dict) -> float:
+    """CPU s of a run's steps, in their processes and their children."""
+    return sum(p + c for _, p, c, _ in raw["step_cpu"].values())
+
+
 def stream_summary(stream: list[dict]) -> str:
     """From the compute spans of ``raw_figures``: busy share of the workers between the first task's start and the last one's end, and the idle tail."""
     spans: dict[str, list[tuple[float, float]]] = {}
@@ -302,9 +307,10 @@ def report(args, folders: tuple[Path, Path], local: dict, cluster: dict, warm: d
     for step in sorted(set(a) | set(b)):
         (n, p, c, t), (_, q, d, u) = a.get(step, (0, 0.0, 0.0, 0.0)), b.get(step, (0, 0.0, 0.0, 0.0))
         print(f"  {step:10s} x{n:2d}  in-process {p:6.1f} ({t:6.1f}) + {c:6.1f} s   LocalCluster {q:6.1f} ({u:6.1f}) + {d:6.1f} s")
-    total_a = sum(p + c for _, p, c, _ in a.values())
-    total_b = sum(p + c for _, p, c, _ in b.values())
-    print(f"  steps' total: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s; the rest of each run's CPU is the "
+    total_a, total_b = steps_total(local), steps_total(cluster)
+    print(f"  steps' total: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s (x{total_b / total_a:.2f}: the same steps, "
+          f"plus ~2.5 s of the second worker's first imports; well away from that, the machine ran one run faster than "
+          f"the other); the rest of each run's CPU is the "
           f"imports, plan, table, study report, and (LocalCluster) scheduler, nannies and worker start-up")
     for address in sorted(cluster["workers"]):
         cpu0, _, rss0, _ = cluster["start"].get(address, (0.0, 0.0, 0.0, 0.0))
@@ -328,7 +334,8 @@ def rounds_summary(rounds: list) -> None:
     for speedup, r, first, a, b in sorted(rows, key=lambda t: t[0]):
         print(f"  {speedup:.2f}x  round {r} ({'in-process' if first == 'inprocess' else 'LocalCluster'} first): in-process wall "
               f"{a['process_wall']:.1f} s (CPU {a['process_cpu']:.1f} s, {_load(a['process_load'])}), LocalCluster wall "
-              f"{b['process_wall']:.1f} s (CPU {b['process_cpu']:.1f} s, {_load(b['process_load'])})")
+              f"{b['process_wall']:.1f} s (CPU {b['process_cpu']:.1f} s, {_load(b['process_load'])}); the same steps' CPU "
+              f"LocalCluster / in-process {steps_total(b) / steps_total(a):.2f}")
     total_a = sum(t[3]["process_wall"] for t in rows)
     total_b = sum(t[4]["process_wall"] for t in rows)
     print(f"  summed walls: in-process {total_a:.1f} s, LocalCluster {total_b:.1f} s: {total_a / total_b:.2f}x; the in-process "
