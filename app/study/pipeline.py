@@ -71,8 +71,9 @@ def _study_html_on(client, title: str, rows: list[dict], failures: list[dict], e
         return None
     from app.study.report import study_html_of_figures
 
+    drawn = {subject: f for subject, f in early.items() if f.status != "error"}  # a failed one: that task draws it again
     try:
-        return client.submit(study_html_of_figures, title, rows, failures, early, pure=False, priority=PRIORITY["figure"]).result()
+        return client.submit(study_html_of_figures, title, rows, failures, drawn, pure=False, priority=PRIORITY["figure"]).result()
     except Exception:  # noqa: BLE001 — a lost worker or connection: built here instead
         return None
 

@@ -240,6 +240,38 @@ def test_a_figure_drawn_while_the_steps_ran_is_kept_only_when_drawn_from_the_rep
     assert _study_html_on(None, "t", rows, [], early) is None  # in-process: built here, every figure drawn here
 
 
+class _Submitted:
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+class _PageClient:
+    """The one call ``_study_html_on`` makes of a Dask client; ``lost``: the connection is gone."""
+
+    def __init__(self, lost=False):
+        self.lost, self.args = lost, None
+
+    def submit(self, func, *args, pure=True, priority=0):
+        self.args = args
+        if self.lost:
+            raise OSError("connection lost")
+        return _Submitted("the page")
+
+
+def test_the_study_page_task_gets_the_figures_that_did_not_fail_and_a_lost_cluster_leaves_it_to_this_process():
+    from types import SimpleNamespace
+
+    from app.study.pipeline import _study_html_on
+
+    early = {"P001": SimpleNamespace(status="error"), "P002": SimpleNamespace(status="finished")}
+    client = _PageClient()
+    assert _study_html_on(client, "t", [], [], early) == "the page" and list(client.args[3]) == ["P002"]  # P001 drawn again
+    assert _study_html_on(_PageClient(lost=True), "t", [], [], early) is None  # then built in this process
+
+
 class _Dom(HTMLParser):
     def __init__(self):
         super().__init__()
