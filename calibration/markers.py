@@ -6,8 +6,11 @@ thresholded and summed into one binary image of everything that shines
 noisy pixels and dilated by a margin.  With the markers back, bright pixels
 outside the mask are grouped by their *outer* contours — a saturated marker
 reads dark in its centre on a Kinect v2, so only the outer boundary is
-meaningful — and each blob's intensity-weighted centroid is kept when its
-radius matches the marker's expected size at the depth around it.  Every IR
+meaningful — and a blob is kept when its radius matches the marker's expected
+size at the depth around it.  Its centre starts as the intensity-weighted
+centroid and is then refined by fitting a bright disc clipped at saturation to
+its edge pixels (``calibration.blobfit``): a centroid of nearly binary pixels
+is quantised by the pixel grid.  Every IR
 frame of the capture is searched and the blobs of all frames are merged
 (a blob found at the same place in several frames is one blob).
 
@@ -27,6 +30,7 @@ import cv2
 import numpy as np
 
 from calibration.backproject import depth_to_metres, rays
+from calibration.blobfit import fit_disc_centre
 from calibration.camera import CameraCalibration
 from tracking.errors import CalibrationError
 
@@ -132,6 +136,8 @@ def detect_markers(camera: CameraCalibration, ir: np.ndarray, mask: np.ndarray |
         else:
             ok = size_ratio[0] * f * marker_radius / default_depth[1] <= radius <= size_ratio[1] * f * marker_radius / default_depth[0]
         if ok:
+            # the saturated disc's edge pixels place it to a few hundredths of a pixel (calibration.blobfit)
+            centre = fit_disc_centre(ir, contour, centre, mask)
             blobs.append(MarkerBlob((float(centre[0]), float(centre[1])), radius, z))
     return blobs
 
