@@ -69,6 +69,8 @@ FLOOR_HUBER_M = 0.015
 FLOOR_ROUNDS = 8
 #: Smallest RMS distance of the stance ankles from their centroid along the floor for its tilt to be trusted, m.
 MIN_FLOOR_SPREAD_M = 0.4
+#: Largest lag between two sensors' stamps looked for, s (Kinect v2 latencies differ by tens of milliseconds).
+MAX_LAG_S = 0.1
 #: Rounds of refitting every sensor against the others' consensus.
 REFINE_ROUNDS = 3
 #: Rounds of the view pull's estimate, each followed by a refit of every sensor (0 leaves the pull in).
@@ -291,7 +293,8 @@ class AllSensorsFit:
     the reference);  factor (K,) Student's 95 % factor;  spread (K, 3) the fitted points' spread about the x, y, z axes
     of the reference frame, m;  samples (K,) points paired;  problems : per sensor, why the walk cannot constrain it;
     chained : per sensor, the sensor its first placement went through (itself when direct);  overlap (K, K) points
-    both sensors saw;  floor : the floor fit;  pull (P,) the view pull removed from each point, m (+ away from the sensor)
+    both sensors saw;  floor : the floor fit;  pull (P,) the view pull removed from each point, m (+ away from the sensor);
+    lags (K,) how late each sensor's stamps were against the others', s (removed before the fits; they sum to zero)
     """
 
     names: tuple[str, ...]
@@ -307,6 +310,7 @@ class AllSensorsFit:
     overlap: np.ndarray
     floor: FloorFit
     pull: np.ndarray
+    lags: np.ndarray
 
     def bounds(self, k: int) -> tuple[float, float]:
         """(position m, rotation deg) 95 % bounds of sensor k's world pose: its fit relative to the reference, the
@@ -368,9 +372,45 @@ class AllLimits:
     min_floor_spread_m: float = MIN_FLOOR_SPREAD_M
 
 
+def relative_lags(heights: np.ndarray, times: np.ndarray, max_lag: float = MAX_LAG_S) -> np.ndarray:
+    """(K,) how late each sensor's samples are against the others', s, summing to zero (only the differences matter).
+
+    heights : (K, T, P) every sensor's points' heights in one (roughly levelled) world, m;  times (T,) s.
+    Each sensor's lag d_k against the mean of the others (``tracking.fusion.viewbias.estimate_lag`` on the vertical
+    velocities: the gait's bob, a foot raised) is τ_k − mean_{j≠k} τ_j; with Σ τ = 0 that is τ_k K / (K − 1).
+    A sensor without a measurable lag gets 0.
+    """
+    from tracking.fusion.viewbias import estimate_lag
+
+    k_count = heights.shape[0]
+    d = np.zeros(k_count)
+    if k_count < 2:
+        return d
+    for k in range(k_count):
+        others = np.delete(heights, k, axis=0)
+        seen = np.isfinite(others)
+        mean = np.where(seen, others, 0.0).sum(axis=0) / np.where(seen.any(axis=0), seen.sum(axis=0), np.nan)
+        d[k] = estimate_lag(times, heights[k], times, mean, max_lag=max_lag)
+    d = np.nan_to_num(d)
+    tau = d * (k_count - 1) / k_count
+    return tau - tau.mean()
+
+
+def shifted(views: SkeletonViews, lags: np.ndarray) -> SkeletonViews:
+    """``views`` with each sensor's samples moved ``lags[k]`` s earlier (a sensor stamped late by τ saw at t − τ what it
+    stamped t): cubic resampling of the grid, gaps as ``MAX_GAP_S``."""
+    from tracking.analysis.resample import resample_cubic
+
+    points = np.stack([resample_cubic(views.times - lag, views.points[k], views.times, MAX_GAP_S) for k, lag in enumerate(lags)])
+    ankles = np.stack([resample_cubic(views.times - lag, views.ankles[k], views.times, MAX_GAP_S) for k, lag in enumerate(lags)])
+    return replace(views, points=points, ankles=ankles)
+
+
 def fit_all_sensors(views: SkeletonViews, reference: str, limits: AllLimits = AllLimits(),
-                    ankle_height: float = ANKLE_HEIGHT_M) -> AllSensorsFit:
+                    ankle_height: float = ANKLE_HEIGHT_M, lag: bool = True) -> AllSensorsFit:
     """Place every sensor of ``views`` relative to ``reference`` and in the world (module docstring).
+
+    lag : measure each sensor's lag against the others and remove it first (``relative_lags``)
 
     CalibrationError naming the sensors the walk does not place (no overlap with any placed sensor), or when the floor
     cannot be found.
@@ -396,6 +436,16 @@ def fit_all_sensors(views: SkeletonViews, reference: str, limits: AllLimits = Al
         raise CalibrationError("calibrate skeleton --all: " + "; ".join(parts))
     # a first world from the chained placements, so the refits below measure spread about the true vertical
     world = world_from_floor(_floor_of(views, poses, ankle_height))
+    lags = np.zeros(k_count)
+    if lag:
+        # each sensor's stamps are late by its own latency; while the subject walks a circle, a lag between two sensors
+        # is a turn about the circle's centre to a rigid fit, so the lags are measured first, on the heights alone
+        # (a turn about the vertical leaves them unchanged), and each sensor's samples shifted back by its own
+        lags = relative_lags(np.stack([transform_points(world @ p, views.points[k]) for k, p in enumerate(poses)])[..., 2],
+                             views.times)
+        views = shifted(views, lags)
+        poses, pred, overlap = chain_poses(views, ref)
+        world = world_from_floor(_floor_of(views, poses, ankle_height))
     placed = np.stack([world @ p for p in poses])                                  # T_world_k
     obs = np.stack([transform_points(placed[k], views.points[k]) for k in range(k_count)])
     quality = np.isfinite(obs).all(axis=-1).astype(np.float64)
@@ -434,7 +484,7 @@ def fit_all_sensors(views: SkeletonViews, reference: str, limits: AllLimits = Al
     world = world_from_floor(floor)
     chained = tuple(views.names[k] if pred[k] in (-1, ref) else views.names[pred[k]] for k in range(k_count))
     return AllSensorsFit(views.names, ref, poses, np.stack([world @ p for p in poses]), sigma, factor, spread, samples,
-                         tuple(problems), chained, overlap, floor, beta)
+                         tuple(problems), chained, overlap, floor, beta, lags)
 
 
 def _floor_of(views: SkeletonViews, poses: np.ndarray, ankle_height: float) -> FloorFit:
@@ -486,7 +536,7 @@ def run_all(calib, views: SkeletonViews, reference: str, limits: AllLimits = All
         pos, rot = fit.bounds(k)
         centre = fit.T_world[k][:3, 3]
         per_sensor[name] = {"position_m": centre.tolist(), "bound_m": pos, "bound_deg": rot, "sigma": fit.sigma[k].tolist(),
-                            "placed_through": fit.chained[k], "samples": int(fit.samples[k])}
+                            "placed_through": fit.chained[k], "samples": int(fit.samples[k]), "lag_s": float(fit.lags[k])}
         via = "" if fit.chained[k] == name or k == fit.reference else f", first placed through {fit.chained[k]}"
         tag = " (reference)" if k == fit.reference else via
         checks += [Check(f"{name}{tag}: height of the optical centre", float(centre[2]), "m"),

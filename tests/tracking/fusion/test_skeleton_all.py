@@ -12,6 +12,7 @@ import pytest
 from app.skeletoncal import all_sensor_views
 from calibration.files import Calibration
 from calibration.rigid import pose_difference
+from calibration.skeleton import MIN_SAMPLES
 from tracking.fusion.skeletonall import convention_world, fit_all_sensors, invariant_points, run_all
 from tracking.errors import CalibrationError
 from tracking.sim.effects import SensorEffects
@@ -66,7 +67,8 @@ def test_a_sensor_sharing_nothing_with_the_reference_is_placed_through_another(w
     both = np.isfinite(points[ref]).all(axis=-1) & np.isfinite(points[k]).all(axis=-1)
     points[k][both] = np.nan                 # kinect_3 never sees a point at an instant kinect_1 sees it
     fit = fit_all_sensors(replace(views, points=points), "kinect_1")
-    assert fit.overlap[ref, k] == 0 and fit.chained[k] in ("kinect_2", "kinect_4")
+    # (the lag's resampling may join a sample or two at the gaps' edges: still far too few to pair the two directly)
+    assert fit.overlap[ref, k] < MIN_SAMPLES and fit.chained[k] in ("kinect_2", "kinect_4")
     m, deg = pose_difference(fit.T_world[k], convention_world(session.calibration.camera("kinect_1").T_world_camera)
                              @ session.calibration.camera("kinect_3").T_world_camera)
     assert m < 0.03 and deg < 1.0, (m, deg)
@@ -127,3 +129,20 @@ def test_options_of_the_one_sensor_step_are_refused_with_all(tmp_path, capsys):
     rc = main(["calibrate", "skeleton", str(tmp_path / "none.xdf"), "--all", "--sensor", "kinect_1", "--output", str(tmp_path / "o.toml")])
     captured = capsys.readouterr()
     assert rc != 0 and "--sensor and the baseline options go without --all" in " ".join((captured.out + captured.err).split())
+
+
+def test_a_sensor_stamping_late_is_found_and_its_lag_removed():
+    """kinect_3 stamps its frames 30 ms later than the others: the lag is measured from the heights' motion (which a
+    turn about the vertical does not change) and removed, and kinect_3 is placed as well as without the lag."""
+    session = simulate_session("walking", duration=40.0, seed=6, effects=EFFECTS, subject=6, bias_seed=6)
+    late = [replace(t, times=t.times + 0.03) if t.sensor == "kinect_3" else t for t in session.tracks]
+    views, _ = all_sensor_views(late, Calibration())
+    fit = fit_all_sensors(views, "kinect_1")
+    k = views.index("kinect_3")
+    lags = fit.lags - fit.lags[[i for i in range(len(views.names)) if i != k]].mean()
+    assert abs(lags[k] - 0.03) < 0.006, fit.lags
+    truth = convention_world(session.calibration.camera("kinect_1").T_world_camera) @ session.calibration.camera("kinect_3").T_world_camera
+    m, deg = pose_difference(fit.T_world[k], truth)
+    blind = fit_all_sensors(views, "kinect_1", lag=False)
+    m0, deg0 = pose_difference(blind.T_world[k], truth)
+    assert m < 0.03 and deg < 1.0 and deg < deg0, (m, deg, m0, deg0)
