@@ -108,14 +108,22 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.monotonic() - (start or time.monotonic())
     print(f"rehabvr record: stopped after {elapsed:.1f} s ({stopped}); wrote {out}: {_streams_line(stats)}")
     for key, s in sorted(stats.items()):
-        if s.state in ("lost", "refused", "degraded") and s.reasons:
-            print(f"  {key}: {s.state} — {'; '.join(s.reasons)}")
+        reasons = _problems(s)
+        if reasons:
+            print(f"  {key}: {'; '.join(reasons)}")
     return 1 if recorder.error is not None or start is None else 0
 
 
+def _problems(s) -> list[str]:
+    """What went wrong with one stream (``SensorStats.reasons``), less the "matches no calibrated sensor" every
+    stream has here (no calibration is used)."""
+    return [r for r in s.reasons if "matches no calibrated sensor" not in r]
+
+
 def _streams_line(stats: dict) -> str:
-    """One clause per stream: its name and the samples received."""
+    """One clause per stream: its name, the samples received, and "silent" when nothing came for a while."""
     if not stats:
         return "no stream"
-    return ", ".join(f"{s.stream} {s.samples} samples" + ("" if s.state in ("ok", "unknown") else f" ({s.state})")
+    return ", ".join(f"{s.stream} {s.samples} samples" + (" (refused)" if s.state == "refused" else "")
+                     + (" (silent)" if any(r.startswith("no data for") for r in s.reasons) else "")
                      for _, s in sorted(stats.items()))

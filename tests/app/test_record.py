@@ -80,25 +80,31 @@ def test_two_nodes_are_recorded_without_a_calibration_and_read_back(lab):
     assert all(np.isfinite(t.positions).any() for t in rec.tracks if t.name.startswith(f"rec-{tag}"))
 
 
-def test_ctrl_c_ends_the_recording_with_a_complete_file(lab):
+def test_ctrl_c_ends_the_recording_with_a_complete_file_and_a_stopped_node_is_named(lab):
     folder, tag = lab
     out = folder / "stopped.xdf"
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "record", str(out), "--streams", "2", "--wait", "30"],
+    short = subprocess.Popen([sys.executable, "-m", "app.cli", "sensor-node", "--source", "simulate", "--sensor", "kinect_3",
+                              "--name", f"rec-{tag}-short", "--source-id", f"rec-{tag}-short", "--duration", "4", "--quiet"],
+                             cwd=ROOT, env=_env(folder), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "record", str(out), "--streams", "3", "--wait", "30"],
                             cwd=ROOT, env=_env(folder), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        line = proc.stdout.readline()                 # "recording 2 streams …": the streams are found
-        assert "recording 2 streams" in line, line + proc.stderr.read()
-        seen = {}
-        while len(seen) < 2 or min(seen.values()) < 20:   # status lines every 5 s until both streams deliver
+        line = proc.stdout.readline()                 # "recording 3 streams …": the streams are found
+        assert "recording 3 streams" in line, line + proc.stderr.read()
+        seen, status = {}, ""
+        # status lines every 5 s until both long streams deliver and the short one has stopped
+        while len(seen) < 3 or min(seen.values()) < 20 or not re.search(rf"rec-{tag}-short \d+ samples \(silent\)", status):
             status = proc.stdout.readline()
             assert status, proc.stderr.read()
-            seen = {m[1]: int(m[2]) for m in re.finditer(r"(rec-\w+-kinect_\d) (\d+) samples", status)}
+            seen = {m[1]: int(m[2]) for m in re.finditer(r"(rec-\w+-(?:kinect_\d|short)) (\d+) samples", status)}
         proc.send_signal(signal.SIGINT)
         rest, err = proc.communicate(timeout=30)
     finally:
-        proc.kill() if proc.poll() is None else None
+        for p in (proc, short):
+            p.kill() if p.poll() is None else None
     assert proc.returncode == 0, err[-2000:]
     assert "Ctrl-C" in rest
+    assert re.search(rf"rec-{tag}-short.*no data for [0-9.]+ s", rest), rest     # the stopped node, named
     streams = _mocap(out, tag)
     assert {n: len(s["time_stamps"]) >= seen[n] for n, s in streams.items()} == {n: True for n in seen}
 
