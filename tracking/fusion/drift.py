@@ -18,10 +18,17 @@ sees by 10 cm, a roll about its line of sight twists the body it sees) and
 ``turn`` the rotation, degrees, for the operator.  The uncertainty of each
 window's estimate comes from the spread of its per-block estimates (blocks of
 ``block_s`` seconds; skeleton errors are correlated within a frame and across
-neighbouring frames, so blocks, not frames, are the independent samples).
+neighbouring frames, so blocks, not frames, are the independent samples) and
+from how far the sensor's disagreement wandered over its baseline while
+nothing moved (the RMS shift of the baseline's windows), added in quadrature.
+Given the sensors' positions, the monitor first fits their view bias (the
+pull toward each sensor along its line of sight, ``tracking.fusion.viewbias``)
+on its first ``baseline_s`` seconds and removes it from every instant, those
+seconds included: a walk seen near and far, from the front and the side,
+otherwise disagrees with a baseline of standing still by that pull alone.
 
 Detectors, documented defaults (``DriftSettings``; chosen on the tuning set of
-``benchmarks/skeleton_calibration.py`` only): over an 8 s window, shift > 3 cm
+``benchmarks/skeleton_calibration.py`` only): over an 8 s window, shift > 2 cm
 and beyond 3 σ, sustained for 3 s; over a 2 s window, shift > 4.5 cm beyond 3 σ
 for 1 s (a clear knock).  The sensor with the clearest change is left out of the
 consensus the others are judged against (explain-away), and so is an alarmed one.

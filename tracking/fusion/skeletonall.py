@@ -7,6 +7,9 @@ the left/right pairs — so a sensor that sees the subject from behind (and
 swaps the labels) or swaps the legs agrees with the others without any side
 being resolved.  Then:
 
+0. each sensor's lag against the others (its own capture-to-stamp latency) is
+   measured on the heights of its points and removed (``relative_lags``):
+   in a circle walk a lag looks like a turn about the circle's centre;
 1. every pair of sensors is fitted robustly over time (``robust_rigid``:
    Huber IRLS over a weighted Kabsch) on the instants both see the subject;
 2. a maximum-overlap spanning tree rooted at the reference sensor chains the
