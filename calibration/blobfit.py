@@ -20,7 +20,11 @@ ignored: a few hundredths of a pixel at r = 3 px, and the same all round, so
 it does not move the centre).  No library fits a clipped disc, hence this
 module.  The blob's interior, one pixel in from its outline, is left out: a
 saturated Kinect v2 marker can read dark in its centre (hollow), which says
-nothing about where its edge is.  Pixels (u, v), image rows = v.
+nothing about where its edge is.  Limits: when no edge pixel is left
+unsaturated (a very bright marker, A ≳ 20) every centre in a small cell fits
+equally well, and the fit is then good to ≈ 0.03 px RMS, not better; a real
+marker's edge pixels also dim toward the sphere's limb, which a uniform disc
+does not model.  Pixels (u, v), image rows = v.
 """
 
 from __future__ import annotations
