@@ -317,11 +317,18 @@ class DriftMonitor:
 
         candidates = [k for k in changes if changes[k] is not None and k not in suspects and changes[k][0].transform is not None]
         worst = max(candidates, key=significance, default=None)
-        if worst is not None and (self._over(changes[worst][0], s.shift_m)
-                                  or (changes[worst][1] is not None and self._over(changes[worst][1], s.fast_shift_m))):
+        explained = worst is not None and (self._over(changes[worst][0], s.shift_m)
+                                           or (changes[worst][1] is not None and self._over(changes[worst][1], s.fast_shift_m)))
+        if explained:
             for k in changes:
                 if k != worst and k not in suspects:
                     changes[k] = judged_without(k, suspects + (worst,), False)
+        # a sensor judged against fewer sensors than its baseline was learnt with (one of them alarmed, or over its
+        # threshold now) is shown but raises no alarm: leaving one out of a consensus of three moves the other two's
+        # agreement by 1.5-2.5 cm by itself, which a bump-free sensor then reads as its own move (held-out labs
+        # 511-513: 2 alarms on unbumped sensors that way); a second bump waits for the first to be re-calibrated or
+        # dismissed
+        partial = set(suspects) | ({worst} if explained else set())
         raised = []
         for k, name in enumerate(self.names):
             got = changes[k]
@@ -337,7 +344,7 @@ class DriftMonitor:
             quick = fast_est is not None and self._over(fast_est, s.fast_shift_m)
             state.over_since = (state.over_since if math.isfinite(state.over_since) else t) if slow else math.nan
             state.fast_since = (state.fast_since if math.isfinite(state.fast_since) else t) if quick else math.nan
-            if state.alarm is not None:
+            if state.alarm is not None or (partial - {k}):
                 continue
             fired = ((slow and t - state.over_since >= s.sustain_s and slow_est)
                      or (quick and t - state.fast_since >= s.fast_sustain_s and fast_est))

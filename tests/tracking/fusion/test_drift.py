@@ -211,3 +211,23 @@ def test_a_disagreement_that_wandered_over_the_baseline_needs_a_larger_change(rn
         raised += [(t, a.sensor) for a in monitor.add(t, obs, np.ones((4, 25)))]
     assert sigmas["kinect_3"] > 0.01 and max(sigmas[n] for n in NAMES if n != "kinect_3") < 0.005, sigmas
     assert [s for _, s in raised] == ["kinect_2"] and raised[0][0] > 55.0, raised
+
+
+def test_leaving_the_bumped_sensor_out_does_not_make_the_others_look_moved(rng):
+    """Each sensor disagrees with the others by its own constant offset (as the view pull does), so once the bumped
+    sensor is left out of the consensus, the other sensors' agreement with the remaining two moves by centimetres
+    although they did not move: only the bumped sensor is named."""
+    offsets = np.array([[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [-0.05, 0.0, 0.01], [0.0, -0.05, -0.01]])
+    monitor = DriftMonitor(NAMES)
+    delta = move_as_pose(np.array([0.0, 0.0, 2.0, 0.03, -0.02, -0.01]), POSE[:3, 3])   # ~4 cm, 2° of yaw
+    truth = _walk(rng, 55.0, 0.8)
+    raised = []
+    for i, x in enumerate(truth):
+        t = i / RATE
+        obs = x[None] + offsets[:, None] + rng.normal(0, 0.01, (4, 25, 3))
+        if t >= 30.0:
+            obs[1] = transform_points(np.linalg.inv(delta), obs[1])
+        raised += [(t, a) for a in monitor.add(t, obs, np.ones((4, 25)))]
+    assert [a.sensor for _, a in raised] == ["kinect_2"], [(round(t, 1), a.sensor) for t, a in raised]
+    # the others are still estimated (shown), against the two sensors left
+    assert all(monitor.estimate(n) is not None for n in NAMES)
