@@ -29,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--streams", type=int, default=1, help="wait for at least this many streams before recording (default 1)")
     p.add_argument("--wait", type=float, default=10.0, help="how long to wait for them, seconds (default 10)")
     p.add_argument("--config", metavar="FILE", help="rehabvr.toml: its [network] section (default: built-in defaults)")
-    p.add_argument("--lsl-config", metavar="FILE", help="liblsl configuration of the lab network (sets LSLAPICFG)")
+    p.add_argument("--lsl-config", metavar="FILE", help="liblsl configuration of the lab network (sets LSLAPICFG; without it "
+                                                        "and without LSLAPICFG, only this machine's streams: 127.0.0.1)")
     p.set_defaults(func=run)
 
 
@@ -52,8 +53,11 @@ def _check(args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app import lslconfig
+
     if args.lsl_config:
         os.environ["LSLAPICFG"] = str(Path(args.lsl_config).resolve())
+    lslconfig.use_loopback()     # as the sensor nodes: 127.0.0.1 only unless a lab configuration is named
     import time
 
     from app.config import load_config
