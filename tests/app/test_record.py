@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -92,8 +93,11 @@ def test_ctrl_c_ends_the_recording_with_a_complete_file_and_a_stopped_node_is_na
         line = proc.stdout.readline()                 # "recording 3 streams …": the streams are found
         assert "recording 3 streams" in line, line + proc.stderr.read()
         seen, status = {}, ""
-        # status lines every 5 s until both long streams deliver and the short one has stopped
-        while len(seen) < 3 or min(seen.values()) < 20 or not re.search(rf"rec-{tag}-short \d+ samples \(silent\)", status):
+        deadline = time.monotonic() + 120.0
+        # status lines every 5 s until both long streams deliver and the short one has delivered and stopped
+        while (len(seen) < 3 or min(v for n, v in seen.items() if not n.endswith("short")) < 20 or seen[f"rec-{tag}-short"] < 1
+               or not re.search(rf"rec-{tag}-short \d+ samples \(silent\)", status)):
+            assert time.monotonic() < deadline, f"no status line with all three streams as expected: {status}"
             status = proc.stdout.readline()
             assert status, proc.stderr.read()
             seen = {m[1]: int(m[2]) for m in re.finditer(r"(rec-\w+-(?:kinect_\d|short)) (\d+) samples", status)}
