@@ -221,7 +221,7 @@ class HeadPoseEstimator:
 
         A new θ0 also empties the inertial aid: its stored accelerations and running mean were turned to the world
         by the old yaw (turning them instead keeps the orientation filter's start-up tilt error in the mean for
-        seconds; the benchmark's lifting take lost 3 cm of head error that way)."""
+        seconds: the tuning lifting take's head error grew from 5.0 to 7.9 cm that way)."""
         yaw_offset = float(yaw_offset)
         if yaw_offset != self.yaw_offset:
             self.inertial.reset()
