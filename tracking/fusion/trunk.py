@@ -177,6 +177,11 @@ class TrunkModel:
         """θ held inside ``lean_range`` (radians)."""
         return np.clip(theta, *self.lean_range)
 
+    def trust(self, theta: np.ndarray) -> np.ndarray:
+        """The model's share at lean θ (radians), as a factor of the weight: 1 inside ``lean_range``, falling to 0 over
+        LEAN_FADE beyond it (``_apply_one_compiled`` writes the same out in loops)."""
+        return np.maximum(0.0, 1.0 - np.abs(theta - self.lean(theta)) / LEAN_FADE)
+
     def shape(self, theta: np.ndarray) -> np.ndarray:
         """(N,) radians → (N, 8, 3) template shapes."""
         return self.mean[None] + self.lean(np.asarray(theta))[:, None, None] * self.slope[None]
@@ -202,7 +207,7 @@ class TrunkModel:
         up = self.mean[2] - self.mean[0]
         raw = float(np.arccos(np.clip((r @ up)[2] / np.linalg.norm(up), -1.0, 1.0)))
         theta = float(self.lean(raw))
-        weight = weight * max(0.0, 1.0 - abs(raw - theta) / LEAN_FADE)
+        weight = weight * float(self.trust(raw))
         shape = self.mean + theta * self.slope
         r, t = _kabsch_one(shape, x0, w)
         fitted = shape @ r.T + t
@@ -394,7 +399,7 @@ def apply_trunk_model(positions: np.ndarray, template: np.ndarray, weight: float
             r, _ = kabsch(template.mean, trunk[ok], w[ok])
             raw = _inclination(r, template.mean)
             shapes = template.shape(raw)
-            share = weight * np.maximum(0.0, 1.0 - np.abs(raw - template.lean(raw)) / LEAN_FADE)[:, None, None]
+            share = weight * template.trust(raw)[:, None, None]
             r, t = kabsch_shapes(shapes, trunk[ok], w[ok])
         else:
             shapes = np.broadcast_to(template, (int(ok.sum()),) + template.shape)

@@ -52,8 +52,9 @@ CAPACITY = 1024
 class InertialAid:
     """World linear accelerations from the headset IMU, and the displacement they add to a line's prediction.
 
-    ``add(t, f_head (3,), R_world_head (3, 3))`` for each IMU report (LSL time of its newest sample);
-    ``displacement(t_c, t_d)`` → (3,) m; ``ok(t_d)`` says whether recent samples exist.
+    ``add(t, f_head (3,), R_world_head (3, 3), ω_head (3,))`` for each IMU report (LSL time of its newest sample);
+    ``displacement(t_c, t_d)`` → (3,) m, the IMU's; ``lever(t_c, t_d, R_d, r)`` → (3,) m, what turns it into the Head
+    joint's; ``ok(t_d)`` says whether recent samples exist.
     """
 
     def __init__(self, bias_tau_s: float = BIAS_TAU_S):
@@ -103,16 +104,23 @@ class InertialAid:
         """True when the newest sample is recent enough to help at ``t_display`` (within HOLD_S + a few ms)."""
         return self._n > 1 and t_display - self.newest_time <= HOLD_S + 0.02
 
+    def _span(self, t_from: float, t_to: float) -> tuple[float, np.ndarray] | None:
+        """(t_from cut to MAX_SPAN_S before t_to, the ring's indices oldest first) of an integral from t_from to t_to,
+        or None when there is nothing to integrate (fewer than two samples, a non-finite or empty span)."""
+        if not (self._n > 1 and math.isfinite(t_from) and math.isfinite(t_to)) or t_to <= t_from:
+            return None
+        n = min(self._n, CAPACITY)
+        return max(t_from, t_to - MAX_SPAN_S), np.arange(self._n - n, self._n) % CAPACITY
+
     def lever(self, t_from: float, t_to: float, rotation_to: np.ndarray, r_head: np.ndarray) -> np.ndarray:
         """(ω_c × R_c r) Δ − (R_to − R_c) r, (3,) m: what turns the IMU's displacement from ``t_from`` to ``t_to``
         (``displacement``) into that of a point r_head (3,) m behind it in the head frame (the Head joint: the IMU
         is at +r_head from it), R_c and ω_c those of the newest sample at or before t_from (the same span as
         ``displacement``); zeros when there is none."""
-        if not (self._n > 1 and math.isfinite(t_from) and math.isfinite(t_to)) or t_to <= t_from:
+        span = self._span(t_from, t_to)
+        if span is None:
             return np.zeros(3)
-        t_from = max(t_from, t_to - MAX_SPAN_S)
-        n = min(self._n, CAPACITY)
-        order = np.arange(self._n - n, self._n) % CAPACITY
+        t_from, order = span
         k = int(np.searchsorted(self._t[order], t_from, side="right")) - 1
         if k < 0:
             return np.zeros(3)
@@ -123,11 +131,10 @@ class InertialAid:
     def displacement(self, t_from: float, t_to: float) -> np.ndarray:
         """∫_{t_from}^{t_to} (t_to − s) a(s) ds, (3,) m: what the accelerations since ``t_from`` add to a position
         carried at constant velocity from ``t_from`` to ``t_to`` (zeros when there are no samples to use)."""
-        if not (self._n > 1 and math.isfinite(t_from) and math.isfinite(t_to)) or t_to <= t_from:
+        span = self._span(t_from, t_to)
+        if span is None:
             return np.zeros(3)
-        t_from = max(t_from, t_to - MAX_SPAN_S)
-        n = min(self._n, CAPACITY)
-        order = (np.arange(self._n - n, self._n) % CAPACITY)
+        t_from, order = span
         ts, acc = self._t[order], self._a[order]
         newest = ts[-1]
         # the samples after t_from, closed by the value at t_from (interpolated) and, past the newest, a hold
