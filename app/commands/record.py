@@ -71,23 +71,23 @@ def run(args: argparse.Namespace) -> int:
     network = config.network
     # the recorder is there from the first connection: a stream's samples pulled while waiting for the others are kept
     recorder = SessionRecorder(out, config.recording, header={"recorded_by": "rehabvr record"})
+    start = None          # the duration counts from the first sample (a node may still be starting its source)
+    stopped = "the duration was reached"
     with LiveIngest(Calibration(), network, recorder=recorder) as ingest:
-        found = ingest.wait_for_streams(args.streams, timeout=args.wait, matched_only=False)
-        if found < args.streams:
-            ingest.attach_recorder(None)
-            recorder.close()
-            out.unlink(missing_ok=True)
-            raise DeviceError(f"found {found} {network.stream_type} stream{'s' if found != 1 else ''} on the network in "
-                              f"{args.wait:g} s, {args.streams} wanted (are the sensor nodes running, on this LSL network?); "
-                              f"{out} not written")
-        print(f"rehabvr record: recording {found} stream{'s' if found != 1 else ''} to {out}"
-              + (f" for {args.duration:g} s from the first sample" if args.duration else " until Ctrl-C"), flush=True)
-        attached = last_status = time.monotonic()
-        start = None          # the duration counts from the first sample (a node may still be starting its source)
-        stopped = "the duration was reached"
         try:
+            found = ingest.wait_for_streams(args.streams, timeout=args.wait, matched_only=False)
+            if found < args.streams:
+                ingest.attach_recorder(None)
+                recorder.close()
+                out.unlink(missing_ok=True)
+                raise DeviceError(f"found {found} {network.stream_type} stream{'s' if found != 1 else ''} on the network in "
+                                  f"{args.wait:g} s, {args.streams} wanted (are the sensor nodes running, on this LSL "
+                                  f"network?); {out} not written")
+            print(f"rehabvr record: recording {found} stream{'s' if found != 1 else ''} to {out}"
+                  + (f" for {args.duration:g} s from the first sample" if args.duration else " until Ctrl-C"), flush=True)
+            attached = last_status = time.monotonic()
             while True:
-                ingest.poll()                  # (hands out decoded frames, which nothing here needs: the raw samples are kept)
+                ingest.poll()              # (hands out decoded frames, which nothing here needs: the raw samples are kept)
                 now = time.monotonic()
                 if recorder.error is not None:
                     stopped = f"writing failed: {recorder.error}"
@@ -101,16 +101,16 @@ def run(args: argparse.Namespace) -> int:
                     break
                 if now - last_status >= STATUS_EVERY_S:
                     last_status = now
-                    print(f"  {now - (start or now):5.0f} s: " + _streams_line(ingest.stats()), flush=True)
+                    print(f"  {now - (start or now):5.0f} s: " + _streams_line(ingest.stats(), network.stale_after), flush=True)
                 time.sleep(0.02)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:      # while waiting for the streams or recording: the file is closed either way
             stopped = "Ctrl-C"
         finally:
             ingest.attach_recorder(None)
             recorder.close()
         stats = ingest.stats()
-    elapsed = time.monotonic() - (start or time.monotonic())
-    print(f"rehabvr record: stopped after {elapsed:.1f} s ({stopped}); wrote {out}: {_streams_line(stats)}")
+    elapsed = 0.0 if start is None else time.monotonic() - start
+    print(f"rehabvr record: stopped after {elapsed:.1f} s ({stopped}); wrote {out}: {_streams_line(stats, network.stale_after)}")
     for key, s in sorted(stats.items()):
         reasons = _problems(s)
         if reasons:
@@ -124,10 +124,14 @@ def _problems(s) -> list[str]:
     return [r for r in s.reasons if "matches no calibrated sensor" not in r]
 
 
-def _streams_line(stats: dict) -> str:
-    """One clause per stream: its name, the samples received, and "silent" when nothing came for a while."""
+def _streams_line(stats: dict, stale_after: float) -> str:
+    """One clause per stream: its name, the samples received, and "silent" when nothing came for ``stale_after`` s
+    (the ingest's own rule for a lost stream; every stream here matches no sensor, so its state stays "unknown")."""
     if not stats:
         return "no stream"
+    import pylsl
+
+    now = pylsl.local_clock()          # the clock of SensorStats.last_arrival
     return ", ".join(f"{s.stream} {s.samples} samples" + (" (refused)" if s.state == "refused" else "")
-                     + (" (silent)" if any(r.startswith("no data for") for r in s.reasons) else "")
+                     + (" (silent)" if now - s.last_arrival > stale_after else "")
                      for _, s in sorted(stats.items()))
