@@ -211,26 +211,37 @@ def all_sensor_views(tracks, template):
 def prepare_all(args: argparse.Namespace):
     """The report of ``calibrate skeleton --all``."""
     from calibration.files import Calibration, load_calibration
-    from tracking.fusion.skeletonall import run_all
-    from tracking.errors import CalibrationError
-    from tracking.io.xdf import read_mocap_xdf
 
     template = load_calibration(args.calibration) if args.calibration else Calibration()
-    recording = read_mocap_xdf(args.recording, calibration=template if template.cameras else None, strict=False)
-    views, calib = all_sensor_views(recording.tracks, template)
-    window = views
-    if args.start is not None or args.duration is not None:
-        t0 = views.times[0] + (args.start or 0.0)
-        t1 = np.inf if args.duration is None else t0 + args.duration
-        keep = (views.times >= t0) & (views.times <= t1)
-        from dataclasses import replace
+    return all_step(args.recording, template, args.reference_sensor, args.start, args.duration)
 
+
+def all_step(recording, template, reference: str | None = None, start: float | None = None, duration: float | None = None):
+    """``calibrate skeleton --all`` on one recording, as the CLI and the operator window run it: the ``StepReport`` of
+    ``tracking.fusion.skeletonall.run_all``.
+
+    recording : path of the XDF file;  template : a ``Calibration`` lending intrinsics and stream identities (its poses
+    are not used; an empty one is fine);  reference : the sensor whose heading is +X (default: the first stream);
+    start, duration : the window, s after the recording's first sample (default: all of it)
+    """
+    from dataclasses import replace
+
+    from tracking.errors import CalibrationError
+    from tracking.fusion.skeletonall import run_all
+    from tracking.io.xdf import read_mocap_xdf
+
+    rec = read_mocap_xdf(recording, calibration=template if template.cameras else None, strict=False)
+    views, calib = all_sensor_views(rec.tracks, template)
+    window = views
+    if start is not None or duration is not None:
+        t0 = views.times[0] + (start or 0.0)
+        t1 = np.inf if duration is None else t0 + duration
+        keep = (views.times >= t0) & (views.times <= t1)
         window = replace(views, times=views.times[keep], points=views.points[:, keep], ankles=views.ankles[:, keep])
         if keep.sum() < 2:
-            raise CalibrationError(f"calibrate skeleton --all: no samples between {args.start or 0:.0f} s and the window's end")
-    reference = args.reference_sensor or views.names[0]
-    where = f"{window.times[0] - views.times[0]:.0f}–{window.times[-1] - views.times[0]:.0f} s of {args.recording}" if len(window.times) else ""
-    return run_all(calib, window, reference, where=where)
+            raise CalibrationError(f"calibrate skeleton --all: no samples between {start or 0:.0f} s and the window's end")
+    where = f"{window.times[0] - views.times[0]:.0f}–{window.times[-1] - views.times[0]:.0f} s of {recording}" if len(window.times) else ""
+    return run_all(calib, window, reference or views.names[0], where=where)
 
 
 def run(args: argparse.Namespace, print_report, say=None) -> int:
@@ -250,3 +261,85 @@ def run(args: argparse.Namespace, print_report, say=None) -> int:
     save_calibration(report.calibration, args.output)
     say(f"calibrate skeleton: passed — {report.outcome}; wrote {args.output}")
     return 0
+
+
+class WalkCalibration:
+    """The operator window's ``calibrate skeleton --all``: the CLI's step (``all_step``) on a closed recording of the
+    session, run on a worker thread (a minute's walk takes seconds to fit, and the display loop must not wait for it),
+    its table kept, and applied only when it passed *and* the operator accepts it: every camera's pose changes, and with
+    it the world, so the robot's calibration and the headset yaw must then be taken again.
+
+    ``start`` → ``poll`` each frame (the report, once) → ``accept(rig, path)`` or ``refuse()`` while ``pending``.
+    """
+
+    STEP = "skeleton --all"
+
+    def __init__(self) -> None:
+        self._pool = None
+        self._future = None
+        #: the recording being (or last) fitted
+        self.recording: Path | None = None
+        #: a passed report waiting for the operator's answer (None: nothing to answer)
+        self.pending = None
+
+    @property
+    def running(self) -> bool:
+        return self._future is not None
+
+    def start(self, recording: str | Path, template, reference: str | None = None) -> None:
+        """Fit every sensor from ``recording`` (the XDF of the walk) in the background; ``template`` as ``all_step``'s."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        if self.running:
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skeleton-all")
+        self.recording, self.pending = Path(recording), None
+        self._future = self._pool.submit(all_step, self.recording, template, reference)
+
+    def poll(self):
+        """The finished step's ``StepReport``, returned once (a recording it cannot use is a refused report); None while
+        it runs or when nothing was started."""
+        from calibration.report import StepReport
+        from tracking.errors import RehabvrError
+
+        if self._future is None or not self._future.done():
+            return None
+        future, self._future = self._future, None
+        try:
+            report = future.result()
+        except (RehabvrError, OSError, ValueError) as exc:   # an unreadable or unsuitable recording: one sentence
+            report = StepReport.refused(self.STEP, f"{self.recording.name}: {exc}")
+        self.pending = report if report.passed else None
+        return report
+
+    def accept(self, rig, path: Path) -> str:
+        """Apply the pending calibration: the fusion takes every camera's new pose, ``rig.calibration`` too (its robot and
+        headset entries are kept but belong to the old world), the drift monitor starts anew on the new poses
+        (``app.drift.attach``), and the calibration is written to ``path``.  Returns the sentence for the marker."""
+        from dataclasses import replace
+
+        from app.drift import attach
+        from calibration.files import save_calibration
+
+        report, self.pending = self.pending, None
+        if report is None:
+            raise ValueError("no passed calibration of every sensor to accept")
+        new = {c.name: c for c in report.calibration.cameras}
+        for cam in new.values():
+            rig.fusion.replace_camera(cam)
+        rig.calibration = replace(rig.calibration, cameras=tuple(new.get(c.name, c) for c in rig.calibration.cameras))
+        old = getattr(rig.fusion, "drift", None)
+        if old is not None:
+            old.close()
+            attach(rig)   # its view bias and baselines were learnt in the old world
+        save_calibration(report.calibration, path)
+        return f"{report.outcome}; wrote {path.name}: redo the robot calibration and the headset yaw (the world changed)"
+
+    def refuse(self) -> None:
+        """The operator does not want the pending calibration: nothing is applied or written."""
+        self.pending = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)

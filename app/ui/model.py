@@ -123,6 +123,10 @@ class OperatorModel:
         from app.drift import DriftWatch
 
         self.drift = DriftWatch(rig, self.add_marker, self._save_refined_calibration)
+        #: the operator's `calibrate skeleton --all` on a closed recording of the session (app/skeletoncal.py)
+        from app.skeletoncal import WalkCalibration
+
+        self.walk = WalkCalibration()
         self.quit_requested = False
         #: Start-up: send the haptic settings as soon as the robot's poses are fresh (it may start later).  A robot in its
         #: safe state is never reset without the operator: the banner asks for Re-arm robot.
@@ -296,6 +300,33 @@ class OperatorModel:
         self.calibration_results["skeleton"] = report
         return report
 
+    # -- every sensor from a walk (`calibrate skeleton --all`) ------------------------------------
+    def calibrate_all_from_walk(self) -> StepReport | None:
+        """Operator: place every sensor from the session's last closed recording (the patient walking around the room
+        for a minute), relative to the first sensor and the floor, as `rehabvr calibrate skeleton --all` does.  It runs
+        in the background: its report arrives in ``calibration_results["skeleton_all"]`` a few seconds later; a refusal
+        to start is returned at once."""
+        closed = [p for p in self.recordings if self.recorder is None or p != self.recording_path]
+        if not closed:
+            report = StepReport.refused(self.walk.STEP, "no closed recording in this session yet: record the patient walking "
+                                                        "around the whole room for a minute (Start, then Stop recording)")
+            self.calibration_results["skeleton_all"] = report
+            return report
+        self.calibration_results.pop("skeleton_all", None)
+        self.walk.start(closed[-1], self.rig.calibration, self.rig.calibration.cameras[0].name)
+        return None
+
+    def answer_walk_calibration(self, accept: bool) -> None:
+        """Operator: apply the passed calibration of every sensor (written to the session folder) or leave it."""
+        if not accept:
+            self.walk.refuse()
+            self.add_marker("calibration skeleton --all refused by the operator")
+            return
+        text = self.walk.accept(self.rig, self.session.new_file("calibration_walk.toml"))
+        self._to_world.clear()   # the raw skeletons are drawn with the new poses from now on
+        self.notices.append(text)
+        self.add_marker(f"calibration skeleton --all accepted: {text}")
+
     def _save_refined_calibration(self, calibration: Any) -> None:
         from calibration.files import save_calibration
 
@@ -344,6 +375,10 @@ class OperatorModel:
             self.frame_summary = loop.stats.summary(last=PANEL_FRAMES)   # the recent frames: cheap enough inside a frame
             self._summary_time = state.time
         self.drift.poll(state.time)
+        walk = self.walk.poll()
+        if walk is not None:
+            self.calibration_results["skeleton_all"] = walk
+            self.add_marker(f"calibration skeleton --all {'ok' if walk.passed else 'failed'}: {walk.summary}")
         for sensor in self.drift.due(state.time):   # the demo's scripted operator (rehabvr demo --bump)
             self.recalibrate_from_skeleton(sensor)
         self.banner = self._degraded(state, rig, loop)
@@ -438,6 +473,7 @@ class OperatorModel:
     def close(self) -> None:
         """End of session: close the recording and send the robot to its safe state."""
         self.stop_recording()
+        self.walk.close()
         try:
             self.rig.robot.go_safe()
         except Exception as exc:  # the robot may already be gone

@@ -143,7 +143,31 @@ def draw_calibration(model: Any, top: float, height: float, rects: dict | None =
         if clicked:
             model.dismiss_drift(sensor)
     _report(model.calibration_results.get("skeleton"), "skeleton: ")
+    _draw_walk_calibration(model, rects)
     imgui.end()
+
+
+def _draw_walk_calibration(model: Any, rects: dict | None) -> None:
+    """`calibrate skeleton --all` on the session's last closed recording: its table, then Accept / Refuse when it passed."""
+    walk = model.walk
+    if walk.running:
+        imgui.text_colored(GREY, f"placing every sensor from {walk.recording.name}…")
+    else:
+        clicked = imgui.button("Every sensor from the recorded walk (skeleton --all)")
+        _track(rects, "calibration_skeleton_all")
+        if clicked:
+            model.calibrate_all_from_walk()
+    _report(model.calibration_results.get("skeleton_all"), "every sensor: ")
+    if walk.pending is not None:
+        clicked = imgui.button("Accept the new calibration")
+        _track(rects, "accept_skeleton_all")
+        if clicked:
+            model.answer_walk_calibration(True)
+        imgui.same_line()
+        clicked = imgui.button("Refuse##skeleton_all")
+        _track(rects, "refuse_skeleton_all")
+        if clicked:
+            model.answer_walk_calibration(False)
 
 
 def _report(report: Any, prefix: str = "") -> None:
