@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracking.fusion.jointmodel import JointModel, fit_joint_model
+from tracking.fusion.jointmodel import JointModel, fit_joint_model, segment_frames
 from tracking.fusion.offline import fuse_recording
 from tracking.fusion.realtime import RealtimeFusion
 from tracking.fusion.settings import FusionSettings
@@ -161,6 +161,22 @@ def metrics(times: np.ndarray, est: np.ndarray, truth_motion, lag: bool = False)
     if lag:
         out["lag_ms"] = lag_ms(times, est, truth_motion)
     return out
+
+
+def leg_without_take_offsets(times: np.ndarray, est: np.ndarray, truth_motion) -> float:
+    """Leg angle error (degrees) of (T, 25, 3) estimates once each leg joint's own mean offset over the take, in the
+    truth's segment frame, is taken away: an oracle no system has (it needs the truth), printed as a diagnostic of
+    where the leg error comes from.  What it leaves is the error that changes within the take (noise, lag,
+    pose-dependent offsets); the difference from the plain figure is the subject's constant joint definition."""
+    truth = truth_at(truth_motion, times)
+    frames = segment_frames(truth)
+    out = est.copy()
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for j in {j for side in LEGS.values() for j in side}:
+            local = np.einsum("tab,ta->tb", frames[:, j], est[:, j] - truth[:, j])      # R_segmentᵀ (est − truth)
+            out[:, j] = est[:, j] - np.einsum("tab,b->ta", frames[:, j], np.nanmean(local, axis=0))
+        return float(np.mean([np.nanmean(np.abs(leg_angle(out, s) - leg_angle(truth, s))) for s in LEGS]))
 
 
 def lag_ms(times: np.ndarray, est: np.ndarray, truth_motion, joints: tuple[int, ...] | None = None) -> float:
@@ -442,6 +458,9 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
         when = rt["described"][keep]
         inside = np.isfinite(when).all(axis=1) & (when.max(axis=1, initial=-np.inf) <= truth.times[-1])
         out["extra"][f"{block} real time at its instant"] = metrics(when[inside], fix(held[inside]), truth)
+        out["extra"][f"{block} leg without the take's offsets"] = {
+            "real time": leg_without_take_offsets(shown, fix(joints), truth),
+            "offline": leg_without_take_offsets(grid, fix(offline), truth)}
         shift = None if jm is None else (jm.apply(rt["joints"]) - rt["joints"])[:, HEAD]     # the model's shift of the head
         out["extra"][f"{block} head"] = {}
         for key, name in (("heads", "head_cm"), ("heads_imu", "head_imu_cm")):
@@ -521,6 +540,10 @@ def print_take(take: Take, result: dict) -> None:
         m = result["extra"][f"{block} real time at its instant"]
         print(f"  {block} real time at the instant each estimate describes (no display lag; not a target): {m['mean_cm']:.2f} cm, "
               f"leg {m['leg_deg']:.2f}°, back {m['back_deg']:.2f}°")
+    for block in ("raw", "jm"):
+        m = result["extra"][f"{block} leg without the take's offsets"]
+        print(f"  {block} leg error with each leg joint's own mean offset over the take removed (an oracle; diagnostic): "
+              f"real time {m['real time']:.2f}°, offline {m['offline']:.2f}°")
     print("  residual lag on the timing probe, ms: " + "; ".join(f"{k} {v:+.1f}" for k, v in result["lag"].items()))
     checks = target_checks(result)
     failed = [f"{b}: {name} {value:.3g} (limit {limit:g})" for b, name, value, limit, ok in checks if not ok]
@@ -561,6 +584,11 @@ def print_summary(results: list[tuple[Take, dict]], heading: str) -> None:
         print(f"  {block:<4} real time at its instant (no display lag; diagnostic) " + ", ".join(
             f"{key} {min(m[key] for m in rows):.2f}–{max(m[key] for m in rows):.2f} (median {np.median([m[key] for m in rows]):.2f})"
             for key in ("mean_cm", "leg_deg", "back_deg")))
+    for block in ("raw", "jm"):
+        for method in METHODS_FUSED:
+            v = np.array([r["extra"][f"{block} leg without the take's offsets"][method] for _, r in results])
+            print(f"  {block:<4} {method:<10} leg without the take's own mean joint offsets (oracle; diagnostic) "
+                  f"{v.min():.2f}–{v.max():.2f}° (median {np.median(v):.2f})")
     plain = np.array([r["extra"]["offline raw, no view bias, no latency"]["mean_cm"] for _, r in results])
     with_vb = np.array([r["raw"]["offline"]["mean_cm"] for _, r in results])
     print(f"  offline raw: view-bias removal + latency calibration {np.median(plain):.2f} → {np.median(with_vb):.2f} cm median "
