@@ -16,8 +16,8 @@ positions skipped), the frame is placed on the consensus, and each camera's
 pose T_world_camera is its Kabsch fit to it.  Leave-one-out residuals say how
 much each position is trusted.  The 95 % error bounds and the pose covariance
 come from a parametric bootstrap of the whole solve: every sample redraws each
-centre from its fit covariance (inflated when the residuals are larger than it
-predicts), each camera's focal lengths and principal point from the intrinsics
+centre from its fit covariance plus an isotropic error the fits do not see
+(sized so that the residuals are as large as predicted), each camera's focal lengths and principal point from the intrinsics
 step's standard deviations, and its depth offset from its standard deviation.
 Points are metres; camera frames are OpenCV axes.
 """
@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import brentq
 
 from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, make_pose, matrix_to_rodrigues, transform_points
@@ -93,7 +94,8 @@ class CoarseExtrinsics:
     residuals : name → (N,) ‖T c_i − b_i‖, metres (NaN where the camera did not see position i)
     loo : name → (N,) leave-one-out residuals, metres
     bounds : name → (position m, rotation deg) 95 % error bounds;  covariances : name → (6, 6) pose covariance
-    inflation : how much the centre covariances were scaled to match the residuals (≥ 1)
+    extra_sigma : σ (m, per axis) of the centre error the sphere fits do not see, added to their covariances so that the
+        residuals are as large as the centres' covariances predict (0 when the fits' own covariances explain them)
     """
 
     poses: dict[str, np.ndarray]
@@ -103,7 +105,7 @@ class CoarseExtrinsics:
     centres: dict[str, np.ndarray] = field(default_factory=dict)
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     covariances: dict[str, np.ndarray] = field(default_factory=dict)
-    inflation: float = 1.0
+    extra_sigma: float = 0.0
 
     def camera(self, camera: CameraCalibration) -> CameraCalibration:
         """``camera`` with its extrinsics (and pose covariance, when estimated) replaced by this result's."""
@@ -127,6 +129,34 @@ def _solve(sets: dict[str, np.ndarray], centre_height: float) -> tuple[dict[str,
     t_world_cons = world_from_positions(consensus, centre_height, "extrinsics world frame")
     world = transform_points(t_world_cons, consensus)
     return {k: fit_rigid(sets[k][seen[k]], world[seen[k]], what=f"extrinsics of camera {k!r}").pose for k in names}, world
+
+
+def _extra_sigma(poses: dict[str, np.ndarray], sets: dict[str, np.ndarray], world: np.ndarray, covs: dict[str, np.ndarray]) -> float:
+    """σ (m) of an isotropic centre error added to every fit covariance so that the residuals' χ² equals its dof.
+
+    A sphere fit's covariance is its points' noise only; what moves a ball centre on a real capture (multipath from
+    the floor, a range error varying with range, a lens error at that pixel) is a few millimetres and has none of
+    that covariance's shape.  Scaling the fit covariances to the residuals stretches their long axes by the factor
+    their short axes need; an added isotropic term does not.  dof: 3 per observation − 6 per camera − 3 per position
+    + 6 (the world frame is set by the positions themselves).
+    """
+    terms = []
+    for k, a in sets.items():
+        r3 = poses[k][:3, :3]
+        for i in np.nonzero(np.isfinite(a).all(axis=1))[0]:
+            terms.append((transform_points(poses[k], a[i]) - world[i], r3 @ covs[k][i] @ r3.T))
+    dof = 3 * len(terms) - 6 * len(sets) - 3 * len(world) + 6
+    if dof <= 0:
+        return 0.0
+
+    def excess(var: float) -> float:
+        return sum(float(r @ np.linalg.solve(c + var * np.eye(3), r)) for r, c in terms) - dof
+
+    if excess(0.0) <= 0:
+        return 0.0
+    # χ²(v) ≤ Σ|r|²/v, so at v = Σ|r|²/dof it is at most dof: the root lies in [0, that]
+    high = sum(float(r @ r) for r, _ in terms) / dof
+    return float(np.sqrt(brentq(excess, 0.0, high, xtol=1e-12)))
 
 
 def _nanmean(stack: np.ndarray) -> np.ndarray:
@@ -190,23 +220,14 @@ def coarse_extrinsics(centres: dict[str, np.ndarray], centre_height: float, cova
             loo[k][ok] = leave_one_out(sets[k][ok], world[ok], what=f"extrinsics of camera {k!r}")
     covs = {k: np.asarray(covariances[k]) if covariances and k in covariances else np.tile(np.eye(3) * 0.0005**2, (n, 1, 1))
             for k in names}
-    # χ² of the residuals against the fit covariances (rotated to the world); dof: 3 per observation − 6 per camera − 3 per position + 6
-    chi2, obs = 0.0, 0
-    for k in names:
-        r3 = poses[k][:3, :3]
-        for i in np.nonzero(np.isfinite(sets[k]).all(axis=1))[0]:
-            r = transform_points(poses[k], sets[k][i]) - world[i]
-            chi2 += float(r @ np.linalg.solve(r3 @ covs[k][i] @ r3.T, r))
-            obs += 1
-    dof = 3 * obs - 6 * len(names) - 3 * n + 6
-    inflation = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    extra = _extra_sigma(poses, sets, world, covs)
     by_name = {c.name: c for c in cameras or []}
     samples: dict[str, list[np.ndarray]] = {k: [] for k in names}
     for _ in range(SAMPLES):
         drawn = {}
         for k in names:
             shifted = _shift_intrinsics(np.nan_to_num(sets[k]), by_name.get(k), rng)
-            noise = np.array([rng.multivariate_normal(np.zeros(3), c * inflation) for c in covs[k]])
+            noise = np.array([rng.multivariate_normal(np.zeros(3), c + extra**2 * np.eye(3)) for c in covs[k]])
             drawn[k] = np.where(np.isfinite(sets[k]), shifted + noise, np.nan)
         try:
             p, _ = _solve(drawn, centre_height)
@@ -216,7 +237,7 @@ def coarse_extrinsics(centres: dict[str, np.ndarray], centre_height: float, cova
             samples[k].append(p[k])
     bounds = {k: error_bounds(poses[k], samples[k]) for k in names}
     cov6 = {k: covariance_from_samples(poses[k], samples[k]) for k in names}
-    return CoarseExtrinsics(poses, world, res, loo, sets, bounds, cov6, inflation)
+    return CoarseExtrinsics(poses, world, res, loo, sets, bounds, cov6, extra)
 
 
 def sphere_residuals(cameras: list[CameraCalibration], centres: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:

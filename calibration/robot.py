@@ -52,7 +52,7 @@ class RobotResult:
     markers_world : (M, 3) world positions of the drawing's markers, metres (NaN for a marker not found)
     used : camera → list of (marker label, (u, v)) blobs that went into the fit
     ignored : camera → number of its blobs that matched no marker (glints, lamps, other cameras' emitters)
-    pixel_sigma : blob-centre noise from the reprojection residuals, pixels
+    pixel_sigma : blob-centre noise from the reprojection residuals (each camera's mean shift taken out), pixels
     bound_m, bound_deg : 95 % error bounds of T_world_robot (position of its origin, rotation)
     """
 
@@ -86,6 +86,23 @@ def _reprojection(cameras: dict[str, CameraCalibration], world: np.ndarray, matc
             uv = cameras[name].project(world[m][None])[0]
             out.setdefault(name, []).append(uv - np.asarray(blobs[name][k].centre))
     return {n: np.array(r) for n, r in out.items()}
+
+
+def _blob_sigma(residuals: dict[str, np.ndarray]) -> float:
+    """Blob-centre noise (pixels) from the reprojection residuals, each camera's mean residual taken out.
+
+    A camera's own pose error shifts all of its blobs together (the markers sit within a few centimetres of each
+    other, metres away), and the pose covariances already carry it into the bounds; counted again as blob noise it
+    would be drawn afresh for every blob.  dof: 2 per blob − 2 per camera with two blobs or more − 6 for the fit;
+    a camera with one blob says nothing about the noise.
+    """
+    spread, dof = 0.0, -6
+    for r in residuals.values():
+        if len(r) < 2:
+            continue
+        spread += float(((r - r.mean(axis=0)) ** 2).sum())
+        dof += 2 * len(r) - 2
+    return max(MIN_PIXEL_SIGMA, float(np.sqrt(spread / dof))) if dof > 0 else MIN_PIXEL_SIGMA
 
 
 def calibrate_robot(cameras: list[CameraCalibration], views: list[RobotView], markers_robot: np.ndarray, threshold: int,
@@ -133,9 +150,7 @@ def calibrate_robot(cameras: list[CameraCalibration], views: list[RobotView], ma
             used[name].append((f"M{mi + 1}", blobs[name][k].centre))
     ignored = {n: len(blobs[n]) - len(used[n]) for n in blobs}
     residuals = _reprojection(by_name, transform_points(match.fit.pose, m), match, obs, blobs)
-    flat = np.vstack(list(residuals.values()))
-    dof = max(1, flat.size - 6)
-    sigma = max(MIN_PIXEL_SIGMA, float(np.sqrt((flat**2).sum() / dof)))
+    sigma = _blob_sigma(residuals)
     idx = list(match.assignment)
     # Normalised image coordinates of every ray used, once: a pixel of noise is 1/f of them (distortion's slope ignored).
     normalised = [{n: undistort_normalized(by_name[n], blobs[n][k].centre)[0] for n, k in o.items()} for o in obs]

@@ -258,8 +258,9 @@ def run_extrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
                           "sphere_centres": np.nan_to_num(found.centres[cam.name], nan=0.0), "seen": np.isfinite(found.centres[cam.name]).all(axis=1),
                           "free_radius_mm": np.nan_to_num(free * MM, nan=-1.0), "position_bound_mm": bound_m * MM, "rotation_bound_deg": bound_deg}
     notes = [f"{n} sphere positions; world origin on the floor {height:.3f} m below position 1"] + _dropped_notes(found)
-    if res.inflation > 1.0:
-        notes.append(f"the residuals are {np.sqrt(res.inflation):.1f}× what the sphere fits predict: the error bounds are widened to match")
+    if res.extra_sigma > 0.0:
+        notes.append(f"the residuals are larger than the sphere fits predict: the error bounds add {res.extra_sigma * MM:.1f} mm "
+                     "(per axis) of centre error to every ball")
     if n == 3:
         notes.append("only 3 positions: no leave-one-out check; a 4th position is recommended")
     used = sum(int(np.isfinite(found.centres[c.name]).all(axis=1).sum()) for c in cams)

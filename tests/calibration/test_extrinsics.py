@@ -84,3 +84,32 @@ def test_sphere_located_in_a_rendered_depth_image_and_check_residuals(lab):
         locate_sphere(cam, background, np.random.default_rng(0), 0.1, 0.008, background=background, what="kinect_1 position 2")
     mean, spread = sphere_residuals(cams, _centres(cams, positions, rng))
     assert np.allclose(mean, positions, atol=1e-9) and max(v.max() for v in spread.values()) < 1e-9
+
+
+def test_bounds_cover_centre_errors_the_sphere_fits_do_not_see(rng):
+    # Sphere fits report a fraction of a millimetre, sharp along the ray and loose across it; the centres are really off
+    # by 2 mm in every direction (multipath, wiggle, the lens).  The bounds must cover the pose errors without being
+    # several times too wide: scaling the fits' covariances up to the residuals stretches their loose axes by what
+    # their sharp axes need (errors then a tenth of the bounds).
+    cams = synth.lab_cameras(np.random.default_rng(3), 4)
+    positions = np.vstack([synth.sphere_positions(HEIGHT, 4), [[-0.6, 0.5, 0.7], [0.4, -0.7, 1.3]]])
+    ratios = []
+    for trial in range(6):
+        centres, covs = {}, {}
+        for cam in cams:
+            c = cam.world_to_camera(positions)
+            centres[cam.name] = c + rng.normal(scale=0.002, size=c.shape)
+            covs[cam.name] = []
+            for p in c:
+                ray = p / np.linalg.norm(p)
+                covs[cam.name].append(0.0003**2 * (np.eye(3) - np.outer(ray, ray)) + 0.00003**2 * np.outer(ray, ray))
+            covs[cam.name] = np.array(covs[cam.name])
+        res = coarse_extrinsics(centres, HEIGHT, covs, rng=np.random.default_rng(trial))
+        assert 0.001 < res.extra_sigma < 0.003
+        for cam in cams:
+            err_m, err_deg = pose_difference(res.poses[cam.name], cam.T_world_camera)
+            bound_m, bound_deg = res.bounds[cam.name]
+            ratios += [err_m / bound_m, err_deg / bound_deg]
+    ratios = np.array(ratios)
+    assert np.mean(ratios <= 1.0) >= 0.9
+    assert np.median(ratios) > 0.3

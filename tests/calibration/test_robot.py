@@ -7,7 +7,7 @@ from calibration.markers import (MarkerBlob, background_mask, closest_points, de
                                  ray_distances, triangulate)
 from calibration.markerset import match_layout, triangulate_candidates
 from calibration.rigid import pose_difference
-from calibration.robot import RobotView, calibrate_robot, markers_in_robot_frame
+from calibration.robot import MIN_PIXEL_SIGMA, RobotView, _blob_sigma, calibrate_robot, markers_in_robot_frame
 from calibration.settings import CalibrationSettings
 from tracking.errors import CalibrationError
 
@@ -183,3 +183,12 @@ def test_closest_points_and_triangulation():
     assert np.allclose(p, 0, atol=1e-12)
     assert np.allclose(ray_distances(np.array([0, 0, 0.1]), np.array(o[:2]), np.array(d[:2])), 0.1)
     assert np.isinf(ray_distances(np.array([0, -3.0, 0]), np.array(o[:1]), np.array(d[:1]))[0])  # behind the camera
+
+
+def test_blob_noise_leaves_out_each_cameras_own_shift(rng):
+    # A camera placed a little off shifts all its blobs together (its pose covariance carries that); the blob noise is
+    # the scatter about that shift.  Counted as noise, the shifts would be drawn afresh for every blob in the bounds.
+    shifts = {"a": [0.6, -0.4], "b": [-0.5, 0.3], "c": [0.2, 0.7], "d": [-0.3, -0.6]}
+    residuals = {n: np.array(s) + rng.normal(scale=0.1, size=(4, 2)) for n, s in shifts.items()}
+    assert 0.06 < _blob_sigma(residuals) < 0.15
+    assert _blob_sigma({"a": np.array([[3.0, 1.0]]), "b": np.array([[-2.0, 0.5]])}) == MIN_PIXEL_SIGMA
