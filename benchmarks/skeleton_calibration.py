@@ -27,7 +27,8 @@ Parts:
    height and the stance speed of the floor fit and the bound's systematic term; the evaluation takes (labs 511–513, seeds 431–434) chose
    nothing.  ``--all-duration`` changes the walk's length.
 
-    .venv/bin/python benchmarks/skeleton_calibration.py [--quick] [--tuning] [--cache DIR] [--parts 1 2 3 4] [--all-duration S]
+    .venv/bin/python benchmarks/skeleton_calibration.py [--quick] [--tuning] [--labs L ...] [--cache DIR] [--parts 1 2 3 4]
+        [--all-duration S]
 
 Simulated takes are cached (``--cache``, default a folder under /tmp) so the parts can be re-run.
 """
@@ -350,10 +351,16 @@ def main() -> int:
     parser.add_argument("--parts", nargs="+", type=int, default=[1, 2, 3, 4])
     parser.add_argument("--all-duration", type=float, default=ALL_DURATION, help="part 4: length of the walk, s (default 60)")
     parser.add_argument("--no-fused", action="store_true", help="part 3 without the fused error (three whole-take fusions a take)")
+    parser.add_argument("--labs", nargs="+", type=int, help="the set's labs instead of its own (e.g. --tuning --labs 611 612 613, "
+                                                           "the three tuning labs the monitor's settings were chosen on)")
     args = parser.parse_args()
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     sets = TUNING if args.tuning else EVALUATION
+    if args.labs:
+        if any((lab >= 600) != bool(args.tuning) for lab in args.labs):
+            parser.error("tuning labs are 6xx (with --tuning), held-out labs 5xx (without it)")
+        sets = {**sets, "labs": tuple(args.labs), "recal_labs": ()}
     exercises = ("walking", "lifting", "squat") if args.quick else EXERCISES
     print(f"{'tuning' if args.tuning else 'evaluation (held out)'} set: labs {', '.join(map(str, sets['labs']))}, "
           f"subjects/seeds from {sets['seed0']}; tuning set: lab {TUNING['labs'][0]}, seeds from {TUNING['seed0']}")

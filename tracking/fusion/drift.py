@@ -29,9 +29,10 @@ otherwise disagrees with a baseline of standing still by that pull alone.
 
 Detectors, documented defaults (``DriftSettings``; chosen on the tuning set of
 ``benchmarks/skeleton_calibration.py`` only): over an 8 s window, shift > 2 cm
-and beyond 3 σ, sustained for 3 s; over a 2 s window, shift > 4.5 cm beyond 3 σ
-for 1 s (a clear knock).  The sensor with the clearest change is left out of the
-consensus the others are judged against (explain-away), and so is an alarmed one.
+and beyond 3 σ, sustained for 3 s; over a 2 s window, shift > 3 cm beyond 3 σ
+for 1 s (a clear knock, named before the 8 s window has left it behind).  The
+sensor with the clearest change is left out of the consensus the others are
+judged against (explain-away), and so is an alarmed one.
 An alarmed sensor's qualities are scaled by ``down_weight`` (the fusion trusts it
 less) until it is re-calibrated (``recalibrated``) or the operator dismisses the
 alarm (``dismiss``, which also takes the present disagreement as the new baseline).
@@ -76,7 +77,13 @@ class DriftSettings:
     #: needs no margin here: 3 cm missed 9 of 20 of the tuning set's 1.5 cm / 1° bumps, 2 cm 2 (labs 611, 612).
     shift_m: float = 0.02
     sustain_s: float = 3.0
-    fast_shift_m: float = 0.045
+    #: Fast detector's shift, m.  Its σ (the block spread and the baseline's fast-window wander) is what holds a still
+    #: sensor back: on the tuning labs 611-613 a correctly calibrated sensor's fast window never stayed beyond 3 σ for
+    #: 1 s.  At 4.5 cm, a knock moving the subject 3-4.5 cm in the sensor's view was left to the slow detector, whose 8 s
+    #: window straddles the knock for seconds: 3 cm / 2° within 5 s in 28 of 30 tuning bumps (late ones at 6.2, 9.2 s),
+    #: 30 of 30 at 3 cm with no false or wrong-sensor alarm (the benchmark's parts 1, 2); 2.5 cm raised one on an
+    #: unbumped sensor in an offline replay of the detector.
+    fast_shift_m: float = 0.03
     fast_sustain_s: float = 1.0
     #: Standard deviations of its own estimate a change must exceed.
     sigmas: float = 3.0

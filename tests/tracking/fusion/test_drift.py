@@ -231,3 +231,19 @@ def test_leaving_the_bumped_sensor_out_does_not_make_the_others_look_moved(rng):
     assert [a.sensor for _, a in raised] == ["kinect_2"], [(round(t, 1), a.sensor) for t, a in raised]
     # the others are still estimated (shown), against the two sensors left
     assert all(monitor.estimate(n) is not None for n in NAMES)
+
+
+def test_a_knock_of_a_few_centimetres_is_named_by_the_fast_detector_within_5_s(rng):
+    """A knock that moves the subject 3.5 cm in the sensor's view: the slow detector's 8 s window straddles it for
+    seconds (its shift grows with the share of the window after the knock), so only the fast one names it within 5 s;
+    with the old 4.5 cm fast threshold it was named after 7 s or more."""
+    delta = move_as_pose(np.array([0.0, 0.0, 0.0, 0.025, -0.025, 0.0]), POSE[:3, 3])   # 3.5 cm, no turn
+    truth = _walk(rng, 45.0, 0.8)
+    seed = int(rng.integers(1 << 30))
+    first = {}
+    for fast in (DriftSettings().fast_shift_m, 0.045):
+        raised = _feed(DriftMonitor(NAMES, DriftSettings(fast_shift_m=fast)), truth, np.random.default_rng(seed),
+                       bump_at=30.0, delta=delta)
+        assert [a.sensor for _, a in raised] == ["kinect_2"], raised
+        first[fast] = raised[0][0] - 30.0
+    assert first[DriftSettings().fast_shift_m] <= 5.0 < first[0.045], first
