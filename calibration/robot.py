@@ -10,7 +10,8 @@ told apart by the 3-D layout, not by their order in an image: any
 non-symmetric layout works.  ``T_world_robot`` is the Kabsch fit robot → world
 of the matched markers; its 95 % error bounds come from Monte Carlo over the
 blob noise (estimated from the reprojection residuals) and over the cameras'
-stored pose covariances.  World metres.
+stored pose covariances (those with the lens held, when stored: the markers'
+rays go through the lens that found the balls).  World metres.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from calibration.backproject import undistort_normalized
 from calibration.markers import MarkerBlob, background_mask, detect_in_frames, nearest_point
 from calibration.markerset import LayoutMatch, match_layout, triangulate_candidates
 from calibration.rigid import RigidFit, fit_rigid
-from calibration.uncertainty import error_bounds, pose_covariance, sample_pose
+from calibration.uncertainty import RAY_COVARIANCE, error_bounds, pose_covariance, sample_pose
 from tracking.errors import CalibrationError
 
 #: Monte Carlo draws for the error bounds.
@@ -155,9 +156,13 @@ def calibrate_robot(cameras: list[CameraCalibration], views: list[RobotView], ma
     # Normalised image coordinates of every ray used, once: a pixel of noise is 1/f of them (distortion's slope ignored).
     normalised = [{n: undistort_normalized(by_name[n], blobs[n][k].centre)[0] for n, k in o.items()} for o in obs]
     focal = {n: float(np.sqrt(by_name[n].matrix[0, 0] * by_name[n].matrix[1, 1])) for n in blobs}
+    # The markers' rays go through the same lenses that found the balls, so a pose's share of making up for its lens
+    # error cancels here: the covariance with the lens held, when the extrinsics step stored one.
+    ray_cov = {n: pose_covariance(by_name[n], RAY_COVARIANCE) for n in blobs}
+    ray_cov = {n: c if c is not None else pose_covariance(by_name[n]) for n, c in ray_cov.items()}
     samples = []
     for _ in range(SAMPLES):
-        poses = {n: sample_pose(by_name[n].T_world_camera, pose_covariance(by_name[n]), rng) for n in blobs}
+        poses = {n: sample_pose(by_name[n].T_world_camera, ray_cov[n], rng) for n in blobs}
         pts = []
         for o in normalised:
             names = list(o)

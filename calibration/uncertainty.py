@@ -4,7 +4,8 @@ A pose covariance here is the (6, 6) covariance of a small world-frame
 correction δ = (ω, t) — rotation vector in radians, then translation in metres
 — applied on the left: ``T_true ≈ exp(δ) · T_estimated``.  Cameras keep theirs
 in their ``[cam_N]`` table (``pose_covariance``), written by whichever step set
-the pose, so later steps (robot, check) can carry it into their own bounds.
+the pose, so later steps (robot, check) can carry it into their own bounds; ``ray_pose_covariance`` is the same
+with the camera's lens held, for steps that cast rays through that lens.
 World metres, radians inside, millimetres and degrees in reports.
 """
 
@@ -20,22 +21,26 @@ from calibration.rigid import pose_difference
 COVERAGE = 0.95
 
 
-def pose_covariance(camera: CameraCalibration) -> np.ndarray | None:
-    """The camera's stored (6, 6) pose covariance, or None when no step stored one."""
-    cov = camera.extra.get("pose_covariance")
+#: The camera's pose covariance with its lens held (``extra`` key): for rays cast through that same lens.
+RAY_COVARIANCE = "ray_pose_covariance"
+
+
+def pose_covariance(camera: CameraCalibration, key: str = "pose_covariance") -> np.ndarray | None:
+    """The camera's stored (6, 6) pose covariance (``key`` of its ``extra``), or None when no step stored one."""
+    cov = camera.extra.get(key)
     if cov is None:
         return None
     cov = np.asarray(cov, dtype=np.float64)
     return cov if cov.shape == (6, 6) and np.isfinite(cov).all() else None
 
 
-def with_covariance(camera: CameraCalibration, covariance: np.ndarray | None) -> CameraCalibration:
-    """``camera`` with its ``pose_covariance`` replaced (None removes it)."""
+def with_covariance(camera: CameraCalibration, covariance: np.ndarray | None, key: str = "pose_covariance") -> CameraCalibration:
+    """``camera`` with its pose covariance ``key`` replaced (None removes it)."""
     from dataclasses import replace
 
-    extra = {k: v for k, v in camera.extra.items() if k != "pose_covariance"}
+    extra = {k: v for k, v in camera.extra.items() if k != key}
     if covariance is not None:
-        extra["pose_covariance"] = np.asarray(covariance, dtype=np.float64).tolist()
+        extra[key] = np.asarray(covariance, dtype=np.float64).tolist()
     return replace(camera, extra=extra)
 
 

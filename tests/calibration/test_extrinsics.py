@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -5,6 +7,7 @@ from calibration import synth
 from calibration.extrinsics import coarse_extrinsics, locate_sphere, sphere_residuals, world_from_positions
 from calibration.frames import invert_pose, transform_points
 from calibration.rigid import pose_difference
+from calibration.uncertainty import RAY_COVARIANCE, pose_covariance
 from tracking.errors import CalibrationError
 
 HEIGHT = 1.0
@@ -113,3 +116,17 @@ def test_bounds_cover_centre_errors_the_sphere_fits_do_not_see(rng):
     ratios = np.array(ratios)
     assert np.mean(ratios <= 1.0) >= 0.9
     assert np.median(ratios) > 0.3
+
+
+def test_a_lens_error_moves_the_pose_covariance_but_not_the_one_with_the_lens_held(lab, rng):
+    cams, positions = lab
+    centres = _centres(cams, positions, rng, noise=0.0005)
+    # a focal length known to 0.5 %: the balls' sideways positions are that uncertain, and the poses with them
+    loose = [replace(c, extra={**c.extra, "intrinsics_std": [1.8, 1.8, 0.5, 0.5], "depth_offset_std": 0.0005}) for c in cams]
+    res = coarse_extrinsics(centres, HEIGHT, cameras=loose, rng=np.random.default_rng(1))
+    for cam in cams:
+        full, held = np.trace(res.covariances[cam.name][:3, :3]), np.trace(res.ray_covariances[cam.name][:3, :3])
+        assert held < 0.5 * full
+        placed = res.camera(cam)
+        assert np.allclose(pose_covariance(placed, RAY_COVARIANCE), res.ray_covariances[cam.name])
+        assert np.allclose(pose_covariance(placed), res.covariances[cam.name])

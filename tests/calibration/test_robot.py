@@ -9,6 +9,7 @@ from calibration.markerset import match_layout, triangulate_candidates
 from calibration.rigid import pose_difference
 from calibration.robot import MIN_PIXEL_SIGMA, RobotView, _blob_sigma, calibrate_robot, markers_in_robot_frame
 from calibration.settings import CalibrationSettings
+from calibration.uncertainty import RAY_COVARIANCE, with_covariance
 from tracking.errors import CalibrationError
 
 S = CalibrationSettings()
@@ -192,3 +193,15 @@ def test_blob_noise_leaves_out_each_cameras_own_shift(rng):
     residuals = {n: np.array(s) + rng.normal(scale=0.1, size=(4, 2)) for n, s in shifts.items()}
     assert 0.06 < _blob_sigma(residuals) < 0.15
     assert _blob_sigma({"a": np.array([[3.0, 1.0]]), "b": np.array([[-2.0, 0.5]])}) == MIN_PIXEL_SIGMA
+
+
+def test_bounds_take_the_pose_covariance_with_the_lens_held(capture):
+    # A camera's pose covariance includes how it turned to make up for its lens error; the markers' rays go through
+    # that same lens, so the robot's bounds take the covariance with the lens held when the extrinsics step stored one.
+    cams, views = capture
+    loose = np.diag([np.radians(0.3)] * 3 + [0.006] * 3) ** 2
+    tight = np.diag([np.radians(0.02)] * 3 + [0.0005] * 3) ** 2
+    only_loose = _calibrate([with_covariance(c, loose) for c in cams], views)
+    both = _calibrate([with_covariance(with_covariance(c, loose), tight, RAY_COVARIANCE) for c in cams], views)
+    assert both.bound_m < 0.5 * only_loose.bound_m and both.bound_deg < 0.5 * only_loose.bound_deg
+    assert np.allclose(both.T_world_robot, only_loose.T_world_robot)
