@@ -163,6 +163,23 @@ def metrics(times: np.ndarray, est: np.ndarray, truth_motion, lag: bool = False)
     return out
 
 
+#: Joints whose displayed steadiness is reported (``jitter_mm``): the knees and ankles.
+STEADY_JOINTS = tuple(JOINT_INDEX[n + s] for n in ("Knee", "Ankle") for s in ("Left", "Right"))
+#: A joint counts as still between two displayed frames when its true move is below this, m (1 mm at 75 Hz: 7.5 cm/s).
+STILL_MOVE_M = 0.001
+
+
+def jitter_mm(times: np.ndarray, est: np.ndarray, truth_motion) -> float:
+    """Median move (mm) of the knees and ankles between consecutive displayed frames while the true joint is still
+    (moves less than ``STILL_MOVE_M``): how much a still leg of the avatar trembles; NaN if no joint is ever still."""
+    truth = truth_at(truth_motion, times)[:, list(STEADY_JOINTS)]
+    shown = est[:, list(STEADY_JOINTS)]
+    still = np.linalg.norm(np.diff(truth, axis=0), axis=-1) < STILL_MOVE_M
+    moves = np.linalg.norm(np.diff(shown, axis=0), axis=-1)[still]
+    moves = moves[np.isfinite(moves)]
+    return 1e3 * float(np.median(moves)) if moves.size else float("nan")
+
+
 def leg_without_take_offsets(times: np.ndarray, est: np.ndarray, truth_motion) -> float:
     """Leg angle error (degrees) of (T, 25, 3) estimates once each leg joint's own mean offset over the take, in the
     truth's segment frame, is taken away: an oracle no system has (it needs the truth), printed as a diagnostic of
@@ -468,6 +485,7 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
             err = np.linalg.norm(pose[:, HEAD] - truth.at(disp)[:, HEAD], axis=-1)
             out["extra"][f"{block} head"][name] = 100 * float(np.mean(err)) if err.size else float("nan")
     out["extra"]["step_ms"], out["extra"]["offline_xrt"] = rt["ms"], truth.duration / wall
+    out["extra"]["jitter_mm"] = jitter_mm(shown, joints, truth)
     names, pos, st = single_sensors(session, view, grid)
     for k, name in enumerate(names):
         out["raw"][f"single {name}"] = metrics(grid, pos[k], truth)
@@ -525,7 +543,8 @@ def target_checks(result: dict) -> list[tuple[str, str, float, float, bool]]:
 
 def print_take(take: Take, result: dict) -> None:
     print(f"\n== {take.label()}  (real-time step {result['extra']['step_ms']:.2f} ms mean; offline "
-          f"{result['extra']['offline_xrt']:.1f}x real time)")
+          f"{result['extra']['offline_xrt']:.1f}x real time; avatar's still knees and ankles move "
+          f"{result['extra']['jitter_mm']:.1f} mm per displayed frame, median)")
     for block, title in (("raw", "raw (no reference system)"), ("jm", "joint model (fitted on the lab's calibration takes)")):
         rows = result[block]
         head = result['extra'][block + ' head']
@@ -584,6 +603,9 @@ def print_summary(results: list[tuple[Take, dict]], heading: str) -> None:
         print(f"  {block:<4} real time at its instant (no display lag; diagnostic) " + ", ".join(
             f"{key} {min(m[key] for m in rows):.2f}–{max(m[key] for m in rows):.2f} (median {np.median([m[key] for m in rows]):.2f})"
             for key in ("mean_cm", "leg_deg", "back_deg")))
+    v = np.array([r["extra"]["jitter_mm"] for _, r in results])
+    print(f"  real time: the avatar's still knees and ankles move {np.nanmin(v):.1f}–{np.nanmax(v):.1f} mm per displayed frame "
+          f"(median over takes {np.nanmedian(v):.1f}; diagnostic, not a target)")
     for block in ("raw", "jm"):
         for method in METHODS_FUSED:
             v = np.array([r["extra"][f"{block} leg without the take's offsets"][method] for _, r in results])

@@ -6,8 +6,9 @@ Every implementation of the filter step takes its motion from here — the real-
 of the benchmark (``loopfilter``).  The numba kernels receive the numbers as arguments
 (``MotionModel.kernel_params``), never as copies of their own.  The model:
 
-- transition: a random walk ``x += drift + σ ε`` with σ = v_max·dt / 3 (three-sigma rule: a joint moves at most
-  v_max·dt in dt), v_max per joint class (trunk, limb, extremity), slowed offline by the offline speed scales;
+- transition: a random walk ``x += drift + σ ε`` with σ = v·dt / 3 (three-sigma rule: a joint moves at most
+  v·dt in dt), v = v_max per joint class (trunk, limb, extremity), slowed offline by the offline speed scales; in
+  real time with ``adaptive_noise`` v follows the joint's recent speed (``transition_sigma``);
 - drift: ``velocity_drift`` × the joint's recent velocity × dt, none while the joint coasts;
 - velocity: an exponential moving average of the estimate's finite differences, ``v ← α v_step + (1 − α) v``;
 - coasting: a joint without usable observation for longer than ``coast_after`` coasts; each step its velocity
@@ -43,7 +44,8 @@ TRUNK_JOINTS = ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "Head")
 LIMB_JOINTS = ("ShoulderLeft", "ShoulderRight", "ElbowLeft", "ElbowRight", "HipLeft", "HipRight", "KneeLeft", "KneeRight")
 
 #: Order of ``MotionModel.kernel_params`` (the compiled kernels unpack it in this order).
-KERNEL_PARAMS = ("coast_after", "velocity_drift", "smoothing", "coast_decay", "bone_precision", "min_step", "sigmas_per_max_move")
+KERNEL_PARAMS = ("coast_after", "velocity_drift", "smoothing", "coast_decay", "bone_precision", "min_step", "sigmas_per_max_move",
+                 "adaptive", "adaptive_gain", "min_speed")
 
 
 def max_speeds(settings: FusionSettings) -> np.ndarray:
@@ -111,9 +113,11 @@ class MotionModel:
         return bone_precision(self.bone_sigma)
 
     def kernel_params(self) -> np.ndarray:
-        """(7,) float64: the scalars of the model for the compiled kernels, in ``KERNEL_PARAMS`` order."""
+        """(10,) float64: the scalars of the model for the compiled kernels, in ``KERNEL_PARAMS`` order (``adaptive``
+        1.0 or 0.0: the real-time transition follows the recent speed, ``transition_sigma``)."""
+        s = self.settings
         return np.array([self.coast_after, self.velocity_drift, self.smoothing, self.coast_decay, self.bone_precision, MIN_STEP_S,
-                         self.sigmas_per_max_move])
+                         self.sigmas_per_max_move, float(s.adaptive_noise), s.adaptive_gain, s.min_speed])
 
     # ------------------------------------------------------------------ transition
     def sigma(self, dt: float, recent_speed: np.ndarray | None = None) -> np.ndarray:

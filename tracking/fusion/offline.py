@@ -430,8 +430,9 @@ def _coasting(grid: np.ndarray, observed: np.ndarray, coast_after: float, both_s
 def reference_pass(tracks: list[PreparedTrack], calibration: Calibration, settings: FusionSettings, rng: np.random.Generator,
                    bones: BoneLengths | None, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quick real-time fusion over the recording: the reference skeleton (times, (R, 25, 3), (R, 25) sigma)."""
-    # the reference is matched against raw sensor skeletons, so it stays in the Kinect joint definition
-    fusion = RealtimeFusion(calibration, replace(settings, joint_model="", trunk_model_realtime=False), rng, bones,
+    # the reference is matched against raw sensor skeletons, so it stays in the Kinect joint definition; it keeps the
+    # fixed transition noise (the offline settings were chosen with it; the adaptive noise steadies what is displayed)
+    fusion = RealtimeFusion(calibration, replace(settings, joint_model="", trunk_model_realtime=False, adaptive_noise=False), rng, bones,
                             particles=settings.reference_particles, warm=False)
     # every (sample, body) with a joint, in time order (ties: track, sample, then body order)
     hits = [np.nonzero(np.isfinite(tr.positions).any(axis=(2, 3))) for tr in tracks]

@@ -210,8 +210,8 @@ class RealtimeFusion:
         self.motion = motion if motion is not None else MotionModel.realtime(self.settings)
         self._obs_params = obskernels.observation_params(self.settings, CONSENSUS_MIN)
         st = self.settings
-        #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood with fixed transition noise.
-        self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and not st.adaptive_noise and st.resampling == "systematic")
+        #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood and systematic resampling.
+        self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and st.resampling == "systematic")
         self._motion_params = self.motion.kernel_params()
         self._parent_of = np.array(PARENT, dtype=np.int64)   # (a writable copy: numba types read-only arrays apart)
         self._bone_parents, self._bone_children = np.array(BONE_PARENTS, dtype=np.int64), np.array(BONE_CHILDREN, dtype=np.int64)
@@ -491,7 +491,9 @@ class RealtimeFusion:
                 q = q * self.drift.weights(names)[:, None]
         # the prior (prediction.described_time): per-axis variance, m² (the spread is a 3-D RMS), and how far in time
         # the drift carries it, κ Δt (none while coasting)
-        prior_variance = self._sigma**2 / 3.0 + self.motion.sigma(dt) ** 2
+        # (with the adaptive noise the transition σ follows each joint's recent speed, as the step's own)
+        speed = np.linalg.norm(self._velocity, axis=1) if self.motion.settings.adaptive_noise else None
+        prior_variance = self._sigma**2 / 3.0 + self.motion.sigma(dt, speed) ** 2
         advance = np.where(self.motion.coasting(t, self._last_observed), 0.0, self.motion.velocity_drift * dt)
         if self._compiled:
             est, sigma, coasting, observed, quality, bones_added = self._advance_compiled(t, dt, obs, q)
@@ -533,7 +535,7 @@ class RealtimeFusion:
         motion = self.motion
         prev = self._estimate.copy()
         drift = motion.drift(self._velocity, dt, motion.coasting(t, self._last_observed))
-        speed = np.linalg.norm(self._velocity, axis=1) if s.adaptive_noise else None   # (only the adaptive noise reads it)
+        speed = np.linalg.norm(self._velocity, axis=1) if motion.settings.adaptive_noise else None   # (only the adaptive noise reads it)
         sig = motion.sigma(dt, speed)
         parent = None
         lengths = self.bone_lengths_per_joint()
@@ -559,7 +561,7 @@ class RealtimeFusion:
         return est, sigma, coasting, observed, quality, False
 
     def _advance_compiled(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``_advance`` (Gaussian likelihood, fixed transition noise, systematic resampling) with its book-keeping in
+        """``_advance`` (Gaussian likelihood, systematic resampling) with its book-keeping in
         three compiled calls around the particle kernel (``stepkernels``), or, once every joint is initialised, all of it
         and the online bone lengths' update in one (the last value returned is then True); the same numbers, the same
         random draws."""

@@ -40,12 +40,17 @@ class FusionSettings:
     max_speed_limb: float = 6.0
     #: Maximum joint speed of wrists, hands, ankles and feet, m/s.
     max_speed_extremity: float = 8.0
-    #: Adapt the transition noise to each joint's recent speed (never above the maximum speed).
-    adaptive_noise: bool = False
-    #: Adaptive noise: the speed used is this many times the joint's recent speed, m/s per m/s.
-    adaptive_gain: float = 1.5
-    #: Adaptive noise: speed floor, m/s, so a still joint keeps exploring.
-    min_speed: float = 0.4
+    #: Real time: adapt the transition noise to each joint's recent speed (never above the maximum speed; offline
+    #: and the offline reference pass keep the maximum).  With the maximum every 13 ms step widens a limb's prior by
+    #: ~2.7 cm, so each new frame pulls the estimate toward its own sensor and a still knee jumps ~14 mm per displayed
+    #: frame.  Chosen on the tuning takes (lab 401, ten takes, with gain 5 and floor 0.8): knee jitter 13.9 → 6.0 mm
+    #: per frame, mean error 4.48 → 4.41 cm, leg 8.20 → 7.99°, back 3.25 → 3.14°, within 10 cm 96.0 → 95.6 %.
+    adaptive_noise: bool = True
+    #: Adaptive noise: the speed used is this many times the joint's recent speed, m/s per m/s (1.5: 3.0 mm jitter
+    #: but marching's leg error 12.0 → 14.8°, the filter lagging; 8: 10.0 mm).
+    adaptive_gain: float = 5.0
+    #: Adaptive noise: speed floor, m/s, so a still joint keeps exploring (0.5 and 1.5 gave the same errors).
+    min_speed: float = 0.8
     #: Fraction of the joint's recent velocity added as a deterministic drift in the transition (0 = pure random walk).
     velocity_drift: float = 0.7
     #: Spread of the particles drawn around the first good observation of a joint, metres.

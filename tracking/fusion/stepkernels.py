@@ -56,18 +56,24 @@ def prepare(estimate, velocity, last_observed, initialised, lengths, mean, total
     estimate, velocity (J, 3) previous fused pose (world m) and velocity (m/s);  last_observed (J,) s;
     initialised (J,) bool;  lengths (J,) m bone lengths (NaN unknown);  mean (J, 3), total (J,) from ``combine``;
     parent_of (J,) int parent joint (−1 none);  v_max (J,) m/s;  t, dt s;  use_parent: the bone constraint is on;
-    motion (7,): ``MotionModel.kernel_params`` (coast_after, velocity_drift, smoothing, coast_decay, bone precision, min step,
-    sigmas per maximum move);
+    motion (10,): ``MotionModel.kernel_params`` (coast_after, velocity_drift, smoothing, coast_decay, bone precision, min step,
+    sigmas per maximum move, adaptive, adaptive gain, min speed);
     obs_sigma: observation σ, m.  Outputs (J, ...) as the kernel's arguments: sig, drift, kmean, a, par, lng, b, live.
     """
     coast_after, velocity_drift, b_value, min_step, per_max_move = motion[0], motion[1], motion[4], motion[5], motion[6]
+    adaptive, gain, min_speed = motion[7] > 0.0, motion[8], motion[9]
     a_scale = 2.0 * obs_sigma * obs_sigma
     step = max(dt, min_step)
     big = np.finfo(np.float64).max
     for j in range(estimate.shape[0]):
         live[j] = initialised[j]
-        # σ = v_max · dt / 3 (three-sigma rule, motion.transition_sigma)
-        sig[j] = v_max[j] * step / per_max_move
+        # σ = v · dt / 3 (three-sigma rule, motion.transition_sigma); adaptive: v = clip(gain · |velocity|, min_speed, v_max)
+        v = v_max[j]
+        if adaptive:
+            speed = math.sqrt(velocity[j, 0] * velocity[j, 0] + velocity[j, 1] * velocity[j, 1] + velocity[j, 2] * velocity[j, 2])
+            if not math.isnan(speed):
+                v = min(max(gain * speed, min_speed), v_max[j])
+        sig[j] = v * step / per_max_move
         coasting = (t - last_observed[j]) > coast_after
         for c in range(3):
             # drift = (velocity_drift · v) · dt, none while coasting (MotionModel.drift)

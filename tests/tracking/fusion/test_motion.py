@@ -71,7 +71,8 @@ def test_motion_model_reads_the_settings_and_the_three_sigma_rule():
     params = dict(zip(motion.KERNEL_PARAMS, rt.kernel_params()))
     assert params == {"coast_after": S.coast_after, "velocity_drift": S.velocity_drift, "smoothing": motion.VELOCITY_SMOOTHING,
                       "coast_decay": motion.COAST_DECAY, "bone_precision": 1 / (2 * S.bone_sigma ** 2), "min_step": motion.MIN_STEP_S,
-                      "sigmas_per_max_move": motion.SIGMAS_PER_MAX_MOVE}
+                      "sigmas_per_max_move": motion.SIGMAS_PER_MAX_MOVE, "adaptive": float(S.adaptive_noise),
+                      "adaptive_gain": S.adaptive_gain, "min_speed": S.min_speed}
     velocity = np.ones((25, 3))
     coasting = np.zeros(25, dtype=bool)
     coasting[hand] = True
@@ -84,7 +85,8 @@ def test_motion_model_reads_the_settings_and_the_three_sigma_rule():
 
 
 @needs_numba
-@pytest.mark.parametrize("case", ["online bones", "bones file", "max weight", "no bone term", "other motion constants"])
+@pytest.mark.parametrize("case", ["online bones", "bones file", "max weight", "no bone term", "other motion constants",
+                                  "fixed transition noise", "other adaptive noise"])
 def test_compiled_realtime_step_is_the_numpy_step_bit_for_bit(take, case):
     settings, model, bones = S, None, None
     if case == "bones file":
@@ -93,6 +95,10 @@ def test_compiled_realtime_step_is_the_numpy_step_bit_for_bit(take, case):
         settings = replace(S, estimate="max_weight")
     elif case == "no bone term":
         settings = replace(S, bone_constraint=False)
+    elif case == "fixed transition noise":
+        settings = replace(S, adaptive_noise=False)
+    elif case == "other adaptive noise":
+        settings = replace(S, adaptive_noise=True, adaptive_gain=2.0, min_speed=0.3)
     elif case == "other motion constants":   # the kernels read the model's numbers, not copies of their own
         model = replace(MotionModel.realtime(S), smoothing=0.3, coast_decay=0.8, velocity_drift=0.4, coast_after=0.1, bone_sigma=0.04,
                         sigmas_per_max_move=2.5)
@@ -105,8 +111,8 @@ def test_compiled_realtime_step_is_the_numpy_step_bit_for_bit(take, case):
     np.testing.assert_array_equal(coast_c, coast_n)
     np.testing.assert_array_equal(vel_c, vel_n)
     np.testing.assert_array_equal(fc.bank.x, fn.bank.x)
-    if case == "other motion constants":
-        (pos_d, *_), _ = _realtime(take, settings, True)
+    if case in ("other motion constants", "fixed transition noise", "other adaptive noise"):
+        (pos_d, *_), _ = _realtime(take, S, True)
         assert np.nanmax(np.abs(pos_d - pos_c)) > 1e-3                   # and those numbers matter
 
 
@@ -181,3 +187,26 @@ def test_compiled_offline_wavefront_is_the_numpy_wavefront_bit_for_bit(take, mon
 def test_offline_filter_takes_its_motion_from_the_motion_model():
     assert not hasattr(offline, "VELOCITY_SMOOTHING")
     assert MotionModel.offline(S).coast_decay == motion.COAST_DECAY
+
+
+@pytest.mark.parametrize("exercise", ["standing", "marching"])
+def test_adaptive_noise_steadies_a_still_leg_without_losing_a_moving_one(exercise):
+    """With the transition noise at the maximum speed every 13 ms step widens a limb's prior by centimetres, so each new
+    frame drags the estimate toward its own sensor; following the recent speed, a still knee trembles far less and a
+    marching one is followed as closely (the second, simpler simulator: its sensors have their own drifting biases)."""
+    rec = simulate(exercise, duration=5.0, seed=23)
+    fixed = RealtimeFusion(rec.calibration, replace(S, adaptive_noise=False), np.random.default_rng(2))
+    adaptive = RealtimeFusion(rec.calibration, replace(S, adaptive_noise=True), np.random.default_rng(2))
+    ticks, (out_f, out_a) = rec.run_realtime(fixed, adaptive, rate=75.0)
+    keep = ticks > 1.0
+    truth = rec.truth_at(ticks[keep])
+    knees = [JOINT_INDEX["KneeLeft"], JOINT_INDEX["KneeRight"]]
+    result = {}
+    for name, outs in (("fixed", out_f), ("adaptive", out_a)):
+        pos = np.array([o.positions for o in outs])[keep]
+        error = np.nanmean(np.linalg.norm(pos - truth, axis=-1))
+        # the knees' move between consecutive outputs beyond the truth's own move
+        excess = np.linalg.norm(np.diff(pos[:, knees] - truth[:, knees], axis=0), axis=-1)
+        result[name] = (error, np.nanmedian(excess))
+    assert result["adaptive"][1] < 0.6 * result["fixed"][1], result
+    assert result["adaptive"][0] < 1.05 * result["fixed"][0], result
