@@ -33,7 +33,7 @@ from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, make_pose, matrix_to_rodrigues, transform_points
 from calibration.rigid import check_not_collinear, fit_rigid, leave_one_out
 from calibration.spherefind import BallOccluded, SphereDetection, find_sphere
-from calibration.uncertainty import RAY_COVARIANCE, covariance_from_samples, error_bounds, with_covariance
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, covariance_from_samples, error_bounds, pose_deltas, with_covariance
 from tracking.errors import CalibrationError
 
 #: The third position must stand at least this far off the line through the first two (sine of the angle).
@@ -96,7 +96,8 @@ class CoarseExtrinsics:
     bounds : name → (position m, rotation deg) 95 % error bounds;  covariances : name → (6, 6) pose covariance
     extra_sigma : σ (m, per axis) of the centre error the sphere fits do not see, added to their covariances so that the
         residuals are as large as the centres' covariances predict (0 when the fits' own covariances explain them)
-    ray_covariances : name → (6, 6) pose covariance with the camera's lens held (for rays cast through that same lens)
+    ray_covariances : name → (6, 6) pose covariance left once the pose's response to its own lens error is taken out
+    lens_responses : name → (6, 4) that response: pose correction per pixel of (δfx, δfy, δcx, δcy)
     """
 
     poses: dict[str, np.ndarray]
@@ -108,13 +109,15 @@ class CoarseExtrinsics:
     covariances: dict[str, np.ndarray] = field(default_factory=dict)
     extra_sigma: float = 0.0
     ray_covariances: dict[str, np.ndarray] = field(default_factory=dict)
+    lens_responses: dict[str, np.ndarray] = field(default_factory=dict)
 
     def camera(self, camera: CameraCalibration) -> CameraCalibration:
         """``camera`` with its extrinsics (and pose covariance, when estimated) replaced by this result's."""
         t_cw = invert_pose(self.poses[camera.name])
         placed = replace(camera, rotation=matrix_to_rodrigues(t_cw[:3, :3]), translation=t_cw[:3, 3])
         placed = with_covariance(placed, self.covariances.get(camera.name))
-        return with_covariance(placed, self.ray_covariances.get(camera.name), RAY_COVARIANCE)
+        placed = with_covariance(placed, self.ray_covariances.get(camera.name), RAY_COVARIANCE)
+        return with_covariance(placed, self.lens_responses.get(camera.name), LENS_RESPONSE)
 
 
 def _solve(sets: dict[str, np.ndarray], centre_height: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -171,23 +174,22 @@ def _nanmean(stack: np.ndarray) -> np.ndarray:
         return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def _shift_intrinsics(centres: np.ndarray, camera: CameraCalibration | None, rng: np.random.Generator,
-                      lens: bool = True) -> np.ndarray:
+def _shift_intrinsics(centres: np.ndarray, camera: CameraCalibration | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame centres (N, 3) as they would be with intrinsics off by one draw of their standard deviations:
-    the pixel stays, the focal lengths and principal point change (unless ``lens`` is False: the same draws are
-    taken, so both kinds of sample share the other draws), and the range moves by a depth-offset draw."""
+    the pixel stays, the focal lengths and principal point change, and the range moves by a depth-offset draw.
+    Also returns the lens draw (δfx, δfy, δcx, δcy), pixels."""
     if camera is None:
-        return centres
+        return centres, np.zeros(4)
     std = np.asarray(camera.extra.get("intrinsics_std", [0.0, 0.0, 0.0, 0.0]), dtype=np.float64)
     off_std = float(camera.extra.get("depth_offset_std", 0.0))
     fx, fy = camera.matrix[0, 0], camera.matrix[1, 1]
-    d = rng.normal(size=4) * std * lens
+    d = rng.normal(size=4) * std
     x, y, z = centres[:, 0], centres[:, 1], centres[:, 2]
     # u = fx x/z + cx fixed;  x' = z (u − cx − δcx) / (fx + δfx), i.e. (fx x − z δcx) / (fx + δfx)
     out = np.column_stack([(fx * x - z * d[2]) / (fx + d[0]), (fy * y - z * d[3]) / (fy + d[1]), z])
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.nan_to_num(out / np.linalg.norm(out, axis=1, keepdims=True))
-    return out + rng.normal(scale=off_std) * unit
+    return out + rng.normal(scale=off_std) * unit, d
 
 
 def coarse_extrinsics(centres: dict[str, np.ndarray], centre_height: float, covariances: dict[str, np.ndarray] | None = None,
@@ -228,32 +230,33 @@ def coarse_extrinsics(centres: dict[str, np.ndarray], centre_height: float, cova
     extra = _extra_sigma(poses, sets, world, covs)
     by_name = {c.name: c for c in cameras or []}
     samples: dict[str, list[np.ndarray]] = {k: [] for k in names}
-    # The same draws solved again with the lens held: a camera's pose partly makes up for its lens error (a focal
-    # length off by ε puts every ball ε further sideways, and the pose turns to meet them), and a step that casts rays
-    # through that same lens near the balls (the robot's markers) gets the two errors back together, cancelling.
-    fixed_lens: dict[str, list[np.ndarray]] = {k: [] for k in names}
+    lens_draws: dict[str, list[np.ndarray]] = {k: [] for k in names}
     for _ in range(SAMPLES):
-        drawn, held = {}, {}
+        drawn, lens = {}, {}
         for k in names:
-            state = rng.bit_generator.state
-            shifted = _shift_intrinsics(np.nan_to_num(sets[k]), by_name.get(k), rng)
-            rng.bit_generator.state = state
-            unshifted = _shift_intrinsics(np.nan_to_num(sets[k]), by_name.get(k), rng, lens=False)
+            shifted, lens[k] = _shift_intrinsics(np.nan_to_num(sets[k]), by_name.get(k), rng)
             noise = np.array([rng.multivariate_normal(np.zeros(3), c + extra**2 * np.eye(3)) for c in covs[k]])
             drawn[k] = np.where(np.isfinite(sets[k]), shifted + noise, np.nan)
-            held[k] = np.where(np.isfinite(sets[k]), unshifted + noise, np.nan)
         try:
             p, _ = _solve(drawn, centre_height)
-            q, _ = _solve(held, centre_height)
         except CalibrationError:
             continue
         for k in names:
             samples[k].append(p[k])
-            fixed_lens[k].append(q[k])
+            lens_draws[k].append(lens[k])
     bounds = {k: error_bounds(poses[k], samples[k]) for k in names}
     cov6 = {k: covariance_from_samples(poses[k], samples[k]) for k in names}
-    ray6 = {k: covariance_from_samples(poses[k], fixed_lens[k]) for k in names}
-    return CoarseExtrinsics(poses, world, res, loo, sets, bounds, cov6, extra, ray6)
+    # A camera's pose partly makes up for its lens error (a focal length off by ε puts every ball ε further sideways and
+    # the pose turns to meet them); rays cast through that same lens near the balls (the robot's markers) get both
+    # errors back, and they cancel.  So the pose's response to the camera's own lens draw is kept apart: δ = J d + ε.
+    response, ray6 = {}, {}
+    for k in names:
+        deltas, draws = pose_deltas(poses[k], samples[k]), np.array(lens_draws[k]).reshape(-1, 4)
+        j = np.linalg.lstsq(draws, deltas, rcond=None)[0] if draws.any() else np.zeros((4, 6))
+        response[k] = j.T
+        rest = deltas - draws @ j
+        ray6[k] = np.cov(rest.T) if len(rest) > 1 else np.zeros((6, 6))
+    return CoarseExtrinsics(poses, world, res, loo, sets, bounds, cov6, extra, ray6, response)
 
 
 def sphere_residuals(cameras: list[CameraCalibration], centres: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:

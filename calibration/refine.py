@@ -23,6 +23,7 @@ from calibration.camera import CameraCalibration
 from calibration.frames import invert_pose, matrix_to_rodrigues, transform_points
 from calibration.icp import ICPResult, estimate_normals, icp, joint_point_to_plane, joint_registration, orient_normals, pair_metrics, voxel_down
 from calibration.rigid import pose_difference
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, with_covariance
 from tracking.errors import CalibrationError
 
 #: Points this close to the floor are dropped from the ICP clouds (the floor is a plane: it slides), metres.
@@ -270,6 +271,9 @@ def refine_extrinsics(cameras: list[CameraCalibration], clouds: dict[str, np.nda
         if accepted:
             t_cw = invert_pose(after)
             cam = replace(cam, rotation=matrix_to_rodrigues(t_cw[:3, :3]), translation=t_cw[:3, 3], depth_offset=cam.depth_offset + delta)
+            # The coarse split of the pose covariance (how the sphere pose answered its lens error) says nothing of a pose
+            # that ICP moved: the camera keeps only the coarse covariance as a whole.
+            cam = with_covariance(with_covariance(cam, None, RAY_COVARIANCE), None, LENS_RESPONSE)
         else:
             delta, offset_note = 0.0, ""
         out.append(cam)

@@ -10,8 +10,9 @@ told apart by the 3-D layout, not by their order in an image: any
 non-symmetric layout works.  ``T_world_robot`` is the Kabsch fit robot → world
 of the matched markers; its 95 % error bounds come from Monte Carlo over the
 blob noise (estimated from the reprojection residuals) and over the cameras'
-stored pose covariances (those with the lens held, when stored: the markers'
-rays go through the lens that found the balls).  World metres.
+stored pose covariances, with a lens error drawn with each pose when the
+extrinsics step stored how the pose answers it (the markers' rays go through
+the lens that found the balls, so the two errors cancel in part).  World metres.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from calibration.backproject import undistort_normalized
 from calibration.markers import MarkerBlob, background_mask, detect_in_frames, nearest_point
 from calibration.markerset import LayoutMatch, match_layout, triangulate_candidates
 from calibration.rigid import RigidFit, fit_rigid
-from calibration.uncertainty import RAY_COVARIANCE, error_bounds, pose_covariance, sample_pose
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, error_bounds, perturb, pose_covariance, sample_pose
 from tracking.errors import CalibrationError
 
 #: Monte Carlo draws for the error bounds.
@@ -156,17 +157,29 @@ def calibrate_robot(cameras: list[CameraCalibration], views: list[RobotView], ma
     # Normalised image coordinates of every ray used, once: a pixel of noise is 1/f of them (distortion's slope ignored).
     normalised = [{n: undistort_normalized(by_name[n], blobs[n][k].centre)[0] for n, k in o.items()} for o in obs]
     focal = {n: float(np.sqrt(by_name[n].matrix[0, 0] * by_name[n].matrix[1, 1])) for n in blobs}
-    # The markers' rays go through the same lenses that found the balls, so a pose's share of making up for its lens
-    # error cancels here: the covariance with the lens held, when the extrinsics step stored one.
-    ray_cov = {n: pose_covariance(by_name[n], RAY_COVARIANCE) for n in blobs}
-    ray_cov = {n: c if c is not None else pose_covariance(by_name[n]) for n, c in ray_cov.items()}
+    # The markers' rays go through the same lenses that found the balls, and a pose partly makes up for its lens error:
+    # with the extrinsics step's split (the pose's response J to its own lens error, the rest ε), every draw takes a
+    # lens error d, casts the rays through that lens and moves the pose by J d + ε; without it, the whole covariance.
+    split = {n: (pose_covariance(by_name[n], RAY_COVARIANCE), pose_covariance(by_name[n], LENS_RESPONSE)) for n in blobs}
+    lens_std = {n: np.asarray(by_name[n].extra.get("intrinsics_std", [0.0] * 4), dtype=np.float64).reshape(-1)[:4] for n in blobs}
+    k_of = {n: by_name[n].matrix for n in blobs}
     samples = []
     for _ in range(SAMPLES):
-        poses = {n: sample_pose(by_name[n].T_world_camera, ray_cov[n], rng) for n in blobs}
+        poses, lens = {}, {}
+        for n in blobs:
+            rest, response = split[n]
+            if rest is None or response is None:
+                poses[n], lens[n] = sample_pose(by_name[n].T_world_camera, pose_covariance(by_name[n]), rng), np.zeros(4)
+                continue
+            lens[n] = rng.normal(size=4) * lens_std[n]
+            poses[n] = perturb(by_name[n].T_world_camera, response @ lens[n] + rng.multivariate_normal(np.zeros(6), rest))
         pts = []
         for o in normalised:
             names = list(o)
             xy = np.array([o[n] for n in names]) + rng.normal(scale=sigma, size=(len(names), 2)) / np.array([[focal[n]] for n in names])
+            # the same pixel through a lens off by d: x' = (fx x − δcx) / (fx + δfx), likewise y
+            xy = np.array([[(k_of[n][0, 0] * x - lens[n][2]) / (k_of[n][0, 0] + lens[n][0]),
+                            (k_of[n][1, 1] * y - lens[n][3]) / (k_of[n][1, 1] + lens[n][1])] for n, (x, y) in zip(names, xy)])
             d = np.array([poses[n][:3, :3] @ [x, y, 1.0] for n, (x, y) in zip(names, xy)])
             pts.append(nearest_point(np.array([poses[n][:3, 3] for n in names]), d / np.linalg.norm(d, axis=1, keepdims=True)))
         try:

@@ -4,8 +4,9 @@ A pose covariance here is the (6, 6) covariance of a small world-frame
 correction δ = (ω, t) — rotation vector in radians, then translation in metres
 — applied on the left: ``T_true ≈ exp(δ) · T_estimated``.  Cameras keep theirs
 in their ``[cam_N]`` table (``pose_covariance``), written by whichever step set
-the pose, so later steps (robot, check) can carry it into their own bounds; ``ray_pose_covariance`` is the same
-with the camera's lens held, for steps that cast rays through that lens.
+the pose, so later steps (robot, check) can carry it into their own bounds; ``ray_pose_covariance`` and
+``pose_lens_response`` split it into the pose's response to the camera's own lens error and the rest, for steps
+that cast rays through that lens (where the two errors cancel).
 World metres, radians inside, millimetres and degrees in reports.
 """
 
@@ -21,8 +22,10 @@ from calibration.rigid import pose_difference
 COVERAGE = 0.95
 
 
-#: The camera's pose covariance with its lens held (``extra`` key): for rays cast through that same lens.
+#: ``extra`` keys: the camera's pose covariance once its response to its own lens error is taken out, and that
+#: response, (6, 4) pose correction per pixel of (δfx, δfy, δcx, δcy) — for rays cast through that same lens.
 RAY_COVARIANCE = "ray_pose_covariance"
+LENS_RESPONSE = "pose_lens_response"
 
 
 def pose_covariance(camera: CameraCalibration, key: str = "pose_covariance") -> np.ndarray | None:
@@ -31,7 +34,8 @@ def pose_covariance(camera: CameraCalibration, key: str = "pose_covariance") -> 
     if cov is None:
         return None
     cov = np.asarray(cov, dtype=np.float64)
-    return cov if cov.shape == (6, 6) and np.isfinite(cov).all() else None
+    shape = (6, 4) if key == LENS_RESPONSE else (6, 6)
+    return cov if cov.shape == shape and np.isfinite(cov).all() else None
 
 
 def with_covariance(camera: CameraCalibration, covariance: np.ndarray | None, key: str = "pose_covariance") -> CameraCalibration:
@@ -86,11 +90,16 @@ def covariance_bounds(pose: np.ndarray, covariance: np.ndarray | None, rng: np.r
     return error_bounds(pose, [sample_pose(pose, covariance, rng) for _ in range(samples)])
 
 
-def covariance_from_samples(nominal: np.ndarray, samples: list[np.ndarray]) -> np.ndarray:
-    """(6, 6) covariance of the left corrections δ that carry ``nominal`` onto each sampled pose."""
-    deltas = []
+def pose_deltas(nominal: np.ndarray, samples: list[np.ndarray]) -> np.ndarray:
+    """(S, 6) left corrections δ that carry ``nominal`` onto each sampled pose."""
+    out = []
     for s in samples:
         d = s @ invert_pose(nominal)
-        deltas.append(np.concatenate([matrix_to_rodrigues(d[:3, :3]), d[:3, 3]]))
-    deltas = np.array(deltas)
+        out.append(np.concatenate([matrix_to_rodrigues(d[:3, :3]), d[:3, 3]]))
+    return np.array(out).reshape(-1, 6)
+
+
+def covariance_from_samples(nominal: np.ndarray, samples: list[np.ndarray]) -> np.ndarray:
+    """(6, 6) covariance of the left corrections δ that carry ``nominal`` onto each sampled pose."""
+    deltas = pose_deltas(nominal, samples)
     return np.cov(deltas.T) if len(deltas) > 1 else np.zeros((6, 6))

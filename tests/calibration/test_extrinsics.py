@@ -7,7 +7,7 @@ from calibration import synth
 from calibration.extrinsics import coarse_extrinsics, locate_sphere, sphere_residuals, world_from_positions
 from calibration.frames import invert_pose, transform_points
 from calibration.rigid import pose_difference
-from calibration.uncertainty import RAY_COVARIANCE, pose_covariance
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, pose_covariance
 from tracking.errors import CalibrationError
 
 HEIGHT = 1.0
@@ -118,15 +118,18 @@ def test_bounds_cover_centre_errors_the_sphere_fits_do_not_see(rng):
     assert np.median(ratios) > 0.3
 
 
-def test_a_lens_error_moves_the_pose_covariance_but_not_the_one_with_the_lens_held(lab, rng):
+def test_the_pose_covariance_splits_into_the_lens_response_and_the_rest(lab, rng):
     cams, positions = lab
     centres = _centres(cams, positions, rng, noise=0.0005)
     # a focal length known to 0.5 %: the balls' sideways positions are that uncertain, and the poses with them
     loose = [replace(c, extra={**c.extra, "intrinsics_std": [1.8, 1.8, 0.5, 0.5], "depth_offset_std": 0.0005}) for c in cams]
     res = coarse_extrinsics(centres, HEIGHT, cameras=loose, rng=np.random.default_rng(1))
     for cam in cams:
-        full, held = np.trace(res.covariances[cam.name][:3, :3]), np.trace(res.ray_covariances[cam.name][:3, :3])
-        assert held < 0.5 * full
+        full, rest = np.trace(res.covariances[cam.name][:3, :3]), np.trace(res.ray_covariances[cam.name][:3, :3])
+        assert rest < 0.5 * full
+        response = res.lens_responses[cam.name]
+        assert response.shape == (6, 4) and np.abs(response[:3, :2]).max() > 0  # a focal error turns the camera
         placed = res.camera(cam)
         assert np.allclose(pose_covariance(placed, RAY_COVARIANCE), res.ray_covariances[cam.name])
+        assert np.allclose(pose_covariance(placed, LENS_RESPONSE), response)
         assert np.allclose(pose_covariance(placed), res.covariances[cam.name])

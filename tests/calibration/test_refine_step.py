@@ -12,6 +12,7 @@ from calibration.frames import invert_pose, make_pose, matrix_to_rodrigues, rodr
 from calibration.rigid import pose_difference
 from calibration.settings import CalibrationSettings
 from calibration.steps import run_refine
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, pose_covariance, with_covariance
 from tracking.errors import CalibrationError
 
 pytestmark = pytest.mark.slow  # renders nine depth images and runs ICP four times
@@ -143,3 +144,17 @@ def test_cli_refine_without_extrinsics_is_one_sentence_and_writes_nothing(lab, t
     err = capsys.readouterr().err
     assert "have no extrinsics yet" in err and "Traceback" not in err
     assert path.read_bytes() == before
+
+
+def test_a_refined_camera_keeps_its_coarse_covariance_but_not_its_lens_split(lab):
+    # The split (how the sphere pose answered its lens error) holds for the sphere pose only; a camera ICP moved keeps
+    # the coarse covariance as a whole, so the robot step does not count on a cancellation the new pose lacks.
+    cams, frames = lab
+    start = [with_covariance(with_covariance(with_covariance(c, np.eye(6) * 1e-6), np.eye(6) * 1e-8, RAY_COVARIANCE), np.zeros((6, 4)),
+                             LENS_RESPONSE) for c in _biased(cams, np.random.default_rng(4), which=(2,))]
+    rep = run_refine(MemoryCapture(frames), _with_spheres(cams, start, np.random.default_rng(7)), CalibrationSettings())
+    assert cams[2].name in rep.values["updated"]
+    for cam in rep.calibration.cameras:
+        moved = cam.name in rep.values["updated"]
+        assert pose_covariance(cam) is not None
+        assert (pose_covariance(cam, RAY_COVARIANCE) is None) == moved and (pose_covariance(cam, LENS_RESPONSE) is None) == moved

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,7 @@ from calibration.markerset import match_layout, triangulate_candidates
 from calibration.rigid import pose_difference
 from calibration.robot import MIN_PIXEL_SIGMA, RobotView, _blob_sigma, calibrate_robot, markers_in_robot_frame
 from calibration.settings import CalibrationSettings
-from calibration.uncertainty import RAY_COVARIANCE, with_covariance
+from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, with_covariance
 from tracking.errors import CalibrationError
 
 S = CalibrationSettings()
@@ -195,13 +197,19 @@ def test_blob_noise_leaves_out_each_cameras_own_shift(rng):
     assert _blob_sigma({"a": np.array([[3.0, 1.0]]), "b": np.array([[-2.0, 0.5]])}) == MIN_PIXEL_SIGMA
 
 
-def test_bounds_take_the_pose_covariance_with_the_lens_held(capture):
+def test_bounds_draw_the_lens_with_the_pose_it_made_up_for(capture):
     # A camera's pose covariance includes how it turned to make up for its lens error; the markers' rays go through
-    # that same lens, so the robot's bounds take the covariance with the lens held when the extrinsics step stored one.
+    # that same lens, so with the extrinsics step's split (the pose's response to its lens, the rest) each draw takes
+    # a lens error, the pose's answer to it and the rest, instead of the whole covariance on a fixed lens.
     cams, views = capture
     loose = np.diag([np.radians(0.3)] * 3 + [0.006] * 3) ** 2
     tight = np.diag([np.radians(0.02)] * 3 + [0.0005] * 3) ** 2
     only_loose = _calibrate([with_covariance(c, loose) for c in cams], views)
-    both = _calibrate([with_covariance(with_covariance(c, loose), tight, RAY_COVARIANCE) for c in cams], views)
+    split = [with_covariance(with_covariance(with_covariance(c, loose), tight, RAY_COVARIANCE), np.zeros((6, 4)), LENS_RESPONSE)
+             for c in cams]
+    both = _calibrate(split, views)
     assert both.bound_m < 0.5 * only_loose.bound_m and both.bound_deg < 0.5 * only_loose.bound_deg
     assert np.allclose(both.T_world_robot, only_loose.T_world_robot)
+    # a lens error that nothing makes up for widens the bounds again
+    lens = [replace(c, extra={**c.extra, "intrinsics_std": [3.0, 3.0, 2.0, 2.0]}) for c in split]
+    assert _calibrate(lens, views).bound_deg > 1.5 * both.bound_deg
