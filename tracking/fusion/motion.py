@@ -8,7 +8,8 @@ of the benchmark (``loopfilter``).  The numba kernels receive the numbers as arg
 
 - transition: a random walk ``x += drift + σ ε`` with σ = v·dt / 3 (three-sigma rule: a joint moves at most
   v·dt in dt), v = v_max per joint class (trunk, limb, extremity), slowed offline by the offline speed scales; in
-  real time with ``adaptive_noise`` v follows the joint's recent speed (``transition_sigma``);
+  real time with ``adaptive_noise`` a limb's or an extremity's v follows its recent speed (``transition_sigma``,
+  ``MotionModel.speed_floor``);
 - drift: ``velocity_drift`` × the joint's recent velocity × dt, none while the joint coasts;
 - velocity: an exponential moving average of the estimate's finite differences, ``v ← α v_step + (1 − α) v``;
 - coasting: a joint without usable observation for longer than ``coast_after`` coasts; each step its velocity
@@ -45,7 +46,7 @@ LIMB_JOINTS = ("ShoulderLeft", "ShoulderRight", "ElbowLeft", "ElbowRight", "HipL
 
 #: Order of ``MotionModel.kernel_params`` (the compiled kernels unpack it in this order).
 KERNEL_PARAMS = ("coast_after", "velocity_drift", "smoothing", "coast_decay", "bone_precision", "min_step", "sigmas_per_max_move",
-                 "adaptive", "adaptive_gain", "min_speed")
+                 "adaptive", "adaptive_gain")
 
 
 def max_speeds(settings: FusionSettings) -> np.ndarray:
@@ -65,16 +66,19 @@ def bone_precision(sigma: float) -> float:
 
 
 def transition_sigma(dt: float, v_max: np.ndarray, recent_speed: np.ndarray | None, settings: FusionSettings,
-                     sigmas_per_max_move: float = SIGMAS_PER_MAX_MOVE) -> np.ndarray:
+                     sigmas_per_max_move: float = SIGMAS_PER_MAX_MOVE, floor: np.ndarray | None = None) -> np.ndarray:
     """Per-axis standard deviation of the random-walk transition, metres.
 
     dt : s;  v_max : (J,) m/s;  recent_speed : (J,) m/s or None;  sigmas_per_max_move : the rule's 3
+    floor : (J,) m/s, the adaptive speed's floor per joint (default ``settings.min_speed`` for every joint; v_max
+    keeps a joint at its maximum)
     The largest step a joint can make in dt is v·dt; by the three-sigma rule σ = v·dt / 3 (thesis §2.3.4),
-    with v = v_max, or adaptively v = clip(gain · recent speed, min_speed, v_max).
+    with v = v_max, or adaptively v = clip(gain · recent speed, floor, v_max).
     """
     v = np.asarray(v_max, dtype=np.float64)
     if settings.adaptive_noise and recent_speed is not None:
-        v = np.clip(settings.adaptive_gain * np.nan_to_num(recent_speed, nan=np.inf), settings.min_speed, v)
+        low = settings.min_speed if floor is None else floor
+        v = np.clip(settings.adaptive_gain * np.nan_to_num(recent_speed, nan=np.inf), low, v)
     # σ = v · dt / 3
     return v * max(dt, MIN_STEP_S) / sigmas_per_max_move
 
@@ -113,16 +117,31 @@ class MotionModel:
         return bone_precision(self.bone_sigma)
 
     def kernel_params(self) -> np.ndarray:
-        """(10,) float64: the scalars of the model for the compiled kernels, in ``KERNEL_PARAMS`` order (``adaptive``
-        1.0 or 0.0: the real-time transition follows the recent speed, ``transition_sigma``)."""
+        """(9,) float64: the scalars of the model for the compiled kernels, in ``KERNEL_PARAMS`` order (``adaptive``
+        1.0 or 0.0: the real-time transition follows the recent speed above ``speed_floor``, ``transition_sigma``)."""
         s = self.settings
         return np.array([self.coast_after, self.velocity_drift, self.smoothing, self.coast_decay, self.bone_precision, MIN_STEP_S,
-                         self.sigmas_per_max_move, float(s.adaptive_noise), s.adaptive_gain, s.min_speed])
+                         self.sigmas_per_max_move, float(s.adaptive_noise), s.adaptive_gain])
+
+    def speed_floor(self) -> np.ndarray:
+        """(J,) m/s: the adaptive speed's floor per joint: ``min_speed`` for limbs and extremities, v_max (no
+        adaptation) for the trunk and the head.  The head's display-time line is fitted on its estimates, and a
+        trunk filter slowed to its recent speed lags a sudden lean: on the tuning takes the head at display was
+        0.12–0.15 cm worse with the trunk adaptive (3.98 → 4.13 cm lifting), and the trunk's estimate hardly trembled."""
+        cached = self.__dict__.get("_floor")            # (computed once: the numpy step asks every step)
+        if cached is None:
+            if self.v_max.size % len(JOINT_NAMES):
+                cached = np.asarray(self.v_max, dtype=np.float64).copy()
+            else:
+                trunk = np.tile(np.isin(JOINT_NAMES, TRUNK_JOINTS), self.v_max.size // len(JOINT_NAMES))
+                cached = np.where(trunk, self.v_max, np.minimum(self.settings.min_speed, self.v_max)).astype(np.float64)
+            object.__setattr__(self, "_floor", cached)
+        return cached
 
     # ------------------------------------------------------------------ transition
     def sigma(self, dt: float, recent_speed: np.ndarray | None = None) -> np.ndarray:
         """(J,) transition σ of one real-time step of ``dt`` s, m (``transition_sigma``; adaptive when configured)."""
-        return transition_sigma(dt, self.v_max, recent_speed, self.settings, self.sigmas_per_max_move)
+        return transition_sigma(dt, self.v_max, recent_speed, self.settings, self.sigmas_per_max_move, self.speed_floor())
 
     def sigma_per_second(self) -> np.ndarray:
         """(J,) σ of a 1 s step, m; the offline wavefront multiplies it by each grid step: σ = (v_max / 3) · dt."""

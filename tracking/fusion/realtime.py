@@ -213,6 +213,7 @@ class RealtimeFusion:
         #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood and systematic resampling.
         self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and st.resampling == "systematic")
         self._motion_params = self.motion.kernel_params()
+        self._speed_floor = self.motion.speed_floor()
         self._parent_of = np.array(PARENT, dtype=np.int64)   # (a writable copy: numba types read-only arrays apart)
         self._bone_parents, self._bone_children = np.array(BONE_PARENTS, dtype=np.int64), np.array(BONE_CHILDREN, dtype=np.int64)
         self._no_lengths = np.full(N_JOINTS, np.nan)
@@ -576,7 +577,7 @@ class RealtimeFusion:
                 np.ascontiguousarray(obs, dtype=np.float64).reshape(k, N_JOINTS, 3), np.ascontiguousarray(q, dtype=np.float64).reshape(k, N_JOINTS),
                 s.min_quality, self._estimate, self._velocity, self._last_observed, bank.initialised,
                 self._no_lengths if online else np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64), s.bone_constraint,
-                self._parent_of, self.motion.v_max, t, dt, self._last_step is not None, self._motion_params, s.observation_sigma, bank.x,
+                self._parent_of, self.motion.v_max, self._speed_floor, t, dt, self._last_step is not None, self._motion_params, s.observation_sigma, bank.x,
                 bank.logw, pool, offsets, s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight",
                 est, sigma, coasting, quality, online, bones.sum, bones.count, s.online_bones_after, self._bone_parents, self._bone_children)
             bank.kernel_stepped(any_resampled)
@@ -598,7 +599,7 @@ class RealtimeFusion:
         drift, kmean, par = np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3))
         live = np.zeros(N_JOINTS, dtype=bool)
         stepkernels.prepare(self._estimate, self._velocity, self._last_observed, bank.initialised, lengths, mean, total,
-                            self._parent_of, self.motion.v_max, t, dt, use_parent, self._motion_params, s.observation_sigma,
+                            self._parent_of, self.motion.v_max, self._speed_floor, t, dt, use_parent, self._motion_params, s.observation_sigma,
                             sig, drift, kmean, a, par, lng, b, live)
         k_est, k_spread, _ = bank.step_prepared(sig, drift, kmean, a, par, lng, b, live)
         est, sigma, coasting = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool)

@@ -40,11 +40,13 @@ class FusionSettings:
     max_speed_limb: float = 6.0
     #: Maximum joint speed of wrists, hands, ankles and feet, m/s.
     max_speed_extremity: float = 8.0
-    #: Real time: adapt the transition noise to each joint's recent speed (never above the maximum speed; offline
-    #: and the offline reference pass keep the maximum).  With the maximum every 13 ms step widens a limb's prior by
-    #: ~2.7 cm, so each new frame pulls the estimate toward its own sensor and a still knee jumps ~14 mm per displayed
-    #: frame.  Chosen on the tuning takes (lab 401, ten takes, with gain 5 and floor 0.8): knee jitter 13.9 → 6.0 mm
-    #: per frame, mean error 4.48 → 4.41 cm, leg 8.20 → 7.99°, back 3.25 → 3.14°, within 10 cm 96.0 → 95.6 %.
+    #: Real time: adapt the transition noise of the limbs and extremities to each joint's recent speed (never above
+    #: the maximum speed; the trunk and head, offline and the offline reference pass keep the maximum).  With the
+    #: maximum every 13 ms step widens a limb's prior by ~2.7 cm, so each new frame pulls the estimate toward its own
+    #: sensor and a still knee trembles ~15 mm per displayed frame.  Chosen on the tuning takes (lab 401, ten takes,
+    #: gain 5, floor 0.8): still knees and ankles 14.7 → 5.2 mm per frame, mean error 4.48 → 4.41 cm, leg
+    #: 8.20 → 7.98°, back 3.25 → 3.16°, within 10 cm 96.0 → 95.6 %, head at display 3.70 → 3.71 cm (with the
+    #: trunk adaptive too, 0.12–0.15 cm worse on the three takes it was tried on).
     adaptive_noise: bool = True
     #: Adaptive noise: the speed used is this many times the joint's recent speed, m/s per m/s (1.5: 3.0 mm jitter
     #: but marching's leg error 12.0 → 14.8°, the filter lagging; 8: 10.0 mm).

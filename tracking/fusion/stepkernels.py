@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from tracking.fusion.kernels import HAVE_NUMBA, numba
+from tracking.fusion.motion import KERNEL_PARAMS
 
 
 def combine(obs, q_raw, min_quality, q, mean, total, quality):
@@ -48,31 +49,32 @@ def combine(obs, q_raw, min_quality, q, mean, total, quality):
         quality[j] = 1.0 - keep
 
 
-def prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, t, dt, use_parent, motion,
+def prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, floor, t, dt, use_parent, motion,
             obs_sigma, sig, drift, kmean, a, par, lng, b, live):
     """The particle kernel's inputs, as ``RealtimeFusion.step`` and ``ParticleBank.fused_step`` build them (Gaussian
     likelihood, fixed transition noise).
 
     estimate, velocity (J, 3) previous fused pose (world m) and velocity (m/s);  last_observed (J,) s;
     initialised (J,) bool;  lengths (J,) m bone lengths (NaN unknown);  mean (J, 3), total (J,) from ``combine``;
-    parent_of (J,) int parent joint (−1 none);  v_max (J,) m/s;  t, dt s;  use_parent: the bone constraint is on;
-    motion (10,): ``MotionModel.kernel_params`` (coast_after, velocity_drift, smoothing, coast_decay, bone precision, min step,
-    sigmas per maximum move, adaptive, adaptive gain, min speed);
+    parent_of (J,) int parent joint (−1 none);  v_max (J,) m/s;  floor (J,) m/s the adaptive speed's floor
+    (``MotionModel.speed_floor``);  t, dt s;  use_parent: the bone constraint is on;
+    motion (9,): ``MotionModel.kernel_params`` (coast_after, velocity_drift, smoothing, coast_decay, bone precision, min step,
+    sigmas per maximum move, adaptive, adaptive gain);
     obs_sigma: observation σ, m.  Outputs (J, ...) as the kernel's arguments: sig, drift, kmean, a, par, lng, b, live.
     """
     coast_after, velocity_drift, b_value, min_step, per_max_move = motion[0], motion[1], motion[4], motion[5], motion[6]
-    adaptive, gain, min_speed = motion[7] > 0.0, motion[8], motion[9]
+    adaptive, gain = motion[7] > 0.0, motion[8]
     a_scale = 2.0 * obs_sigma * obs_sigma
     step = max(dt, min_step)
     big = np.finfo(np.float64).max
     for j in range(estimate.shape[0]):
         live[j] = initialised[j]
-        # σ = v · dt / 3 (three-sigma rule, motion.transition_sigma); adaptive: v = clip(gain · |velocity|, min_speed, v_max)
+        # σ = v · dt / 3 (three-sigma rule, motion.transition_sigma); adaptive: v = clip(gain · |velocity|, floor, v_max)
         v = v_max[j]
         if adaptive:
             speed = math.sqrt(velocity[j, 0] * velocity[j, 0] + velocity[j, 1] * velocity[j, 1] + velocity[j, 2] * velocity[j, 2])
             if not math.isnan(speed):
-                v = min(max(gain * speed, min_speed), v_max[j])
+                v = min(max(gain * speed, floor[j]), v_max[j])
         sig[j] = v * step / per_max_move
         coasting = (t - last_observed[j]) > coast_after
         for c in range(3):
@@ -150,10 +152,10 @@ def add_bones(est, good, parents, children, sums, counts):
 
 
 def steady_step(obs, q_raw, min_quality, estimate, velocity, last_observed, initialised, lengths, bone_constraint, parent_of, v_max,
-                t, dt, has_previous_step, motion, obs_sigma, x, logw, pool, offsets, ess_min, uniforms, use_max,
+                floor, t, dt, has_previous_step, motion, obs_sigma, x, logw, pool, offsets, ess_min, uniforms, use_max,
                 est, spread, coasting, quality, online, bone_sums, bone_counts, min_count, bone_parents, bone_children):
     """``combine``, ``prepare``, the particle kernel and ``finish`` in one call, for a step with every joint initialised
-    (nothing to place: the usual step).  Arguments as those four functions' (motion (6,) and obs_sigma as ``prepare``'s;
+    (nothing to place: the usual step).  Arguments as those four functions' (motion, floor and obs_sigma as ``prepare``'s;
     the particle kernel's random inputs drawn by the caller, as ``ParticleBank.kernel_draws``).  ``online``: the bone
     lengths are the running means ``bone_sums / bone_counts`` (``lengths`` is then ignored), and this step's
     well-observed bones are added to them after the step (``OnlineBones``).  Returns (J,) bool observed and whether
@@ -171,7 +173,7 @@ def steady_step(obs, q_raw, min_quality, estimate, velocity, last_observed, init
     sig, a, lng, b = np.zeros(n_j), np.zeros(n_j), np.zeros(n_j), np.zeros(n_j)
     drift, kmean, par = np.zeros((n_j, 3)), np.zeros((n_j, 3)), np.zeros((n_j, 3))
     live = np.zeros(n_j, dtype=np.bool_)
-    prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, t, dt, use_parent, motion,
+    prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, floor, t, dt, use_parent, motion,
             obs_sigma, sig, drift, kmean, a, par, lng, b, live)
     k_est, k_spread, resampled = np.zeros((n_j, 3)), np.zeros(n_j), np.zeros(n_j, dtype=np.bool_)
     _particle_step(x, logw, pool, offsets, sig, drift, kmean, a, par, lng, b, live, ess_min, uniforms, use_max, k_est, k_spread, resampled)
@@ -207,15 +209,16 @@ def warm_up(n_joints: int) -> None:
     j = n_joints
     z1, z3, live = np.zeros(j), np.zeros((j, 3)), np.zeros(j, dtype=bool)
     combine(np.zeros((1, j, 3)), np.zeros((1, j)), 0.0, np.zeros((1, j)), np.zeros((j, 3)), np.zeros(j), np.zeros(j))
-    prepare(z3, z3.copy(), z1, live, z1.copy(), z3.copy(), z1.copy(), np.full(j, -1, dtype=np.int64), z1.copy(), 0.0, 0.1, False,
-            np.ones(6), 0.035, z1.copy(), z3.copy(), z3.copy(), z1.copy(), z3.copy(), z1.copy(), z1.copy(), live.copy())
+    prepare(z3, z3.copy(), z1, live, z1.copy(), z3.copy(), z1.copy(), np.full(j, -1, dtype=np.int64), z1.copy(), z1.copy(), 0.0, 0.1,
+            False, np.ones(len(KERNEL_PARAMS)), 0.035, z1.copy(), z3.copy(), z3.copy(), z1.copy(), z3.copy(), z1.copy(), z1.copy(), live.copy())
     kernels.fused_step(np.zeros((3, j, 4), dtype=np.float32), np.zeros((j, 4), dtype=np.float32), np.zeros(64, dtype=np.float32),
                        np.zeros(j, dtype=np.int64), z1.copy(), z3.copy(), z3.copy(), z1.copy(), z3.copy(), z1.copy(), z1.copy(),
                        live.copy(), 1.0, z1.copy(), False, z3.copy(), z1.copy(), live.copy())
-    finish(z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), 0.0, 0.1, False, np.ones(6), z1.copy(), z3.copy(),
+    finish(z3.copy(), z1.copy(), live.copy(), z3.copy(), z1.copy(), live.copy(), 0.0, 0.1, False, np.ones(len(KERNEL_PARAMS)), z1.copy(), z3.copy(),
            z3.copy(), z1.copy(), live.copy())
     steady_step(np.zeros((1, j, 3)), np.zeros((1, j)), 0.0, z3.copy(), z3.copy(), z1.copy(), live.copy(), z1.copy(), True,
-                np.full(j, -1, dtype=np.int64), z1.copy(), 0.0, 0.1, False, np.ones(6), 0.035, np.zeros((3, j, 4), dtype=np.float32),
+                np.full(j, -1, dtype=np.int64), z1.copy(), z1.copy(), 0.0, 0.1, False, np.ones(len(KERNEL_PARAMS)), 0.035,
+                np.zeros((3, j, 4), dtype=np.float32),
                 np.zeros((j, 4), dtype=np.float32), np.zeros(64, dtype=np.float32), np.zeros(j, dtype=np.int64), 1.0, z1.copy(), False,
                 z3.copy(), z1.copy(), live.copy(), z1.copy(), True, np.zeros(j - 1), np.zeros(j - 1), 1,
                 np.zeros(j - 1, dtype=np.int64), np.ones(j - 1, dtype=np.int64))
