@@ -17,7 +17,8 @@ under the change, metres — a 2° turn of a sensor 3 m away moves the subject i
 sees by 10 cm, a roll about its line of sight twists the body it sees) and
 ``turn`` the rotation, degrees, for the operator.  The uncertainty of each
 window's estimate comes from the spread of its per-block estimates (blocks of
-``block_s`` seconds; skeleton errors are correlated within a frame and across
+``block_s`` seconds, or in a fast window runs of instants holding equal numbers
+of joints; skeleton errors are correlated within a frame and across
 neighbouring frames, so blocks, not frames, are the independent samples) and
 from how far the sensor's disagreement wandered over its baseline while
 nothing moved (the RMS shift of the baseline's windows), added in quadrature.
@@ -138,10 +139,18 @@ class DriftAlarm:
                 f"{self.turn_deg:.1f}°): re-calibrate it from the skeleton, or dismiss")
 
 
-def _window_fit(own: np.ndarray, cons: np.ndarray, weight: np.ndarray, times: np.ndarray, block_s: float, min_samples: int):
+#: Fewest joint samples of a jackknife block of the monitor's windows.
+MIN_BLOCK_SAMPLES = 30
+
+
+def _window_fit(own: np.ndarray, cons: np.ndarray, weight: np.ndarray, times: np.ndarray, block_s: float, min_samples: int,
+                by_count: bool = False):
     """(transform, points, block transforms) of one sensor's joints onto the consensus, or None when too few samples.
 
     points : (≤ 300, 3) a sample of the window's joints (world m) at which a change is measured
+    by_count : the blocks are runs of whole instants holding about equal numbers of samples (as many as the window
+        holds ``block_s`` blocks, each of ``MIN_BLOCK_SAMPLES`` or more), not fixed spans of time: a sensor whose
+        joints pass in bursts (marching: a 0.5 s block of 100 samples, the next of none) still gets its estimate
     """
     ok = np.isfinite(own).all(axis=-1) & np.isfinite(cons).all(axis=-1) & (weight > 0)
     t_idx, j_idx = np.nonzero(ok)
@@ -152,11 +161,18 @@ def _window_fit(own: np.ndarray, cons: np.ndarray, weight: np.ndarray, times: np
         fit = robust_rigid(a, b, w, rounds=3)
     except CalibrationError:
         return None
-    block = np.floor((times[t_idx] - times[t_idx].min()) / block_s).astype(np.int64)
+    if by_count:
+        n = min(max(int(round((times[-1] - times[0]) / block_s)), 1), len(t_idx) // MIN_BLOCK_SAMPLES)
+        counts = np.bincount(t_idx, minlength=len(times))
+        before = np.cumsum(counts) - counts
+        # instant i goes to block ⌊(samples before i) · n / total⌋: an instant's joints stay in one block
+        block = np.minimum(before * max(n, 1) // len(t_idx), max(n, 1) - 1)[t_idx]
+    else:
+        block = np.floor((times[t_idx] - times[t_idx].min()) / block_s).astype(np.int64)
     parts = []
     for k in np.unique(block):
         sel = block == k
-        if sel.sum() >= 30:
+        if sel.sum() >= MIN_BLOCK_SAMPLES:
             # each block refitted with the window's robust weights (one weighted Kabsch: blocks only measure spread)
             parts.append(weighted_kabsch(a[sel], b[sel], fit.weights[sel]))
     if len(parts) < 3:
@@ -378,7 +394,7 @@ class DriftMonitor:
         transform, points, parts = got
         t = float(times[-1])
         heading = heading_bin(cons)
-        got_fast = _window_fit(own[fast], cons[fast], weight[fast], times[fast], s.block_s / 2, s.min_samples // 3)
+        got_fast = _window_fit(own[fast], cons[fast], weight[fast], times[fast], s.block_s / 2, s.min_samples // 3, by_count=True)
         f_heading = heading_bin(cons[fast])
         if state.baseline is None:
             # the baseline: the mean of the windows of the first baseline_s seconds this sensor was usable, and per

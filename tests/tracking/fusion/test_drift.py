@@ -247,3 +247,31 @@ def test_a_knock_of_a_few_centimetres_is_named_by_the_fast_detector_within_5_s(r
         assert [a.sensor for _, a in raised] == ["kinect_2"], raised
         first[fast] = raised[0][0] - 30.0
     assert first[DriftSettings().fast_shift_m] <= 5.0 < first[0.045], first
+
+
+def test_a_sensor_seen_in_bursts_still_gets_fast_estimates(rng):
+    """A sensor whose joints pass for 0.4 s of every second (as while marching): fixed 0.5 s blocks of a 2 s window hold
+    samples in two blocks only, too few for the jackknife; blocks of equal sample counts give the estimate, and a
+    3.5 cm knock is named within 5 s."""
+    from tracking.fusion.drift import _window_fit
+
+    truth = _walk(rng, 45.0, 0.8)
+    times = np.arange(len(truth)) / RATE
+    seen = (times % 1.0) < 0.4
+    own = truth[:60] + rng.normal(0, 0.01, (60, 25, 3))
+    cons = truth[:60] + rng.normal(0, 0.005, (60, 25, 3))
+    weight = np.where(seen[:60, None], 1.0, 0.0) * np.ones((60, 25))
+    assert _window_fit(own, cons, weight, times[:60], 0.5, 50) is None
+    got = _window_fit(own, cons, weight, times[:60], 0.5, 50, by_count=True)
+    assert got is not None and len(got[2]) == 4
+    delta = move_as_pose(np.array([0.0, 0.0, 0.0, 0.025, -0.025, 0.0]), POSE[:3, 3])   # 3.5 cm
+    monitor = DriftMonitor(NAMES)
+    raised = []
+    for i, x in enumerate(truth):
+        obs = x[None].repeat(4, axis=0) + rng.normal(0, 0.01, (4, 25, 3))
+        q = np.ones((4, 25))
+        q[1] = 1.0 if seen[i] else 0.0
+        if times[i] >= 30.0:
+            obs[1] = transform_points(np.linalg.inv(delta), obs[1])
+        raised += [(times[i], a) for a in monitor.add(times[i], obs, q)]
+    assert [a.sensor for _, a in raised] == ["kinect_2"] and raised[0][0] - 30.0 <= 5.0, raised
