@@ -180,6 +180,18 @@ def jitter_mm(times: np.ndarray, est: np.ndarray, truth_motion) -> float:
     return 1e3 * float(np.median(moves)) if moves.size else float("nan")
 
 
+def head_jitter_mm(times: np.ndarray, heads: np.ndarray, truth_motion) -> tuple[float, float]:
+    """(median, 95th percentile) move, mm, of the displayed head's error between consecutive displayed frames: how much
+    the headset's viewpoint swims beyond the head's own motion (NaNs without two finite frames in a row)."""
+    ok = np.isfinite(heads).all(axis=1)
+    err = heads[ok] - truth_motion.at(times[ok])[:, HEAD]
+    consecutive = np.diff(np.flatnonzero(ok)) == 1
+    moves = np.linalg.norm(np.diff(err, axis=0), axis=-1)[consecutive]
+    if not moves.size:
+        return float("nan"), float("nan")
+    return 1e3 * float(np.median(moves)), 1e3 * float(np.percentile(moves, 95))
+
+
 def leg_without_take_offsets(times: np.ndarray, est: np.ndarray, truth_motion) -> float:
     """Leg angle error (degrees) of (T, 25, 3) estimates once each leg joint's own mean offset over the take, in the
     truth's segment frame, is taken away: an oracle no system has (it needs the truth), printed as a diagnostic of
@@ -486,6 +498,9 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
             out["extra"][f"{block} head"][name] = 100 * float(np.mean(err)) if err.size else float("nan")
     out["extra"]["step_ms"], out["extra"]["offline_xrt"] = rt["ms"], truth.duration / wall
     out["extra"]["jitter_mm"] = jitter_mm(shown, joints, truth)
+    for key, name in (("heads", "head_jitter_mm"), ("heads_imu", "head_imu_jitter_mm")):
+        disp, pose = head_at_display(rt, truth, since, key=key)
+        out["extra"][name] = head_jitter_mm(disp, pose[:, HEAD], truth)
     names, pos, st = single_sensors(session, view, grid)
     for k, name in enumerate(names):
         out["raw"][f"single {name}"] = metrics(grid, pos[k], truth)
@@ -544,7 +559,10 @@ def target_checks(result: dict) -> list[tuple[str, str, float, float, bool]]:
 def print_take(take: Take, result: dict) -> None:
     print(f"\n== {take.label()}  (real-time step {result['extra']['step_ms']:.2f} ms mean; offline "
           f"{result['extra']['offline_xrt']:.1f}x real time; avatar's still knees and ankles move "
-          f"{result['extra']['jitter_mm']:.1f} mm per displayed frame, median)")
+          f"{result['extra']['jitter_mm']:.1f} mm per displayed frame, median; the headset's viewpoint beyond the head's "
+          f"motion: {result['extra']['head_imu_jitter_mm'][0]:.1f} mm median, {result['extra']['head_imu_jitter_mm'][1]:.1f} mm "
+          f"95th percentile per frame with the IMU, {result['extra']['head_jitter_mm'][0]:.1f} / "
+          f"{result['extra']['head_jitter_mm'][1]:.1f} mm cameras only)")
     for block, title in (("raw", "raw (no reference system)"), ("jm", "joint model (fitted on the lab's calibration takes)")):
         rows = result[block]
         head = result['extra'][block + ' head']
@@ -606,6 +624,11 @@ def print_summary(results: list[tuple[Take, dict]], heading: str) -> None:
     v = np.array([r["extra"]["jitter_mm"] for _, r in results])
     print(f"  real time: the avatar's still knees and ankles move {np.nanmin(v):.1f}–{np.nanmax(v):.1f} mm per displayed frame "
           f"(median over takes {np.nanmedian(v):.1f}; diagnostic, not a target)")
+    for name, label in (("head_imu_jitter_mm", "with the IMU"), ("head_jitter_mm", "cameras only")):
+        med = np.array([r["extra"][name][0] for _, r in results])
+        p95 = np.array([r["extra"][name][1] for _, r in results])
+        print(f"  real time: the headset's viewpoint moves beyond the head's own motion {label}: median {np.nanmin(med):.1f}–"
+              f"{np.nanmax(med):.1f} mm per frame, 95th percentile {np.nanmin(p95):.1f}–{np.nanmax(p95):.1f} mm (diagnostic)")
     for block in ("raw", "jm"):
         for method in METHODS_FUSED:
             v = np.array([r["extra"][f"{block} leg without the take's offsets"][method] for _, r in results])
