@@ -148,7 +148,7 @@ def draw_calibration(model: Any, top: float, height: float, rects: dict | None =
 
 
 def _draw_walk_calibration(model: Any, rects: dict | None) -> None:
-    """`calibrate skeleton --all` on the session's last closed recording: its table, then Accept / Refuse when it passed."""
+    """`calibrate skeleton --all` on the session's last closed recording: Accept / Refuse when it passed, and its table."""
     walk = model.walk
     if walk.running:
         imgui.text_colored(GREY, f"placing every sensor from {walk.recording.name}…")
@@ -157,8 +157,7 @@ def _draw_walk_calibration(model: Any, rects: dict | None) -> None:
         _track(rects, "calibration_skeleton_all")
         if clicked:
             model.calibrate_all_from_walk()
-    _report(model.calibration_results.get("skeleton_all"), "every sensor: ")
-    if walk.pending is not None:
+    if walk.pending is not None:   # above its table, which is long (three lines a sensor): no scrolling to answer
         clicked = imgui.button("Accept the new calibration")
         _track(rects, "accept_skeleton_all")
         if clicked:
@@ -168,6 +167,7 @@ def _draw_walk_calibration(model: Any, rects: dict | None) -> None:
         _track(rects, "refuse_skeleton_all")
         if clicked:
             model.answer_walk_calibration(False)
+    _report(model.calibration_results.get("skeleton_all"), "every sensor: ")
 
 
 def _report(report: Any, prefix: str = "") -> None:

@@ -101,3 +101,34 @@ def test_a_recording_it_cannot_read_is_one_sentence(tmp_path):
     model.calibrate_all_from_walk()
     report = _finish(model, loop)
     assert not report.passed and report.error.startswith(path.name) and model.walk.pending is None
+
+
+@pytest.mark.requires_gl
+def test_the_panel_buttons_run_and_accept_it_through_imgui(gl_context, tmp_path, walk_xdf):
+    """The calibration panel's own buttons, clicked through ImGui's input: the step's button, then Accept."""
+    from app.config import parse_config
+    from app.ui.overlay import UiOverlay
+    from app.views import OffscreenViews, make_scene_views
+    from tests.app.test_ui_offscreen import SIZE, _click
+
+    rig, folder, model, _, _ = _session(tmp_path)
+    path = folder.new_file("recording")
+    shutil.copy(walk_xdf, path)
+    model.recordings.append(path)
+    ui = UiOverlay(gl_context)
+    try:
+        config = parse_config({"render": {"msaa": 0, "shadow_map_size": 512}})
+        views = OffscreenViews(gl_context, make_scene_views(gl_context, config, rig.clock, headset=True, eye_size=(240, 270)),
+                               (480, 270), SIZE, ui=ui)
+        loop = MainLoop(rig, views, model)
+        loop.step()
+        assert "calibration_skeleton_all" in ui.rects and "accept_skeleton_all" not in ui.rects
+        _click(ui, model, views.operator_fbo, "calibration_skeleton_all")
+        assert model.walk.running or "skeleton_all" in model.calibration_results
+        _finish(model, loop)
+        loop.step()   # drawn with the report: Accept / Refuse offered
+        assert model.walk.pending is not None and "accept_skeleton_all" in ui.rects
+        _click(ui, model, views.operator_fbo, "accept_skeleton_all")
+        assert (folder.path / "calibration_walk.toml").exists() and model.walk.pending is None
+    finally:
+        ui.release()
