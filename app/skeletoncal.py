@@ -316,18 +316,24 @@ class WalkCalibration:
     def accept(self, rig, path: Path) -> str:
         """Apply the pending calibration: the fusion takes every camera's new pose, ``rig.calibration`` too (its robot and
         headset entries are kept but belong to the old world), the drift monitor starts anew on the new poses
-        (``app.drift.attach``), and the calibration is written to ``path``.  Returns the sentence for the marker."""
+        (``app.drift.attach``), and the calibration is written to ``path``.  Returns the sentence for the marker.
+        CalibrationError, and nothing applied, when the walk did not place every sensor the session fuses."""
         from dataclasses import replace
 
         from app.drift import attach
         from calibration.files import save_calibration
+        from tracking.errors import CalibrationError
 
         report, self.pending = self.pending, None
         if report is None:
-            raise ValueError("no passed calibration of every sensor to accept")
+            raise CalibrationError("no passed calibration of every sensor to accept")
         new = {c.name: c for c in report.calibration.cameras}
-        for cam in new.values():
-            rig.fusion.replace_camera(cam)
+        missing = [c.name for c in rig.calibration.cameras if c.name not in new]
+        if missing:   # a sensor left in the old world would disagree with the others by the change of world
+            raise CalibrationError(f"not applied: the walk did not place {', '.join(missing)} (its stream is not in "
+                                   f"{self.recording.name}); record a walk with every sensor streaming")
+        for cam in rig.calibration.cameras:   # a stream the session does not fuse is only in the written file
+            rig.fusion.replace_camera(new[cam.name])
         rig.calibration = replace(rig.calibration, cameras=tuple(new.get(c.name, c) for c in rig.calibration.cameras))
         old = getattr(rig.fusion, "drift", None)
         if old is not None:

@@ -322,7 +322,14 @@ class OperatorModel:
             self.walk.refuse()
             self.add_marker("calibration skeleton --all refused by the operator")
             return
-        text = self.walk.accept(self.rig, self.session.new_file("calibration_walk.toml"))
+        from tracking.errors import RehabvrError
+
+        try:
+            text = self.walk.accept(self.rig, self.session.new_file("calibration_walk.toml"))
+        except RehabvrError as exc:
+            self.notices.append(str(exc))
+            self.add_marker(f"calibration skeleton --all {exc}")
+            return
         self._to_world.clear()   # the raw skeletons are drawn with the new poses from now on
         self.notices.append(text)
         self.add_marker(f"calibration skeleton --all accepted: {text}")

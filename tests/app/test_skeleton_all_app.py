@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import shutil
 from concurrent.futures import wait
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -78,9 +79,16 @@ def test_the_window_runs_the_cli_step_on_the_recording_and_applies_it_only_when_
     assert model.walk.pending is None and not list(folder.path.glob("calibration_walk*.toml"))
     assert all(np.array_equal(rig.calibration.camera(n).T_world_camera, t) for n, t in before.items())
     assert rig.fusion.drift is live and model.markers[-1][1] == "calibration skeleton --all refused by the operator"
-    # run again and accepted: the fusion, the rig and a new drift monitor take the new poses, the file is written
+    # run again; a result without one of the session's sensors is not applied (it would stay in the old world)
     model.calibrate_all_from_walk()
     report = _finish(model, loop)
+    model.walk.pending = replace(report, calibration=replace(report.calibration, cameras=report.calibration.cameras[:3]))
+    model.answer_walk_calibration(True)
+    assert "did not place kinect_4" in model.notices[-1] and not list(folder.path.glob("calibration_walk*.toml"))
+    assert all(np.array_equal(rig.calibration.camera(n).T_world_camera, t) for n, t in before.items())
+    assert rig.fusion.drift is live and model.walk.pending is None
+    # accepted: the fusion, the rig and a new drift monitor take the new poses, the file is written
+    model.walk.pending = report
     model.answer_walk_calibration(True)
     written = load_calibration(folder.path / "calibration_walk.toml")
     for cam in report.calibration.cameras:
