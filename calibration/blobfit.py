@@ -20,14 +20,11 @@ ignored: a few hundredths of a pixel at r = 3 px, and the same all round, so
 it does not move the centre).  No library fits a clipped disc, hence this
 module.  The blob's interior, one pixel in from its outline, is left out: a
 saturated Kinect v2 marker can read dark in its centre (hollow), which says
-nothing about where its edge is.  The disc's edge is a step blurred by a
-Gaussian of ``EDGE_BLUR_PX``: a real marker's edge pixels dim toward the
-sphere's limb and the lens softens the step, and a sharp edge fitted to them
-placed the tuning labs' blobs 0.082 px RMS from the truth, the blurred one
-0.063 px.  Limits: when no edge pixel is left unsaturated (a very bright
-marker, A ≳ 20) every centre in a small cell fits equally well, and the fit is
-then good to ≈ 0.05 px RMS on a sharp-edged disc, not better; the limb's real
-profile is not a Gaussian.  Pixels (u, v), image rows = v.
+nothing about where its edge is.  Limits: when no edge pixel is left
+unsaturated (a very bright marker, A ≳ 20) every centre in a small cell fits
+equally well, and the fit is then good to ≈ 0.03 px RMS, not better; a real
+marker's edge pixels also dim toward the sphere's limb, which a uniform disc
+does not model.  Pixels (u, v), image rows = v.
 """
 
 from __future__ import annotations
@@ -46,12 +43,6 @@ BRIGHTNESS = (0.5, 1000.0)
 START_BRIGHTNESS = (1.5, 4.0, 15.0, 60.0)
 #: Cost evaluations per start.
 MAX_EVALUATIONS = 100
-#: σ of the Gaussian blur of the disc's edge, pixels: the lens and the sphere's dimming limb soften it (a sharp edge fits
-#: a real marker's outer pixels worse).  0.3 px was chosen on the tuning labs (seeds 0-3, 11, 12).
-EDGE_BLUR_PX = 0.3
-#: Gauss-Hermite nodes and weights (probabilists', normalised) that average the pixel's covered area over that blur.
-_BLUR_NODES, _BLUR_WEIGHTS = np.polynomial.hermite_e.hermegauss(5)
-_BLUR_WEIGHTS = _BLUR_WEIGHTS / np.sqrt(2.0 * np.pi)
 
 
 def square_inside(s: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,17 +63,12 @@ def square_inside(s: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> tuple[np.nda
 
 
 def disc_cover(u: np.ndarray, v: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Share of each pixel (centres ``u``, ``v``) inside the disc of ``centre`` (2,) and ``radius``, pixels, its edge
-    blurred by ``EDGE_BLUR_PX``, and its (N, 3) derivatives with respect to (u_c, v_c, radius) (the tangent line's
-    turning left out)."""
+    """Share of each pixel (centres ``u``, ``v``) inside the disc of ``centre`` (2,) and ``radius``, pixels, and its
+    (N, 3) derivatives with respect to (u_c, v_c, radius) (the tangent line's turning left out)."""
     du, dv = u - centre[0], v - centre[1]
     d = np.maximum(np.hypot(du, dv), 1e-9)
     nx, ny = du / d, dv / d
-    area, slope = np.zeros_like(d), np.zeros_like(d)
-    # the edge blurred: the covered area averaged over the edge's position, s + σ x with x ~ N(0, 1)
-    for x, w in zip(_BLUR_NODES, _BLUR_WEIGHTS):
-        a, sl = square_inside(radius - d + EDGE_BLUR_PX * x, nx, ny)
-        area, slope = area + w * a, slope + w * sl
+    area, slope = square_inside(radius - d, nx, ny)
     # s = r − |p − c|: ∂s/∂c = n, ∂s/∂r = 1
     return area, slope[:, None] * np.stack([nx, ny, np.ones_like(nx)], axis=1)
 

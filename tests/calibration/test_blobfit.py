@@ -1,9 +1,7 @@
 import cv2
 import numpy as np
 import pytest
-from scipy.stats import norm
 
-import calibration.blobfit as blobfit
 from calibration.blobfit import disc_cover, fit_disc_centre, square_inside
 from calibration.markers import _weighted_centre
 
@@ -11,17 +9,16 @@ FULL_SCALE = 65535.0
 SUB = 24  # sub-samples per pixel side of the reference rendering
 
 
-def _render(centre, radius, brightness, shape=(30, 30), hollow=0.0, background=800.0, rng=None, blur=0.0):
+def _render(centre, radius, brightness, shape=(30, 30), hollow=0.0, background=800.0, rng=None):
     """A uniformly bright disc integrated over each pixel by SUB × SUB sub-samples, clipped at the full scale;
-    ``hollow`` pixels of radius around the centre read dark (a saturated Kinect marker); ``blur`` > 0 softens its
-    edge by a Gaussian of that σ, pixels."""
+    ``hollow`` pixels of radius around the centre read dark (a saturated Kinect marker)."""
     h, w = shape
     s = (np.arange(SUB) + 0.5) / SUB - 0.5
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     su = uu[..., None, None] + s[None, None, None, :]
     sv = vv[..., None, None] + s[None, None, :, None]
     d = np.hypot(su - centre[0], sv - centre[1])
-    cover = (d <= radius).mean(axis=(2, 3)) if blur <= 0 else norm.cdf((radius - d) / blur).mean(axis=(2, 3))
+    cover = (d <= radius).mean(axis=(2, 3))
     image = background + brightness * cover
     if hollow > 0:
         image[np.hypot(uu - centre[0], vv - centre[1]) < hollow] = 0.0
@@ -48,12 +45,11 @@ def test_square_inside_is_the_area_of_the_cut_square():
     assert disc_cover(np.array([20.0]), np.array([10.0]), np.array([10.2, 9.9]), 3.0)[0][0] == 0.0
 
 
-@pytest.mark.parametrize(("brightness", "hollow", "limit"), [(3.0, 0.0, 0.02), (20.0, 0.0, 0.05), (20.0, 1.5, 0.05)])
+@pytest.mark.parametrize(("brightness", "hollow", "limit"), [(3.0, 0.0, 0.02), (20.0, 0.0, 0.045), (20.0, 1.5, 0.045)])
 def test_a_saturated_disc_is_centred_far_better_than_by_its_centroid(brightness, hollow, limit):
     """A marker's return far above the full scale saturates every pixel it touches much: the weighted centroid is left
     with the pixel grid's quantisation; the clipped-disc fit reads the unsaturated edge pixels (at 20× the full scale
-    hardly any are left, and a hollow centre takes some of the edge away).  These discs have sharp edges; the fit
-    assumes an edge blurred by EDGE_BLUR_PX, which costs 0.004 -> 0.008 px at 3x and 0.034 -> 0.046 px at 20x here."""
+    hardly any are left, and a hollow centre takes some of the edge away)."""
     rng = np.random.default_rng(5)
     fit_err, centroid_err = [], []
     for _ in range(30):
@@ -81,22 +77,3 @@ def test_a_neighbouring_blob_and_a_flat_patch_do_not_move_the_fit():
     flat = np.full((20, 20), 500, dtype=np.uint16)
     box = np.array([[[5, 5]], [[5, 8]], [[8, 8]], [[8, 5]]], dtype=np.int32)
     assert np.array_equal(fit_disc_centre(flat, box, np.array([6.5, 6.5])), [6.5, 6.5])
-
-
-def test_a_disc_with_a_soft_edge_is_centred_better_with_the_edge_blur_modelled(monkeypatch):
-    """A marker's edge is not a sharp step (the limb dims, the lens blurs): fitted with a sharp edge, the soft edge
-    pixels of a half-saturated disc pull its centre; modelled, they do not."""
-    def rms(edge_blur):
-        monkeypatch.setattr(blobfit, "EDGE_BLUR_PX", edge_blur)
-        rng = np.random.default_rng(9)
-        err = []
-        for _ in range(30):
-            centre = np.array([15.0, 14.0]) + rng.uniform(-0.5, 0.5, size=2)
-            image = _render(centre, rng.uniform(2.5, 3.5), 3.0 * FULL_SCALE, rng=rng, blur=0.3)
-            contour = _contour(image)
-            err.append(np.hypot(*(fit_disc_centre(image, contour, _weighted_centre(image, contour, np.array([15.0, 14.0]))) - centre)))
-        return float(np.sqrt(np.mean(np.square(err))))
-
-    sharp, modelled = rms(0.0), rms(0.3)
-    print(f"sharp-edge model {sharp:.4f} px RMS, blurred-edge model {modelled:.4f} px")
-    assert modelled < 0.6 * sharp
