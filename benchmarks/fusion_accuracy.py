@@ -327,8 +327,11 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
         if value is not None:
             heads[n] = value
         if yaw_set:
-            aided = estimator.inertial_head(float(display + smoother_imu.lag()), fusion.head_line())
-            if aided is not None and not fused.coasting[HEAD]:
+            ask = float(display + smoother_imu.lag())
+            aided = estimator.inertial_head(ask, fusion.head_line())
+            if aided is None:   # as app.loop: without the IMU's share, the cameras' line to the asked time
+                aided, _ = fusion.head_at(ask)
+            if not fused.coasting[HEAD] and np.isfinite(aided).all():
                 smoother_imu.add(float(display), aided)
             value = smoother_imu.value()
             if value is not None:

@@ -170,8 +170,13 @@ class HeadPoseEstimator:
     def inertial_head(self, display_time: float, line: tuple[np.ndarray, np.ndarray, float, float] | None) -> np.ndarray | None:
         """The Head joint (3,) world m at ``display_time`` from the cameras' line (p_c, v, t_c, t_max;
         ``RealtimeFusion.head_line``) plus what the accelerometer measured since t_c (``inertial.InertialAid``); None
-        when it cannot help (no line, setting off, no recent IMU samples): the caller keeps the line alone."""
-        if line is None or not self.settings.inertial_position or self.needs_yaw_calibration or not self.inertial.ok(display_time):
+        when it cannot help (no line, setting off, no recent IMU samples): the caller keeps the line alone.
+
+        The caller asks ``position_lag_s`` past the frame's display time (the position average then lands on it), so
+        the IMU's freshness is judged at the display time itself: judged at the asked time, a position window of
+        0.1 s (lag 0.05 s) turned the aid off for good and left the head 54 ms late on the tuning takes."""
+        fresh = self.inertial.ok(display_time - self.position_lag_s)
+        if line is None or not self.settings.inertial_position or self.needs_yaw_calibration or not fresh:
             return None   # (after a reconnection the world yaw of the accelerations is unknown until the headset step)
         p_c, v, t_c, t_max = line
         t = min(display_time, t_max)

@@ -132,3 +132,23 @@ def test_a_head_turning_in_place_stays_in_place_with_the_lever_correction():
     fixed = shown + aid.lever(t_c, t_d, rot(t_d), r)
     assert np.linalg.norm(shown) > 0.01                                 # the IMU's swing, taken for the joint's
     assert np.linalg.norm(fixed) < 0.003, fixed
+
+
+def test_a_longer_position_window_keeps_the_aid():
+    """The loop asks for the Head ``position_lag_s`` past the display time; the IMU's freshness is judged at the display
+    time, so a position window of 0.1 s (0.05 s ahead) keeps the accelerometer's share instead of dropping it."""
+    from tracking.headset.settings import HeadsetSettings
+
+    est = HeadPoseEstimator(settings=HeadsetSettings(position_window_s=0.1))
+    est.set_yaw_offset(0.0)
+    now = 2.0
+    for k in range(2000):                                          # 1 kHz up to now
+        est.inertial.add(k * 0.001, np.array([0.0, 0.0, GRAVITY_M_S2]), np.eye(3))
+    for k in range(40):                                            # the loop's averaged Head, 75 Hz up to now
+        est.update_head(now - 0.5 + k / 75.0, np.array([0.0, 0.0, 1.6]))
+    lag = est.position_lag_s
+    assert 0.04 < lag < 0.06
+    display = now + 1 / 75.0
+    line = (np.array([0.0, 0.0, 1.6]), np.zeros(3), display - 0.15, display + 1.0)
+    assert est.inertial_head(display + lag, line) is not None
+    assert est.inertial_head(display + 0.2, line) is None            # an IMU that stopped 0.2 s ago does not help
