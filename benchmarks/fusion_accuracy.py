@@ -502,8 +502,8 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     out["extra"]["step_ms"], out["extra"]["offline_xrt"] = rt["ms"], truth.duration / wall
     out["extra"]["jitter_mm"] = jitter_mm(shown, joints, truth)
     for key, name in (("heads", "head_jitter_mm"), ("heads_imu", "head_imu_jitter_mm")):
-        disp, pose = head_at_display(rt, truth, since, key=key)
-        out["extra"][name] = head_jitter_mm(disp, pose[:, HEAD], truth)
+        # every displayed frame, NaN ones included: a frame without a head breaks the run of consecutive frames
+        out["extra"][name] = head_jitter_mm(shown, rt[key][keep], truth)
     names, pos, st = single_sensors(session, view, grid)
     for k, name in enumerate(names):
         out["raw"][f"single {name}"] = metrics(grid, pos[k], truth)

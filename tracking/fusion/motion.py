@@ -23,6 +23,7 @@ World metres, seconds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -123,25 +124,22 @@ class MotionModel:
         return np.array([self.coast_after, self.velocity_drift, self.smoothing, self.coast_decay, self.bone_precision, MIN_STEP_S,
                          self.sigmas_per_max_move, float(s.adaptive_noise), s.adaptive_gain])
 
+    @cached_property
     def speed_floor(self) -> np.ndarray:
         """(J,) m/s: the adaptive speed's floor per joint: ``min_speed`` for limbs and extremities, v_max (no
         adaptation) for the trunk and the head.  The head's display-time line is fitted on its estimates, and a
         trunk filter slowed to its recent speed lags a sudden lean: on the tuning takes the head at display was
-        0.12–0.15 cm worse with the trunk adaptive (3.98 → 4.13 cm lifting), and the trunk's estimate hardly trembled."""
-        cached = self.__dict__.get("_floor")            # (computed once: the numpy step asks every step)
-        if cached is None:
-            if self.v_max.size % len(JOINT_NAMES):
-                cached = np.asarray(self.v_max, dtype=np.float64).copy()
-            else:
-                trunk = np.tile(np.isin(JOINT_NAMES, TRUNK_JOINTS), self.v_max.size // len(JOINT_NAMES))
-                cached = np.where(trunk, self.v_max, np.minimum(self.settings.min_speed, self.v_max)).astype(np.float64)
-            object.__setattr__(self, "_floor", cached)
-        return cached
+        0.12–0.15 cm worse with the trunk adaptive (3.98 → 4.13 cm lifting), and the trunk's estimate hardly trembled.
+        (Computed once per model: the numpy step asks every step.)"""
+        if self.v_max.size % len(JOINT_NAMES):
+            return np.asarray(self.v_max, dtype=np.float64).copy()
+        trunk = np.tile(np.isin(JOINT_NAMES, TRUNK_JOINTS), self.v_max.size // len(JOINT_NAMES))
+        return np.where(trunk, self.v_max, np.minimum(self.settings.min_speed, self.v_max)).astype(np.float64)
 
     # ------------------------------------------------------------------ transition
     def sigma(self, dt: float, recent_speed: np.ndarray | None = None) -> np.ndarray:
         """(J,) transition σ of one real-time step of ``dt`` s, m (``transition_sigma``; adaptive when configured)."""
-        return transition_sigma(dt, self.v_max, recent_speed, self.settings, self.sigmas_per_max_move, self.speed_floor())
+        return transition_sigma(dt, self.v_max, recent_speed, self.settings, self.sigmas_per_max_move, self.speed_floor)
 
     def sigma_per_second(self) -> np.ndarray:
         """(J,) σ of a 1 s step, m; the offline wavefront multiplies it by each grid step: σ = (v_max / 3) · dt."""

@@ -213,7 +213,6 @@ class RealtimeFusion:
         #: The step's book-keeping runs compiled (stepkernels) for the Gaussian likelihood and systematic resampling.
         self._compiled = (kernels.HAVE_NUMBA and st.likelihood == "gaussian" and st.resampling == "systematic")
         self._motion_params = self.motion.kernel_params()
-        self._speed_floor = self.motion.speed_floor()
         self._parent_of = np.array(PARENT, dtype=np.int64)   # (a writable copy: numba types read-only arrays apart)
         self._bone_parents, self._bone_children = np.array(BONE_PARENTS, dtype=np.int64), np.array(BONE_CHILDREN, dtype=np.int64)
         self._no_lengths = np.full(N_JOINTS, np.nan)
@@ -492,14 +491,15 @@ class RealtimeFusion:
                 q = q * self.drift.weights(names)[:, None]
         # the prior (prediction.described_time): per-axis variance, m² (the spread is a 3-D RMS), and how far in time
         # the drift carries it, κ Δt (none while coasting)
-        # (with the adaptive noise the transition σ follows each joint's recent speed, as the step's own)
+        # (with the adaptive noise the transition σ follows each joint's recent speed: the step's own σ, computed once)
         speed = np.linalg.norm(self._velocity, axis=1) if self.motion.settings.adaptive_noise else None
-        prior_variance = self._sigma**2 / 3.0 + self.motion.sigma(dt, speed) ** 2
+        sig = self.motion.sigma(dt, speed)
+        prior_variance = self._sigma**2 / 3.0 + sig**2
         advance = np.where(self.motion.coasting(t, self._last_observed), 0.0, self.motion.velocity_drift * dt)
         if self._compiled:
             est, sigma, coasting, observed, quality, bones_added = self._advance_compiled(t, dt, obs, q)
         else:
-            est, sigma, coasting, observed, quality, bones_added = self._advance(t, dt, obs, q)
+            est, sigma, coasting, observed, quality, bones_added = self._advance(t, dt, obs, q, sig)
         if self.bones is None and s.online_bones and not bones_added:
             self.online_bones.add(est, observed & ~coasting)
         if names:
@@ -522,9 +522,10 @@ class RealtimeFusion:
             self.predictor.add(t, self._described, out)
         return self.last
 
-    def _advance(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The filter step with numpy: (estimate (25, 3), sigma (25,), coasting (25,), observed (25,), quality (25,), False —
-        the online bone lengths not yet updated); updates the particles, the coasting clock and the velocities."""
+    def _advance(self, t: float, dt: float, obs: np.ndarray, q: np.ndarray, sig: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The filter step with numpy, with the step's transition σ ``sig`` (25,) m (``MotionModel.sigma``): (estimate
+        (25, 3), sigma (25,), coasting (25,), observed (25,), quality (25,), False — the online bone lengths not yet
+        updated); updates the particles, the coasting clock and the velocities."""
         s = self.settings
         q = np.where(q >= s.min_quality, q, 0.0)
         if len(obs):
@@ -536,8 +537,6 @@ class RealtimeFusion:
         motion = self.motion
         prev = self._estimate.copy()
         drift = motion.drift(self._velocity, dt, motion.coasting(t, self._last_observed))
-        speed = np.linalg.norm(self._velocity, axis=1) if motion.settings.adaptive_noise else None   # (only the adaptive noise reads it)
-        sig = motion.sigma(dt, speed)
         parent = None
         lengths = self.bone_lengths_per_joint()
         if s.bone_constraint and np.isfinite(lengths).any():
@@ -577,7 +576,7 @@ class RealtimeFusion:
                 np.ascontiguousarray(obs, dtype=np.float64).reshape(k, N_JOINTS, 3), np.ascontiguousarray(q, dtype=np.float64).reshape(k, N_JOINTS),
                 s.min_quality, self._estimate, self._velocity, self._last_observed, bank.initialised,
                 self._no_lengths if online else np.ascontiguousarray(self.bone_lengths_per_joint(), dtype=np.float64), s.bone_constraint,
-                self._parent_of, self.motion.v_max, self._speed_floor, t, dt, self._last_step is not None, self._motion_params, s.observation_sigma, bank.x,
+                self._parent_of, self.motion.v_max, self.motion.speed_floor, t, dt, self._last_step is not None, self._motion_params, s.observation_sigma, bank.x,
                 bank.logw, pool, offsets, s.ess_threshold * bank.n_particles, uniforms, s.estimate == "max_weight",
                 est, sigma, coasting, quality, online, bones.sum, bones.count, s.online_bones_after, self._bone_parents, self._bone_children)
             bank.kernel_stepped(any_resampled)
@@ -599,7 +598,7 @@ class RealtimeFusion:
         drift, kmean, par = np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3)), np.zeros((N_JOINTS, 3))
         live = np.zeros(N_JOINTS, dtype=bool)
         stepkernels.prepare(self._estimate, self._velocity, self._last_observed, bank.initialised, lengths, mean, total,
-                            self._parent_of, self.motion.v_max, self._speed_floor, t, dt, use_parent, self._motion_params, s.observation_sigma,
+                            self._parent_of, self.motion.v_max, self.motion.speed_floor, t, dt, use_parent, self._motion_params, s.observation_sigma,
                             sig, drift, kmean, a, par, lng, b, live)
         k_est, k_spread, _ = bank.step_prepared(sig, drift, kmean, a, par, lng, b, live)
         est, sigma, coasting = np.zeros((N_JOINTS, 3)), np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool)

@@ -73,7 +73,7 @@ def test_motion_model_reads_the_settings_and_the_three_sigma_rule():
                       "coast_decay": motion.COAST_DECAY, "bone_precision": 1 / (2 * S.bone_sigma ** 2), "min_step": motion.MIN_STEP_S,
                       "sigmas_per_max_move": motion.SIGMAS_PER_MAX_MOVE, "adaptive": float(S.adaptive_noise),
                       "adaptive_gain": S.adaptive_gain}
-    floor = rt.speed_floor()                                              # the trunk and head are never slowed
+    floor = rt.speed_floor                                                # the trunk and head are never slowed
     assert floor[head] == S.max_speed_trunk and floor[hand] == S.min_speed
     speed = np.zeros(25)
     np.testing.assert_allclose(rt.sigma(0.03, speed)[[head, hand]], np.array([S.max_speed_trunk, S.min_speed]) * 0.01)
