@@ -52,7 +52,7 @@ def combine(obs, q_raw, min_quality, q, mean, total, quality):
 def prepare(estimate, velocity, last_observed, initialised, lengths, mean, total, parent_of, v_max, floor, t, dt, use_parent, motion,
             obs_sigma, sig, drift, kmean, a, par, lng, b, live):
     """The particle kernel's inputs, as ``RealtimeFusion.step`` and ``ParticleBank.fused_step`` build them (Gaussian
-    likelihood, fixed transition noise).
+    likelihood; the transition σ fixed, or following each joint's recent speed when ``motion`` says adaptive).
 
     estimate, velocity (J, 3) previous fused pose (world m) and velocity (m/s);  last_observed (J,) s;
     initialised (J,) bool;  lengths (J,) m bone lengths (NaN unknown);  mean (J, 3), total (J,) from ``combine``;
