@@ -71,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
     network = config.network
     # the recorder is there from the first connection: a stream's samples pulled while waiting for the others are kept
     recorder = SessionRecorder(out, config.recording, header={"recorded_by": "rehabvr record"})
-    start = None          # the duration counts from the first sample (a node may still be starting its source)
+    # The duration counts from when the --streams wanted have each delivered a sample: a node may still be starting
+    # its source, and a stream found is not yet a stream that delivers (its inlet's feed starts after open_stream
+    # returns, sccn/liblsl#176).  If they have not all delivered --wait s after recording began, the duration starts
+    # from what has, and the summary names the silent ones.
+    start = None
     stopped = "the duration was reached"
     with LiveIngest(Calibration(), network, recorder=recorder) as ingest:
         try:
@@ -84,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
                                   f"{args.wait:g} s, {args.streams} wanted (are the sensor nodes running, on this LSL "
                                   f"network?); {out} not written")
             print(f"rehabvr record: recording {found} stream{'s' if found != 1 else ''} to {out}"
-                  + (f" for {args.duration:g} s from the first sample" if args.duration else " until Ctrl-C"), flush=True)
+                  + (f" for {args.duration:g} s, counted once {args.streams} deliver{'s' if args.streams == 1 else ''}"
+                     if args.duration else " until Ctrl-C"), flush=True)
             attached = last_status = time.monotonic()
             while True:
                 ingest.poll()              # (hands out decoded frames, which nothing here needs: the raw samples are kept)
@@ -92,11 +97,13 @@ def run(args: argparse.Namespace) -> int:
                 if recorder.error is not None:
                     stopped = f"writing failed: {recorder.error}"
                     break
-                if start is None and any(s.samples for s in ingest.stats().values()):
-                    start = now
-                if start is None and now - attached > args.wait:
-                    stopped = f"no sample came in {args.wait:g} s"
-                    break
+                if start is None:
+                    delivering = sum(1 for s in ingest.stats().values() if s.samples)
+                    if delivering >= args.streams or (delivering and now - attached > args.wait):
+                        start = now
+                    elif now - attached > args.wait:
+                        stopped = f"no sample came in {args.wait:g} s"
+                        break
                 if start is not None and args.duration is not None and now - start >= args.duration:
                     break
                 if now - last_status >= STATUS_EVERY_S:

@@ -1,5 +1,8 @@
 """Sensor node: stream headers (ours and the exact LSL-KinectV2 client), pacing, sources and CLI errors."""
 
+import os
+import subprocess
+import sys
 import time
 import uuid
 
@@ -209,11 +212,45 @@ def test_cli_replays_recordings(kind, tmp_path, capsys):
     assert f"sent {sent} samples ({sent} bodies)" in out
 
 
-def test_private_loopback_config_only_moves_the_port_range(tmp_path):
+def test_private_loopback_config_moves_the_port_range_and_the_session(tmp_path):
     from app.lslconfig import LOOPBACK_CONFIG
     from tracking.sources.lslcfg import PRIVATE_PORT_RANGE, private_loopback_config
 
     text = private_loopback_config(tmp_path, slot=2).read_text()
     assert f"PortRange = {PRIVATE_PORT_RANGE}" in text and text.count("PortRange") == 1 and text.count("BasePort") == 1
-    keep = [ln for ln in LOOPBACK_CONFIG.read_text().splitlines() if not ln.startswith(("BasePort", "PortRange"))]
+    # the multicast query reaches every outlet on the machine whatever its port range: only the session keeps them apart
+    sessions = [ln for ln in text.splitlines() if ln.startswith("SessionID")]
+    assert len(sessions) == 1 and sessions[0].startswith("SessionID = rehabvr-private-2-")
+    assert sessions[0] in private_loopback_config(tmp_path, slot=2).read_text().splitlines()   # one folder, one session
+    (tmp_path / "other").mkdir()
+    assert sessions[0] not in private_loopback_config(tmp_path / "other", slot=2).read_text().splitlines()
+    keep = [ln for ln in LOOPBACK_CONFIG.read_text().splitlines() if not ln.startswith(("BasePort", "PortRange", "SessionID"))]
     assert all(ln in text.splitlines() for ln in keep)  # every loopback-only setting is still there
+
+
+def test_a_private_config_does_not_see_the_default_sessions_streams(tmp_path):
+    """The cross-talk that made ``rehabvr record`` in test_record take test_scale's streams.  A resolver with no outlet
+    of its own sends its query to 127.0.0.1 on the one MulticastPort, where the outlet bound last answers, whatever
+    its port range; the private config's own session is what keeps that outlet out.  Each side is a child process
+    (liblsl reads its config once per process): an outlet of the private config, then one of the default loopback
+    config, then the resolver, which must find the first and not the second."""
+    from tracking.sources.lslcfg import private_loopback_config
+
+    name = f"iso-{uuid.uuid4().hex[:8]}"
+    private = dict(os.environ, LSLAPICFG=str(private_loopback_config(tmp_path)))
+    publish = ("import pylsl, sys, time; o = pylsl.StreamOutlet(pylsl.StreamInfo(sys.argv[1], 'MoCap', 1, 30, 'float32', "
+               "sys.argv[1])); print('up', flush=True); time.sleep(30)")
+    resolve = "import pylsl, sys; print(sorted(s.name() for s in pylsl.resolve_streams(2.0) if s.name().startswith(sys.argv[1])))"
+    outlets = []
+    try:
+        for suffix, env in (("-own", private), ("-other", os.environ)):
+            outlets.append(subprocess.Popen([sys.executable, "-c", publish, name + suffix], env=env, stdout=subprocess.PIPE,
+                                            stderr=subprocess.DEVNULL, text=True))
+            assert outlets[-1].stdout.readline().strip() == "up"
+        seen = subprocess.run([sys.executable, "-c", resolve, name], env=private, capture_output=True, text=True, timeout=60)
+    finally:
+        for p in outlets:
+            p.kill()
+            p.wait(timeout=20)
+    assert seen.returncode == 0, seen.stderr[-2000:]
+    assert seen.stdout.strip() == str([f"{name}-own"]), seen.stdout
