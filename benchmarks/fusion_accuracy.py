@@ -276,7 +276,9 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     returns : ticks (N,), joints (N, 25, 3) predicted to the display times, held (N, 25, 3) the last step's output as it is
     (shown at the display time without the prediction),
     described (N, 25) the instant each joint of ``held`` describes (``RealtimeFusion.described``), display times (N,),
-    heads (N, 3) at display, ms per step; with ``imu``, also heads_imu (N, 3): the same with the headset
+    heads (N, 3) at display, ms per step, stamps (S,) and recorded (S, 25, 3): each step's pose as a session recording
+    keeps it, stamped with the instant it describes (``FusedSkeleton.describes``, ``SessionRecorder.record_fused``);
+    with ``imu``, also heads_imu (N, 3): the same with the headset
     accelerometer's share added (``HeadPoseEstimator.inertial_head``, fed ``headset_reports`` as they arrive; the
     yaw offset θ0 set from the truth's first second, as the headset step would)
     """
@@ -296,6 +298,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     reports = headset_reports(session.truth, seed) if imu else []
     estimator, smoother_imu, r, yaw_set = HeadPoseEstimator(), MovingAverage3(HeadsetSettings().position_window_s), 0, False
     i, last_step, spent, steps = 0, -np.inf, 0.0, 0
+    stamps, recorded, last_stamp = [], [], -np.inf
     for n, t in enumerate(ticks):
         new = False
         while i < len(items) and items[i][0] <= t:
@@ -314,6 +317,10 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             spent += time.perf_counter() - t0
             steps += 1
             last_step = t
+            last_stamp = max(fused.describes, last_stamp)      # as the recorder keeps its stamps in order
+            if not stamps or last_stamp > stamps[-1]:         # (a stamp held back to the previous one: judged once)
+                stamps.append(last_stamp)
+                recorded.append(fused.positions)
         if fusion.last is None:
             continue
         display = t + 1.0 / LOOP_HZ
@@ -337,7 +344,8 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
             if value is not None:
                 heads_imu[n] = value
     return {"ticks": ticks, "joints": joints, "held": held, "described": described, "display": ticks + 1.0 / LOOP_HZ, "heads": heads,
-            "heads_imu": heads_imu, "ms": 1e3 * spent / max(steps, 1)}
+            "heads_imu": heads_imu, "ms": 1e3 * spent / max(steps, 1), "stamps": np.array(stamps),
+            "recorded": np.array(recorded).reshape(-1, N_JOINTS, 3)}
 
 
 def _yaw_offset(R_earth_head: np.ndarray, truth, t: float) -> float:
@@ -449,7 +457,10 @@ def fit_lab(lab: int, settings: FusionSettings, particles: int, duration: float)
 
 # ---------------------------------------------------------------- one take
 
-METHODS_FUSED = ("real time", "offline")
+#: "real time": the avatar's pose at its display time (a sensor latency and a frame after the frames it comes from,
+#: carried there by the display prediction); "real time, recorded": the same fusion's steps as a session recording
+#: keeps them, each at the instant it describes (what an analysis of the recorded real-time skeleton sees).
+METHODS_FUSED = ("real time", "real time, recorded", "offline")
 
 
 def head_at_display(rt: dict, truth, since: float, shift: np.ndarray | None = None, key: str = "heads") -> tuple[np.ndarray, np.ndarray]:
@@ -481,10 +492,13 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
     keep = (rt["ticks"] >= since) & (rt["display"] <= truth.times[-1])
     # each tick's pose is shown at its display time (tick + one frame): both real-time outputs are judged then
     shown, joints, held = rt["display"][keep], rt["joints"][keep], rt["held"][keep]
+    inside = (rt["stamps"] >= since) & (rt["stamps"] <= truth.times[-1])
+    stamps, recorded = rt["stamps"][inside], rt["recorded"][inside]
     for block, jm in (("raw", None), ("jm", model)):
         fix = (lambda p: p) if jm is None else jm.apply
         out[block]["real time"] = metrics(shown, fix(joints), truth)
         out[block]["real time, not predicted"] = metrics(shown, fix(held), truth)
+        out[block]["real time, recorded"] = metrics(stamps, fix(recorded), truth)
         out[block]["offline"] = metrics(grid, fix(offline), truth)
         # diagnostic, not a target: each step's output against the truth at the instant it describes (no display lag)
         when = rt["described"][keep]
@@ -528,7 +542,9 @@ def evaluate(take: Take, duration: float, settings: FusionSettings, rt_particles
                   "real-time head at display": lag_ms(disp_i, pose_i, probe.truth, (HEAD,)),
                   "real-time head at display, cameras only": lag_ms(disp, pose, probe.truth, (HEAD,)),
                   "real time, every joint predicted": lag_ms(rt_p["display"][k], rt_p["joints"][k], probe.truth),
-                  "real time, not predicted": lag_ms(rt_p["display"][k], rt_p["held"][k], probe.truth)}
+                  "real time, not predicted": lag_ms(rt_p["display"][k], rt_p["held"][k], probe.truth),
+                  "real time, recorded": lag_ms(rt_p["stamps"][rt_p["stamps"] >= since], rt_p["recorded"][rt_p["stamps"] >= since],
+                                                probe.truth)}
     return out
 
 
@@ -633,7 +649,7 @@ def print_summary(results: list[tuple[Take, dict]], heading: str) -> None:
         print(f"  real time: the headset's viewpoint moves beyond the head's own motion {label}: median {np.nanmin(med):.1f}–"
               f"{np.nanmax(med):.1f} mm per frame, 95th percentile {np.nanmin(p95):.1f}–{np.nanmax(p95):.1f} mm (diagnostic)")
     for block in ("raw", "jm"):
-        for method in METHODS_FUSED:
+        for method in ("real time", "offline"):
             v = np.array([r["extra"][f"{block} leg without the take's offsets"][method] for _, r in results])
             print(f"  {block:<4} {method:<10} leg without the take's own mean joint offsets (oracle; diagnostic) "
                   f"{v.min():.2f}–{v.max():.2f}° (median {np.median(v):.2f})")

@@ -59,6 +59,8 @@ class FusedSkeleton:
     sigma : (25,) m — RMS spread of the joint's particles (inf before initialisation)
     coasting : (25,) bool — no usable observation for longer than ``coast_after``
     quality : (25,) in [0, 1] — 1 − Π_k (1 − q_k) over this step's observations
+    described : (25,) the instant each joint's estimate describes, s (its frames' capture times through the filter,
+        ``RealtimeFusion.described``; NaN before a joint is observed), or None
     """
 
     time: float
@@ -66,6 +68,17 @@ class FusedSkeleton:
     sigma: np.ndarray
     coasting: np.ndarray
     quality: np.ndarray
+    described: np.ndarray | None = None
+
+    @property
+    def describes(self) -> float:
+        """The instant the pose describes, s (LSL clock): the median over its joints of ``described``, about a
+        sensor latency and a frame before ``time``; ``time`` when nothing is known.  LSL stamps a sample with the
+        instant it measures, so a recording stamps the fused pose with this (``SessionRecorder.record_fused``)."""
+        if self.described is None:
+            return self.time
+        known = self.described[np.isfinite(self.described)]
+        return float(np.median(known)) if known.size else self.time
 
     @property
     def head(self) -> np.ndarray:
@@ -517,7 +530,7 @@ class RealtimeFusion:
             out = self.joint_model.apply(out)
             shift = out[HEAD] - est[HEAD]
             self._head_shift = shift if np.isfinite(shift).all() else np.zeros(3)
-        self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality)
+        self.last = FusedSkeleton(t, out, sigma.copy(), coasting, quality, self._described.copy())
         if names and s.display_prediction:
             self.predictor.add(t, self._described, out)
         return self.last

@@ -193,6 +193,7 @@ class SessionRecorder:
         self._pending: dict[str, tuple[float, list[SkeletonFrame]]] = {}
         self._raw_keys: set[str] = set()
         self._robot_state: str | None = None
+        self._fused_stamp = -math.inf      # the last fused sample's stamp (record_fused keeps them in order)
         self.samples_written = 0
 
     # -- raw LSL streams (LabRecorder-style) ----------------------------------------------------
@@ -271,12 +272,18 @@ class SessionRecorder:
 
     # -- fused skeleton, headset, robot, markers -------------------------------------------------
     def record_fused(self, fused) -> None:
-        """A FusedSkeleton (time, positions (25, 3) world m, sigma (25,) m, coasting (25,), quality (25,))."""
+        """A FusedSkeleton (time, positions (25, 3) world m, sigma (25,) m, coasting (25,), quality (25,)).
+
+        Stamped, as LSL stamps a sample, with the instant it measures: ``fused.describes`` (its frames' capture
+        times through the filter, about a sensor latency and a frame before the step) when it has one, else its
+        step time; never before the previous sample (a step fed by a later sensor can describe a slightly earlier
+        instant).  A consumer comparing the recorded skeleton with a reference then sees no pipeline lag.
+        """
 
         def create_fused() -> int:
             chans = mocap_channels("A")
             return self._writer.add_stream(FUSED_STREAM, MOCAP_STREAM_TYPE, len(chans), 0.0, "float32", FUSED_STREAM, chans,
-                                           {"layout": "A", "role": "fused", "frame": "world",
+                                           {"layout": "A", "role": "fused", "frame": "world", "stamps": "described instant",
                                             "synchronization": {"can_drop_samples": "true"}})
 
         def create_sigma() -> int:
@@ -291,7 +298,9 @@ class SessionRecorder:
         sample = np.concatenate((np.asarray(fused.positions, dtype=np.float64).reshape(N_JOINTS, 3),
                                  np.clip(quality, 0.0, 1.0).reshape(N_JOINTS, 1)), axis=1).reshape(1, FUSED_CHANNELS)
         sample[~np.isfinite(sample)] = 0.0
-        t = float(fused.time)
+        t = float(getattr(fused, "describes", fused.time))
+        t = float(fused.time) if not math.isfinite(t) else max(t, self._fused_stamp)
+        self._fused_stamp = t
         self._writer.append(self._stream(FUSED_STREAM, create_fused), [t], sample, owned=True)
         sigma = np.concatenate([np.asarray(fused.sigma, dtype=np.float64), np.asarray(fused.coasting, dtype=np.float64)])
         self._writer.append(self._stream(FUSED_SIGMA_STREAM, create_sigma), [t], sigma[None], owned=True)

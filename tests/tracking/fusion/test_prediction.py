@@ -133,3 +133,30 @@ def test_predict_carries_the_body_part_of_the_way_and_the_head_all_of_it(steady_
     assert np.median(ahead) > 0.03
     fusion.settings = replace(fusion.settings, prediction_gain=1.0)
     np.testing.assert_allclose(fusion.predict(t_d), line, atol=1e-12)
+
+
+def test_the_fused_pose_describes_the_instant_it_says(steady_walk):
+    """``FusedSkeleton.describes`` (what a recording stamps the pose with): on a steady walk the pose is where the body
+    was then, within a few ms, while at its step time it is a sensor latency and a frame behind."""
+    from tracking.fusion.realtime import RealtimeFusion
+    from tracking.fusion.settings import FusionSettings
+    from tracking.fusion.viewbias import ViewBias
+    from tracking.sim.session import session_frames
+
+    session, latency, velocity = steady_walk
+    product = ViewBias.zero(tuple(latency)).with_latency(latency)
+    fusion = RealtimeFusion(session.calibration, replace(FusionSettings(), particles=256), np.random.default_rng(0), view_bias=product)
+    items = list(session_frames(session))
+    i, at_stamp, at_step = 0, [], []
+    body = np.arange(25) != HEAD
+    for t in np.arange(0.05, session.truth.duration - 0.1, 1 / 75):
+        while i < len(items) and items[i][0] <= t:
+            fusion.update(items[i][2])
+            i += 1
+        fused = fusion.step(float(t))
+        if t > 2.0:
+            for out, when in ((at_stamp, fused.describes), (at_step, fused.time)):
+                gap = session.truth.at(np.array([when]))[0] - fused.positions
+                out.append(np.median(gap[body] @ velocity) / (velocity @ velocity))     # s the pose is behind
+    assert abs(np.mean(at_stamp)) < 0.006, f"{1e3 * np.mean(at_stamp):+.1f} ms behind its stamp"
+    assert np.mean(at_step) > np.mean(list(latency.values())), f"{1e3 * np.mean(at_step):+.1f} ms behind the step"

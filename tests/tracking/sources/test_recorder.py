@@ -90,6 +90,27 @@ def test_fused_sample_non_finite_values_and_quality_range(tmp_path):
     np.testing.assert_allclose(got[1][3::4], 1.0)
 
 
+def test_fused_samples_are_stamped_with_the_instant_they_describe(tmp_path):
+    """LSL stamps a sample with the instant it measures: the fused pose with its joints' described instants (their
+    median), not the step's time; in order even when a step describes an earlier instant; the step's time when no
+    joint has one yet."""
+    from tracking.fusion.realtime import FusedSkeleton
+
+    pos = np.zeros((25, 3))
+    described = np.full(25, T0 - 0.09)
+    described[:3] = [np.nan, T0 - 0.2, T0]             # unknown and outlying joints: the median holds
+    steps = [FusedSkeleton(T0 - 0.5, pos, np.full(25, 0.02), np.zeros(25, bool), np.ones(25), np.full(25, np.nan)),
+             FusedSkeleton(T0, pos, np.full(25, 0.02), np.zeros(25, bool), np.ones(25), described),
+             FusedSkeleton(T0 + 0.01, pos, np.full(25, 0.02), np.zeros(25, bool), np.ones(25), described - 0.005),
+             FusedSkeleton(T0 + 0.02, pos, np.full(25, 0.02), np.zeros(25, bool), np.ones(25), described + 0.02)]
+    path = tmp_path / "stamps.xdf"
+    with SessionRecorder(path) as rec:
+        for fused in steps:
+            rec.record_fused(fused)
+    fused = read_mocap_xdf(path).track(FUSED_STREAM)
+    np.testing.assert_allclose(fused.times, [T0 - 0.5, T0 - 0.09, T0 - 0.09, T0 - 0.07], atol=TOL.time_s)
+
+
 def test_sigkill_keeps_all_but_the_last_second(tmp_path):
     path = tmp_path / "killed.xdf"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
