@@ -129,7 +129,8 @@ def reference_layout(lab: Lab, n: int, radius: float, rng: np.random.Generator) 
     """Reference-ball centres (n, 3) room, marker directions (n, 5, 3) unit, and T_world_reference's draw (4, 4)."""
     scene = lab.scene()
     heights = (0.85, 1.30, 1.05, 1.18, 0.92, 1.4)
-    for _ in range(2000):
+    # a crowded lab can need many draws (the first 2000 are those of earlier versions: same seed, same lab)
+    for _ in range(20000):
         pts = []
         for i in range(n):
             ang, rad = rng.uniform(-np.pi, np.pi), rng.uniform(0.0, 0.9)
