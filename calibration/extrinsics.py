@@ -49,14 +49,14 @@ __all__ = ["BallOccluded", "CoarseExtrinsics", "coarse_extrinsics", "locate_sphe
 def locate_sphere(camera: CameraCalibration, depth_image: np.ndarray, rng: np.random.Generator, radius: float, band: float,
                   background: np.ndarray | None = None, margin: float = 0.05, box: tuple[np.ndarray, np.ndarray] | None = None,
                   min_points: int = 60, max_occlusion: float = 0.3, what: str = "sphere", max_radius_error: float | None = None,
-                  confidence: float = 0.999, max_iterations: int = 2000) -> SphereDetection:
+                  confidence: float = 0.999, max_iterations: int = 2000, disturbed_ok: bool = False) -> SphereDetection:
     """Centre of the calibration ball in one depth image (OpenCV camera frame, metres).
 
     Raises BallOccluded when something nearer hides more than ``max_occlusion`` of it, CalibrationError naming
     ``what`` when it is not there.
     """
     return find_sphere(camera, depth_image, radius, band, rng, background, margin, box, min_points, max_occlusion, what, max_radius_error,
-                       confidence, max_iterations)
+                       confidence, max_iterations, disturbed_ok)
 
 
 def world_from_positions(centres: np.ndarray, centre_height: float, what: str = "world frame") -> np.ndarray:

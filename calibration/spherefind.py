@@ -52,7 +52,7 @@ EDGE_JUMP = 0.03
 VOTE_CELL = 0.25
 #: Candidates examined per image.
 CANDIDATES = 8
-#: Vote cells seeding the peak search, densest first.
+#: Vote cells seeding the peak search (point-like neighbourhoods, most votes first).
 SEED_CELLS = 120
 #: A peak's votes within r must be at least this share of those within 3 r (see vote_peaks).
 POINT_RATIO = 0.4
@@ -88,6 +88,8 @@ class SphereDetection:
     agree, occluded, see_through, missing : shares of the ball's silhouette (rim excluded)
     candidates : vote peaks examined
     outline_shift : how far the ball's outline moved the centre sideways from the depth fit's, metres (0: not moved)
+    disturbed : how far the free-fit radius is off the known one when the fit was kept despite ``max_radius_error``
+        (``disturbed_ok``; its covariance then carries that much along the ray), metres; 0 otherwise
     """
 
     centre: np.ndarray
@@ -102,6 +104,7 @@ class SphereDetection:
     missing: float
     candidates: int
     outline_shift: float = 0.0
+    disturbed: float = 0.0
 
     @property
     def inliers(self) -> int:
@@ -181,13 +184,20 @@ def vote_peaks(points: np.ndarray, normals: np.ndarray, radius: float, count: in
     keys = np.floor(votes / cell).astype(np.int64) + (1 << 20)
     # one int64 per cell (21 bits per axis), so np.unique sorts a flat array
     flat = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]
-    uniq, counts = np.unique(flat, return_counts=True)
+    uniq = np.unique(flat)
     tree = cKDTree(votes)
     mask21 = (1 << 21) - 1
     r = 2.0 * cell
+    cells = (np.column_stack([(uniq >> 42) & mask21, (uniq >> 21) & mask21, uniq & mask21]) - (1 << 20) + 0.5) * cell
+    # Seeds: the cells whose neighbourhood gathers votes like a point, most votes first.  Ranked by raw cell counts,
+    # a far ball (its few dozen votes split over a few cells) lost to the sheets of votes of large noisy surfaces.
+    near_counts = tree.query_ball_point(cells, r, return_length=True)
+    wide_counts = tree.query_ball_point(cells, 3.0 * r, return_length=True)
+    pointlike = (near_counts >= 4) & (near_counts >= POINT_RATIO * wide_counts)
+    order = np.nonzero(pointlike)[0][np.argsort(near_counts[pointlike], kind="stable")[::-1]]
     found: list[tuple[np.ndarray, float]] = []
-    for j in np.argsort(counts)[::-1][:SEED_CELLS]:
-        centre = (np.array([(uniq[j] >> 42) & mask21, (uniq[j] >> 21) & mask21, uniq[j] & mask21]) - (1 << 20) + 0.5) * cell
+    for j in order[:SEED_CELLS]:
+        centre = cells[j]
         for _ in range(3):  # mean shift
             near = tree.query_ball_point(centre, r)
             if len(near) < 4:
@@ -284,7 +294,7 @@ def _with_outline(camera: CameraCalibration, range_m: np.ndarray, centre: np.nda
 def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: float, band: float, rng: np.random.Generator,
                 background: np.ndarray | None = None, margin: float = 0.05, box: tuple[np.ndarray, np.ndarray] | None = None,
                 min_points: int = 60, max_occlusion: float = 0.3, what: str = "sphere", max_radius_error: float | None = None,
-                confidence: float = 0.999, max_iterations: int = 2000) -> SphereDetection:
+                confidence: float = 0.999, max_iterations: int = 2000, disturbed_ok: bool = False) -> SphereDetection:
     """The ball of known ``radius`` (metres) in one depth image (uint16 mm or float m), OpenCV camera frame.
 
     confidence, max_iterations : the RANSAC sphere fit of each candidate (``ransac_confidence``, ``ransac_max_iterations``)
@@ -292,6 +302,8 @@ def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: floa
     max_radius_error : a fit whose free radius is off ``radius`` by more than this (metres) is not used — the surface
         is not the whole front of the ball (a rim cut by an edge, a patch of something else merged in); None: only the
         loose MAX_FREE_RADIUS_ERROR test
+    disturbed_ok : keep such a fit when no undisturbed one is found, with its range uncertain by the radius error
+        (on the tof labs, a far ball whose range bias grows toward its rim: free radius 5-12 mm small, centre as far off)
 
     band : inlier distance to the surface, metres;  background : the empty scene's depth image, optional
     box : (lower, upper) camera-frame crop box, metres, optional;  max_occlusion : share of the silhouette that may be hidden
@@ -344,7 +356,8 @@ def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: floa
         if abs(free - radius) > MAX_FREE_RADIUS_ERROR * radius or share["agree"] / shown < MIN_AGREE:
             reasons.append(f"free-fit radius {free * 1000:.0f} mm, {share['agree'] / shown:.0%} of the visible silhouette agrees")
             continue  # a curved patch of something else (a box corner, furniture) that a known radius bends into a ball
-        if max_radius_error is not None and abs(free - radius) > max_radius_error:
+        disturbed = max_radius_error is not None and abs(free - radius) > max_radius_error
+        if disturbed and not disturbed_ok:
             reasons.append(f"free-fit radius {free * 1000:.1f} mm, {abs(free - radius) * 1000:.1f} mm off the ball's "
                            f"(limit {max_radius_error * 1000:.1f} mm): a disturbed fit")
             continue
@@ -355,9 +368,13 @@ def find_sphere(camera: CameraCalibration, depth_image: np.ndarray, radius: floa
             reasons.append(f"{len(used)} points on the ball")
             continue
         centre, cov, shift = _with_outline(camera, range_m, centre, cov, radius, used, band)
+        if disturbed:
+            # measured on the tuning labs (true cameras): such a centre is off by about the radius error, along the ray
+            ray = centre / np.linalg.norm(centre)
+            cov = cov + (free - radius) ** 2 * np.outer(ray, ray)
         det = SphereDetection(centre, cov, radius, free, rms, len(used), share["agree"], share["front"],
-                              share["behind"], share["missing"], len(peaks), shift)
-        if best is None or (det.agree, det.points) > (best.agree, best.points):
+                              share["behind"], share["missing"], len(peaks), shift, abs(free - radius) if disturbed else 0.0)
+        if best is None or (det.disturbed == 0.0, det.agree, det.points) > (best.disturbed == 0.0, best.agree, best.points):
             best = det
     if best is None:
         if occluded is not None:

@@ -11,7 +11,7 @@ the camera.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -138,6 +138,9 @@ def run_intrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
         partial = int((res.holes < plate.cols * plate.rows).sum())
         notes += [f"{name}: {len(res.used)} views used ({partial} with part of the plate), {len(res.rejected)} rejected"]
         notes += [f"{name} view {i + 1}: {why}" for i, why in res.rejected.items()]
+        if res.holes_dropped:
+            notes.append(f"{name}: {sum(res.holes_dropped.values())} hole(s) off their view's fit dropped, the view kept ("
+                         + ", ".join(f"view {i + 1}: {n}" for i, n in sorted(res.holes_dropped.items())) + ")")
         if not res.joint_fit:
             notes.append(f"{name}: the plate's measured depth disagrees with its holes (sunlight or reflections on the plate?): "
                          "the lens is Zhang's from the holes alone, the depth offset from the views")
@@ -168,12 +171,14 @@ def _box(source: CaptureSource, camera: str) -> tuple[np.ndarray, np.ndarray] | 
 @dataclass(frozen=True, eq=False)
 class SphereCentres:
     """Ball centres of every camera: centres (N, 3) and covariances (N, 3, 3) per camera (NaN rows: position dropped),
-    free-fit radii (N,), and why each dropped position was dropped."""
+    free-fit radii (N,), why each dropped position was dropped, and the positions kept despite a disturbed fit
+    (camera, position) → how far their free radius was off, metres."""
 
     centres: dict[str, np.ndarray]
     covariances: dict[str, np.ndarray]
     free_radii: dict[str, np.ndarray]
     dropped: dict[tuple[str, int], str]
+    disturbed: dict[tuple[str, int], float] = field(default_factory=dict)
 
     @property
     def count(self) -> int:
@@ -181,14 +186,23 @@ class SphereCentres:
 
 
 def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], settings: CalibrationSettings, step: str,
-                    kind: str = "positions", radius: float | None = None) -> SphereCentres:
+                    kind: str = "positions", radius: float | None = None, rescue: int = 0) -> SphereCentres:
     """Ball centre of every position in every camera, OpenCV camera metres.
 
     A position where a camera does not find the ball, or finds it hidden, is dropped for that camera with its
-    reason; errors that are not about one image (no images, different counts) name the camera.
+    reason; errors that are not about one image (no images, different counts) name the camera.  A camera left with
+    fewer than ``rescue`` positions takes back those whose only fault was a disturbed fit (free radius off by more
+    than ``sphere_max_radius_error_mm``), with their range uncertain by that much (``find_sphere``'s ``disturbed_ok``).
     """
     rng = np.random.default_rng(settings.seed)
-    centres, covs, radii, dropped, counts = {}, {}, {}, {}, set()
+    centres, covs, radii, dropped, disturbed, counts = {}, {}, {}, {}, {}, set()
+
+    def locate(cam, img, i, bg, box, disturbed_ok=False):
+        return locate_sphere(cam, img, rng, radius or settings.sphere_radius, settings.sphere_inlier_band, bg, settings.background_margin,
+                             box, settings.sphere_min_points, settings.sphere_max_occlusion, what=f"{step}: camera {cam.name!r} position {i + 1}",
+                             max_radius_error=settings.sphere_max_radius_error_mm / MM, confidence=settings.ransac_confidence,
+                             max_iterations=settings.ransac_max_iterations, disturbed_ok=disturbed_ok)
+
     for cam in cameras:
         frames = source.frames(cam.name, kind)
         if not frames:
@@ -204,22 +218,31 @@ def _sphere_centres(source: CaptureSource, cameras: list[CameraCalibration], set
                 raise CalibrationError(f"{step}: camera {cam.name!r} position {i + 1}: the image is {img.shape[1]}x{img.shape[0]}, "
                                        f"its calibration says {cam.size[0]}x{cam.size[1]}")
             try:
-                fit = locate_sphere(cam, img, rng, radius or settings.sphere_radius, settings.sphere_inlier_band, bg, settings.background_margin,
-                                    box, settings.sphere_min_points, settings.sphere_max_occlusion, what=f"{step}: camera {cam.name!r} position {i + 1}",
-                                    max_radius_error=settings.sphere_max_radius_error_mm / MM, confidence=settings.ransac_confidence,
-                                    max_iterations=settings.ransac_max_iterations)
+                fit = locate(cam, img, i, bg, box)
             except CalibrationError as exc:
                 dropped[(cam.name, i)] = str(exc).split(": ", 2)[-1]
                 continue
             c[i], cv[i], r[i] = fit.centre, fit.covariance, fit.free_radius
+        if np.isfinite(c).all(axis=1).sum() < rescue:
+            for i in [i for (k, i), why in list(dropped.items()) if k == cam.name and "disturbed fit" in why]:
+                try:
+                    fit = locate(cam, frames[i], i, bg, box, disturbed_ok=True)
+                except CalibrationError:
+                    continue
+                c[i], cv[i], r[i] = fit.centre, fit.covariance, fit.free_radius
+                del dropped[(cam.name, i)]
+                if fit.disturbed > 0:
+                    disturbed[(cam.name, i)] = fit.disturbed
         centres[cam.name], covs[cam.name], radii[cam.name] = c, cv, r
     if len(counts) > 1:
         raise CalibrationError(f"{step}: cameras have different numbers of sphere positions ({sorted(counts)})")
-    return SphereCentres(centres, covs, radii, dropped)
+    return SphereCentres(centres, covs, radii, dropped, disturbed)
 
 
 def _dropped_notes(found: SphereCentres) -> list[str]:
-    return [f"{name} position {i + 1} dropped: {why}" for (name, i), why in found.dropped.items()]
+    return ([f"{name} position {i + 1} dropped: {why}" for (name, i), why in found.dropped.items()]
+            + [f"{name} position {i + 1} used despite a disturbed fit (free radius {off * MM:.1f} mm off): {name} had too few "
+               f"other positions; its range there counts as uncertain by {off * MM:.1f} mm" for (name, i), off in found.disturbed.items()])
 
 
 def run_extrinsics(source: CaptureSource, calib: Calibration, settings: CalibrationSettings) -> StepReport:
@@ -227,7 +250,7 @@ def run_extrinsics(source: CaptureSource, calib: Calibration, settings: Calibrat
     cams = _cameras_of(calib, source.cameras(), "extrinsics")
     height = _scalar(source.value("sphere_centre_height", settings.sphere_centre_height), "extrinsics: sphere_centre_height")
     radius = _scalar(source.value("sphere_radius", settings.sphere_radius), "extrinsics: sphere_radius")
-    found = _sphere_centres(source, cams, settings, "extrinsics", radius=radius)
+    found = _sphere_centres(source, cams, settings, "extrinsics", radius=radius, rescue=3)
     n = found.count
     if n < 3:
         raise CalibrationError(f"extrinsics: {n} sphere position(s) captured, need at least 3 (origin, +X, +Y)")

@@ -92,6 +92,39 @@ def test_a_fit_whose_free_radius_is_off_the_known_one_is_not_used(room):
     assert abs(_find(cam, good, max_radius_error=0.003).free_radius - R) < 0.003
 
 
+def test_a_disturbed_fit_is_kept_only_when_asked_with_its_range_uncertain_by_the_radius_error(room):
+    """The 90 mm ball again: with ``disturbed_ok`` it is returned, flagged, its covariance along the ray ≥ (10 mm)²."""
+    cams, clutter, positions = room
+    cam = cams[0]
+    image = synth.render_depth(cam, clutter + synth.sphere_on_stand(positions[0], 0.09), np.random.default_rng(8))
+    det = _find(cam, image, max_radius_error=0.003, disturbed_ok=True)
+    ray = det.centre / np.linalg.norm(det.centre)
+    assert abs(det.disturbed - 0.01) < 0.004 and ray @ det.covariance @ ray >= (det.disturbed * 0.99) ** 2
+    good = synth.render_depth(cam, clutter + synth.sphere_on_stand(positions[0], R), np.random.default_rng(8))
+    assert _find(cam, good, max_radius_error=0.003, disturbed_ok=True).disturbed == 0.0
+
+
+def test_a_far_ball_s_few_votes_are_a_candidate_beside_the_sheets_of_a_large_noisy_surface():
+    """60 votes of a far ball split over a few cells, beside 40 000 votes of a noisy wall whose every cell holds more:
+    the seeds are the point-like neighbourhoods, so the ball is a candidate (ranked by raw cell counts it was not)."""
+    from calibration.spherefind import vote_peaks
+
+    rng = np.random.default_rng(3)
+    centre = np.array([-0.4, -0.3, 3.4])
+    d = rng.normal(size=(60, 3))
+    d[:, 2] = -np.abs(d[:, 2]) - 1.5  # the cap facing the camera
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ball_pts = centre + R * d + rng.normal(scale=0.004, size=(60, 3))
+    ball_normals = d
+    # a wall 0.8 × 0.8 m at 2.2 m whose noise-curved normals throw its votes into a slab 10 cm thick
+    wall = np.column_stack([rng.uniform(0.2, 1.0, 40000), rng.uniform(-0.4, 0.4, 40000), np.full(40000, 2.2)])
+    tilt = rng.normal(scale=0.5, size=(40000, 3))
+    tilt[:, 2] = -1.0
+    wall_normals = tilt / np.linalg.norm(tilt, axis=1, keepdims=True)
+    peaks = vote_peaks(np.vstack([ball_pts, wall]), np.vstack([ball_normals, wall_normals]), R)
+    assert peaks and min(np.linalg.norm(c - centre) for c, _ in peaks) < 0.01
+
+
 def _biased_from_below(cam, image, centre_world, bias_bottom):
     """The ball's range read long in proportion to how far down its surface faces (0 facing up, ``bias_bottom`` metres
     facing straight down), as multipath from the floor below does; the rest of the image unchanged."""
