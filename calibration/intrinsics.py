@@ -48,6 +48,8 @@ OFFSET_ERODE = 3
 #: A view's depth offset this many robust σ, and at least ODD_OFFSET_M, from the views' median is not the plate's depth.
 ODD_OFFSET_MAD = 6.0
 ODD_OFFSET_M = 0.03
+#: A hole whose reprojection error exceeds max(intrinsics_view_max_px, this × the median hole's) is dropped from its view.
+HOLE_MEDIANS = 5.0
 #: The joint hole-and-depth fit is kept only when its hole RMS is at most this many times Zhang's (+ 0.05 px).
 JOINT_MAX_WORSENING = 1.25
 #: Image corners are tested this far inside the border, pixels.
@@ -72,6 +74,7 @@ class IntrinsicsResult:
     joint_fit : False when the plate's depth disagreed with its holes and Zhang's lens was kept (offset from the views)
     view_offsets_m : (V,) per accepted view, its offset at the pose its holes alone give, minus the fitted offset, m;
         view_offset_sigma_m : their robust spread (it widens offset_bound_m)
+    holes_dropped : accepted view index → how many of its labelled holes were dropped as off (the others used)
     """
 
     camera: CameraCalibration
@@ -94,6 +97,7 @@ class IntrinsicsResult:
     joint_fit: bool = True
     view_offsets_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     view_offset_sigma_m: float = 0.0
+    holes_dropped: dict[int, int] = field(default_factory=dict)
 
 
 def _calibrate(obj: list, img: list, size: tuple[int, int], guess: tuple[np.ndarray, np.ndarray] | None = None) -> tuple:
@@ -245,7 +249,9 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
     objects = [plate.grid_points(d.indices) for d in detections]
     keep = list(range(len(views)))
     bias = {k: np.zeros_like(detections[k].centres) for k in keep}
-    for round_ in range(BIAS_ROUNDS + len(views)):
+    dropped_holes: dict[int, int] = {}
+    # every round after the bias rounds drops a hole or a view, or ends the loop
+    for round_ in range(BIAS_ROUNDS + sum(len(d.centres) for d in detections) + 1):
         obj = [objects[k] for k in keep]
         img = [(detections[k].centres - bias[k]).astype(np.float32).reshape(-1, 1, 2) for k in keep]
         rms, k_mat, dist, rvecs, tvecs, std_in, _, per_view = _calibrate(obj, img, (w, h))
@@ -255,12 +261,31 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
             continue
         per_view = per_view.ravel()
         limit = max(view_max_px, 3.0 * float(np.median(per_view)))
-        # One view at a time, the worst first: a badly labelled view bends the lens and inflates every other view's
-        # error, so after it goes the others are judged again.
-        worst = int(np.argmax(per_view))
-        if per_view[worst] <= limit:
-            break
-        rejected[views[keep[worst]]] = f"reprojection error {per_view[worst]:.2f} px above {limit:.2f} px"
+        # A few holes of a view can be off (a hole cut by a depth dropout, a glint or the stand, its contour merged with
+        # a neighbour's) while the others are right: those holes go, not the view.  Worst hole first, one view at a
+        # time, because a bad hole or view bends the lens and inflates every other error; the rest are judged again.
+        hole_res = [np.linalg.norm(cv2.projectPoints(o.astype(np.float64), r, t, k_mat, dist)[0].reshape(-1, 2) - im.reshape(-1, 2), axis=1)
+                    for o, im, r, t in zip(obj, img, rvecs, tvecs)]
+        hole_limit = max(view_max_px, HOLE_MEDIANS * float(np.median(np.concatenate(hole_res))))
+        worst_hole = [float(r.max()) for r in hole_res]
+        j = int(np.argmax(worst_hole))
+        if worst_hole[j] > hole_limit:
+            k, bad = keep[j], hole_res[j] > hole_limit
+            if (~bad).sum() >= min_holes:
+                detections[k] = replace(detections[k], centres=detections[k].centres[~bad], indices=detections[k].indices[~bad])
+                objects[k], bias[k] = objects[k][~bad], bias[k][~bad]
+                dropped_holes[views[k]] = dropped_holes.get(views[k], 0) + int(bad.sum())
+                continue
+            rejected[views[k]] = (f"{int(bad.sum())} of its {len(bad)} holes off by more than {hole_limit:.2f} px "
+                                  f"(reprojection error {per_view[j]:.2f} px), fewer than {min_holes} left")
+            worst = j
+        else:
+            # One view at a time, the worst first: a badly labelled view bends the lens and inflates every other view's
+            # error, so after it goes the others are judged again.
+            worst = int(np.argmax(per_view))
+            if per_view[worst] <= limit:
+                break
+            rejected[views[keep[worst]]] = f"reprojection error {per_view[worst]:.2f} px above {limit:.2f} px"
         keep = [k for j, k in enumerate(keep) if j != worst]
         if len(keep) < min_views:
             raise CalibrationError(f"{where}: only {len(keep)} views left after rejecting inconsistent ones, need {min_views}")
@@ -337,9 +362,10 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
     std = np.sqrt(np.diag(fit.covariance))
     poses = tuple(np.hstack([cv2.Rodrigues(np.asarray(r))[0], np.asarray(t).reshape(3, 1)]) for r, t in zip(fit.rvecs, fit.tvecs))
     covered = _corners_covered([detections[k].centres for k in keep], (w, h))
+    used = tuple(views[k] for k in keep)
     new = replace(camera, matrix=fit.matrix, distortions=fit.dist.ravel()[:5], depth_offset=fit.offset)
-    return IntrinsicsResult(new, fit.rms_px, fit.per_view_px, std[:9], tuple(views[k] for k in keep), rejected,
+    return IntrinsicsResult(new, fit.rms_px, fit.per_view_px, std[:9], used, rejected,
                             float(np.std(offs[has]) * 1000.0) if has.any() else 0.0, poses, slope * 1e6,
                             np.array([len(detections[k].centres) for k in keep]), focal_bound, pp_bound, off_bound,
                             float(np.quantile(corner, COVERAGE)), covered, std[:4], float(std[9]), joint, view_offs - fit.offset,
-                            view_sigma)
+                            view_sigma, {v: n for v, n in dropped_holes.items() if v in used})

@@ -51,6 +51,31 @@ def test_calibration_recovers_intrinsics_and_depth_offset_from_whole_and_partial
     assert 0 < res.corner_bound_px < 3.0 and res.std_intrinsics.shape == (9,)
 
 
+def test_a_few_holes_off_their_view_go_the_view_stays(views, monkeypatch):
+    """Two holes of one whole-plate view moved 3 px (a hole cut by a dropout, merged with the stand): those holes are
+    dropped, the view is used with the others, and the lens is as good as without them."""
+    import calibration.intrinsics as intr
+
+    truth, images, _ = views
+    real = intr.detect_plate
+
+    def two_off(img, plate, min_holes):
+        det = real(img, plate, min_holes)
+        if img is images[0]:
+            c = det.centres.copy()
+            c[[5, 17]] += [3.0, -2.0]
+            det = replace(det, centres=c)
+        return det
+
+    monkeypatch.setattr(intr, "detect_plate", two_off)
+    res = calibrate_intrinsics(truth, images, PLATE, min_views=8)
+    # (a hole that is off by itself in these synthetic views may go too)
+    assert 0 in res.used and res.holes_dropped.get(0, 0) >= 2 and 30 <= res.holes[res.used.index(0)] <= 33
+    assert sum(res.holes_dropped.values()) <= 5
+    k, kt = res.camera.matrix, truth.matrix
+    assert max(abs(k[0, 0] / kt[0, 0] - 1), abs(k[1, 1] / kt[1, 1] - 1)) * 100 < 0.3 and res.rms_px < 0.3
+
+
 def test_whole_plate_labels_are_the_plate_s_or_its_half_turn_never_a_mirror(views):
     cam, images, poses = views
     det = detect_plate(images[0], PLATE)
