@@ -28,6 +28,8 @@ from calibration.backproject import depth_to_metres
 
 #: Depth band kept around the plate surface, metres (plate tilt spreads its depth over this).
 PLATE_BAND = 0.6
+#: Depth bands searched for the plate, nearest first (see plate_candidates).
+PLATE_LAYERS = 3
 #: A hole contour needs this many points for an ellipse fit.
 MIN_CONTOUR_POINTS = 6
 #: A centre farther than this (fraction of the local hole spacing) from its grid node is not that hole.
@@ -78,19 +80,26 @@ class PlateDetection:
     found: int = 0
 
 
-def plate_candidates(depth_m: np.ndarray, count: int = 4) -> list[np.ndarray]:
+def plate_candidates(depth_m: np.ndarray, count: int = 4, layers: int = 1) -> list[np.ndarray]:
     """(H, W) bool masks of the ``count`` largest connected surfaces within a depth band above the nearest return,
-    largest first: the plate is one of them (a board or a door beside it can be larger)."""
+    largest first: the plate is one of them (a board or a door beside it can be larger).  With ``layers`` > 1 the
+    largest surface is set aside and the band taken again above the nearest return left, and so on, each layer's
+    surfaces after the nearer one's (something large standing nearer than the plate, a board beside the camera,
+    puts the plate beyond the first band, or cuts it)."""
     valid = np.isfinite(depth_m)
-    if valid.sum() < 100:
-        return []
-    near = np.nanpercentile(depth_m, 1.0)
-    band = valid & (depth_m < near + PLATE_BAND)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(band.astype(np.uint8), connectivity=4)
-    if n < 2:
-        return []
-    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_AREA])[::-1][:count]
-    return [labels == k for k in order if stats[k, cv2.CC_STAT_AREA] >= 200]
+    out: list[np.ndarray] = []
+    for _ in range(layers):
+        if valid.sum() < 100:
+            break
+        near = np.percentile(depth_m[valid], 1.0)
+        band = valid & (depth_m < near + PLATE_BAND)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(band.astype(np.uint8), connectivity=4)
+        if n < 2:
+            break
+        order = 1 + np.argsort(stats[1:, cv2.CC_STAT_AREA])[::-1][:count]
+        out += [labels == k for k in order if stats[k, cv2.CC_STAT_AREA] >= 200]
+        valid = valid & (labels != order[0])
+    return out
 
 
 def segment_plate(depth_m: np.ndarray) -> np.ndarray:
@@ -262,7 +271,7 @@ def detect_plate(depth_image: np.ndarray, plate: PlateGeometry, min_holes: int =
     depth_m = depth_to_metres(depth_image)
     best = None
     # Of the large surfaces near the camera, the plate is the one whose holes fit its lattice best.
-    for band in plate_candidates(depth_m):
+    for band in plate_candidates(depth_m, layers=PLATE_LAYERS):
         # the flat part (holes whole where the band let a surface behind them in); the band itself only when the flat
         # part shows too few holes (a strongly tilted plate at the image border, where the surface model is worst)
         for mask in (flat_part(depth_m, band), band):

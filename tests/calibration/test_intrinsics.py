@@ -76,6 +76,27 @@ def test_a_few_holes_off_their_view_go_the_view_stays(views, monkeypatch):
     assert max(abs(k[0, 0] / kt[0, 0] - 1), abs(k[1, 1] / kt[1, 1] - 1)) * 100 < 0.3 and res.rms_px < 0.3
 
 
+def test_the_plate_is_found_beyond_a_board_standing_nearer_the_camera(views, monkeypatch):
+    """A board 0.7 m from the camera beside a plate 1.6 m away puts most of the plate beyond the first depth band:
+    the next band holds it (with the first band alone, the view loses most of its holes or the plate)."""
+    import calibration.plate as plate_mod
+    from calibration.frames import make_pose
+    from calibration.raycast import Box
+
+    cam, _, poses = views
+    j = min(range(10), key=lambda i: abs(poses[i][2, 3] - 1.6))
+    t_wc = cam.T_world_camera
+    # a 0.4 x 0.8 m board 0.7 m ahead, on the image's other side from the plate
+    side = -0.3 if poses[j][0, 3] >= 0 else 0.3
+    board = Box(make_pose(t_wc[:3, :3], (t_wc @ np.array([side, 0.0, 0.7, 1.0]))[:3]), np.array([0.2, 0.4, 0.01]))
+    image = synth.render_depth(cam, synth.plate_scene(cam, poses[j], 7, 5, 0.1, 0.025, 0.006) + [board], np.random.default_rng(4))
+    det = detect_plate(image, PLATE)
+    assert det is not None and len(det.centres) >= 30
+    monkeypatch.setattr(plate_mod, "PLATE_LAYERS", 1)
+    one = detect_plate(image, PLATE)
+    assert one is None or len(one.centres) < len(det.centres)
+
+
 def test_whole_plate_labels_are_the_plate_s_or_its_half_turn_never_a_mirror(views):
     cam, images, poses = views
     det = detect_plate(images[0], PLATE)
