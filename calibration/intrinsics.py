@@ -50,6 +50,9 @@ ODD_OFFSET_MAD = 6.0
 ODD_OFFSET_M = 0.03
 #: A hole whose reprojection error exceeds max(intrinsics_view_max_px, this × the median hole's) is dropped from its view.
 HOLE_MEDIANS = 5.0
+#: A focal error shared by every view (a depth-scale error of the plate), 1 σ-like term added in quadrature to the
+#: focal bound, percent (see calibrate_intrinsics).
+FOCAL_SHARED_PCT = 0.12
 #: The joint hole-and-depth fit is kept only when its hole RMS is at most this many times Zhang's (+ 0.05 px).
 JOINT_MAX_WORSENING = 1.25
 #: Image corners are tested this far inside the border, pixels.
@@ -350,6 +353,12 @@ def calibrate_intrinsics(camera: CameraCalibration, depth_images: list[np.ndarra
     # 95 % bound stands for the size of that shared error: b's bound = √(bound² + (ε95 r̄)²).
     mean_range = float(np.mean(ranges[has])) if has.any() else 0.0
     off_bound = float(np.hypot(off_bound, focal_bound / 100.0 * mean_range))
+    # The plate's measured depth pins the focal length's scale, so a depth error growing with range (multipath on the
+    # plate, stronger as the direct return weakens) is a focal error no view can show.  On the tuning labs (tof hard,
+    # seeds 0-3, 11, 12: 24 cameras) the focal errors ran +0.01 to +0.21 %, mostly positive, and the covariance's bound
+    # missed 3 of 24; FOCAL_SHARED_PCT in quadrature covers 22 of 24.  (The offset's bound above already counts the
+    # share of that error it moves, from the covariance's focal bound: its coverage was 94 %.)
+    focal_bound = float(np.hypot(focal_bound, FOCAL_SHARED_PCT))
     # The plate's depth against its holes, view by view: each view's pose from its holes alone (the final lens), the
     # plate's measured depth there minus its front face.  Their spread is what one view's holes and depth disagree by
     # (hole centres cut by a dropout, multipath or wiggle on that plate); the joint fit's covariance sees only part of
