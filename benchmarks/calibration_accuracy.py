@@ -258,7 +258,12 @@ def main() -> int:
         for kind in labs:
             folder = Path(args.work) / f"{kind}-s{seed}"
             print(f"{kind} seed {seed} ({folder})", flush=True)
-            write_lab(kind, seed, folder)
+            try:
+                write_lab(kind, seed, folder)
+            except RuntimeError as exc:
+                # the generator found no layout for this seed: every row of the lab is a miss
+                print(f"  lab not written: {exc}", flush=True)
+                continue
             run_chain(kind, seed, folder, rows, cases)
     misses = print_table(rows, [f"{kind} s{seed}" for seed in seeds for kind in labs])
     if args.coverage:
