@@ -49,6 +49,12 @@ MIN_SAMPLES = 200
 MIN_OTHERS = 2
 #: Least quality (0–1) of a sensor's joint to take part (as a sample or in the consensus).
 MIN_QUALITY = 0.5
+#: Least quality of a joint in the skeleton step's fits (``run_skeleton``; the live monitor and ``--all`` keep
+#: ``MIN_QUALITY``).  Joints of quality 0.4–0.5 (a product of the body's distance, its skeleton's tracked share and the
+#: joint's own state and agreement: ``tracking.fusion.quality``) still carry information: on the tuning takes (labs 611–613, 30 takes of 20 s), taking them made the error of the move
+#: 0.88 × as large (geometric mean; walking 0.93 ×, lifting 0.80 ×) and the 95 % bound 0.92 ×, the bound still covering
+#: 30 of 30 (29 before).
+STEP_MIN_QUALITY = 0.4
 #: Smallest RMS horizontal spread of the samples about the vertical axis for rotation about it to be trusted, m.
 MIN_HORIZONTAL_SPREAD_M = 0.45
 #: Smallest RMS spread about a horizontal axis (height range of the body, and its travel), m.
@@ -236,7 +242,7 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
                     block_s: float = BLOCK_S, max_rotation_deg: float = 0.5, max_translation_m: float = 0.010,
                     min_horizontal_spread: float = MIN_HORIZONTAL_SPREAD_M, joints: np.ndarray | None = None,
                     delta: float = HUBER_DELTA_M, joint_weights: np.ndarray | None = None,
-                    min_others: int = MIN_OTHERS, jackknife: bool = True) -> SkeletonFit:
+                    min_others: int = MIN_OTHERS, jackknife: bool = True, min_quality: float = MIN_QUALITY) -> SkeletonFit:
     """Re-estimate sensor ``sensor``'s pose from a window of every sensor's joints on a common time grid.
 
     T_world_camera : (4, 4) its current (possibly wrong) pose, with which ``observations[sensor]`` were computed
@@ -244,6 +250,7 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
     times : (T,) s
     joint_weights : (25,) factors on each joint's weight (e.g. ``consistency_weights`` of a baseline window), default 1
     min_others : fewest other sensors whose consensus a sample is paired with
+    min_quality : least quality of a joint, the sensor's own and each of the others' in the consensus
     jackknife : False skips the uncertainty (sigma zero, so only the spread rules can refuse): for intermediate rounds
     The limits (95 % bounds, deg and m) decide ``problems`` (refusal), not the estimate.  CalibrationError when too few
     samples pair up.
@@ -251,9 +258,9 @@ def fit_sensor_pose(T_world_camera: np.ndarray, observations: np.ndarray, qualit
     obs = np.asarray(observations, dtype=np.float64)
     q = np.asarray(quality, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
-    consensus, c_weight = leave_one_out_consensus(obs, q, sensor, min_others)
+    consensus, c_weight = leave_one_out_consensus(obs, q, sensor, min_others, min_quality)
     own = obs[sensor]
-    ok = np.isfinite(own).all(axis=-1) & np.isfinite(consensus).all(axis=-1) & (q[sensor] >= MIN_QUALITY) & (c_weight > 0)
+    ok = np.isfinite(own).all(axis=-1) & np.isfinite(consensus).all(axis=-1) & (q[sensor] >= min_quality) & (c_weight > 0)
     if joints is not None:
         ok &= np.isin(np.arange(ok.shape[1]), joints)[None, :]
     t_idx, j_idx = np.nonzero(ok)
@@ -352,12 +359,13 @@ def run_skeleton(calib, names: tuple[str, ...], times: np.ndarray, observations:
     k = names.index(sensor)
     cam: CameraCalibration = calib.camera(sensor)
     old = cam.T_world_camera
-    fit = fit_sensor_pose(old, observations, quality, times, k, min_horizontal_spread=limits.min_horizontal_spread_m)
+    fit = fit_sensor_pose(old, observations, quality, times, k, min_horizontal_spread=limits.min_horizontal_spread_m,
+                          min_quality=STEP_MIN_QUALITY)
     new_pose, basis, sigma = fit.T_world_camera, "absolute (no baseline window: the sensor's own lasting bias stays in)", fit.sigma
     factor = fit.factor
     if baseline is not None:
         b_times, b_obs, b_q = baseline
-        base = fit_sensor_pose(old, b_obs, b_q, b_times, k, min_horizontal_spread=0.0)
+        base = fit_sensor_pose(old, b_obs, b_q, b_times, k, min_horizontal_spread=0.0, min_quality=STEP_MIN_QUALITY)
         new_pose = relative_pose(old, fit.correction, base.correction)
         # the change of two independent estimates: their variances add
         sigma = np.sqrt(fit.sigma ** 2 + base.sigma ** 2)
