@@ -50,10 +50,10 @@ MIN_OTHERS = 2
 #: Least quality (0–1) of a sensor's joint to take part (as a sample or in the consensus).
 MIN_QUALITY = 0.5
 #: Least quality of a joint in the skeleton step's fits (``run_skeleton``; the live monitor and ``--all`` keep
-#: ``MIN_QUALITY``).  Joints of quality 0.4–0.5 (a product of the body's distance, its skeleton's tracked share and the
-#: joint's own state and agreement: ``tracking.fusion.quality``) still carry information: on the tuning takes (labs 611–613, 30 takes of 20 s), taking them made the error of the move
-#: 0.88 × as large (geometric mean; walking 0.93 ×, lifting 0.80 ×) and the 95 % bound 0.92 ×, the bound still covering
-#: 30 of 30 (29 before).
+#: ``MIN_QUALITY``).  Joints of quality 0.4–0.5 (a product of the body's distance, its skeleton's tracked share and
+#: the joint's own state and agreement: ``tracking.fusion.quality``) still carry information.  On the tuning takes
+#: (labs 611–613, 30 takes of 20 s), taking them made the error of the move 0.88 × as large (geometric mean; walking
+#: 0.93 ×, lifting 0.80 ×) and the 95 % bound 0.92 ×; the bound still covered 30 of 30 (29 before).
 STEP_MIN_QUALITY = 0.4
 #: Smallest RMS horizontal spread of the samples about the vertical axis for rotation about it to be trusted, m.
 MIN_HORIZONTAL_SPREAD_M = 0.45
