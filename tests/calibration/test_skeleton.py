@@ -141,3 +141,20 @@ def test_a_systematic_term_widens_the_steps_bound_and_can_refuse_it(rng):
     assert plain.passed, [(c.label, c.value) for c in plain.checks]
     assert wide.values["bound_m"] > plain.values["bound_m"] + 0.02 and wide.values["bound_deg"] > 1.0
     assert not wide.passed and any("too uncertain" in p for p in wide.values["problems"])
+
+
+def test_the_step_takes_joints_of_quality_0_4_which_a_plain_fit_leaves_out(rng):
+    from calibration.files import Calibration
+    from calibration.skeleton import MIN_QUALITY, STEP_MIN_QUALITY, run_skeleton
+    from tracking.sim.layout import default_layout
+
+    layout = default_layout()
+    names = tuple(c.name for c in layout.cameras)
+    before, q = _sensors(_walk(rng, 20.0, 0.9), rng, 0.01)
+    after, _ = _sensors(_walk(rng, 20.0, 0.9), rng, 0.01)
+    t = np.arange(before.shape[1]) / RATE
+    q = np.full(q.shape, 0.5 * (STEP_MIN_QUALITY + MIN_QUALITY))   # every joint between the two thresholds
+    with pytest.raises(CalibrationError, match="joint samples"):
+        fit_sensor_pose(POSE, after, q, t, 1)
+    report = run_skeleton(Calibration(layout.cameras), names, t, after, q, names[1], (t, before, q))
+    assert report.passed, [(c.label, c.value) for c in report.checks]
