@@ -262,15 +262,18 @@ class MainLoop:
 
     def _head_joint(self, t: float, fused: Any) -> np.ndarray:
         """The fused Head joint (3,) world m for display time ``t``: the fusion's line to display time plus the headset
-        accelerometer's share (``HeadPoseEstimator.inertial_head``) when both are there, else the fusion's prediction
-        (``head_at``), else the last step's Head; NaN when there is none or the head is coasting."""
-        if fused is None or bool(fused.coasting[HEAD]):
-            return fused.positions[HEAD] if fused is not None else np.full(3, np.nan)
+        accelerometer's share when it can help, each new line's jump blended in (``HeadPoseEstimator.display_head``),
+        else the fusion's prediction (``head_at``), else the last step's Head; NaN when there is none or the head is
+        coasting (the blend then starts afresh)."""
         estimator = getattr(self.rig.head_pose, "estimator", None)
+        if fused is None or bool(fused.coasting[HEAD]):
+            if hasattr(estimator, "blend"):
+                estimator.blend.reset()
+            return fused.positions[HEAD] if fused is not None else np.full(3, np.nan)
         head_line = getattr(self.rig.fusion, "head_line", None)
-        if head_line is not None and hasattr(estimator, "inertial_head"):
-            try:   # the cameras' line plus the headset accelerometer's share since its instant (tracking/headset/inertial.py)
-                head = estimator.inertial_head(t, head_line())
+        if head_line is not None and hasattr(estimator, "display_head"):
+            try:   # the cameras' line plus the headset accelerometer's share since its instant, jumps blended in
+                head = estimator.display_head(t, head_line())
                 if head is not None and np.isfinite(head).all():
                     return np.asarray(head, dtype=np.float64)
             except Exception:  # the line alone is the fallback

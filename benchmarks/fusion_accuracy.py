@@ -279,7 +279,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     heads (N, 3) at display, ms per step, stamps (S,) and recorded (S, 25, 3): each step's pose as a session recording
     keeps it, stamped with the instant it describes (``FusedSkeleton.describes``, ``SessionRecorder.record_fused``);
     with ``imu``, also heads_imu (N, 3): the same with the headset
-    accelerometer's share added (``HeadPoseEstimator.inertial_head``, fed ``headset_reports`` as they arrive; the
+    accelerometer's share added (``HeadPoseEstimator.display_head``, fed ``headset_reports`` as they arrive; the
     yaw offset θ0 set from the truth's first second, as the headset step would)
     """
     from tracking.headset.headpose import HeadPoseEstimator, MovingAverage3
@@ -297,6 +297,7 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     heads_imu = np.full((ticks.size, 3), np.nan)
     reports = headset_reports(session.truth, seed) if imu else []
     estimator, smoother_imu, r, yaw_set = HeadPoseEstimator(), MovingAverage3(HeadsetSettings().position_window_s), 0, False
+    cameras = HeadPoseEstimator()      # fed no IMU report: the cameras' line alone, its jumps blended in as with the IMU
     i, last_step, spent, steps = 0, -np.inf, 0.0, 0
     stamps, recorded, last_stamp = [], [], -np.inf
     for n, t in enumerate(ticks):
@@ -327,18 +328,16 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
         joints[n] = fusion.predict(float(display))   # as app.loop: the avatar's pose at the frame's display time
         held[n] = fusion.last.positions
         described[n] = fusion.described
-        head, _ = fusion.head_at(float(display + smoother.lag()))   # as app.loop: the smoothing's lag asked ahead
-        if not fused.coasting[HEAD] and np.isfinite(head).all():
+        coasting = bool(fused.coasting[HEAD])
+        head = viewpoint_head(cameras, fusion, coasting, float(display + smoother.lag()))   # the smoothing's lag asked ahead
+        if np.isfinite(head).all():
             smoother.add(float(display), head)
         value = smoother.value()
         if value is not None:
             heads[n] = value
         if yaw_set:
-            ask = float(display + smoother_imu.lag())
-            aided = estimator.inertial_head(ask, fusion.head_line())
-            if aided is None:   # as app.loop: without the IMU's share, the cameras' line to the asked time
-                aided, _ = fusion.head_at(ask)
-            if not fused.coasting[HEAD] and np.isfinite(aided).all():
+            aided = viewpoint_head(estimator, fusion, coasting, float(display + smoother_imu.lag()))
+            if np.isfinite(aided).all():
                 smoother_imu.add(float(display), aided)
             value = smoother_imu.value()
             if value is not None:
@@ -346,6 +345,17 @@ def run_realtime(session, settings: FusionSettings, particles: int, view: ViewBi
     return {"ticks": ticks, "joints": joints, "held": held, "described": described, "display": ticks + 1.0 / LOOP_HZ, "heads": heads,
             "heads_imu": heads_imu, "ms": 1e3 * spent / max(steps, 1), "stamps": np.array(stamps),
             "recorded": np.array(recorded).reshape(-1, N_JOINTS, 3)}
+
+
+def viewpoint_head(source, fusion: RealtimeFusion, coasting: bool, ask: float) -> np.ndarray:
+    """As app.loop's ``_head_joint``: the Head at ``ask`` along the cameras' line (+ the IMU's share when ``source``, a
+    HeadPoseEstimator, has one) with its jumps blended in, else the fusion's ``head_at``; NaN (and the blend reset)
+    while the head coasts."""
+    if coasting:
+        source.blend.reset()
+        return np.full(3, np.nan)
+    head = source.display_head(ask, fusion.head_line())
+    return fusion.head_at(ask)[0] if head is None else head
 
 
 def _yaw_offset(R_earth_head: np.ndarray, truth, t: float) -> float:

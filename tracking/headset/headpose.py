@@ -25,6 +25,7 @@ import numpy as np
 
 from calibration.files import HeadsetCalibration
 from tracking.headset.batch import SensorBatch
+from tracking.headset.blend import CorrectionBlend, line_at
 from tracking.headset.inertial import InertialAid
 from tracking.headset.orientation import ImuOrientation, OrientationSample, predict_rotation, yaw_rotation
 from tracking.headset.packet import ACCEL_SCALE_M_S2, SensorReport
@@ -121,6 +122,8 @@ class HeadPoseEstimator:
         self._connection: int | None = None
         #: the IMU's world accelerations, for the Head joint's share after the cameras' line (``inertial_head``)
         self.inertial = InertialAid()
+        #: the cameras' line-to-line jumps of the Head joint, blended into the viewpoint (``display_head``)
+        self.blend = CorrectionBlend(self.settings.correction_tau_s, self.settings.correction_rate_s)
         #: True after a reconnection until ``set_yaw_offset`` runs again (the operator window shows it).
         self.needs_yaw_calibration = False
 
@@ -185,6 +188,20 @@ class HeadPoseEstimator:
         lever = self.inertial.lever(t_c, t, self._world_rotation_at(t), self.head_to_eye)
         return p_c + v * (t - t_c) + self.inertial.displacement(t_c, t) + lever
 
+    def display_head(self, display_time: float, line: tuple[np.ndarray, np.ndarray, float, float] | None) -> np.ndarray | None:
+        """The Head joint (3,) world m at ``display_time`` for the viewpoint: along the cameras' line
+        (``RealtimeFusion.head_line``) with the accelerometer's share (``inertial_head``), each new line's jump blended
+        in over ``correction_tau_s`` (``blend.CorrectionBlend``); when the IMU cannot help, the line alone as it is
+        (blending the cameras' jumps with no IMU to carry the fast motion delays it: on the tuning takes the head then
+        lagged 25 ms more on lifting and squat); None without a line (the caller falls back to the fusion's own
+        prediction)."""
+        if line is None:
+            return None
+        if self.inertial_head(display_time, line) is None:
+            self.blend.reset()
+            return line_at(line, display_time)
+        return self.blend.update(display_time, line, lambda candidate: self.inertial_head(display_time, candidate))
+
     def _world_rotation_at(self, t: float) -> np.ndarray:
         """R_world_head (3, 3) at LSL time ``t``: the newest orientation carried by its angular rate (as ``rotation``,
         without touching its per-frame cache); the identity before any report."""
@@ -213,6 +230,7 @@ class HeadPoseEstimator:
         head may have turned while nothing was measured, yaw is flagged for re-alignment (thesis §2.2.4)."""
         self.orientation.restart_stream()
         self.inertial.reset()
+        self.blend.reset()
         self.needs_yaw_calibration = True
 
     def earth_rotation(self) -> np.ndarray | None:

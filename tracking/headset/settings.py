@@ -33,6 +33,11 @@ class HeadsetSettings:
     #: Add the headset accelerometer's double integral since the cameras' line instant to the Head joint's display-time
     #: prediction (tracking/headset/inertial.py); off: the cameras' line alone.
     inertial_position: bool = True
+    #: Time constant over which each new camera line's jump of the Head joint is blended into the viewpoint, s
+    #: (tracking/headset/blend.py; 0: applied at once, as before 22 Dec 2026).
+    correction_tau_s: float = 0.2
+    #: Time constant of the mean jump rate added back so that a line lagging a steady motion adds no lag, s (0: none).
+    correction_rate_s: float = 0.5
     #: Sample slots per report of the simulated headset (1: 1000 reports/s, 2: 500 reports/s).
     sim_samples_per_report: int = 1
     #: Seeds the simulated headset's sensor noise.
@@ -41,6 +46,8 @@ class HeadsetSettings:
     def __post_init__(self) -> None:
         if self.position_window_s < 0 or self.max_prediction_s < 0 or self.reconnect_interval <= 0:
             raise ValueError("position_window_s and max_prediction_s must be >= 0, reconnect_interval > 0")
+        if not (self.correction_tau_s >= 0 and self.correction_rate_s >= 0):
+            raise ValueError("correction_tau_s and correction_rate_s must be >= 0 seconds")
         if self.sim_samples_per_report not in (1, 2):
             raise ValueError("sim_samples_per_report must be 1 or 2")
         if not 100 <= self.keepalive_ms <= 65535:
