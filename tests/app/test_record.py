@@ -71,10 +71,12 @@ def test_two_nodes_are_recorded_without_a_calibration_and_read_back(lab):
     assert set(streams) == {f"rec-{tag}-kinect_1", f"rec-{tag}-kinect_2"}
     for s in streams.values():
         assert s["info"]["type"][0] == "MoCap"
-        n = len(s["time_stamps"])
-        assert 45 <= n <= 140, n                       # ~3 s at 30 Hz (the nodes' default rate)
         assert np.all(np.diff(s["time_stamps"]) > 0)
         assert s["time_series"].shape[1] == int(s["info"]["channel_count"][0])
+    # the 3 s count once both streams deliver (30 Hz, the nodes' default rate): each holds them; the one that began
+    # first also keeps what came before the other's first sample
+    counts = sorted(len(s["time_stamps"]) for s in streams.values())
+    assert 75 <= counts[0] <= 140, counts
     # the project's own reader takes it as a recording of two skeleton streams, with no calibration
     rec = read_mocap_xdf(out, None, strict=False)
     assert sorted(t.name for t in rec.tracks if t.name.startswith(f"rec-{tag}")) == sorted(streams)
@@ -84,8 +86,10 @@ def test_two_nodes_are_recorded_without_a_calibration_and_read_back(lab):
 def test_ctrl_c_ends_the_recording_with_a_complete_file_and_a_stopped_node_is_named(lab):
     folder, tag = lab
     out = folder / "stopped.xdf"
+    # a third node, stopped by the test once the recording has its samples (a fixed --duration raced the recorder's
+    # start on a loaded machine: the node could be gone before it was found)
     short = subprocess.Popen([sys.executable, "-m", "app.cli", "sensor-node", "--source", "simulate", "--sensor", "kinect_3",
-                              "--name", f"rec-{tag}-short", "--source-id", f"rec-{tag}-short", "--duration", "4", "--quiet"],
+                              "--name", f"rec-{tag}-short", "--source-id", f"rec-{tag}-short", "--duration", "120", "--quiet"],
                              cwd=ROOT, env=_env(folder), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "record", str(out), "--streams", "3", "--wait", "30"],
                             cwd=ROOT, env=_env(folder), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -101,6 +105,9 @@ def test_ctrl_c_ends_the_recording_with_a_complete_file_and_a_stopped_node_is_na
             status = proc.stdout.readline()
             assert status, proc.stderr.read()
             seen = {m[1]: int(m[2]) for m in re.finditer(r"(rec-\w+-(?:kinect_\d|short)) (\d+) samples", status)}
+            if short.poll() is None and seen.get(f"rec-{tag}-short", 0) >= 1:
+                short.terminate()                     # the node stops while the recording goes on
+                short.wait(timeout=20)
         proc.send_signal(signal.SIGINT)
         rest, err = proc.communicate(timeout=30)
     finally:
