@@ -73,10 +73,12 @@ class CorrectionBlend:
         """(3,) m, what the shown head is away from the newest line's (a copy)."""
         return self._offset.copy()
 
-    def update(self, t: float, line: Line | None, along: Callable[[Line], np.ndarray | None]) -> np.ndarray | None:
+    def update(self, t: float, line: Line | None, along: Callable[[Line], np.ndarray | None],
+               head: np.ndarray | None = None) -> np.ndarray | None:
+        """``head``: ``along(line)`` when the caller has it already (it is not computed again)."""
         if line is None:
             return None
-        head = along(line)
+        head = along(line) if head is None else head
         if head is None or not np.isfinite(head).all():
             return None
         if self.tau_s <= 0:

@@ -197,10 +197,11 @@ class HeadPoseEstimator:
         prediction)."""
         if line is None:
             return None
-        if self.inertial_head(display_time, line) is None:
+        head = self.inertial_head(display_time, line)
+        if head is None:
             self.blend.reset()
             return line_at(line, display_time)
-        return self.blend.update(display_time, line, lambda candidate: self.inertial_head(display_time, candidate))
+        return self.blend.update(display_time, line, lambda candidate: self.inertial_head(display_time, candidate), head)
 
     def _world_rotation_at(self, t: float) -> np.ndarray:
         """R_world_head (3, 3) at LSL time ``t``: the newest orientation carried by its angular rate (as ``rotation``,

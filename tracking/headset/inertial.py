@@ -126,7 +126,9 @@ class InertialAid:
             return np.zeros(3)
         i = order[k]
         rc = self._R[i] @ r_head
-        return np.cross(self._w[i], rc) * (t_to - t_from) - (np.asarray(rotation_to) @ r_head - rc)
+        (wx, wy, wz), (x, y, z) = self._w[i].tolist(), rc.tolist()
+        cross = np.array((wy * z - wz * y, wz * x - wx * z, wx * y - wy * x))    # ω × R r (np.cross costs ~15 µs here)
+        return cross * (t_to - t_from) - (np.asarray(rotation_to) @ r_head - rc)
 
     def displacement(self, t_from: float, t_to: float) -> np.ndarray:
         """∫_{t_from}^{t_to} (t_to − s) a(s) ds, (3,) m: what the accelerations since ``t_from`` add to a position
@@ -135,12 +137,15 @@ class InertialAid:
         if span is None:
             return np.zeros(3)
         t_from, order = span
-        ts, acc = self._t[order], self._a[order]
+        ts = self._t[order]
+        if ts[-1] <= t_from or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
+            return np.zeros(3)
+        # only the span's samples and the one before it (for the value at t_from)
+        keep = order[max(int(np.searchsorted(ts, t_from)) - 1, 0):]
+        ts, acc = self._t[keep], self._a[keep]
         newest = ts[-1]
         # the samples after t_from, closed by the value at t_from (interpolated) and, past the newest, a hold
         inside = ts > t_from
-        if not inside.any() or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
-            return np.zeros(3)
 
         def at(t: float) -> list[float]:   # the acceleration at t, interpolated between samples
             return [np.interp(t, ts, acc[:, c]) for c in range(3)]
