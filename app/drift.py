@@ -25,6 +25,10 @@ log = logging.getLogger(__name__)
 BASELINE_S = 30.0
 #: Least seconds after the alarm before a live re-calibration is tried (the issue's 20 s of movement).
 MIN_AFTER_S = 20.0
+#: The demo's scripted operator tries again this many seconds after a refused re-calibration, while the alarm stands
+#: and the monitor still keeps the baseline.  From 20 s of walking the step's 95 % bound is usually above its 10 mm
+#: limit (14-19 mm on the held-out labs 516, 517); from 40-60 s it is 7-11 mm (docs/drift.md, "Known limits").
+RETRY_S = 10.0
 
 
 def attach(rig: Any) -> Any:
@@ -51,18 +55,25 @@ class DriftWatch:
         self.last_report = None
         #: the demo answers its own alarms (``rehabvr demo --bump``): re-calibrate once MIN_AFTER_S of data came in
         self.auto_recalibrate = False
-        self._tried: set[tuple[str, float]] = set()
+        #: (sensor, alarm start) → when the demo last tried it
+        self._tried: dict[tuple[str, float], float] = {}
 
     def due(self, now: float) -> list[str]:
-        """Alarmed sensors the demo should re-calibrate now (each alarm tried once, MIN_AFTER_S + 2 s after it began)."""
+        """Alarmed sensors the demo should re-calibrate now: MIN_AFTER_S + 2 s after the alarm began, then again every
+        RETRY_S while the alarm stands (the step refused: the window was too short), as long as the monitor still keeps
+        the baseline before the alarm (its ``history_s``)."""
         live = self.live
         if live is None or not self.auto_recalibrate:
             return []
+        last_chance = getattr(live, "history_s", BASELINE_S + MIN_AFTER_S + 2.0) - BASELINE_S
         out = []
         for alarm in live.alarms:
             key = (alarm.sensor, alarm.since)
-            if key not in self._tried and now - alarm.since >= MIN_AFTER_S + 2.0:
-                self._tried.add(key)
+            after = now - alarm.since
+            if after < MIN_AFTER_S + 2.0 or after > last_chance:
+                continue
+            if key not in self._tried or now - self._tried[key] >= RETRY_S:
+                self._tried[key] = now
                 out.append(alarm.sensor)
         return out
 

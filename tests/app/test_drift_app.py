@@ -68,3 +68,21 @@ def test_recalibration_waits_for_enough_movement():
     watch = DriftWatch(SimpleNamespace(calibration=Calibration(layout.cameras), fusion=FusionStub(live)), lambda m: None)
     with pytest.raises(CalibrationError, match="no drift alarm for kinect_2"):
         watch.recalibrate("kinect_2", 10.0)
+
+
+def test_the_demo_tries_a_refused_recalibration_again_while_the_baseline_is_kept():
+    from app.drift import MIN_AFTER_S, RETRY_S
+
+    alarm = SimpleNamespace(sensor="kinect_2", since=100.0)
+    live = SimpleNamespace(alarms=[alarm], history_s=90.0)
+    watch = DriftWatch(SimpleNamespace(fusion=SimpleNamespace(drift=live)), lambda m: None)
+    assert watch.due(150.0) == []                       # not the demo: the operator decides
+    watch.auto_recalibrate = True
+    assert watch.due(100.0 + MIN_AFTER_S) == []
+    first = 100.0 + MIN_AFTER_S + 2.0
+    assert watch.due(first) == ["kinect_2"]
+    assert watch.due(first + 1.0) == []                 # refused (the alarm stands): not at once again
+    assert watch.due(first + RETRY_S) == ["kinect_2"]
+    assert watch.due(100.0 + 61.0) == []                # the 30 s before the alarm have left the 90 s kept
+    live.alarms = []
+    assert watch.due(first + 2 * RETRY_S) == []         # re-calibrated: nothing left to try
