@@ -183,7 +183,7 @@ def part_detection(sets, cache: Path, exercises) -> list[str]:
     return misses
 
 
-def part_recalibration(sets, cache: Path, fused: bool = True) -> list[str]:
+def part_recalibration(sets, cache: Path, fused: bool = True, baseline_s: float = BUMP_AT, window_s: float = 20.0) -> list[str]:
     """Re-calibrate the bumped sensor with the step ``calibrate skeleton`` and the operator window run
     (``app.skeletoncal.skeleton_step``: the 30 s before the bump as the baseline, the view bias fitted on it removed from
     both windows, the step's bound and refusal rules); its pose error, whether its reported 95 % bound covered that
@@ -193,24 +193,28 @@ def part_recalibration(sets, cache: Path, fused: bool = True) -> list[str]:
     others' consensus is in the frame of their own, slightly wrong, calibrations, and the baseline cancels the sensor's
     lasting disagreement, its calibration error included): its target is the pre-bump calibration carried along by the
     true bump.  The error against the sensor's true pose adds the sphere calibration's own error of that sensor (the
-    simulated lab's calibrations are off by 0.5° / 1 cm σ per sensor), printed beside it."""
+    simulated lab's calibrations are off by 0.5° / 1 cm σ per sensor), printed beside it.
+
+    baseline_s, window_s : the seconds before the bump (the bump's time) and after it that the step is given (defaults:
+    the issue's 20 s after a bump at 30 s); other values simulate takes of their own."""
     from app.skeletoncal import skeleton_step
     from calibration.skeleton import with_sensor_pose
 
     misses = []
     labs = tuple(sets["labs"]) + tuple(sets.get("recal_labs", ()))
-    print(f"\n3. re-calibration of the bumped sensor from 20 s after the bump (baseline: the 30 s before), labs {', '.join(map(str, labs))}")
+    print(f"\n3. re-calibration of the bumped sensor from {window_s:.0f} s after the bump (baseline: the {baseline_s:.0f} s before), labs "
+          f"{', '.join(map(str, labs))}")
     rows = []
     for lab in labs:
         rng = np.random.default_rng(lab * 13)
         for i, ex in enumerate(("walking", "lifting", "walking", "lifting")):
             sensor = ("kinect_1", "kinect_2", "kinect_3", "kinect_4")[int(rng.integers(4))]
             t, r = random_bump(rng, BIG)
-            case = Case(ex, sets["seed0"] + 80 + i, lab, BUMP_AT + 21.0, False, sensor, BUMP_AT, t, r)
+            case = Case(ex, sets["seed0"] + 80 + i, lab, baseline_s + window_s + 1.0, False, sensor, baseline_s, t, r)
             obs, session, moved = observations(case, cache)
             used = session.calibration_used.camera(sensor).T_world_camera
             true_old = session.calibration.camera(sensor).T_world_camera
-            before, after = obs.window(0.0, BUMP_AT - 0.5), obs.window(BUMP_AT + 0.5, 20.0)
+            before, after = obs.window(0.0, baseline_s - 0.5), obs.window(baseline_s + 0.5, window_s)
             report = skeleton_step(session.calibration_used, obs.names, (after.times, after.observations, after.quality), sensor,
                                    (before.times, before.observations, before.quality))
             rel = report.calibration.camera(sensor).T_world_camera
@@ -223,7 +227,7 @@ def part_recalibration(sets, cache: Path, fused: bool = True) -> list[str]:
             subject = _view_error(rel, target, after.observations[obs.index(sensor)])
             covered = dm <= bound_m and ddeg <= bound_deg
             if fused:
-                f = {name: _fused_error_after(session, with_sensor_pose(session.calibration_used, sensor, pose))
+                f = {name: _fused_error_after(session, with_sensor_pose(session.calibration_used, sensor, pose), baseline_s, window_s)
                      for name, pose in (("old", used), ("recal", rel), ("true", moved.T_world_camera))}
             else:
                 f = {"old": np.nan, "recal": np.nan, "true": np.nan}
@@ -318,13 +322,13 @@ def part_all_sensors(sets, takes: int, duration: float = ALL_DURATION) -> list[s
     return misses
 
 
-def _fused_error_after(session, calibration) -> float:
-    """Mean joint error (cm) of the offline fusion of the whole take with ``calibration``, over the 20 s after the bump."""
+def _fused_error_after(session, calibration, bump_at: float = BUMP_AT, window_s: float = 20.0) -> float:
+    """Mean joint error (cm) of the offline fusion of the whole take with ``calibration``, over the ``window_s`` after the bump."""
     from tracking.fusion.offline import fuse_recording
     from tracking.io.track import MocapRecording
 
     traj = fuse_recording(MocapRecording(None, session.tracks), calibration, rng=np.random.default_rng(0))
-    keep = (traj.times >= session.start_time + BUMP_AT + 0.5) & (traj.times <= session.start_time + BUMP_AT + 20.5)
+    keep = (traj.times >= session.start_time + bump_at + 0.5) & (traj.times <= session.start_time + bump_at + window_s + 0.5)
     truth = session.truth.at(traj.times[keep] - session.start_time)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -350,6 +354,10 @@ def main() -> int:
     parser.add_argument("--cache", default="/tmp/rehabvr-skeleton-bench", help="folder for the cached simulated takes")
     parser.add_argument("--parts", nargs="+", type=int, default=[1, 2, 3, 4])
     parser.add_argument("--all-duration", type=float, default=ALL_DURATION, help="part 4: length of the walk, s (default 60)")
+    parser.add_argument("--recal-window", type=float, default=20.0, help="part 3: seconds after the bump the step is given "
+                                                                         "(default 20, the issue's)")
+    parser.add_argument("--recal-baseline", type=float, default=BUMP_AT, help="part 3: seconds before the bump, the baseline "
+                                                                             "(default 30); the bump's time")
     parser.add_argument("--no-fused", action="store_true", help="part 3 without the fused error (three whole-take fusions a take)")
     parser.add_argument("--labs", nargs="+", type=int, help="the set's labs instead of its own (e.g. --tuning --labs 611 612 613, "
                                                            "the three tuning labs the monitor's settings were chosen on)")
@@ -371,7 +379,7 @@ def main() -> int:
     if 2 in args.parts:
         misses += part_detection(sets, cache, exercises)
     if 3 in args.parts:
-        misses += part_recalibration(sets, cache, fused=not args.no_fused)
+        misses += part_recalibration(sets, cache, fused=not args.no_fused, baseline_s=args.recal_baseline, window_s=args.recal_window)
     if 4 in args.parts:
         misses += part_all_sensors(sets, 4, args.all_duration)
     print(f"\nmisses: {'; '.join(misses) if misses else 'none'}  ({time.perf_counter() - start:.0f} s wall)")
