@@ -68,6 +68,10 @@ class CandidateSet:
     candidates: tuple[Candidate, ...]
     rays: dict[str, tuple[np.ndarray, np.ndarray]]
     emitters: tuple[str, ...] = ()
+    #: every other consistent point the rays meet at, its blobs claimed by a kept candidate (the greedy choice can be
+    #: wrong: a glint and a merged blob meeting a marker's ray take that ray from the marker; ``match_layout`` then
+    #: lets the drawing choose among them all)
+    alternatives: tuple[Candidate, ...] = ()
 
 
 def _grow(point: np.ndarray, rays: dict[str, tuple[np.ndarray, np.ndarray]], max_gap: float) -> tuple[np.ndarray, dict, dict]:
@@ -122,7 +126,7 @@ def triangulate_candidates(cameras: list[CameraCalibration], blobs: dict[str, li
         origin, dirs = world_rays(by_name[name], uv) if len(uv) else (by_name[name].position, np.zeros((0, 3)))
         rays[name] = (origin, dirs)
     focal = {n: float(np.sqrt(by_name[n].matrix[0, 0] * by_name[n].matrix[1, 1])) for n in rays}
-    hypotheses = []
+    hypotheses, pairs = [], []
     names = list(rays)
     for a, b in combinations(names, 2):
         (oa, da), (ob, db) = rays[a], rays[b]
@@ -132,12 +136,18 @@ def triangulate_candidates(cameras: list[CameraCalibration], blobs: dict[str, li
                 gaps = ray_distances(p, np.array([oa, ob]), np.array([da[i], db[j]]))
                 if np.all(gaps <= max_gap / 2):
                     hypotheses.append(_grow(p, rays, max_gap))
+                    pairs.append(Candidate(p, {a: i, b: j}, {a: float(gaps[0]), b: float(gaps[1])}))
     centres = np.array([c.position for c in cameras])
     used: set[tuple[str, int]] = set()
-    kept, emitters = [], []
+    kept, emitters, others, seen = [], [], [], set()
     for _, obs, dist in sorted(hypotheses, key=lambda h: (-len(h[1]), np.mean(list(h[2].values())) if h[2] else 0.0)):
         free = {n: k for n, k in obs.items() if (n, k) not in used}
         if len(free) < 2:
+            if len(obs) >= 2 and frozenset(obs.items()) not in seen:
+                seen.add(frozenset(obs.items()))
+                point, whole, gaps = _consistent(obs, rays, focal)
+                if len(whole) >= 2 and np.linalg.norm(centres - point, axis=1).min() >= EMITTER_RADIUS:
+                    others.append(Candidate(point, whole, gaps))
             continue
         point, free, dist = _consistent(free, rays, focal)
         if len(free) < 2:
@@ -149,7 +159,13 @@ def triangulate_candidates(cameras: list[CameraCalibration], blobs: dict[str, li
             emitters.append(cameras[int(np.argmin(near))].name)
             continue
         kept.append(Candidate(point, free, dist))
-    return CandidateSet(tuple(kept), rays, tuple(sorted(set(emitters))))
+        seen.add(frozenset(free.items()))
+    # the pairs themselves too: growing a pair can bring in the rays that meet it by chance and then drop its own
+    for pair in pairs:
+        if frozenset(pair.observations.items()) not in seen and np.linalg.norm(centres - pair.point, axis=1).min() >= EMITTER_RADIUS:
+            seen.add(frozenset(pair.observations.items()))
+            others.append(pair)
+    return CandidateSet(tuple(kept), rays, tuple(sorted(set(emitters))), tuple(others))
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,8 +183,9 @@ class LayoutMatch:
     missing: tuple[int, ...] = field(default_factory=tuple)
 
 
-def _assignments(drawing: np.ndarray, points: np.ndarray, tolerance: float, minimum: int):
-    """Every injective partial map marker → point (≥ ``minimum`` markers) whose pairwise distances agree within ``tolerance``."""
+def _assignments(drawing: np.ndarray, points: np.ndarray, tolerance: float, minimum: int, blobs: list[frozenset] | None = None):
+    """Every injective partial map marker → point (≥ ``minimum`` markers) whose pairwise distances agree within
+    ``tolerance``; with ``blobs`` (each point's (camera, blob) keys), no two chosen points share a blob."""
     m, k = len(drawing), len(points)
     dm = np.linalg.norm(drawing[:, None] - drawing[None], axis=2)
     dp = np.linalg.norm(points[:, None] - points[None], axis=2)
@@ -186,7 +203,8 @@ def _assignments(drawing: np.ndarray, points: np.ndarray, tolerance: float, mini
         for c in range(k):
             if c in chosen:
                 continue
-            if all(abs(dm[i, j] - dp[c, cj]) <= tolerance for j, cj in enumerate(chosen) if cj >= 0):
+            if all(abs(dm[i, j] - dp[c, cj]) <= tolerance for j, cj in enumerate(chosen) if cj >= 0) and (
+                    blobs is None or not any(blobs[c] & blobs[cj] for cj in chosen if cj >= 0)):
                 extend(chosen + [c])
         extend(chosen + [-1])  # marker i not seen
 
@@ -194,11 +212,14 @@ def _assignments(drawing: np.ndarray, points: np.ndarray, tolerance: float, mini
     return out
 
 
-def match_layout(drawing: np.ndarray, points: np.ndarray, tolerance: float, what: str = "robot markers") -> LayoutMatch:
+def match_layout(drawing: np.ndarray, points: np.ndarray, tolerance: float, what: str = "robot markers",
+                 blobs: list[frozenset] | None = None) -> LayoutMatch:
     """Match the drawing's (M ≥ 3, 3) marker positions to (K, 3) candidate points by rigid registration.
 
     tolerance : how far a distance between two markers may differ from the drawing's, and how far a matched
         marker may sit from the fitted drawing, metres
+    blobs : each point's (camera, blob index) keys, when points may share blobs (kept candidates and their
+        alternatives): an assignment never uses one blob for two markers
     Raises CalibrationError naming ``what`` when fewer than three markers can be matched or when two labellings fit.
     """
     drawing = np.asarray(drawing, dtype=np.float64).reshape(-1, 3)
@@ -208,7 +229,7 @@ def match_layout(drawing: np.ndarray, points: np.ndarray, tolerance: float, what
     if len(points) < MIN_MATCHED:
         raise CalibrationError(f"{what}: only {len(points)} point(s) are seen by two or more cameras, need at least {MIN_MATCHED} markers")
     scored = []
-    for a in _assignments(drawing, points, tolerance, MIN_MATCHED):
+    for a in _assignments(drawing, points, tolerance, MIN_MATCHED, blobs):
         idx = [i for i, c in enumerate(a) if c >= 0]
         try:
             fit = fit_rigid(drawing[idx], points[[a[i] for i in idx]], what=what)
@@ -230,3 +251,25 @@ def match_layout(drawing: np.ndarray, points: np.ndarray, tolerance: float, what
                                f"{runner_up * 1000:.1f} mm RMS); move one marker so that all inter-marker distances differ")
     missing = tuple(i for i, c in enumerate(best[2]) if c < 0)
     return LayoutMatch(labels, best[3], runner_up, missing)
+
+
+
+def match_candidates(drawing: np.ndarray, cand: CandidateSet, tolerance: float,
+                     what: str = "robot markers") -> tuple[LayoutMatch, tuple[Candidate, ...]]:
+    """``match_layout`` of the drawing to the kept candidates; when they do not fit it, to every consistent point
+    (kept and alternatives, no blob used for two markers): the greedy choice, most cameras first, can be wrong — a
+    glint and a merged blob whose rays meet one marker's ray take that ray from the marker.  Returns the match and
+    the candidates its assignment indexes."""
+    points = np.array([c.point for c in cand.candidates]).reshape(-1, 3)
+    try:
+        return match_layout(drawing, points, tolerance, what), cand.candidates
+    except CalibrationError as exc:
+        if not cand.alternatives:
+            raise
+        first = exc
+    everything = cand.candidates + cand.alternatives
+    keys = [frozenset(c.observations.items()) for c in everything]
+    try:
+        return match_layout(drawing, np.array([c.point for c in everything]), tolerance, what, keys), everything
+    except CalibrationError:
+        raise first from None

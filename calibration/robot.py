@@ -25,7 +25,7 @@ from calibration.camera import CameraCalibration
 from calibration.frames import transform_points
 from calibration.backproject import undistort_normalized
 from calibration.markers import MarkerBlob, background_mask, detect_in_frames, nearest_point
-from calibration.markerset import LayoutMatch, match_layout, triangulate_candidates
+from calibration.markerset import LayoutMatch, match_candidates, triangulate_candidates
 from calibration.rigid import RigidFit, fit_rigid
 from calibration.uncertainty import LENS_RESPONSE, RAY_COVARIANCE, error_bounds, perturb, pose_covariance, sample_pose
 from tracking.errors import CalibrationError
@@ -134,18 +134,18 @@ def calibrate_robot(cameras: list[CameraCalibration], views: list[RobotView], ma
         raise CalibrationError("robot: fewer than two cameras see any marker-like blob (" +
                                ", ".join(f"{n}: {k}" for n, k in seen.items()) + ")")
     cand = triangulate_candidates(cameras, blobs, max_gap)
-    points = np.array([c.point for c in cand.candidates]).reshape(-1, 3)
     m = np.asarray(markers_robot, dtype=np.float64)
     try:
-        match = match_layout(m, points, tolerance, "robot markers")
+        match, chosen = match_candidates(m, cand, tolerance, "robot markers")
     except CalibrationError as exc:
         detail = ", ".join(f"{n} {k} blob(s)" for n, k in seen.items())
-        raise CalibrationError(f"{exc} [{detail}; {len(points)} point(s) seen by two or more cameras]") from None
+        raise CalibrationError(f"{exc} [{detail}; {len(cand.candidates)} point(s) seen by two or more cameras, "
+                               f"{len(cand.alternatives)} other(s) sharing their blobs]") from None
     world = np.full((len(m), 3), np.nan)
     obs = []
     for mi, ci in match.assignment.items():
-        world[mi] = cand.candidates[ci].point
-        obs.append(cand.candidates[ci].observations)
+        world[mi] = chosen[ci].point
+        obs.append(chosen[ci].observations)
     used: dict[str, list] = {n: [] for n in blobs}
     for mi, o in zip(match.assignment, obs):
         for name, k in o.items():

@@ -213,3 +213,29 @@ def test_bounds_draw_the_lens_with_the_pose_it_made_up_for(capture):
     # a lens error that nothing makes up for widens the bounds again
     lens = [replace(c, extra={**c.extra, "intrinsics_std": [3.0, 3.0, 2.0, 2.0]}) for c in split]
     assert _calibrate(lens, views).bound_deg > 1.5 * both.bound_deg
+
+
+def test_a_glint_and_a_merged_blob_that_take_a_markers_ray_do_not_hide_it(capture):
+    """Two blobs of other cameras whose rays meet one marker's ray 14 mm off the marker (a glint, two merged markers)
+    make a three-camera point that the greedy choice keeps first: it takes that ray, and the marker, seen by only one
+    other camera besides, is lost. The drawing then chooses among every consistent point, each blob used once."""
+    from calibration.markerset import match_candidates
+
+    cams, _ = capture
+    truth = transform_points(T_WORLD_ROBOT @ T_ROBOT_EFFECTOR, MARKERS)
+    blobs = {c.name: [MarkerBlob(tuple(uv), 3.0, np.nan) for uv in c.project(truth)] for c in cams}
+    a, b, c, d = (cam.name for cam in cams)
+    along = truth[0] - cams[1].position
+    decoy = truth[0] + 0.014 * along / np.linalg.norm(along)       # on kinect_2's ray of marker 1, 14 mm further
+    for name, cam in ((a, cams[0]), (d, cams[3])):                 # kinect_1 and kinect_4 see the decoy, not marker 1
+        blobs[name][0] = MarkerBlob(tuple(cam.project(decoy[None])[0]), 3.0, np.nan)
+    cand = triangulate_candidates(cams, blobs, S.triangulation_max_gap_mm / 1000)
+    kept = np.array([k.point for k in cand.candidates])
+    assert np.linalg.norm(kept - decoy, axis=1).min() < 1e-6            # the decoy is kept ...
+    assert np.linalg.norm(kept - truth[0], axis=1).min() > 0.01         # ... and marker 1 is not
+    with pytest.raises(CalibrationError, match="drawing's shape"):
+        match_layout(MARKERS, kept, S.marker_match_tolerance_mm / 1000)
+    match, chosen = match_candidates(MARKERS, cand, S.marker_match_tolerance_mm / 1000)
+    assert sorted(match.assignment) == [0, 1, 2]
+    np.testing.assert_allclose([chosen[match.assignment[i]].point for i in range(3)], truth, atol=1e-6)
+    assert set(chosen[match.assignment[0]].observations) == {b, c}
