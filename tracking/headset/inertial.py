@@ -140,23 +140,32 @@ class InertialAid:
         ts = self._t[order]
         if ts[-1] <= t_from or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
             return np.zeros(3)
-        # only the span's samples and the one before it (for the value at t_from)
-        keep = order[max(int(np.searchsorted(ts, t_from)) - 1, 0):]
+        # only the span's samples and the one before it (for the value at t_from); slices, not masks (75 times a second)
+        lo = max(int(np.searchsorted(ts, t_from, side="right")) - 1, 0)
+        keep = order[lo:]
         ts, acc = self._t[keep], self._a[keep]
-        newest = ts[-1]
-        # the samples after t_from, closed by the value at t_from (interpolated) and, past the newest, a hold
-        inside = ts > t_from
+        n, newest = len(ts), float(ts[-1])
+        first = int(np.searchsorted(ts, t_from, side="right"))      # the first sample after t_from
+        stop = int(np.searchsorted(ts, t_to, side="left"))           # the first at or after t_to
 
-        def at(t: float) -> list[float]:   # the acceleration at t, interpolated between samples
-            return [np.interp(t, ts, acc[:, c]) for c in range(3)]
+        def at(t: float) -> np.ndarray:   # the acceleration at t, linear between samples (held beyond the ends)
+            k = int(np.searchsorted(ts, t, side="right"))
+            if k <= 0 or k >= n:
+                return acc[0] if k <= 0 else acc[-1]
+            f = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
+            return acc[k - 1] + f * (acc[k] - acc[k - 1])
 
-        s = np.concatenate(([t_from], ts[inside & (ts < t_to)]))
-        a = np.concatenate(([at(t_from)], acc[inside & (ts < t_to)]))
+        # the samples after t_from, closed by the value at t_from and, at t_to or past the newest, a hold
+        inner = max(stop - first, 0)
+        closing = t_to <= newest or newest + HOLD_S > (ts[stop - 1] if inner else t_from)
+        s = np.zeros(inner + 1 + closing)
+        a = np.zeros((inner + 1 + closing, 3))
+        s[0], a[0] = t_from, at(t_from)
+        s[1:inner + 1], a[1:inner + 1] = ts[first:first + inner], acc[first:first + inner]
         if t_to <= newest:
-            s, a = np.append(s, t_to), np.vstack([a, at(t_to)])
-        elif newest + HOLD_S > s[-1]:
-            end = min(t_to, newest + HOLD_S)
-            s, a = np.append(s, end), np.vstack([a, acc[-1]])
+            s[-1], a[-1] = t_to, at(t_to)
+        elif closing:
+            s[-1], a[-1] = min(t_to, newest + HOLD_S), acc[-1]
         # trapezoid of (t_to − s) a(s) over the sampled part; beyond the hold a = 0
         w = (t_to - s)[:, None] * a
-        return (0.5 * (w[1:] + w[:-1]) * np.diff(s)[:, None]).sum(axis=0)
+        return 0.5 * (np.diff(s) @ (w[1:] + w[:-1]))
