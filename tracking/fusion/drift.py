@@ -75,8 +75,11 @@ class DriftSettings:
     #: Good data that makes the baseline, s (learnt at the start of a session when none is given).
     baseline_s: float = 20.0
     #: Slow detector's shift, m.  Its σ holds how far the disagreement wandered over the baseline, so a walk's wander
-    #: needs no margin here: 3 cm missed 9 of 20 of the tuning set's 1.5 cm / 1° bumps, 2 cm 2 (labs 611, 612).
-    shift_m: float = 0.02
+    #: needs no margin here: 3 cm missed 9 of 20 of the tuning set's 1.5 cm / 1° bumps, 2 cm 2 (labs 611, 612).  At
+    #: 2 cm a knock whose turn and shift cancel where a still subject stands (1.7-2.0 cm in the sensor's view) was
+    #: never named; 1.5 cm on the tuning labs 611-613: 0 false alarms in 60 min, 1.5 cm / 1° bumps 29 of 30 within
+    #: 20 s (27 of 30 at 2 cm), no alarm on an unbumped sensor.
+    shift_m: float = 0.015
     sustain_s: float = 3.0
     #: Fast detector's shift, m.  Its σ (the block spread and the baseline's fast-window wander) is what holds a still
     #: sensor back: on the tuning labs 611-613 a correctly calibrated sensor's fast window never stayed beyond 3 σ for
