@@ -140,14 +140,18 @@ def triangulate_candidates(cameras: list[CameraCalibration], blobs: dict[str, li
     centres = np.array([c.position for c in cameras])
     used: set[tuple[str, int]] = set()
     kept, emitters, others, seen = [], [], [], set()
+
+    def other(candidate: Candidate) -> None:
+        """Keep a point whose blobs a kept candidate claimed, once per set of blobs, unless it sits on a camera."""
+        if len(candidate.observations) >= 2 and np.linalg.norm(centres - candidate.point, axis=1).min() >= EMITTER_RADIUS:
+            others.append(candidate)
+
     for _, obs, dist in sorted(hypotheses, key=lambda h: (-len(h[1]), np.mean(list(h[2].values())) if h[2] else 0.0)):
         free = {n: k for n, k in obs.items() if (n, k) not in used}
         if len(free) < 2:
             if len(obs) >= 2 and frozenset(obs.items()) not in seen:
                 seen.add(frozenset(obs.items()))
-                point, whole, gaps = _consistent(obs, rays, focal)
-                if len(whole) >= 2 and np.linalg.norm(centres - point, axis=1).min() >= EMITTER_RADIUS:
-                    others.append(Candidate(point, whole, gaps))
+                other(Candidate(*_consistent(obs, rays, focal)))
             continue
         point, free, dist = _consistent(free, rays, focal)
         if len(free) < 2:
@@ -162,9 +166,9 @@ def triangulate_candidates(cameras: list[CameraCalibration], blobs: dict[str, li
         seen.add(frozenset(free.items()))
     # the pairs themselves too: growing a pair can bring in the rays that meet it by chance and then drop its own
     for pair in pairs:
-        if frozenset(pair.observations.items()) not in seen and np.linalg.norm(centres - pair.point, axis=1).min() >= EMITTER_RADIUS:
+        if frozenset(pair.observations.items()) not in seen:
             seen.add(frozenset(pair.observations.items()))
-            others.append(pair)
+            other(pair)
     return CandidateSet(tuple(kept), rays, tuple(sorted(set(emitters))), tuple(others))
 
 
@@ -251,7 +255,6 @@ def match_layout(drawing: np.ndarray, points: np.ndarray, tolerance: float, what
                                f"{runner_up * 1000:.1f} mm RMS); move one marker so that all inter-marker distances differ")
     missing = tuple(i for i, c in enumerate(best[2]) if c < 0)
     return LayoutMatch(labels, best[3], runner_up, missing)
-
 
 
 def match_candidates(drawing: np.ndarray, cand: CandidateSet, tolerance: float,

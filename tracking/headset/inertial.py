@@ -141,11 +141,10 @@ class InertialAid:
         if ts[-1] <= t_from or ts[0] > t_from + 0.05:   # nothing measured over the span (a new or silent IMU)
             return np.zeros(3)
         # only the span's samples and the one before it (for the value at t_from); slices, not masks (75 times a second)
-        lo = max(int(np.searchsorted(ts, t_from, side="right")) - 1, 0)
-        keep = order[lo:]
-        ts, acc = self._t[keep], self._a[keep]
-        n, newest = len(ts), float(ts[-1])
-        first = int(np.searchsorted(ts, t_from, side="right"))      # the first sample after t_from
+        after = int(np.searchsorted(ts, t_from, side="right"))      # the first sample after t_from
+        lo = max(after - 1, 0)
+        ts, acc = ts[lo:], self._a[order[lo:]]
+        n, newest, first = len(ts), float(ts[-1]), after - lo
         stop = int(np.searchsorted(ts, t_to, side="left"))           # the first at or after t_to
 
         def at(t: float) -> np.ndarray:   # the acceleration at t, linear between samples (held beyond the ends)
